@@ -1,0 +1,41 @@
+# Every target depends on the setup stamp, so each works as the first command on a fresh clone.
+PYTHON ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.stamp-$(shell cat pyproject.toml | sha1sum | cut -c1-12)
+OUT ?= data/default
+CONFIG ?= configs/default.yaml
+
+.PHONY: setup dataset validate test bench debug-scene stats preview clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install -q --upgrade pip
+	$(BIN)/pip install -q -e '.[dev,bench]'
+	rm -f $(VENV)/.stamp-* && touch $@
+
+dataset: $(STAMP)
+	$(BIN)/datagen generate --config $(CONFIG) --out $(OUT)
+
+validate: $(STAMP)
+	$(BIN)/datagen validate $(OUT) --deep
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q tests
+
+bench: $(STAMP)
+	$(BIN)/python -m datagen.bench
+
+debug-scene: $(STAMP)
+	$(BIN)/datagen debug-scene --config $(CONFIG) --split $(or $(SPLIT),trainval) --index $(or $(INDEX),0) --out $(or $(DEBUG_OUT),debug)
+
+stats: $(STAMP)
+	$(BIN)/datagen stats $(OUT) --out $(or $(STATS_OUT),$(OUT)/report)
+
+preview: $(STAMP)
+	$(BIN)/datagen assets preview --config $(CONFIG) --out $(or $(PREVIEW_OUT),preview.png)
+
+clean:
+	rm -rf $(VENV) data debug preview.png

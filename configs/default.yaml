@@ -1,0 +1,18 @@
+# The default dataset: embedded procedural assets of all ten categories, paper camera
+# (640x360, 86.64 deg), a few scenes per split. About two minutes on 2 cores.
+name: default
+seed: 0
+splits:
+  trainval: {scenes: 6}
+  test: {scenes: 2}
+workers: 1
+assets:
+  source: procedural
+  procedural: {per_category: 10, seed: 0}
+camera:
+  per_scene: 3
+render:
+  samples: 8
+  denoise: true
+lighting:
+  pool: {trainval: 12, test: 4}

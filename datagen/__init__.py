@@ -1,0 +1,3 @@
+"""Synthetic RGBD datasets of articulated objects with part-level labels."""
+
+__version__ = "0.1.0"

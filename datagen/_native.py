@@ -1,0 +1,33 @@
+"""Keep two native stacks from tripping over each other in one process.
+
+SAPIEN loads its own OpenImageDenoise 2.0 when imported; Blender's bpy needs the 2.3
+library of the same soname. Whichever loads first wins, and bpy then fails to import
+("undefined symbol: oidnIsCUDADeviceSupported"). Loading bpy's copy first, before
+SAPIEN is imported, lets both work in the same process.
+"""
+from __future__ import annotations
+
+import ctypes
+import importlib.util
+import os
+import sys
+
+_done = False
+
+
+def prefer_blender_oidn() -> None:
+    global _done
+    if _done or "sapien" in sys.modules or not sys.platform.startswith("linux"):
+        _done = True
+        return
+    _done = True
+    spec = importlib.util.find_spec("bpy")
+    if spec is None or spec.origin is None:
+        return
+    lib = os.path.join(os.path.dirname(spec.origin), "lib")
+    for name in sorted(os.listdir(lib)) if os.path.isdir(lib) else []:
+        if name.startswith("libOpenImageDenoise_core.so."):
+            ctypes.CDLL(os.path.join(lib, name), mode=ctypes.RTLD_GLOBAL)
+    main = os.path.join(lib, "libOpenImageDenoise.so.2")
+    if os.path.exists(main):
+        ctypes.CDLL(main, mode=ctypes.RTLD_GLOBAL)

@@ -1,0 +1,72 @@
+"""Resolve the configured asset source into a manifest, building or indexing on first use."""
+from __future__ import annotations
+
+import os
+import shutil
+from functools import lru_cache
+from pathlib import Path
+
+from ..config import Config
+from .loader import load_model
+from .manifest import Manifest, index_models
+from .model import ArticulatedModel, AssetError
+from .procedural import GENERATOR_VERSION, build_library
+
+
+def procedural_dir(cfg: Config) -> Path:
+    p = cfg.assets.procedural
+    return cfg.resolved_cache_dir() / "procedural" / f"v{GENERATOR_VERSION}-seed{p.seed}-n{p.per_category}"
+
+
+def ensure_procedural(cfg: Config, progress: bool = True) -> Manifest:
+    """The default procedural set, built once into the cache and reused."""
+    d = procedural_dir(cfg)
+    man_path = d / "manifest.json"
+    if man_path.exists():
+        return Manifest.read(man_path)
+    tmp = d.with_name(d.name + f".tmp{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    build_library(tmp, cfg.assets.procedural.per_category, cfg.assets.procedural.seed, progress=progress)
+    man = index_models(tmp, "procedural", cfg.assets.freeze, cfg.assets.test_fraction)
+    if os.path.exists(d):
+        shutil.rmtree(tmp, ignore_errors=True)  # another process finished first
+        return Manifest.read(man_path)
+    man.root = str(d)
+    man.write(tmp / "manifest.json")
+    os.replace(tmp, d)
+    return Manifest.read(man_path)
+
+
+def partnet_dir(cfg: Config) -> Path:
+    d = cfg.assets.partnet_dir or os.environ.get("DATAGEN_PARTNET_DIR")
+    if not d:
+        raise AssetError("assets.source is 'partnet' but neither assets.partnet_dir nor DATAGEN_PARTNET_DIR is set")
+    return Path(d).expanduser().resolve()
+
+
+def resolve_manifest(cfg: Config, progress: bool = True) -> Manifest:
+    src = cfg.assets.source
+    if src == "procedural":
+        return ensure_procedural(cfg, progress)
+    if src == "manifest":
+        if not cfg.assets.manifest:
+            raise AssetError("assets.source is 'manifest' but assets.manifest is not set")
+        return Manifest.read(cfg.assets.manifest)
+    root = partnet_dir(cfg)
+    return index_models(root, "partnet", cfg.assets.freeze, cfg.assets.test_fraction, progress=progress)
+
+
+@lru_cache(maxsize=64)
+def _load(model_dir: str, model_id: str, source: str, freeze_json: str) -> ArticulatedModel:
+    from ..config import FreezeConfig
+
+    return load_model(model_dir, FreezeConfig.model_validate_json(freeze_json), model_id=model_id, source=source)
+
+
+def load_entry(man: Manifest, model_id: str, cfg: Config) -> ArticulatedModel:
+    """Load (once per process) a manifest model with the configured freezing rules."""
+    e = man.get(model_id)
+    m = _load(str(man.model_dir(e)), e.id, e.source, cfg.assets.freeze.model_dump_json())
+    if e.checksum and m.checksum != e.checksum:
+        raise AssetError(f"{man.model_dir(e)}: content changed since it was indexed (checksum mismatch)")
+    return m

@@ -1,0 +1,124 @@
+"""HDR environment maps: a folder of .hdr/.exr files, or maps the tool makes itself.
+
+Generated maps are equirectangular float32 OpenEXR files of three kinds: clear sky with
+a sun, overcast sky, and an interior lit by windows and lamps. Light colours come from
+correlated colour temperatures through colour-science. Pools are split-disjoint: a
+folder is split by a hash of each file name, generated maps are keyed by split.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..seeding import rng as make_rng
+
+HDRI_VERSION = 1
+KINDS = ("sky", "overcast", "interior")
+
+
+def cct_rgb(kelvin: float) -> np.ndarray:
+    """Linear sRGB of a blackbody-like illuminant, normalised to luminance 1."""
+    import colour
+
+    xy = colour.temperature.CCT_to_xy_Kang2002(float(np.clip(kelvin, 1667, 25000)))
+    rgb = colour.XYZ_to_RGB(colour.xy_to_XYZ(xy), "sRGB")
+    rgb = np.maximum(rgb, 0.0)
+    return rgb / (0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2])
+
+
+def _directions(h: int, w: int) -> np.ndarray:
+    """World directions (y up) of equirectangular pixel centres."""
+    v = (np.arange(h) + 0.5) / h
+    u = (np.arange(w) + 0.5) / w
+    theta = (0.5 - v) * np.pi  # elevation
+    phi = (u - 0.5) * 2 * np.pi  # azimuth
+    T, P = np.meshgrid(theta, phi, indexing="ij")
+    return np.stack([np.cos(T) * np.sin(P), np.sin(T), -np.cos(T) * np.cos(P)], -1)
+
+
+def make_hdri(kind: str, rng: np.random.Generator, h: int = 128, w: int = 256) -> tuple[np.ndarray, dict]:
+    d = _directions(h, w)
+    el = d[..., 1]
+    params: dict = {"kind": kind}
+    if kind in ("sky", "overcast"):
+        zen = cct_rgb(rng.uniform(9000, 15000)) * (rng.uniform(0.3, 0.8) if kind == "sky" else rng.uniform(0.6, 1.2))
+        hor = cct_rgb(rng.uniform(5500, 7500)) * rng.uniform(0.8, 1.5)
+        t = np.clip(el, 0, 1)[..., None] ** 0.5
+        img = (1 - t) * hor + t * zen
+        ground = cct_rgb(rng.uniform(3500, 5000)) * rng.uniform(0.1, 0.3)
+        img = np.where(el[..., None] < 0, ground * (1 + el[..., None]) * 0.8, img)
+        if kind == "sky":
+            sun_el, sun_az = rng.uniform(np.radians(15), np.radians(70)), rng.uniform(0, 2 * np.pi)
+            s = np.array([np.cos(sun_el) * np.sin(sun_az), np.sin(sun_el), -np.cos(sun_el) * np.cos(sun_az)])
+            cosang = np.clip(d @ s, -1, 1)
+            cct = rng.uniform(4500, 6500)
+            size = np.radians(rng.uniform(1.5, 3.0))
+            disk = (cosang > np.cos(size)).astype(np.float64)
+            glow = np.exp((cosang - 1) / (1 - np.cos(size * 6)))
+            img = img + cct_rgb(cct) * (disk[..., None] * rng.uniform(400, 1200) + glow[..., None] * rng.uniform(2, 6))
+            params.update(sun_elevation=float(sun_el), sun_azimuth=float(sun_az), sun_cct=float(cct))
+    else:
+        amb = cct_rgb(rng.uniform(3500, 6000)) * rng.uniform(0.1, 0.3)
+        img = np.broadcast_to(amb, d.shape).copy() * (0.6 + 0.4 * np.clip(el, 0, 1))[..., None]
+        windows = []
+        for _ in range(int(rng.integers(1, 4))):
+            az, e0 = rng.uniform(0, 2 * np.pi), rng.uniform(0.0, 0.4)
+            wa, wh = rng.uniform(0.3, 0.9), rng.uniform(0.3, 0.7)
+            phi = np.arctan2(d[..., 0], -d[..., 2])
+            dphi = np.angle(np.exp(1j * (phi - (az - np.pi))))
+            m = (np.abs(dphi) < wa / 2) & (el > np.sin(e0)) & (el < np.sin(min(e0 + wh, 1.4)))
+            cct = rng.uniform(5500, 7500)
+            img[m] += cct_rgb(cct) * rng.uniform(8, 30)
+            windows.append(float(cct))
+        for _ in range(int(rng.integers(0, 3))):
+            az, e = rng.uniform(0, 2 * np.pi), rng.uniform(0.5, 1.3)
+            p = np.array([np.cos(e) * np.sin(az), np.sin(e), -np.cos(e) * np.cos(az)])
+            m = (d @ p) > np.cos(np.radians(rng.uniform(2, 5)))
+            img[m] += cct_rgb(rng.uniform(2700, 3300)) * rng.uniform(30, 120)
+        params.update(windows=windows)
+    return img.astype(np.float32), params
+
+
+def write_exr(path: Path, rgb: np.ndarray) -> None:
+    import OpenEXR
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    with OpenEXR.File(header, {"RGB": np.ascontiguousarray(rgb, dtype=np.float32)}) as f:
+        f.write(str(tmp))
+    os.replace(tmp, path)
+
+
+def split_of(name: str, test_fraction: float = 0.2) -> str:
+    h = int(hashlib.sha256(name.encode()).hexdigest()[:8], 16) / 0xFFFFFFFF
+    return "test" if h < test_fraction else "trainval"
+
+
+def hdr_pool(split: str, hdr_dir: str | None, count: int, cache_dir: Path, resolution=(128, 256),
+             test_fraction: float = 0.2) -> list[dict]:
+    """Entries {id, path, kind, ...} of the split's HDR maps, generating missing ones."""
+    if hdr_dir:
+        files = sorted(p for p in Path(hdr_dir).expanduser().iterdir() if p.suffix.lower() in (".hdr", ".exr"))
+        if not files:
+            raise FileNotFoundError(f"lighting.hdr_dir {hdr_dir!r} holds no .hdr or .exr files")
+        pool = [{"id": f"hdr-{p.stem}", "path": str(p.resolve()), "kind": "file"} for p in files
+                if split_of(p.name, test_fraction) == split]
+        if not pool:
+            raise FileNotFoundError(f"lighting.hdr_dir {hdr_dir!r} has no maps for split {split!r}")
+        return pool
+    h, w = resolution
+    pool = []
+    for k in range(count):
+        r = make_rng(0, "hdri", HDRI_VERSION, split, k)
+        kind = KINDS[k % len(KINDS)]
+        path = cache_dir / "hdri" / f"v{HDRI_VERSION}-{h}x{w}" / f"{split}-{k:04d}-{kind}.exr"
+        entry = {"id": f"gen-{split}-{k:04d}", "path": str(path), "kind": kind}
+        if not path.exists():
+            img, params = make_hdri(kind, r, h, w)
+            write_exr(path, img)
+        pool.append(entry)
+    return pool

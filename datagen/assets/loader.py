@@ -1,0 +1,371 @@
+"""Load a PartNet-Mobility-layout model folder into an ArticulatedModel.
+
+In: a folder with ``mobility.urdf``, ``meta.json``, ``semantics.txt`` (and meshes).
+Out: parts (SPEC.md section 2) with meshes and joints in the canonical object frame at
+the closed state. The kinematic tree, joint types, limits and link poses come from
+SAPIEN's URDF loader in a PhysX-only scene (no render device); the visual meshes come
+from yourdfpy's parse of the same file and are read by trimesh.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import warnings
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..categories import PARTNET_TO_CATEGORY
+from ..config import FreezeConfig
+from ..geometry import foot_on_line, quat_wxyz_to_matrix, rigid, rpy_matrix, transform_points
+from .model import ArticulatedModel, AssetError, Joint, Part, Visual, load_mesh
+
+# PartNet-Mobility roots every model with a fixed joint of this rpy, which turns the
+# mesh frame (y up, front +z) into SAPIEN's z-up frame; undoing it gives our object frame.
+OBJECT_FROM_BASE_ROTATION = rpy_matrix((np.pi / 2, 0.0, -np.pi / 2)).T
+
+
+class UnsupportedCategory(AssetError):
+    """The model's category is not one of the ten; it is reported and skipped."""
+
+
+@dataclass
+class _Link:
+    name: str
+    parent: str | None
+    joint_name: str
+    joint_type: str  # fixed | revolute | prismatic | continuous
+    lower: float
+    upper: float
+    visuals: list[tuple[str, np.ndarray]]  # (absolute mesh path, link_from_mesh)
+    label: str
+
+
+def read_meta(model_dir: Path) -> dict:
+    f = model_dir / "meta.json"
+    if not f.exists():
+        raise AssetError(f"{f}: meta.json is missing")
+    try:
+        meta = json.loads(f.read_text())
+    except json.JSONDecodeError as e:
+        raise AssetError(f"{f}: not valid JSON ({e.msg} at line {e.lineno})") from None
+    if "model_cat" not in meta:
+        raise AssetError(f"{f}: missing field 'model_cat'")
+    return meta
+
+
+def read_semantics(model_dir: Path) -> dict[str, tuple[str, str]]:
+    """link name -> (joint kind, semantic label), e.g. 'link_0' -> ('hinge', 'door')."""
+    f = model_dir / "semantics.txt"
+    out = {}
+    if f.exists():
+        for n, line in enumerate(f.read_text().splitlines(), 1):
+            fields = line.split()
+            if not fields:
+                continue
+            if len(fields) < 3:
+                raise AssetError(f"{f}: line {n} should read '<link> <joint kind> <label>', got {line!r}")
+            out[fields[0]] = (fields[1], fields[2])
+    return out
+
+
+def model_checksum(model_dir: Path) -> str:
+    """sha256 over the URDF, metadata and every mesh, material and texture file."""
+    h = hashlib.sha256()
+    files = [model_dir / n for n in ("mobility.urdf", "meta.json", "semantics.txt")]
+    for sub in ("textured_objs", "images"):
+        if (model_dir / sub).is_dir():
+            files += sorted((model_dir / sub).rglob("*"))
+    for f in files:
+        if f.is_file():
+            h.update(f.relative_to(model_dir).as_posix().encode())
+            h.update(f.read_bytes())
+    return h.hexdigest()
+
+
+def _origin(el) -> np.ndarray:
+    o = el.find("origin") if el is not None else None
+    xyz = [0.0, 0.0, 0.0]
+    rpy = [0.0, 0.0, 0.0]
+    if o is not None:
+        xyz = [float(x) for x in o.get("xyz", "0 0 0").split()]
+        rpy = [float(x) for x in o.get("rpy", "0 0 0").split()]
+    return rigid(rpy_matrix(rpy), xyz)
+
+
+def parse_urdf(urdf: Path) -> dict[str, _Link]:
+    """Read links, joints and visual meshes, naming the file and field of any fault."""
+    import yourdfpy
+
+    try:
+        tree = ET.parse(urdf)
+    except ET.ParseError as e:
+        raise AssetError(f"{urdf}: malformed URDF ({e})") from None
+    root = tree.getroot()
+    if root.tag != "robot":
+        raise AssetError(f"{urdf}: malformed URDF (top element is <{root.tag}>, expected <robot>)")
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            robot = yourdfpy.URDF.load(str(urdf), build_scene_graph=False, load_meshes=False,
+                                       load_collision_meshes=False).robot
+    except Exception as e:
+        raise AssetError(f"{urdf}: malformed URDF ({e.__class__.__name__}: {e})") from None
+    model_dir = urdf.parent
+    joints = {j.child: j for j in robot.joints}
+    links: dict[str, _Link] = {}
+    for link in robot.links:
+        visuals = []
+        for k, v in enumerate(link.visuals):
+            if v.geometry is None or v.geometry.mesh is None:
+                raise AssetError(f"{urdf}: link '{link.name}' visual {k}: only mesh geometry is supported")
+            path = (model_dir / v.geometry.mesh.filename).resolve()
+            if not path.exists():
+                raise AssetError(f"{urdf}: link '{link.name}': mesh file '{v.geometry.mesh.filename}' is missing")
+            T = np.asarray(v.origin if v.origin is not None else np.eye(4), dtype=np.float64)
+            if v.geometry.mesh.scale is not None:
+                T = T @ np.diag(list(np.broadcast_to(v.geometry.mesh.scale, 3)) + [1.0])
+            visuals.append((str(path), T))
+        j = joints.get(link.name)
+        jtype, lower, upper, jname, parent = "fixed", 0.0, 0.0, "", None
+        if j is not None:
+            jtype, jname, parent = j.type, j.name, j.parent
+            if jtype in ("revolute", "prismatic", "continuous"):
+                axis = np.asarray(j.axis if j.axis is not None else [1, 0, 0], dtype=np.float64)
+                if not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-9:
+                    raise AssetError(f"{urdf}: joint '{j.name}': axis is zero")
+            if jtype in ("revolute", "prismatic"):
+                if j.limit is None or j.limit.lower is None or j.limit.upper is None:
+                    raise AssetError(f"{urdf}: joint '{j.name}': {jtype} joint needs <limit lower= upper=>")
+                lower, upper = float(j.limit.lower), float(j.limit.upper)
+                if not (np.isfinite(lower) and np.isfinite(upper)) or lower > upper:
+                    raise AssetError(f"{urdf}: joint '{j.name}': limit lower={lower} upper={upper} is invalid")
+            if jtype not in ("fixed", "revolute", "prismatic", "continuous"):
+                raise AssetError(f"{urdf}: joint '{j.name}': type '{jtype}' is not supported")
+        links[link.name] = _Link(link.name, parent, jname, jtype, lower, upper, visuals, "")
+    return links
+
+
+def _sapien_articulation(urdf: Path):
+    """A PhysX-only articulation of the URDF (visual and collision shapes left out)."""
+    from .._native import prefer_blender_oidn
+
+    prefer_blender_oidn()
+    import sapien
+
+    root = ET.parse(urdf).getroot()
+    for link in root.findall("link"):
+        for tag in ("visual", "collision"):
+            for e in link.findall(tag):
+                link.remove(e)
+    scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
+    loader = scene.create_urdf_loader()
+    # The loader's public entry points read a file and build render shapes; its parser
+    # takes the stripped XML directly.
+    loader.urdf_dir, loader.package_dir, loader.ignore_pairs = str(urdf.parent), None, []
+    try:
+        builders, actors, _ = loader._parse_urdf(ET.tostring(root, encoding="unicode"))
+        if len(builders) != 1 or actors:
+            raise AssetError(f"{urdf}: URDF must describe exactly one articulated object")
+        art = builders[0].build()
+    except AssetError:
+        raise
+    except Exception as e:
+        raise AssetError(f"{urdf}: SAPIEN cannot build the articulation ({e})") from None
+    return scene, art
+
+
+class Kinematics:
+    """SAPIEN forward kinematics of one model: base_from_link for a joint configuration."""
+
+    def __init__(self, urdf: Path):
+        self.scene, self.art = _sapien_articulation(urdf)
+        self.joints = {j.child_link.name: j for j in self.art.get_active_joints()}
+        self.order = [j.name for j in self.art.get_active_joints()]
+        self.links = {l.name: l for l in self.art.get_links()}
+
+    def set(self, q_by_link: dict[str, float]) -> None:
+        q = np.zeros(self.art.dof)
+        for i, j in enumerate(self.art.get_active_joints()):
+            q[i] = q_by_link.get(j.child_link.name, 0.0)
+        self.art.set_qpos(q)
+
+    def link_pose(self, name: str) -> np.ndarray:
+        p = self.links[name].get_pose()
+        return rigid(quat_wxyz_to_matrix(p.q), p.p)
+
+    def joint_frame(self, link: str) -> tuple[np.ndarray, np.ndarray]:
+        """Point on and direction of the joint axis (base frame); SAPIEN joints move along x."""
+        p = self.joints[link].get_global_pose()
+        return np.asarray(p.p, np.float64), quat_wxyz_to_matrix(p.q)[:, 0]
+
+    def limits(self, link: str) -> tuple[float, float]:
+        lim = np.asarray(self.joints[link].get_limit(), dtype=np.float64).reshape(-1)
+        return float(lim[0]), float(lim[1])
+
+
+def _group_parts(links: dict[str, _Link], semantics, freeze: FreezeConfig, urdf: Path):
+    """Assign every link to a part: base, or the articulated link it hangs from."""
+    children: dict[str, list[str]] = {n: [] for n in links}
+    roots = []
+    for n, l in links.items():
+        if l.parent is None:
+            roots.append(n)
+        else:
+            if l.parent not in links:
+                raise AssetError(f"{urdf}: joint '{l.joint_name}': parent link '{l.parent}' does not exist")
+            children[l.parent].append(n)
+    if len(roots) != 1:
+        raise AssetError(f"{urdf}: expected one root link, found {roots}")
+    owner: dict[str, str] = {}  # link -> part root link ('' = base)
+    frozen = []
+    stack = [(roots[0], "")]
+    while stack:
+        name, part = stack.pop()
+        l = links[name]
+        label = semantics.get(name, ("", name))[1]
+        l.label = label
+        if l.parent is not None and part == "" and l.joint_type != "fixed":
+            reason = None
+            if l.joint_type == "continuous" and freeze.continuous:
+                reason = "continuous joint"
+            elif label in freeze.labels:
+                reason = f"label '{label}'"
+            if reason is None:
+                part = name
+            else:
+                frozen.append({"link": name, "joint": l.joint_name, "into": "base", "reason": reason})
+        elif l.parent is not None and part != "" and l.joint_type != "fixed":
+            frozen.append({"link": name, "joint": l.joint_name, "into": part, "reason": "below an articulated part"})
+        owner[name] = part
+        stack.extend((c, part) for c in sorted(children[name], reverse=True))
+    return owner, frozen
+
+
+def _vertices(visuals, base_from_link: dict[str, np.ndarray], max_points: int = 4000) -> np.ndarray:
+    pts = []
+    for link, path, T in visuals:
+        v = load_mesh(path).vertices
+        if len(v) > max_points:
+            v = v[np.linspace(0, len(v) - 1, max_points).astype(int)]
+        pts.append(transform_points(base_from_link[link] @ T, v))
+    return np.concatenate(pts) if pts else np.zeros((0, 3))
+
+
+def _union_volume(a: np.ndarray, b: np.ndarray) -> float:
+    pts = np.concatenate([a, b])
+    return float(np.prod(pts.max(0) - pts.min(0)))
+
+
+def load_model(model_dir: str | Path, freeze: FreezeConfig | None = None, model_id: str | None = None,
+               source: str = "partnet") -> ArticulatedModel:
+    """Load one model folder; raise AssetError (or UnsupportedCategory) naming the problem."""
+    model_dir = Path(model_dir).resolve()
+    freeze = freeze or FreezeConfig()
+    urdf = model_dir / "mobility.urdf"
+    if not urdf.exists():
+        raise AssetError(f"{urdf}: mobility.urdf is missing")
+    meta = read_meta(model_dir)
+    pm_cat = meta["model_cat"]
+    if pm_cat not in PARTNET_TO_CATEGORY:
+        raise UnsupportedCategory(f"{model_dir / 'meta.json'}: model_cat '{pm_cat}' is not one of the ten categories")
+    category = PARTNET_TO_CATEGORY[pm_cat]
+    model_id = model_id or (f"pm-{model_dir.name}" if source == "partnet" else model_dir.name)
+    semantics = read_semantics(model_dir)
+    links = parse_urdf(urdf)
+    owner, frozen = _group_parts(links, semantics, freeze, urdf)
+    kin = Kinematics(urdf)
+    for name in links:
+        if name not in kin.links:
+            raise AssetError(f"{urdf}: link '{name}' is not in SAPIEN's articulation")
+
+    part_roots = sorted({p for p in owner.values() if p}, key=lambda n: (len(n), n))
+    groups = {"": [n for n in links if owner[n] == ""]}
+    for r in part_roots:
+        groups[r] = [n for n in links if owner[n] == r]
+    for r, members in groups.items():
+        if not any(links[n].visuals for n in members):
+            what = "base" if r == "" else f"part at link '{r}'"
+            raise AssetError(f"{urdf}: {what} has no visual geometry")
+
+    # Frozen and fixed joints rest at 0 (clipped into their limits).
+    q: dict[str, float] = {}
+    for name, l in links.items():
+        if l.joint_type in ("revolute", "prismatic"):
+            q[name] = float(np.clip(0.0, l.lower, l.upper))
+        elif l.joint_type == "continuous":  # an unfrozen turntable turns freely from its rest pose
+            l.joint_type, l.lower, l.upper = "revolute", 0.0, 2 * np.pi
+
+    def vis(members):
+        return [(n, p, T) for n in members for p, T in links[n].visuals]
+
+    kin.set(q)
+    poses = {n: kin.link_pose(n) for n in links}
+    if freeze.min_size > 0:
+        for r in list(part_roots):
+            pts = _vertices(vis(groups[r]), poses)
+            if np.max(pts.max(0) - pts.min(0)) < freeze.min_size:
+                part_roots.remove(r)
+                groups[""] += groups.pop(r)
+                frozen.append({"link": r, "joint": links[r].joint_name, "into": "base",
+                               "reason": f"smaller than {freeze.min_size} m"})
+    base_pts = _vertices(vis(groups[""]), poses)
+
+    closed: dict[str, tuple[float, float, float]] = {}  # part root -> (q_closed, sign, range)
+    for r in part_roots:
+        l = links[r]
+        lo, hi = l.lower, l.upper
+        if hi - lo < 1e-9:
+            raise AssetError(f"{urdf}: joint '{l.joint_name}': limits [{lo}, {hi}] leave no motion")
+
+        def part_pts(value):
+            kin.set({**q, r: value})
+            return _vertices(vis(groups[r]), {n: kin.link_pose(n) for n in groups[r]})
+
+        cands = [lo, hi] + ([0.0] if lo < 0.0 < hi else [])
+        vols = [_union_volume(base_pts, part_pts(c)) for c in cands]
+        qc = cands[int(np.argmin(vols))]
+        if qc == lo:
+            sign = 1.0
+        elif qc == hi:
+            sign = -1.0
+        else:  # closed inside the range: open towards the side that leaves the body
+            step = 0.25 * min(hi - qc, qc - lo)
+            sign = 1.0 if _union_volume(base_pts, part_pts(qc + step)) >= _union_volume(base_pts, part_pts(qc - step)) else -1.0
+        rng_ = (hi - qc) if sign > 0 else (qc - lo)
+        closed[r] = (qc, sign, rng_)
+        q[r] = qc
+
+    kin.set(q)
+    base_from_link = {n: kin.link_pose(n) for n in links}
+    all_pts = _vertices(vis(list(links)), base_from_link, max_points=100000)
+    rotated = all_pts @ OBJECT_FROM_BASE_ROTATION.T
+    lo_, hi_ = rotated.min(0), rotated.max(0)
+    shift = -np.array([(lo_[0] + hi_[0]) / 2, lo_[1], (lo_[2] + hi_[2]) / 2])
+    object_from_base = rigid(OBJECT_FROM_BASE_ROTATION, shift)
+
+    parts = []
+    for k, r in enumerate([""] + part_roots):
+        members = groups[r]
+        visuals = [Visual(p, object_from_base @ base_from_link[n] @ T, n) for n, p, T in vis(members)]
+        if r == "":
+            joint = Joint("fixed", np.zeros(3), np.zeros(3))
+            name = "base"
+        else:
+            qc, sign, rng_ = closed[r]
+            point, direction = kin.joint_frame(r)
+            axis = sign * (OBJECT_FROM_BASE_ROTATION @ direction)
+            origin = transform_points(object_from_base, point[None])[0]
+            jt = links[r].joint_type
+            joint = Joint(jt, axis / np.linalg.norm(axis), origin, links[r].joint_name, qc, sign, rng_)
+            name = links[r].label or r
+        part = Part(k, name, members, joint, visuals)
+        b = part.bounds()
+        if not np.all(np.isfinite(b)) or np.any(b[1] - b[0] <= 1e-6):
+            raise AssetError(f"{urdf}: part '{name}' (links {members}) has zero size {np.round(b[1] - b[0], 6).tolist()}")
+        if joint.type == "revolute":
+            joint.origin = foot_on_line(b.mean(0), joint.origin, joint.axis)
+        parts.append(part)
+    return ArticulatedModel(model_id, category, source, str(model_dir), parts, frozen, pm_cat, model_checksum(model_dir))

@@ -1,0 +1,57 @@
+"""The ten object categories of the paper and how PartNet-Mobility names them."""
+
+CATEGORIES = (
+    "dishwasher",
+    "trashcan",
+    "safe",
+    "oven",
+    "storage",
+    "table",
+    "microwave",
+    "refrigerator",
+    "washing_machine",
+    "box",
+)
+
+PARTNET_TO_CATEGORY = {
+    "Dishwasher": "dishwasher",
+    "TrashCan": "trashcan",
+    "Safe": "safe",
+    "Oven": "oven",
+    "StorageFurniture": "storage",
+    "Table": "table",
+    "Microwave": "microwave",
+    "Refrigerator": "refrigerator",
+    "WashingMachine": "washing_machine",
+    "Box": "box",
+}
+
+CATEGORY_TO_PARTNET = {v: k for k, v in PARTNET_TO_CATEGORY.items()}
+
+# Articulated-part counts of the paper's dataset table (min, max).
+PART_COUNT_RANGE = {
+    "dishwasher": (1, 2),
+    "trashcan": (1, 2),
+    "safe": (1, 1),
+    "oven": (1, 3),
+    "storage": (1, 14),
+    "table": (1, 9),
+    "microwave": (1, 2),
+    "refrigerator": (1, 3),
+    "washing_machine": (1, 1),
+    "box": (1, 4),
+}
+
+# Joint types the paper's table lists per category.
+JOINT_TYPES = {
+    "dishwasher": ("revolute", "prismatic"),
+    "trashcan": ("revolute", "prismatic"),
+    "safe": ("revolute",),
+    "oven": ("revolute",),
+    "storage": ("revolute", "prismatic"),
+    "table": ("revolute", "prismatic"),
+    "microwave": ("revolute", "prismatic"),
+    "refrigerator": ("revolute",),
+    "washing_machine": ("revolute",),
+    "box": ("revolute",),
+}

@@ -1,0 +1,4 @@
+"""Command line entry point."""
+from .main import main
+
+__all__ = ["main"]

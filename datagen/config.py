@@ -1,0 +1,331 @@
+"""Configuration: YAML files validated into typed models.
+
+A config error is one line naming the key, the value given and what is allowed, so a
+user can fix a 300-line config without reading a traceback. Unknown keys are errors.
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Literal, Optional
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from .categories import CATEGORIES
+
+
+class ConfigError(ValueError):
+    """A config value is missing, unknown, mistyped or out of range."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+Range = tuple[float, float]
+
+
+def _check_range(v, lo=None, hi=None):
+    a, b = v
+    if a > b:
+        raise ValueError(f"range must be [min, max] with min <= max, got [{a}, {b}]")
+    if lo is not None and a < lo:
+        raise ValueError(f"values must be >= {lo}")
+    if hi is not None and b > hi:
+        raise ValueError(f"values must be <= {hi}")
+    return v
+
+
+class SplitConfig(_Strict):
+    scenes: int = Field(4, ge=0, description="scenes to generate in this split")
+
+
+class FreezeConfig(_Strict):
+    """Which joints are frozen into their parent part (SPEC.md section 2)."""
+
+    labels: list[str] = Field(
+        default_factory=lambda: ["knob", "button", "wheel", "rotation_tray", "translation_tray", "caster"]
+    )
+    continuous: bool = True
+    min_size: float = Field(0.0, ge=0.0, description="freeze parts whose largest side is below this (metres)")
+
+
+class ProceduralConfig(_Strict):
+    per_category: int = Field(10, ge=1, le=10000)
+    seed: int = Field(0, ge=0)
+
+
+class AssetsConfig(_Strict):
+    source: Literal["procedural", "partnet", "manifest"] = "procedural"
+    partnet_dir: Optional[str] = None
+    manifest: Optional[str] = None
+    procedural: ProceduralConfig = ProceduralConfig()
+    categories: list[str] = Field(default_factory=lambda: list(CATEGORIES))
+    test_fraction: float = Field(0.2, gt=0.0, lt=1.0)
+    freeze: FreezeConfig = FreezeConfig()
+
+    @field_validator("categories")
+    @classmethod
+    def _known(cls, v):
+        bad = [c for c in v if c not in CATEGORIES]
+        if bad:
+            raise ValueError(f"unknown categories {bad}; allowed: {list(CATEGORIES)}")
+        if not v:
+            raise ValueError("at least one category is needed")
+        return v
+
+
+class SizeRange(_Strict):
+    width: Range
+    height: Range
+    depth: Range
+
+    @field_validator("width", "height", "depth")
+    @classmethod
+    def _pos(cls, v):
+        return _check_range(v, lo=0.01, hi=10.0)
+
+
+# Real-world outer dimensions (x width, y height, z depth), metres. Sources: manufacturers'
+# spec sheets for appliances (dishwashers 18/24 in wide, 34 in tall; front-load washers
+# 27 in wide; refrigerators 24-36 in wide; countertop microwaves and ovens), IKEA
+# catalogue dimensions for storage furniture, desks and storage boxes, and retail
+# listings for safes and kitchen bins.
+DEFAULT_SIZES = {
+    "dishwasher": {"width": (0.44, 0.65), "height": (0.44, 0.90), "depth": (0.45, 0.65)},
+    "trashcan": {"width": (0.22, 0.50), "height": (0.30, 0.80), "depth": (0.22, 0.45)},
+    "safe": {"width": (0.30, 0.80), "height": (0.25, 1.50), "depth": (0.30, 0.70)},
+    "oven": {"width": (0.40, 0.90), "height": (0.30, 1.00), "depth": (0.35, 0.70)},
+    "storage": {"width": (0.40, 1.60), "height": (0.40, 2.00), "depth": (0.30, 0.65)},
+    "table": {"width": (0.60, 1.80), "height": (0.45, 0.80), "depth": (0.40, 0.90)},
+    "microwave": {"width": (0.40, 0.60), "height": (0.25, 0.40), "depth": (0.30, 0.50)},
+    "refrigerator": {"width": (0.50, 0.95), "height": (0.80, 1.90), "depth": (0.55, 0.80)},
+    "washing_machine": {"width": (0.55, 0.70), "height": (0.80, 0.95), "depth": (0.45, 0.70)},
+    "box": {"width": (0.15, 0.60), "height": (0.10, 0.50), "depth": (0.15, 0.50)},
+}
+
+
+class AugmentConfig(_Strict):
+    flip_probability: float = Field(0.5, ge=0.0, le=1.0)
+    resize: Literal["range", "none"] = "range"
+    sizes: dict[str, SizeRange] = Field(
+        default_factory=lambda: {k: SizeRange(**v) for k, v in DEFAULT_SIZES.items()}
+    )
+    revolute_max_deg: float = Field(135.0, gt=0.0, le=360.0)
+    floor_clearance: float = Field(0.0, ge=0.0, le=0.5, description="parts stop this far above the floor (m)")
+    sweep_step_deg: float = Field(0.5, gt=0.0, le=10.0)
+
+    @field_validator("sizes")
+    @classmethod
+    def _cats(cls, v):
+        bad = [c for c in v if c not in CATEGORIES]
+        if bad:
+            raise ValueError(f"unknown categories {bad}; allowed: {list(CATEGORIES)}")
+        missing = [c for c in CATEGORIES if c not in v]
+        if missing:
+            raise ValueError(f"size ranges missing for {missing}")
+        return v
+
+
+class RoomConfig(_Strict):
+    wall_height: Range = (2.5, 3.2)
+    margin: Range = (0.6, 2.0)
+
+    @field_validator("wall_height", "margin")
+    @classmethod
+    def _r(cls, v):
+        return _check_range(v, lo=0.0, hi=50.0)
+
+
+class SceneConfig(_Strict):
+    instances: tuple[int, int] = (1, 4)
+    yaw_deg: float = Field(90.0, ge=0.0, le=180.0)
+    gap: Range = (0.1, 0.8)
+    placement_tries: int = Field(200, ge=1, le=100000)
+    max_attempts: int = Field(20, ge=1, le=1000, description="scene re-samples before giving up")
+    room: RoomConfig = RoomConfig()
+
+    @field_validator("instances")
+    @classmethod
+    def _inst(cls, v):
+        if not (1 <= v[0] <= v[1] <= 4):
+            raise ValueError("must satisfy 1 <= min <= max <= 4")
+        return v
+
+    @field_validator("gap")
+    @classmethod
+    def _gap(cls, v):
+        return _check_range(v, lo=0.0, hi=10.0)
+
+
+class CameraConfig(_Strict):
+    per_scene: int = Field(3, ge=1, le=10)
+    width: int = Field(640, ge=8, le=8192)
+    height: int = Field(360, ge=8, le=8192)
+    hfov_deg: float = Field(86.64, gt=1.0, lt=179.0)
+    sector_deg: float = Field(80.0, ge=0.0, le=180.0)
+    distance: Range = (1.0, 3.5)
+    height_range: Range = (0.6, 2.2)
+    min_distance: float = Field(0.5, ge=0.0, le=10.0)
+    target_jitter: float = Field(0.15, ge=0.0, le=2.0)
+    roll_deg: float = Field(5.0, ge=0.0, le=45.0)
+    hull_probability: float = Field(0.2, ge=0.0, le=1.0, description="share of cameras placed over instance hulls")
+    tries: int = Field(40, ge=1, le=10000, description="camera samples per wanted frame")
+
+    @field_validator("distance", "height_range")
+    @classmethod
+    def _r(cls, v):
+        return _check_range(v, lo=0.0, hi=100.0)
+
+
+class VisibilityConfig(_Strict):
+    scale: float = Field(0.25, gt=0.0, le=1.0, description="ray-cast resolution relative to the image")
+    border: float = Field(1.0, ge=0.0, le=4.0, description="virtual image margin, in image sizes per side")
+    max_occlusion: float = Field(0.5, ge=0.0, le=1.0)
+    max_truncation: float = Field(0.25, ge=0.0, le=1.0)
+    min_pixels: int = Field(20, ge=0, description="instances with fewer visible pixels are ignored")
+
+
+class RenderConfig(_Strict):
+    samples: int = Field(8, ge=1, le=65536)
+    adaptive_threshold: float = Field(0.05, ge=0.0, le=1.0)
+    denoise: bool = True
+    device: Literal["auto", "cpu", "gpu"] = "auto"
+    threads: int = Field(0, ge=0, le=1024, description="0 = all cores")
+    depth_mm_png: bool = False
+    max_bounces: int = Field(4, ge=0, le=128)
+
+
+class MaterialsConfig(_Strict):
+    library: Optional[str] = None
+    randomize_splits: list[str] = Field(default_factory=lambda: ["trainval"])
+    room_pool: dict[str, int] = Field(default_factory=lambda: {"trainval": 353, "test": 85})
+    part_pool: int = Field(2923, ge=1, description="procedural part materials (trainval)")
+    per_instance: tuple[int, int] = (1, 3)
+
+
+class LightingConfig(_Strict):
+    hdr_dir: Optional[str] = None
+    pool: dict[str, int] = Field(default_factory=lambda: {"trainval": 12, "test": 4})
+    resolution: tuple[int, int] = (128, 256)
+    strength: Range = (0.6, 1.6)
+    interior_light_probability: float = Field(0.5, ge=0.0, le=1.0)
+
+    @field_validator("strength")
+    @classmethod
+    def _r(cls, v):
+        return _check_range(v, lo=0.0, hi=1000.0)
+
+
+class ShapeConfig(_Strict):
+    method: Literal["auto", "flood_fill", "union", "tsdf", "alpha_wrap", "mesh2sdf"] = "auto"
+    resolution: int = Field(128, ge=16, le=512)
+    faces_per_instance: int = Field(10000, ge=100, le=10_000_000)
+    occupancy_points: int = Field(100_000, ge=8, le=10_000_000)
+    surface_sigmas: tuple[float, float] = (0.1, 0.01)
+    padding: float = Field(0.05, ge=0.0, le=0.5)
+
+
+class Config(_Strict):
+    seed: int = Field(0, ge=0, le=2**63 - 1)
+    name: str = "dataset"
+    splits: dict[str, SplitConfig] = Field(
+        default_factory=lambda: {"trainval": SplitConfig(scenes=6), "test": SplitConfig(scenes=2)}
+    )
+    workers: int = Field(1, ge=1, le=256)
+    cache_dir: Optional[str] = None
+    assets: AssetsConfig = AssetsConfig()
+    augment: AugmentConfig = AugmentConfig()
+    scene: SceneConfig = SceneConfig()
+    camera: CameraConfig = CameraConfig()
+    visibility: VisibilityConfig = VisibilityConfig()
+    render: RenderConfig = RenderConfig()
+    materials: MaterialsConfig = MaterialsConfig()
+    lighting: LightingConfig = LightingConfig()
+    shape: ShapeConfig = ShapeConfig()
+
+    @field_validator("splits")
+    @classmethod
+    def _splits(cls, v):
+        bad = [s for s in v if s not in ("trainval", "test")]
+        if bad:
+            raise ValueError(f"unknown splits {bad}; allowed: ['trainval', 'test']")
+        return v
+
+    @model_validator(mode="after")
+    def _pools(self):
+        for split in self.splits:
+            if split not in self.lighting.pool:
+                raise ValueError(f"lighting.pool has no entry for split {split!r}")
+        return self
+
+    def resolved_cache_dir(self) -> Path:
+        d = self.cache_dir or os.environ.get("DATAGEN_CACHE") or "~/.cache/datagen"
+        return Path(d).expanduser()
+
+    def to_json(self) -> dict:
+        return json.loads(self.model_dump_json())
+
+
+def _format_error(err: ValidationError) -> str:
+    e = err.errors()[0]
+    key = ".".join(str(p) for p in e["loc"]) or "<root>"
+    value = e.get("input")
+    msg = e["msg"]
+    if e["type"] == "extra_forbidden":
+        return f"config error: unknown key '{key}' (value {value!r}); check the spelling against configs/paper.yaml"
+    if e["type"] == "missing":
+        return f"config error: missing key '{key}'"
+    shown = json.dumps(value) if isinstance(value, (int, float, str, list, bool, type(None))) else repr(value)
+    return f"config error: {key} = {shown}: {msg}"
+
+
+def parse_value(text: str):
+    """A dotted override's value, read as YAML so `3`, `0.5`, `true`, `[1, 2]` get their types."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
+
+
+def apply_override(data: dict, dotted: str) -> None:
+    if "=" not in dotted:
+        raise ConfigError(f"config error: override {dotted!r} is not of the form key.sub=value")
+    key, raw = dotted.split("=", 1)
+    parts = key.strip().split(".")
+    node = data
+    for p in parts[:-1]:
+        if p not in node or node[p] is None:
+            node[p] = {}
+        if not isinstance(node[p], dict):
+            raise ConfigError(f"config error: override {key!r}: '{p}' is not a section")
+        node = node[p]
+    node[parts[-1]] = parse_value(raw)
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | tuple = (), data: dict | None = None) -> Config:
+    """Load and validate a config; raise ConfigError with a one-line message."""
+    if data is None:
+        data = {}
+        if path is not None:
+            p = Path(path)
+            if not p.exists():
+                raise ConfigError(f"config error: file {str(p)!r} does not exist")
+            try:
+                loaded = yaml.safe_load(p.read_text())
+            except yaml.YAMLError as e:
+                raise ConfigError(f"config error: {p}: not valid YAML ({e.__class__.__name__})") from None
+            if loaded is None:
+                loaded = {}
+            if not isinstance(loaded, dict):
+                raise ConfigError(f"config error: {p}: top level must be a mapping")
+            data = loaded
+    data = json.loads(json.dumps(data))
+    for o in overrides:
+        apply_override(data, o)
+    try:
+        return Config.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(_format_error(e)) from None

@@ -1,0 +1,162 @@
+"""Plain functions on plain arrays: rigid transforms, rotations, boxes.
+
+Every stage uses these so that one convention holds everywhere: 4x4 homogeneous
+matrices named ``a_from_b`` map coordinates in frame ``b`` to frame ``a``.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+# OpenCV camera (x right, y down, z forward) from Blender/OpenGL camera (x right, y up, z back).
+CV_FROM_GL = np.diag([1.0, -1.0, -1.0, 1.0])
+
+
+def rigid(rotation: np.ndarray | None = None, translation=None) -> np.ndarray:
+    """4x4 matrix from a 3x3 rotation (or any linear map) and a translation."""
+    T = np.eye(4)
+    if rotation is not None:
+        T[:3, :3] = rotation
+    if translation is not None:
+        T[:3, 3] = translation
+    return T
+
+
+def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
+    points = np.asarray(points, dtype=np.float64)
+    return points @ T[:3, :3].T + T[:3, 3]
+
+
+def transform_directions(T: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    return np.asarray(dirs, dtype=np.float64) @ T[:3, :3].T
+
+
+def normalize(v: np.ndarray, eps: float = 1e-12) -> np.ndarray:
+    v = np.asarray(v, dtype=np.float64)
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    if np.any(n < eps):
+        raise ValueError(f"cannot normalize a zero-length vector {v.tolist()}")
+    return v / n
+
+
+def axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
+    """Rotation matrix for a right-handed rotation by ``angle`` about unit ``axis``."""
+    a = normalize(axis)
+    x, y, z = a
+    K = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
+    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
+
+
+def rot_x(angle: float) -> np.ndarray:
+    return axis_angle(np.array([1.0, 0, 0]), angle)
+
+
+def rot_y(angle: float) -> np.ndarray:
+    return axis_angle(np.array([0, 1.0, 0]), angle)
+
+
+def rot_z(angle: float) -> np.ndarray:
+    return axis_angle(np.array([0, 0, 1.0]), angle)
+
+
+def rpy_matrix(rpy) -> np.ndarray:
+    """URDF roll-pitch-yaw (fixed axes x, y, z) to a rotation matrix."""
+    r, p, y = rpy
+    return rot_z(y) @ rot_y(p) @ rot_x(r)
+
+
+def quat_wxyz_to_matrix(q) -> np.ndarray:
+    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def joint_motion(joint_type: str, axis, origin, state: float) -> np.ndarray:
+    """The rigid motion of a part whose joint has moved by ``state`` from closed.
+
+    Revolute: rotation by ``state`` radians about the line through ``origin`` along
+    ``axis``. Prismatic: translation by ``state`` metres along ``axis``. Fixed: identity.
+    """
+    if joint_type == "revolute":
+        R = axis_angle(axis, state)
+        o = np.asarray(origin, dtype=np.float64)
+        return rigid(R, o - R @ o)
+    if joint_type == "prismatic":
+        return rigid(None, normalize(axis) * state)
+    return np.eye(4)
+
+
+def is_rotation(R: np.ndarray, tol: float = 1e-4) -> bool:
+    R = np.asarray(R, dtype=np.float64)
+    return R.shape == (3, 3) and np.allclose(R.T @ R, np.eye(3), atol=tol) and abs(np.linalg.det(R) - 1) < tol
+
+
+def project_to_rotation(M: np.ndarray) -> np.ndarray:
+    """Closest proper rotation in Frobenius norm (SVD)."""
+    U, _, Vt = np.linalg.svd(M)
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    return U @ D @ Vt
+
+
+def box_corners(center, rotation, size) -> np.ndarray:
+    """The eight corners (8x3) of a box ``(c, R, s)``; corner order is binary xyz."""
+    signs = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=np.float64) - 0.5
+    return np.asarray(center) + (signs * np.asarray(size)) @ np.asarray(rotation).T
+
+
+def points_in_box(points, center, rotation, size, tol: float = 0.0) -> np.ndarray:
+    local = (np.asarray(points) - np.asarray(center)) @ np.asarray(rotation)
+    return np.all(np.abs(local) <= np.asarray(size) / 2 + tol, axis=-1)
+
+
+def foot_on_line(point, line_point, line_dir) -> np.ndarray:
+    """Foot of the perpendicular from ``point`` onto a line."""
+    d = normalize(line_dir)
+    p = np.asarray(point, dtype=np.float64)
+    q = np.asarray(line_point, dtype=np.float64)
+    return q + np.dot(p - q, d) * d
+
+
+def look_at(eye, target, up=(0.0, 1.0, 0.0)) -> np.ndarray:
+    """world_from_camera for an OpenCV camera at ``eye`` looking at ``target``."""
+    eye = np.asarray(eye, dtype=np.float64)
+    z = normalize(np.asarray(target, dtype=np.float64) - eye)
+    x = np.cross(z, np.asarray(up, dtype=np.float64))
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("look_at: viewing direction is parallel to the up vector")
+    x = normalize(x)
+    y = np.cross(z, x)
+    return rigid(np.stack([x, y, z], axis=1), eye)
+
+
+def intrinsics(width: int, height: int, hfov_deg: float) -> np.ndarray:
+    """Pinhole K with square pixels; pixel centres at (u + 0.5, v + 0.5)."""
+    fx = (width / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
+    return np.array([[fx, 0.0, width / 2.0], [0.0, fx, height / 2.0], [0.0, 0.0, 1.0]])
+
+
+def pixel_rays(K: np.ndarray, width: int, height: int, stride: float = 1.0):
+    """Unit ray directions (camera frame, OpenCV) through pixel centres of a grid.
+
+    ``stride`` > 1 samples a coarser grid over the same image. Returns (dirs HxWx3, uv HxWx2).
+    """
+    us = (np.arange(int(np.ceil(width / stride))) + 0.5) * stride
+    vs = (np.arange(int(np.ceil(height / stride))) + 0.5) * stride
+    U, V = np.meshgrid(us, vs)
+    x = (U - K[0, 2]) / K[0, 0]
+    y = (V - K[1, 2]) / K[1, 1]
+    d = np.stack([x, y, np.ones_like(x)], axis=-1)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True), np.stack([U, V], axis=-1)
+
+
+def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Lift a z-depth map (HxW) to camera-frame points (HxWx3) at pixel centres."""
+    H, W = depth.shape
+    U, V = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    x = (U - K[0, 2]) / K[0, 0] * depth
+    y = (V - K[1, 2]) / K[1, 1] * depth
+    return np.stack([x, y, depth], axis=-1)

@@ -1,0 +1,166 @@
+"""Read a generated dataset: frames into numpy arrays and small dataclasses.
+
+    ds = Dataset("data/default")
+    for ref in ds.frames("test"):
+        f = ds.load(ref)          # Frame: rgb, depth, instance, part, K, parts, instances
+        pts = f.points()          # camera-frame point cloud of valid depth pixels
+
+The layout is docs/FORMAT.md; this module is the one place that knows it.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .export.images import read_depth_exr, read_png
+from .geometry import backproject
+
+
+@dataclass
+class Box:
+    center: np.ndarray
+    rotation: np.ndarray
+    size: np.ndarray
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Box":
+        return cls(np.asarray(d["center"], float), np.asarray(d["rotation"], float), np.asarray(d["size"], float))
+
+
+@dataclass
+class Joint:
+    type: str
+    axis: np.ndarray
+    origin: np.ndarray
+    state: float
+    state_max: float
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Joint":
+        return cls(d["type"], np.asarray(d["axis"], float), np.asarray(d["origin"], float), float(d["state"]),
+                   float(d["state_max"]))
+
+
+@dataclass
+class Part:
+    id: int
+    instance: int
+    name: str
+    box: Box
+    box_closed: Box
+    joint: Joint
+    asset: str
+    pixels: int
+    raw: dict = field(repr=False, default_factory=dict)
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Part":
+        return cls(d["id"], d["instance"], d["name"], Box.from_json(d["box"]), Box.from_json(d["box_closed"]),
+                   Joint.from_json(d["joint"]), d["asset"], int(d.get("pixels", 0)), d)
+
+
+@dataclass
+class Instance:
+    id: int
+    category: str
+    asset: str
+    flip: bool
+    scale: np.ndarray
+    visible_fraction: float
+    truncated_fraction: float
+    ignored: bool
+    parts: list[int]
+    raw: dict = field(repr=False, default_factory=dict)
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Instance":
+        return cls(d["id"], d["category"], d["asset"], bool(d["flip"]), np.asarray(d["scale"], float),
+                   float(d["visible_fraction"]), float(d["truncated_fraction"]), bool(d["ignored"]), list(d["parts"]), d)
+
+
+@dataclass
+class FrameRef:
+    split: str
+    scene: str
+    frame: str
+    path: Path
+
+
+@dataclass
+class Frame:
+    ref: FrameRef
+    rgb: np.ndarray  # HxWx3 uint8 sRGB
+    depth: np.ndarray  # HxW float32 z-depth, 0 = invalid
+    instance: np.ndarray  # HxW uint8
+    part: np.ndarray  # HxW uint16
+    K: np.ndarray
+    world_from_camera: np.ndarray
+    instances: list[Instance]
+    parts: list[Part]
+    meta: dict
+
+    def points(self, mask: np.ndarray | None = None) -> np.ndarray:
+        """Camera-frame points (N x 3) of valid depth pixels, optionally within ``mask``."""
+        pts = backproject(self.depth, self.K)
+        valid = self.depth > 0
+        if mask is not None:
+            valid &= mask
+        return pts[valid]
+
+    def part_by_id(self, pid: int) -> Part:
+        for p in self.parts:
+            if p.id == pid:
+                return p
+        raise KeyError(pid)
+
+
+class Dataset:
+    def __init__(self, root: str | Path):
+        self.root = Path(root)
+        f = self.root / "dataset.json"
+        self.info = json.loads(f.read_text()) if f.exists() else {}
+
+    def scenes(self, split: str) -> list[Path]:
+        d = self.root / split
+        if not d.is_dir():
+            return []
+        return sorted((s for s in d.iterdir() if s.is_dir() and not s.name.startswith(".")), key=lambda p: int(p.name))
+
+    def frames(self, split: str | None = None) -> list[FrameRef]:
+        out = []
+        for s in ([split] if split else ["trainval", "test"]):
+            for sc in self.scenes(s):
+                for fr in sorted((f for f in sc.iterdir() if f.is_dir()), key=lambda p: int(p.name)):
+                    out.append(FrameRef(s, sc.name, fr.name, fr))
+        return out
+
+    def load(self, ref: FrameRef | str | Path) -> Frame:
+        return load_frame(ref.path if isinstance(ref, FrameRef) else Path(ref), ref if isinstance(ref, FrameRef) else None)
+
+    def asset(self, asset_id: str) -> dict:
+        return json.loads((self.root / "assets" / asset_id / "asset.json").read_text())
+
+    def part_shape_path(self, part: Part, name: str = "occupancy.npz") -> Path:
+        return self.root / "assets" / part.asset / name
+
+
+def load_frame(path: str | Path, ref: FrameRef | None = None) -> Frame:
+    path = Path(path)
+    meta = json.loads((path / "frame.json").read_text())
+    cam = meta["camera"]
+    ref = ref or FrameRef(meta.get("split", ""), meta.get("scene", path.parent.name), meta.get("frame", path.name), path)
+    return Frame(
+        ref,
+        read_png(path / "rgb.png"),
+        read_depth_exr(path / "depth.exr"),
+        read_png(path / "instance.png"),
+        read_png(path / "part.png").astype(np.uint16),
+        np.asarray(cam["K"], float),
+        np.asarray(cam["world_from_camera"], float),
+        [Instance.from_json(i) for i in meta["instances"]],
+        [Part.from_json(p) for p in meta["parts"]],
+        meta,
+    )

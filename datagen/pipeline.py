@@ -1,0 +1,247 @@
+"""``datagen generate``: scenes -> renders -> frames, then assets -> shapes, then dataset.json.
+
+Work is split into scene jobs keyed by (split, scene index); a job's content depends on
+nothing else, so any number of workers in any order give the same dataset. Each scene
+is written to a temp folder and renamed into place when complete; ``resume`` skips
+finished scenes and removes temp folders a killed run left behind.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import multiprocessing as mp
+import os
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from . import __version__
+from .assets.library import resolve_manifest
+from .assets.lighting import hdr_pool
+from .assets.manifest import Manifest
+from .assets.model import AssetError
+from .config import Config
+from .export.writer import FRAME_FILES, clean_stale_tmp, finish_scene, scene_tmp_dir, write_frame
+from .scene.sample import SceneFailed, sample_scene
+from .scene.spec import SceneSpec, write_json
+
+log = logging.getLogger("datagen")
+
+
+class OutputExists(RuntimeError):
+    pass
+
+
+@dataclass
+class SceneResult:
+    split: str
+    index: int
+    frames: int = 0
+    error: str = ""
+    timings: dict = field(default_factory=dict)
+    skipped: bool = False
+
+
+def scene_complete(scene_dir: Path) -> bool:
+    """A scene folder counts as done when its scene.json lists frames whose files all exist."""
+    f = scene_dir / "scene.json"
+    if not f.exists():
+        return False
+    try:
+        spec = json.loads(f.read_text())
+    except json.JSONDecodeError:
+        return False
+    return all((scene_dir / c["id"] / name).exists() for c in spec["cameras"] for name in FRAME_FILES)
+
+
+class _Worker:
+    """Per-process state: the manifest, HDR pools and one Blender session."""
+
+    def __init__(self, cfg: Config, man: Manifest, pools: dict, out: Path):
+        self.cfg, self.man, self.pools, self.out = cfg, man, pools, out
+        self.session = None
+
+    def run(self, split: str, index: int) -> SceneResult:
+        res = SceneResult(split, index)
+        t0 = time.perf_counter()
+        try:
+            spec = sample_scene(self.cfg, self.man, split, index, self.pools[split])
+        except (SceneFailed, AssetError) as e:
+            res.error = str(e)
+            return res
+        res.timings["scene"] = time.perf_counter() - t0
+        self.render_scene(spec, res)
+        return res
+
+    def render_scene(self, spec: SceneSpec, res: SceneResult) -> None:
+        from .render.blender import BlenderSession
+
+        if self.session is None:
+            self.session = BlenderSession(self.cfg.render.device, self.cfg.render.threads)
+        split_dir = self.out / spec.split
+        split_dir.mkdir(parents=True, exist_ok=True)
+        tmp = scene_tmp_dir(split_dir, spec.scene_id)
+        tmp.mkdir(parents=True, exist_ok=True)
+        spec.log["device"] = None
+        self.session.build(spec)
+        spec.log["device"] = self.session.device
+        res.timings["build"] = self.session.build_seconds
+        res.timings["render"] = 0.0
+        res.timings["export"] = 0.0
+        for cam in spec.cameras:
+            fr = self.session.render(cam)
+            res.timings["render"] += fr.render_seconds
+            t = time.perf_counter()
+            write_frame(tmp / cam.id, spec, cam, fr.rgb, fr.depth, fr.part, self.cfg.render.depth_mm_png)
+            res.timings["export"] += time.perf_counter() - t
+            res.frames += 1
+        spec.write(tmp / "scene.json")
+        finish_scene(tmp, split_dir / spec.scene_id)
+
+
+_WORKER: _Worker | None = None
+
+
+def _init_worker(cfg_json: str, man_json: str, pools: dict, out: str) -> None:
+    global _WORKER
+    logging.getLogger("bpy").setLevel(logging.WARNING)
+    _WORKER = _Worker(Config.model_validate_json(cfg_json), Manifest(**_manifest_args(man_json)), pools, Path(out))
+
+
+def _manifest_args(man_json: str) -> dict:
+    from .assets.manifest import ModelEntry
+
+    d = json.loads(man_json)
+    return {"source": d["source"], "root": d["root"], "models": [ModelEntry(**m) for m in d["models"]],
+            "skipped": d["skipped"]}
+
+
+def _run_job(job) -> SceneResult:
+    split, index = job
+    try:
+        return _WORKER.run(split, index)
+    except Exception as e:  # a crash in one scene must not take the run down
+        return SceneResult(split, index, error=f"{e.__class__.__name__}: {e}\n{traceback.format_exc(limit=4)}")
+
+
+def plan_jobs(cfg: Config, out: Path, splits: list[str], resume: bool) -> tuple[list, int]:
+    jobs, done = [], 0
+    for split in splits:
+        n = cfg.splits[split].scenes
+        for i in range(n):
+            if resume and scene_complete(out / split / f"{i:06d}"):
+                done += 1
+                continue
+            jobs.append((split, i))
+    return jobs, done
+
+
+def existing_scenes(out: Path) -> bool:
+    return any(d.is_dir() and not d.name.startswith(".") for s in ("trainval", "test") if (out / s).is_dir()
+               for d in (out / s).iterdir())
+
+
+def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resume: bool = False,
+             progress: bool = True, shapes: bool = True) -> dict:
+    out = Path(out)
+    splits = splits or [s for s in ("trainval", "test") if s in cfg.splits]
+    for s in splits:
+        if s not in cfg.splits:
+            raise ValueError(f"split {s!r} is not in the config's splits {sorted(cfg.splits)}")
+    if not resume and existing_scenes(out):
+        raise OutputExists(f"{out} already holds scenes; pass --resume to continue it or choose a new --out")
+    out.mkdir(parents=True, exist_ok=True)
+    for s in splits:
+        n = clean_stale_tmp(out / s)
+        if n:
+            log.info("removed %d unfinished scene folders from an interrupted run in %s", n, out / s)
+    t_start = time.perf_counter()
+    man = resolve_manifest(cfg, progress=progress)
+    cache = cfg.resolved_cache_dir()
+    pools = {s: hdr_pool(s, cfg.lighting.hdr_dir, cfg.lighting.pool[s], cache, cfg.lighting.resolution,
+                         cfg.assets.test_fraction) for s in splits}
+    jobs, done = plan_jobs(cfg, out, splits, resume)
+    results: list[SceneResult] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), desc="scenes", unit="scene", file=sys.stderr)
+    if cfg.workers <= 1 or len(jobs) <= 1:
+        global _WORKER
+        _WORKER = _Worker(cfg, man, pools, out)
+        for job in jobs:
+            results.append(_run_job(job))
+            if bar:
+                bar.update(1)
+    else:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(min(cfg.workers, len(jobs)), initializer=_init_worker,
+                      initargs=(cfg.model_dump_json(), json.dumps(man.to_json()), pools, str(out))) as pool:
+            for r in pool.imap_unordered(_run_job, jobs):
+                results.append(r)
+                if bar:
+                    bar.update(1)
+    if bar:
+        bar.close()
+    failures = [{"split": r.split, "scene": f"{r.index:06d}", "error": r.error} for r in results if r.error]
+    for f in failures:
+        log.warning("scene %s/%s skipped: %s", f["split"], f["scene"], f["error"].splitlines()[0])
+    asset_report = {}
+    if shapes:
+        from .shape.export import export_assets
+
+        asset_report = export_assets(cfg, man, out, progress=progress)
+    summary = write_dataset_json(cfg, out, man, failures, asset_report)
+    summary["wall_seconds"] = time.perf_counter() - t_start
+    summary["timings"] = _timing_summary(results)
+    summary["resumed_scenes"] = done
+    return summary
+
+
+def _timing_summary(results: list[SceneResult]) -> dict:
+    keys = ("scene", "build", "render", "export")
+    tot = {k: sum(r.timings.get(k, 0.0) for r in results) for k in keys}
+    frames = sum(r.frames for r in results)
+    return {"frames": frames, "scenes": len(results), **{f"{k}_seconds": v for k, v in tot.items()}}
+
+
+def count_dataset(out: Path) -> dict:
+    splits = {}
+    for s in ("trainval", "test"):
+        d = out / s
+        scenes = sorted(x for x in d.iterdir() if x.is_dir() and not x.name.startswith(".")) if d.is_dir() else []
+        frames = sum(len([f for f in sc.iterdir() if f.is_dir()]) for sc in scenes)
+        if scenes:
+            splits[s] = {"scenes": len(scenes), "frames": frames}
+    return splits
+
+
+def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, asset_report: dict) -> dict:
+    prev = {}
+    if (out / "dataset.json").exists():
+        try:
+            prev = json.loads((out / "dataset.json").read_text())
+        except json.JSONDecodeError:
+            prev = {}
+    old_fail = {(f["split"], f["scene"]): f for f in prev.get("skipped_scenes", [])}
+    for f in failures:
+        old_fail[(f["split"], f["scene"])] = f
+    done = {(s, d.name) for s in ("trainval", "test") if (out / s).is_dir() for d in (out / s).iterdir()}
+    skipped = [f for k, f in sorted(old_fail.items()) if k not in done]
+    data = {
+        "format": "datagen-dataset/1",
+        "name": cfg.name,
+        "generator": {"name": "datagen", "version": __version__},
+        "seed": cfg.seed,
+        "config": cfg.to_json(),
+        "assets": {"source": man.source, "root": man.root, "models": len(man.models),
+                   "skipped_models": man.skipped},
+        "splits": count_dataset(out),
+        "skipped_scenes": skipped,
+        "shapes": asset_report,
+    }
+    write_json(out / "dataset.json", data)
+    return data

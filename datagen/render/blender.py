@@ -1,0 +1,262 @@
+"""Build one Blender scene from ``scene.json`` and render its cameras with Cycles.
+
+One render per camera gives every pass: Combined (linear RGB), Z (planar z-depth) and
+Object Index (= scene-wide part id) in one multilayer EXR. Data passes are written by
+the first surface hit at the pixel centre, never anti-aliased, and the alpha threshold
+is 0 so a glass pane labels its pixels like the ray caster does.
+
+World frame: y up. Blender is z up, so every matrix is premultiplied by BLENDER_FROM_WORLD;
+OpenCV cameras become Blender cameras through CV_FROM_GL.
+"""
+from __future__ import annotations
+
+import logging
+import os
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+import bpy
+
+from ..assets.procedural.builder import uv_mapped
+from ..geometry import CV_FROM_GL
+from ..scene.sample import room_mesh
+from ..scene.spec import CameraSpec, SceneSpec
+from .materials import build_material, is_glass
+
+log = logging.getLogger("datagen.render")
+
+BLENDER_FROM_WORLD = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
+
+
+@dataclass
+class RenderedFrame:
+    camera_id: str
+    rgb: np.ndarray  # HxWx3 float32, linear scene-referred
+    depth: np.ndarray  # HxW float32 z-depth in metres, 0 where nothing was hit
+    part: np.ndarray  # HxW int32 part id, 0 = background / room
+    render_seconds: float
+
+
+def select_device(preference: str = "auto") -> str:
+    """Use a GPU (OptiX, CUDA, HIP, oneAPI, Metal) when present and wanted; else the CPU."""
+    scene = bpy.context.scene
+    if preference != "cpu":
+        prefs = bpy.context.preferences.addons["cycles"].preferences
+        for kind in ("OPTIX", "CUDA", "HIP", "ONEAPI", "METAL"):
+            try:
+                prefs.compute_device_type = kind
+            except TypeError:
+                continue
+            prefs.refresh_devices()
+            devs = [d for d in prefs.devices if d.type == kind]
+            if devs:
+                for d in prefs.devices:
+                    d.use = d.type == kind
+                scene.cycles.device = "GPU"
+                return f"{kind}: " + ", ".join(d.name for d in devs)
+        if preference == "gpu":
+            raise RuntimeError("render.device is 'gpu' but Cycles finds no GPU")
+    scene.cycles.device = "CPU"
+    return "CPU"
+
+
+class BlenderSession:
+    """One worker's Blender: reset per scene so memory stays flat over many scenes."""
+
+    def __init__(self, device: str = "auto", threads: int = 0):
+        self.device_pref = device
+        self.threads = threads
+        self.device = None
+        self.tmp = Path(tempfile.mkdtemp(prefix="datagen-render-"))
+        self.build_seconds = 0.0
+
+    def _reset(self, spec: SceneSpec) -> None:
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        bpy.data.orphans_purge(do_recursive=True)
+        scene = bpy.context.scene
+        scene.render.engine = "CYCLES"
+        self.device = select_device(self.device_pref)
+        r = spec.render
+        c = scene.cycles
+        c.samples = int(r.get("samples", 8))
+        c.use_adaptive_sampling = r.get("adaptive_threshold", 0.05) > 0
+        c.adaptive_threshold = float(r.get("adaptive_threshold", 0.05))
+        c.use_denoising = bool(r.get("denoise", True))
+        c.max_bounces = int(r.get("max_bounces", 4))
+        c.use_animated_seed = False
+        scene.render.threads_mode = "FIXED" if self.threads else "AUTO"
+        if self.threads:
+            scene.render.threads = self.threads
+        scene.render.use_persistent_data = True
+        scene.view_settings.view_transform = "Standard"
+        scene.view_settings.look = "None"
+        scene.view_settings.exposure = 0.0
+        scene.view_settings.gamma = 1.0
+        vl = scene.view_layers[0]
+        vl.use_pass_z = True
+        vl.use_pass_object_index = True
+        vl.pass_alpha_threshold = 0.0
+        s = scene.render.image_settings
+        s.media_type = "MULTI_LAYER_IMAGE"
+        s.file_format = "OPEN_EXR_MULTILAYER"
+        s.color_depth = "32"
+        s.exr_codec = "ZIP"
+
+    def _world(self, spec: SceneSpec) -> None:
+        L = spec.lighting
+        world = bpy.data.worlds.new("world")
+        bpy.context.scene.world = world
+        world.use_nodes = True
+        nt = world.node_tree
+        bg = nt.nodes.get("Background")
+        bg.inputs["Strength"].default_value = float(L.get("strength", 1.0))
+        if L.get("hdr"):
+            env = nt.nodes.new("ShaderNodeTexEnvironment")
+            env.image = bpy.data.images.load(L["hdr"]["path"], check_existing=True)
+            tc = nt.nodes.new("ShaderNodeTexCoord")
+            mp = nt.nodes.new("ShaderNodeMapping")
+            mp.inputs["Rotation"].default_value = (0.0, 0.0, float(L.get("rotation", 0.0)))
+            nt.links.new(tc.outputs["Generated"], mp.inputs["Vector"])
+            nt.links.new(mp.outputs["Vector"], env.inputs["Vector"])
+            nt.links.new(env.outputs["Color"], bg.inputs["Color"])
+        a = L.get("area_light")
+        if a:
+            light = bpy.data.lights.new("area", "AREA")
+            light.size = a["size"]
+            light.energy = a["power"]
+            light.color = a["color"]
+            ob = bpy.data.objects.new("area", light)
+            ob.matrix_world = _mat(BLENDER_FROM_WORLD @ _translation(a["position"]) @ _facing_down())
+            bpy.context.scene.collection.objects.link(ob)
+
+    def _room(self, spec: SceneSpec) -> None:
+        m = room_mesh(spec.room)
+        v, uv, f = uv_mapped(m, scale=1.0)
+        mesh = bpy.data.meshes.new("room")
+        mesh.from_pydata((v @ BLENDER_FROM_WORLD[:3, :3].T).tolist(), [], f.tolist())
+        layer = mesh.uv_layers.new(name="UVMap")
+        layer.data.foreach_set("uv", uv.astype(np.float32).ravel())
+        floor_mat = build_material(spec.room.floor_material or {"family": "concrete"}, "floor")
+        wall_mat = build_material(spec.room.wall_material or {"family": "paint"}, "wall")
+        mesh.materials.append(floor_mat)
+        mesh.materials.append(wall_mat)
+        n_floor = 12  # the first box of room_mesh is the floor slab
+        idx = np.ones(len(f), dtype=np.int32)
+        idx[:n_floor] = 0
+        mesh.polygons.foreach_set("material_index", idx)
+        ob = bpy.data.objects.new("room", mesh)
+        ob.pass_index = 0
+        bpy.context.scene.collection.objects.link(ob)
+
+    def _instances(self, spec: SceneSpec) -> None:
+        ids = spec.part_ids()
+        cache: dict[str, bpy.types.Object] = {}
+        built: dict[str, bpy.types.Material] = {}
+
+        def mat_for(mspec):
+            if mspec["id"] not in built:
+                built[mspec["id"]] = build_material(mspec)
+            return built[mspec["id"]]
+
+        for inst in spec.instances:
+            for part_index, path, world_from_mesh in inst.world_from_mesh():
+                if path in cache:
+                    ob = cache[path].copy()
+                    bpy.context.scene.collection.objects.link(ob)
+                else:
+                    bpy.ops.wm.obj_import(filepath=path, forward_axis="Y", up_axis="Z", use_split_objects=False,
+                                          use_split_groups=False, validate_meshes=False)
+                    ob = bpy.context.selected_objects[0]
+                    cache[path] = ob
+                ob.matrix_world = _mat(BLENDER_FROM_WORLD @ world_from_mesh)
+                ob.pass_index = ids[(inst.id, part_index)]
+                choice = spec.part_materials.get(f"{inst.id}/{part_index}")
+                if choice:
+                    for slot in ob.material_slots:
+                        original = slot.material
+                        slot.link = "OBJECT"
+                        slot.material = mat_for(choice["glass"] if original is not None and is_glass(original)
+                                                else choice["surface"])
+                    if not ob.material_slots:
+                        ob.data.materials.append(mat_for(choice["surface"]))
+
+    def build(self, spec: SceneSpec) -> None:
+        t = time.perf_counter()
+        self._reset(spec)
+        self._world(spec)
+        self._room(spec)
+        self._instances(spec)
+        cam = bpy.data.cameras.new("camera")
+        cam.sensor_fit = "HORIZONTAL"
+        cam.sensor_width = 36.0
+        cam.clip_start = 0.01
+        cam.clip_end = 200.0
+        self.camera = bpy.data.objects.new("camera", cam)
+        bpy.context.scene.collection.objects.link(self.camera)
+        bpy.context.scene.camera = self.camera
+        self.build_seconds = time.perf_counter() - t
+
+    def render(self, cam: CameraSpec) -> RenderedFrame:
+        scene = bpy.context.scene
+        K = np.asarray(cam.K)
+        W, H = cam.width, cam.height
+        scene.render.resolution_x, scene.render.resolution_y = W, H
+        scene.render.resolution_percentage = 100
+        data = self.camera.data
+        data.lens = K[0, 0] * data.sensor_width / W
+        data.shift_x = (W / 2 - K[0, 2]) / W
+        data.shift_y = (K[1, 2] - H / 2) / W
+        self.camera.matrix_world = _mat(BLENDER_FROM_WORLD @ np.asarray(cam.world_from_camera) @ CV_FROM_GL)
+        scene.cycles.seed = int(cam.seed)
+        out = self.tmp / f"frame-{os.getpid()}.exr"
+        scene.render.filepath = str(out)
+        t = time.perf_counter()
+        bpy.ops.render.render(write_still=True)
+        seconds = time.perf_counter() - t
+        rgb, depth, index = read_multilayer(out)
+        out.unlink()
+        hit = depth < 1e9
+        return RenderedFrame(cam.id, rgb, np.where(hit, depth, 0.0).astype(np.float32),
+                             np.rint(index).astype(np.int32), seconds)
+
+    def close(self) -> None:
+        import shutil
+
+        shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+def read_multilayer(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    import OpenEXR
+
+    with OpenEXR.File(str(path)) as f:
+        ch = {}
+        for part in f.parts:
+            for name, c in part.channels.items():
+                ch[name] = c.pixels
+    rgb = ch["ViewLayer.Combined"][..., :3].astype(np.float32)
+    depth = ch["ViewLayer.Depth.Z"].astype(np.float32)
+    index = ch["ViewLayer.Object Index.X"].astype(np.float32)
+    return rgb, depth, index
+
+
+def _mat(T: np.ndarray):
+    import mathutils
+
+    return mathutils.Matrix(np.asarray(T).tolist())
+
+
+def _translation(p) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, 3] = p
+    return T
+
+
+def _facing_down() -> np.ndarray:
+    """An area light (which shines along its local -z) pointing at the floor in y-up world."""
+    T = np.eye(4)
+    T[:3, :3] = np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]])
+    return T

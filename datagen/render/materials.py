@@ -1,0 +1,135 @@
+"""Blender node trees for the material specs chosen by the scene stage."""
+from __future__ import annotations
+
+import bpy
+
+
+def _coords(nt, scale: float, rotation: float = 0.0):
+    tc = nt.nodes.new("ShaderNodeTexCoord")
+    mp = nt.nodes.new("ShaderNodeMapping")
+    mp.inputs["Scale"].default_value = (scale, scale, scale)
+    mp.inputs["Rotation"].default_value = (0.0, 0.0, rotation)
+    nt.links.new(tc.outputs["Object"], mp.inputs["Vector"])
+    return mp.outputs["Vector"]
+
+
+def _ramp(nt, fac, c1, c2):
+    mix = nt.nodes.new("ShaderNodeMix")
+    mix.data_type = "RGBA"
+    mix.inputs["A"].default_value = (*c1, 1.0)
+    mix.inputs["B"].default_value = (*c2, 1.0)
+    nt.links.new(fac, mix.inputs["Factor"])
+    return mix.outputs["Result"]
+
+
+def _bump(nt, height, strength: float, bsdf):
+    if strength <= 0:
+        return
+    b = nt.nodes.new("ShaderNodeBump")
+    b.inputs["Strength"].default_value = strength
+    nt.links.new(height, b.inputs["Height"])
+    nt.links.new(b.outputs["Normal"], bsdf.inputs["Normal"])
+
+
+def build_material(spec: dict, name: str | None = None) -> bpy.types.Material:
+    """A Principled-BSDF material for a spec dict {family, color, roughness, ...}."""
+    mat = bpy.data.materials.new(name or spec.get("id", "material"))
+    mat.use_nodes = True
+    nt = mat.node_tree
+    bsdf = nt.nodes.get("Principled BSDF")
+    fam = spec["family"]
+    c1 = tuple(spec.get("color", (0.8, 0.8, 0.8)))[:3]
+    c2 = tuple(spec.get("color2", c1))[:3]
+    bsdf.inputs["Roughness"].default_value = spec.get("roughness", 0.5)
+    bsdf.inputs["Metallic"].default_value = spec.get("metallic", 0.0)
+    scale, rot, bump = spec.get("scale", 4.0), spec.get("rotation", 0.0), spec.get("bump", 0.1)
+    if fam == "glass":
+        bsdf.inputs["Base Color"].default_value = (*c1, 1.0)
+        bsdf.inputs["Transmission Weight"].default_value = 1.0
+        bsdf.inputs["IOR"].default_value = spec.get("ior", 1.45)
+        return mat
+    if fam == "texture":
+        maps = spec["maps"]
+        vec = _coords(nt, spec.get("scale", 2.0), rot)
+        for key, socket, colorspace in (("color", "Base Color", "sRGB"), ("roughness", "Roughness", "Non-Color"),
+                                        ("normal", None, "Non-Color")):
+            if key not in maps:
+                continue
+            tex = nt.nodes.new("ShaderNodeTexImage")
+            tex.image = bpy.data.images.load(maps[key], check_existing=True)
+            tex.image.colorspace_settings.name = colorspace
+            tex.projection = "BOX"
+            tex.projection_blend = 0.2
+            nt.links.new(vec, tex.inputs["Vector"])
+            if socket:
+                nt.links.new(tex.outputs["Color"], bsdf.inputs[socket])
+            else:
+                nm = nt.nodes.new("ShaderNodeNormalMap")
+                nt.links.new(tex.outputs["Color"], nm.inputs["Color"])
+                nt.links.new(nm.outputs["Normal"], bsdf.inputs["Normal"])
+        return mat
+    vec = _coords(nt, scale, rot)
+    if fam in ("wood", "laminate", "wood_floor"):
+        wave = nt.nodes.new("ShaderNodeTexWave")
+        wave.inputs["Scale"].default_value = 1.5 if fam != "laminate" else 3.0
+        wave.inputs["Distortion"].default_value = 6.0 if fam != "laminate" else 2.0
+        wave.inputs["Detail"].default_value = 3.0
+        nt.links.new(vec, wave.inputs["Vector"])
+        fac = wave.outputs["Fac"]
+        if fam == "wood_floor":
+            brick = nt.nodes.new("ShaderNodeTexBrick")
+            brick.inputs["Scale"].default_value = 1.0
+            brick.inputs["Brick Width"].default_value = 2.5
+            brick.inputs["Row Height"].default_value = 0.25
+            brick.inputs["Mortar Size"].default_value = 0.005
+            nt.links.new(vec, brick.inputs["Vector"])
+            mul = nt.nodes.new("ShaderNodeMath")
+            mul.operation = "MULTIPLY"
+            nt.links.new(fac, mul.inputs[0])
+            nt.links.new(brick.outputs["Fac"], mul.inputs[1])
+            fac = mul.outputs["Value"]
+        nt.links.new(_ramp(nt, fac, c1, c2), bsdf.inputs["Base Color"])
+        _bump(nt, fac, bump * 0.5, bsdf)
+    elif fam in ("tiles",):
+        brick = nt.nodes.new("ShaderNodeTexBrick")
+        brick.offset = 0.0
+        brick.inputs["Color1"].default_value = (*c1, 1.0)
+        brick.inputs["Color2"].default_value = (*[0.9 * c for c in c1], 1.0)
+        brick.inputs["Mortar"].default_value = (*[0.6 * c for c in c2], 1.0)
+        brick.inputs["Brick Width"].default_value = 1.0
+        brick.inputs["Row Height"].default_value = 1.0
+        nt.links.new(vec, brick.inputs["Vector"])
+        nt.links.new(brick.outputs["Color"], bsdf.inputs["Base Color"])
+        _bump(nt, brick.outputs["Fac"], 0.3, bsdf)
+    else:  # noise-based families: painted metal, brushed steel, plastic, concrete, carpet, paint, plaster
+        noise = nt.nodes.new("ShaderNodeTexNoise")
+        noise.inputs["Scale"].default_value = {"carpet": 200.0, "concrete": 8.0, "plaster": 30.0,
+                                               "brushed_steel": 60.0}.get(fam, 10.0)
+        noise.inputs["Detail"].default_value = 6.0
+        if fam == "brushed_steel":
+            mp = vec.node
+            mp.inputs["Scale"].default_value = (scale * 0.05, scale, scale)
+            bsdf.inputs["Anisotropic"].default_value = 0.6
+        nt.links.new(vec, noise.inputs["Vector"])
+        amount = {"concrete": 0.6, "carpet": 0.4, "plaster": 0.2, "paint": 0.05}.get(fam, 0.1)
+        fac = nt.nodes.new("ShaderNodeMapRange")
+        fac.inputs["To Min"].default_value = 0.5 - amount / 2
+        fac.inputs["To Max"].default_value = 0.5 + amount / 2
+        nt.links.new(noise.outputs["Factor"], fac.inputs["Value"])
+        nt.links.new(_ramp(nt, fac.outputs["Result"], c1, c2 if fam in ("concrete", "carpet") else c1),
+                     bsdf.inputs["Base Color"])
+        if fam == "carpet":
+            bsdf.inputs["Roughness"].default_value = 1.0
+        _bump(nt, noise.outputs["Factor"], bump * (1.0 if fam in ("concrete", "plaster", "carpet") else 0.2), bsdf)
+    return mat
+
+
+def is_glass(mat: bpy.types.Material) -> bool:
+    """Imported materials that stand for glass: transparent, or named so."""
+    if "glass" in mat.name.lower():
+        return True
+    if mat.use_nodes:
+        p = mat.node_tree.nodes.get("Principled BSDF")
+        if p is not None and not p.inputs["Alpha"].is_linked and p.inputs["Alpha"].default_value < 0.99:
+            return True
+    return False

@@ -1,0 +1,170 @@
+"""Sample a whole scene: instances, placement, room, cameras with visibility, appearance.
+
+In: config, asset manifest, split and scene index. Out: a SceneSpec whose cameras all
+see at least one non-ignored instance. All randomness comes from streams keyed by
+(seed, split, scene index, attempt, purpose); a scene that cannot be placed or gets
+no usable camera is re-sampled with the next attempt number.
+"""
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+
+from ..articulation.instance import InstanceSpec, sample_instance
+from ..assets.library import load_entry
+from ..assets.manifest import Manifest
+from ..assets.model import load_mesh
+from ..assets.textures import MaterialPool
+from ..camera.sampling import camera_intrinsics, sample_camera
+from ..config import Config
+from ..seeding import frame_seed, scene_rng
+from ..visibility.raycast import Labelled, SceneGeometry, is_ignored
+from .placement import PlacementFailed, place_instances, room_bounds, scene_center
+from .spec import CameraSpec, RoomSpec, SceneSpec
+
+
+class SceneFailed(RuntimeError):
+    pass
+
+
+def part_box_world(inst: InstanceSpec, part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The part's current box (center, rotation, size) in the world frame."""
+    T = inst.world_from_object() @ part.motion()
+    return T[:3, :3] @ np.asarray(part.box_center) + T[:3, 3], T[:3, :3], np.asarray(part.box_size)
+
+
+def instance_boxes(inst: InstanceSpec) -> list:
+    return [part_box_world(inst, p) for p in inst.parts]
+
+
+def part_mesh_world(inst: InstanceSpec, part) -> trimesh.Trimesh:
+    T = inst.world_from_object() @ part.motion()
+    ms = [load_mesh(v["mesh"]).copy().apply_transform(T @ np.asarray(v["object_from_mesh"])) for v in part.visuals]
+    return trimesh.util.concatenate(ms) if len(ms) > 1 else ms[0]
+
+
+def room_mesh(room: RoomSpec, thickness: float = 0.05) -> trimesh.Trimesh:
+    (x0, x1), (z0, z1), h = room.x, room.z, room.height
+    t = thickness
+
+    def bx(lo, hi):
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        return trimesh.creation.box(extents=hi - lo, transform=trimesh.transformations.translation_matrix((lo + hi) / 2))
+
+    return trimesh.util.concatenate([
+        bx((x0 - t, -t, z0 - t), (x1 + t, 0.0, z1 + t)),
+        bx((x0 - t, 0, z0 - t), (x0, h, z1 + t)),
+        bx((x1, 0, z0 - t), (x1 + t, h, z1 + t)),
+        bx((x0, 0, z0 - t), (x1, h, z0)),
+        bx((x0, 0, z1), (x1, h, z1 + t)),
+    ])
+
+
+def scene_geometry(spec: SceneSpec, with_room: bool = True) -> SceneGeometry:
+    ids = spec.part_ids()
+    pieces = [Labelled(part_mesh_world(i, p), i.id, ids[(i.id, p.index)]) for i in spec.instances for p in i.parts]
+    if with_room:
+        pieces.append(Labelled(room_mesh(spec.room), 0, 0))
+    return SceneGeometry(pieces, {i.id: instance_boxes(i) for i in spec.instances})
+
+
+def _choose_instances(cfg: Config, man: Manifest, split: str, rs: np.random.Generator) -> list[InstanceSpec]:
+    pools = {c: ms for c, ms in man.by_split(split, cfg.assets.categories).items() if ms}
+    if not pools:
+        raise SceneFailed(f"no models for split {split!r} in categories {cfg.assets.categories}")
+    cats = sorted(pools)
+    n = int(rs.integers(cfg.scene.instances[0], cfg.scene.instances[1] + 1))
+    out = []
+    for k in range(n):
+        cat = cats[int(rs.integers(len(cats)))]
+        entry = pools[cat][int(rs.integers(len(pools[cat])))]
+        inst = sample_instance(load_entry(man, entry.id, cfg), rs, cfg.augment)
+        inst.id = k + 1
+        out.append(inst)
+    return out
+
+
+def _appearance(cfg: Config, spec: SceneSpec, rm: np.random.Generator, rl: np.random.Generator, hdr_pool: list[dict]):
+    pool = MaterialPool(spec.split, cfg.materials.library, cfg.materials.part_pool,
+                        cfg.materials.room_pool.get(spec.split, 64))
+    spec.room.floor_material = pool.floor(rm)
+    spec.room.wall_material = pool.wall(rm)
+    if spec.split in cfg.materials.randomize_splits:
+        for inst in spec.instances:
+            k = int(rm.integers(cfg.materials.per_instance[0], cfg.materials.per_instance[1] + 1))
+            choices = [pool.part(rm) for _ in range(k)]
+            glass = pool.glass(rm)
+            for p in inst.parts:
+                spec.part_materials[f"{inst.id}/{p.index}"] = {"surface": choices[int(rm.integers(k))], "glass": glass}
+    hdr = hdr_pool[int(rl.integers(len(hdr_pool)))]
+    spec.lighting = {"hdr": hdr, "rotation": float(rl.uniform(0, 2 * np.pi)),
+                     "strength": float(rl.uniform(*cfg.lighting.strength))}
+    if rl.random() < cfg.lighting.interior_light_probability:
+        from ..assets.lighting import cct_rgb
+
+        c = spec.room
+        spec.lighting["area_light"] = {
+            "position": [float(rl.uniform(*c.x)), float(c.height - 0.05), float(rl.uniform(*c.z))],
+            "size": float(rl.uniform(0.5, 1.5)),
+            "power": float(rl.uniform(100, 600)),
+            "color": cct_rgb(rl.uniform(2700, 6500)).clip(0, 10).tolist(),
+        }
+
+
+def sample_cameras(cfg: Config, spec: SceneSpec, geom: SceneGeometry, footprints, rc: np.random.Generator):
+    K = camera_intrinsics(cfg.camera)
+    center = scene_center(footprints)
+    boxes = [instance_boxes(i) for i in spec.instances]
+    room = (spec.room.x, spec.room.z)
+    cams, rejected = [], {}
+    for _ in range(cfg.camera.per_scene * cfg.camera.tries):
+        if len(cams) == cfg.camera.per_scene:
+            break
+        T, why = sample_camera(rc, cfg.camera, center, footprints, boxes, room)
+        if T is None:
+            rejected[why] = rejected.get(why, 0) + 1
+            continue
+        vis = geom.visibility(T, K, cfg.camera.width, cfg.camera.height, cfg.visibility.scale, cfg.visibility.border)
+        v = cfg.visibility
+        for iid, d in vis.items():
+            d["ignored"] = bool(is_ignored(d, v.max_occlusion, v.max_truncation, v.min_pixels))
+        if all(d["ignored"] for d in vis.values()):
+            rejected["no_visible_instance"] = rejected.get("no_visible_instance", 0) + 1
+            continue
+        fid = len(cams)
+        cams.append(CameraSpec(f"{fid:02d}", T.tolist(), K.tolist(), cfg.camera.width, cfg.camera.height,
+                               frame_seed(cfg.seed, spec.split, spec.index, fid),
+                               {str(k): dict(val, region=why) for k, val in vis.items()}))
+    return cams, rejected
+
+
+def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: list[dict]) -> SceneSpec:
+    log = {"attempts": 0, "placement_rejections": 0, "camera_rejections": {}, "failures": []}
+    for attempt in range(cfg.scene.max_attempts):
+        log["attempts"] = attempt + 1
+        rs = scene_rng(cfg.seed, split, index, attempt, "scene")
+        instances = _choose_instances(cfg, man, split, rs)
+        try:
+            footprints, rej = place_instances(instances, rs, cfg.scene)
+        except PlacementFailed as e:
+            log["failures"].append(f"attempt {attempt}: {e}")
+            continue
+        log["placement_rejections"] += rej
+        center = scene_center(footprints)
+        x, z = room_bounds(footprints, center, cfg.camera.distance[1], rs, cfg.scene.room.margin)
+        room = RoomSpec(x, z, float(rs.uniform(*cfg.scene.room.wall_height)))
+        spec = SceneSpec(split, index, cfg.seed, attempt, room, instances)
+        geom = scene_geometry(spec)
+        cams, rejected = sample_cameras(cfg, spec, geom, footprints, scene_rng(cfg.seed, split, index, attempt, "camera"))
+        for k, v in rejected.items():
+            log["camera_rejections"][k] = log["camera_rejections"].get(k, 0) + v
+        if not cams:
+            log["failures"].append(f"attempt {attempt}: no camera sees a non-ignored instance")
+            continue
+        spec.cameras = cams
+        _appearance(cfg, spec, scene_rng(cfg.seed, split, index, attempt, "materials"),
+                    scene_rng(cfg.seed, split, index, attempt, "lighting"), hdr_pool)
+        spec.render = cfg.render.model_dump()
+        spec.log = log
+        return spec
+    raise SceneFailed(f"{split} scene {index}: no valid scene after {cfg.scene.max_attempts} attempts ({log['failures'][-3:]})")

@@ -1,0 +1,298 @@
+"""``datagen validate``: re-check a dataset on disk against its contract.
+
+Structural checks (every frame): every file exists and decodes with the right dtype and
+shape; mask ids match frame.json; pixel counts match the masks; rotations are proper;
+joint axes are unit; 0 <= state <= state_max; assets referenced by parts exist.
+
+Deep checks (``--deep``) recompute labels another way -- by ray casting the posed part
+meshes and room from scene.json with embree -- and compare: (1) depth, median absolute
+error on object pixels < 1 mm; (2) part ids, >= 99% agreement on object pixels;
+(3) pixels of non-ignored parts, lifted with depth and K, inside their part's box for
+>= 98% of each part's pixels; (4) K agrees with the configured field of view.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..geometry import backproject, is_rotation, points_in_box
+
+REQUIRED = ("rgb.png", "depth.exr", "instance.png", "part.png", "frame.json")
+JOINT_TYPES = ("fixed", "revolute", "prismatic")
+
+
+@dataclass
+class Report:
+    frames: int = 0
+    scenes: int = 0
+    assets: int = 0
+    errors: list[str] = field(default_factory=list)
+    deep: dict = field(default_factory=lambda: {"depth_median_mm": [], "part_agreement": [], "in_box": [],
+                                                "frames": 0})
+
+    @property
+    def ok(self) -> bool:
+        return not self.errors
+
+    def fail(self, where, msg: str) -> None:
+        self.errors.append(f"{where}: {msg}")
+
+    def summary(self) -> str:
+        lines = [f"checked {self.scenes} scenes, {self.frames} frames, {self.assets} assets"]
+        d = self.deep
+        if d["frames"]:
+            lines.append(f"deep checks on {d['frames']} frames: depth median error max {max(d['depth_median_mm']):.4f} mm, "
+                         f"part-id agreement min {min(d['part_agreement']) * 100:.2f}%, "
+                         f"pixels inside their box min {min(d['in_box']) * 100 if d['in_box'] else 100:.2f}%")
+        lines.append("OK" if self.ok else f"FAILED: {len(self.errors)} problems")
+        lines += [f"  {e}" for e in self.errors[:50]]
+        if len(self.errors) > 50:
+            lines.append(f"  ... and {len(self.errors) - 50} more")
+        return "\n".join(lines)
+
+
+def _rigid_ok(T) -> bool:
+    T = np.asarray(T, dtype=np.float64)
+    return T.shape == (4, 4) and is_rotation(T[:3, :3]) and np.allclose(T[3], [0, 0, 0, 1])
+
+
+def check_frame_json(meta: dict, where, rep: Report) -> bool:
+    try:
+        cam = meta["camera"]
+        K = np.asarray(cam["K"], dtype=np.float64)
+        W, H = int(cam["width"]), int(cam["height"])
+        if K.shape != (3, 3) or not np.allclose(K[2], [0, 0, 1]) or K[0, 1] != 0:
+            rep.fail(where, f"camera.K is not a pinhole matrix: {K.tolist()}")
+        if not _rigid_ok(cam["world_from_camera"]):
+            rep.fail(where, "camera.world_from_camera is not a rigid transform with a proper rotation")
+        part_ids = {p["id"] for p in meta["parts"]}
+        for inst in meta["instances"]:
+            for k in ("id", "category", "asset", "flip", "scale", "visible_fraction", "truncated_fraction", "ignored", "parts"):
+                if k not in inst:
+                    rep.fail(where, f"instance {inst.get('id')}: missing key '{k}'")
+            for pid in inst.get("parts", []):
+                if pid not in part_ids:
+                    rep.fail(where, f"instance {inst.get('id')}: part {pid} is not in parts")
+            for k in ("visible_fraction", "truncated_fraction"):
+                if k in inst and not 0.0 <= inst[k] <= 1.0:
+                    rep.fail(where, f"instance {inst['id']}: {k} = {inst[k]} is outside [0, 1]")
+        inst_ids = {i["id"] for i in meta["instances"]}
+        for p in meta["parts"]:
+            pw = f"{where} part {p.get('id')}"
+            for k in ("id", "instance", "name", "box", "box_closed", "joint", "asset"):
+                if k not in p:
+                    rep.fail(pw, f"missing key '{k}'")
+                    return False
+            if p["instance"] not in inst_ids:
+                rep.fail(pw, f"instance {p['instance']} does not exist")
+            for bk in ("box", "box_closed"):
+                b = p[bk]
+                if not is_rotation(np.asarray(b["rotation"])):
+                    rep.fail(pw, f"{bk}.rotation is not a proper rotation")
+                if np.any(np.asarray(b["size"]) <= 0):
+                    rep.fail(pw, f"{bk}.size {b['size']} is not positive")
+            j = p["joint"]
+            if j["type"] not in JOINT_TYPES:
+                rep.fail(pw, f"joint.type {j['type']!r} is not one of {JOINT_TYPES}")
+            if j["type"] != "fixed" and abs(np.linalg.norm(j["axis"]) - 1.0) > 1e-5:
+                rep.fail(pw, f"joint.axis {j['axis']} is not a unit vector")
+            if not (0.0 <= j["state"] <= j["state_max"] + 1e-9):
+                rep.fail(pw, f"joint.state {j['state']} is outside [0, state_max={j['state_max']}]")
+        return W > 0 and H > 0
+    except (KeyError, TypeError, ValueError) as e:
+        rep.fail(where, f"frame.json is malformed ({e.__class__.__name__}: {e})")
+        return False
+
+
+def check_frame(frame_dir: Path, rep: Report, assets_dir: Path) -> dict | None:
+    from ..export.images import read_depth_exr, read_png
+
+    where = str(frame_dir)
+    for name in REQUIRED:
+        if not (frame_dir / name).exists():
+            rep.fail(where, f"{name} is missing")
+            return None
+    try:
+        meta = json.loads((frame_dir / "frame.json").read_text())
+    except json.JSONDecodeError as e:
+        rep.fail(where, f"frame.json is not valid JSON ({e.msg})")
+        return None
+    if not check_frame_json(meta, where, rep):
+        return None
+    W, H = meta["camera"]["width"], meta["camera"]["height"]
+    arrays = {}
+    for name, dtype, shape in (("rgb.png", np.uint8, (H, W, 3)), ("instance.png", np.uint8, (H, W)),
+                               ("part.png", np.uint16, (H, W))):
+        try:
+            a = read_png(frame_dir / name)
+        except Exception as e:
+            rep.fail(where, f"{name} cannot be read ({e.__class__.__name__}: {e})")
+            return None
+        if a.dtype != dtype or a.shape != shape:
+            rep.fail(where, f"{name} has dtype {a.dtype} shape {a.shape}, expected {np.dtype(dtype)} {shape}")
+            return None
+        arrays[name] = a
+    try:
+        depth = read_depth_exr(frame_dir / "depth.exr")
+    except Exception as e:
+        rep.fail(where, f"depth.exr cannot be read ({e.__class__.__name__}: {e})")
+        return None
+    if depth.dtype != np.float32 or depth.shape != (H, W):
+        rep.fail(where, f"depth.exr has dtype {depth.dtype} shape {depth.shape}, expected float32 {(H, W)}")
+        return None
+    if not np.all(np.isfinite(depth)) or np.any(depth < 0):
+        rep.fail(where, "depth.exr has negative or non-finite values")
+    part, inst = arrays["part.png"], arrays["instance.png"]
+    part_ids = {p["id"]: p for p in meta["parts"]}
+    inst_ids = {i["id"] for i in meta["instances"]}
+    extra = set(np.unique(part).tolist()) - set(part_ids) - {0}
+    if extra:
+        rep.fail(where, f"part.png holds ids {sorted(extra)} that frame.json does not list")
+    extra = set(np.unique(inst).tolist()) - inst_ids - {0}
+    if extra:
+        rep.fail(where, f"instance.png holds ids {sorted(extra)} that frame.json does not list")
+    lut = np.zeros(max(part_ids, default=0) + 1, dtype=np.int64)
+    for pid, p in part_ids.items():
+        lut[pid] = p["instance"]
+    if not extra and np.any(lut[np.clip(part, 0, len(lut) - 1)] != inst):
+        rep.fail(where, "instance.png disagrees with part.png and the parts' instances")
+    counts = np.bincount(part.ravel(), minlength=len(lut))
+    for pid, p in part_ids.items():
+        if "pixels" in p and int(p["pixels"]) != int(counts[pid]):
+            rep.fail(where, f"part {pid}: pixels {p['pixels']} but part.png has {counts[pid]}")
+        if not (assets_dir / p["asset"]).parent.parent.joinpath("asset.json").exists():
+            rep.fail(where, f"part {pid}: asset {p['asset'].split('/')[0]!r} has no asset.json")
+    if np.any((depth == 0) & (part > 0)):
+        rep.fail(where, "part pixels without depth")
+    return {"meta": meta, "depth": depth, "part": part}
+
+
+def check_asset(d: Path, rep: Report) -> None:
+    where = str(d)
+    try:
+        info = json.loads((d / "asset.json").read_text())
+    except (OSError, json.JSONDecodeError) as e:
+        rep.fail(where, f"asset.json unreadable ({e})")
+        return
+    for k in ("id", "category", "source", "split", "parts"):
+        if k not in info:
+            rep.fail(where, f"asset.json: missing key '{k}'")
+    for p in info.get("parts", []):
+        if "shape_error" in p:
+            continue
+        pd = d / "parts" / str(p["index"])
+        if not (pd / "watertight.ply").exists() or not (pd / "occupancy.npz").exists():
+            rep.fail(where, f"part {p['index']}: watertight.ply or occupancy.npz is missing")
+            continue
+        try:
+            with np.load(pd / "occupancy.npz") as z:
+                pts, occ = z["points"], z["occupancies"]
+            if pts.dtype != np.float16 or pts.ndim != 2 or pts.shape[1] != 3:
+                rep.fail(where, f"part {p['index']}: occupancy points are {pts.dtype} {pts.shape}, expected float16 Nx3")
+            if occ.dtype != np.uint8 or len(occ) != (len(pts) + 7) // 8:
+                rep.fail(where, f"part {p['index']}: occupancies are not packed bits of {len(pts)} points")
+        except Exception as e:
+            rep.fail(where, f"part {p['index']}: occupancy.npz unreadable ({e})")
+
+
+def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float | None) -> None:
+    from ..scene.sample import scene_geometry
+    from ..scene.spec import SceneSpec
+
+    spec = SceneSpec.read(scene_dir / "scene.json")
+    geom = scene_geometry(spec)
+    for fr in frames:
+        meta, depth, part = fr["meta"], fr["depth"], fr["part"]
+        where = f"{scene_dir}/{meta['frame']}"
+        cam = meta["camera"]
+        K = np.asarray(cam["K"])
+        W, H = cam["width"], cam["height"]
+        if hfov_deg is not None:
+            fx = W / 2 / np.tan(np.radians(hfov_deg) / 2)
+            if abs(K[0, 0] - fx) > 1e-6 * fx or abs(K[1, 1] - fx) > 1e-6 * fx or K[0, 2] != W / 2 or K[1, 2] != H / 2:
+                rep.fail(where, f"K {K.tolist()} does not match the configured field of view {hfov_deg} deg")
+        d_rc, _, p_rc = geom.cast(np.asarray(cam["world_from_camera"]), K, W, H)
+        obj = (p_rc > 0) | (part > 0)
+        if not obj.any():
+            continue
+        err = np.abs(d_rc - depth)[obj]
+        med_mm = float(np.median(err) * 1000)
+        agree = float((p_rc == part)[obj].mean())
+        rep.deep["depth_median_mm"].append(med_mm)
+        rep.deep["part_agreement"].append(agree)
+        rep.deep["frames"] += 1
+        if med_mm >= 1.0:
+            rep.fail(where, f"depth differs from the ray-cast scene by {med_mm:.3f} mm (median on object pixels)")
+        if agree < 0.99:
+            rep.fail(where, f"part mask agrees with ray-cast part ids on {agree * 100:.2f}% of object pixels (< 99%)")
+        pts = backproject(depth, K)
+        ignored = {i["id"] for i in meta["instances"] if i["ignored"]}
+        for p in meta["parts"]:
+            m = part == p["id"]
+            if p["instance"] in ignored or m.sum() < 20:
+                continue
+            b = p["box"]
+            tol = 0.01 + 0.02 * float(np.max(b["size"]))
+            inside = points_in_box(pts[m], b["center"], b["rotation"], b["size"], tol).mean()
+            rep.deep["in_box"].append(float(inside))
+            if inside < 0.98:
+                rep.fail(where, f"part {p['id']}: only {inside * 100:.1f}% of its pixels lie inside its box (< 98%)")
+
+
+def validate(root: str | Path, deep: bool = False, progress: bool = False) -> Report:
+    root = Path(root)
+    rep = Report()
+    ds_file = root / "dataset.json"
+    hfov = None
+    if not ds_file.exists():
+        rep.fail(root, "dataset.json is missing")
+    else:
+        try:
+            ds = json.loads(ds_file.read_text())
+            for k in ("format", "config", "seed", "generator", "splits"):
+                if k not in ds:
+                    rep.fail(ds_file, f"missing key '{k}'")
+            hfov = ds.get("config", {}).get("camera", {}).get("hfov_deg")
+        except json.JSONDecodeError as e:
+            rep.fail(ds_file, f"not valid JSON ({e.msg})")
+    assets_dir = root / "assets"
+    scenes = [sc for split in ("trainval", "test") if (root / split).is_dir()
+              for sc in sorted((root / split).iterdir()) if sc.is_dir() and not sc.name.startswith(".")]
+    it = scenes
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(scenes, desc="validate", unit="scene")
+    for sc in it:
+        rep.scenes += 1
+        if not (sc / "scene.json").exists():
+            rep.fail(sc, "scene.json is missing")
+            continue
+        try:
+            spec = json.loads((sc / "scene.json").read_text())
+        except json.JSONDecodeError as e:
+            rep.fail(sc, f"scene.json is not valid JSON ({e.msg})")
+            continue
+        listed = {c["id"] for c in spec.get("cameras", [])}
+        present = {f.name for f in sc.iterdir() if f.is_dir()}
+        if listed != present:
+            rep.fail(sc, f"frames on disk {sorted(present)} differ from scene.json cameras {sorted(listed)}")
+        good = []
+        for fid in sorted(present):
+            rep.frames += 1
+            r = check_frame(sc / fid, rep, assets_dir)
+            if r is not None:
+                good.append(r)
+        if deep and good:
+            deep_check(sc, good, rep, hfov)
+    if assets_dir.is_dir():
+        for d in sorted(assets_dir.iterdir()):
+            if d.is_dir():
+                rep.assets += 1
+                check_asset(d, rep)
+    if rep.frames == 0:
+        rep.fail(root, "no frames found")
+    return rep
