@@ -31,3 +31,14 @@ def prefer_blender_oidn() -> None:
     main = os.path.join(lib, "libOpenImageDenoise.so.2")
     if os.path.exists(main):
         ctypes.CDLL(main, mode=ctypes.RTLD_GLOBAL)
+
+
+def drop_inherited_blender_paths() -> None:
+    """Remove Blender's script folders from sys.path in a spawned child.
+
+    Importing bpy puts ``bpy/<version>/scripts/modules`` on sys.path; a spawned child
+    inherits the list, finds Blender's pure-Python ``bpy`` package there first and fails
+    with "No module named '_bpy'". The real module lives one level up.
+    """
+    marker = os.sep + "bpy" + os.sep
+    sys.path[:] = [p for p in sys.path if marker not in p]

@@ -273,7 +273,7 @@ def _format_error(err: ValidationError) -> str:
     e = err.errors()[0]
     key = ".".join(str(p) for p in e["loc"]) or "<root>"
     value = e.get("input")
-    msg = e["msg"]
+    msg = e["msg"].removeprefix("Value error, ")
     if e["type"] == "extra_forbidden":
         return f"config error: unknown key '{key}' (value {value!r}); check the spelling against configs/paper.yaml"
     if e["type"] == "missing":

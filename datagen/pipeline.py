@@ -106,6 +106,9 @@ _WORKER: _Worker | None = None
 
 def _init_worker(cfg_json: str, man_json: str, pools: dict, out: str) -> None:
     global _WORKER
+    from ._native import drop_inherited_blender_paths
+
+    drop_inherited_blender_paths()
     logging.getLogger("bpy").setLevel(logging.WARNING)
     _WORKER = _Worker(Config.model_validate_json(cfg_json), Manifest(**_manifest_args(man_json)), pools, Path(out))
 

@@ -27,6 +27,10 @@ from .model import ArticulatedModel, AssetError, Joint, Part, Visual, load_mesh
 OBJECT_FROM_BASE_ROTATION = rpy_matrix((np.pi / 2, 0.0, -np.pi / 2)).T
 
 
+CLOSED_TIE = 0.10  # relative union-volume difference treated as a tie (fixtures differ by >= 19%)
+DEBUG_CLOSED = False
+
+
 class UnsupportedCategory(AssetError):
     """The model's category is not one of the ten; it is reported and skipped."""
 
@@ -193,7 +197,7 @@ class Kinematics:
         self.art.set_qpos(q)
 
     def link_pose(self, name: str) -> np.ndarray:
-        p = self.links[name].get_pose()
+        p = self.links[name].entity_pose
         return rigid(quat_wxyz_to_matrix(p.q), p.p)
 
     def joint_frame(self, link: str) -> tuple[np.ndarray, np.ndarray]:
@@ -283,8 +287,8 @@ def load_model(model_dir: str | Path, freeze: FreezeConfig | None = None, model_
 
     part_roots = sorted({p for p in owner.values() if p}, key=lambda n: (len(n), n))
     groups = {"": [n for n in links if owner[n] == ""]}
-    for r in part_roots:
-        groups[r] = [n for n in links if owner[n] == r]
+    for r in part_roots:  # the part's root link first
+        groups[r] = [r] + [n for n in links if owner[n] == r and n != r]
     for r, members in groups.items():
         if not any(links[n].visuals for n in members):
             what = "base" if r == "" else f"part at link '{r}'"
@@ -324,9 +328,14 @@ def load_model(model_dir: str | Path, freeze: FreezeConfig | None = None, model_
             kin.set({**q, r: value})
             return _vertices(vis(groups[r]), {n: kin.link_pose(n) for n in groups[r]})
 
+        # Closed = most compact with the body; near-ties (a door folding flat against
+        # the body below it) go to the state nearest the mesh's rest pose q = 0.
         cands = [lo, hi] + ([0.0] if lo < 0.0 < hi else [])
-        vols = [_union_volume(base_pts, part_pts(c)) for c in cands]
-        qc = cands[int(np.argmin(vols))]
+        vols = np.array([_union_volume(base_pts, part_pts(c)) for c in cands])
+        near = [c for c, v in zip(cands, vols) if v <= vols.min() * (1 + CLOSED_TIE)]
+        qc = min(near, key=abs)
+        if DEBUG_CLOSED:
+            print(urdf, r, list(zip(cands, np.round(vols / vols.min(), 4))))
         if qc == lo:
             sign = 1.0
         elif qc == hi:

@@ -33,10 +33,10 @@ def read_png(path: str | Path) -> np.ndarray:
     with Image.open(path) as im:
         im.load()
         if im.mode in ("I;16", "I;16B", "I;16L"):
-            return np.asarray(im, dtype=np.uint16)
+            return np.array(im, dtype=np.uint16)
         if im.mode == "I":
-            return np.asarray(im).astype(np.uint16)
-        return np.asarray(im)
+            return np.array(im).astype(np.uint16)
+        return np.array(im)
 
 
 def write_depth_exr(path: str | Path, depth: np.ndarray) -> None:

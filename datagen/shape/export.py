@@ -29,7 +29,7 @@ from ..seeding import rng as make_rng
 from .occupancy import OccupancySampler, decimate, write_occupancy
 from .watertight import ShapeError, is_closed_volume, make_watertight
 
-SHAPE_VERSION = 1
+SHAPE_VERSION = 2
 
 
 def shape_key(model: ArticulatedModel, flip: bool, sc: ShapeConfig) -> str:
@@ -82,13 +82,13 @@ def build_asset_shapes(model: ArticulatedModel, flip: bool, sc: ShapeConfig, cac
     shutil.rmtree(tmp, ignore_errors=True)
     parts = asset_parts(model, flip)
     info = {"asset": aid, "key": key, "settings": sc.model_dump(), "parts": []}
-    watertight, errors, timings = {}, {}, {}
+    watertight, errors, timings, pieces = {}, {}, {}, {}
     for p in parts:
         t = time.perf_counter()
         where = f"{aid} part {p.index} ({p.name})"
         try:
-            normed = [to_normalized(m, p.box_center, p.box_size) for m in part_pieces(p)]
-            watertight[p.index] = make_watertight(normed, sc.method, sc.resolution, sc.padding, where)
+            pieces[p.index] = [to_normalized(m, p.box_center, p.box_size) for m in part_pieces(p)]
+            watertight[p.index] = make_watertight(pieces[p.index], sc.method, sc.resolution, sc.padding, where)
         except (ShapeError, AssetError) as e:
             errors[p.index] = str(e)
         timings[p.index] = time.perf_counter() - t
@@ -106,6 +106,12 @@ def build_asset_shapes(model: ArticulatedModel, flip: bool, sc: ShapeConfig, cac
         d.mkdir(parents=True, exist_ok=True)
         try:
             m = decimate(watertight[p.index], budget[p.index], f"{aid} part {p.index}")
+            if len(m.faces) > 1.5 * budget[p.index] and sc.method in ("auto", "flood_fill"):
+                # sheets one voxel thin stop the decimation early: thicken them and retry
+                w = make_watertight(pieces[p.index], sc.method, sc.resolution, sc.padding, thicken=True)
+                m2 = decimate(w, budget[p.index], f"{aid} part {p.index}")
+                if len(m2.faces) < len(m.faces):
+                    m, entry["thickened"] = m2, True
         except ShapeError as e:
             entry["error"] = str(e)
             info["parts"].append(entry)
@@ -154,6 +160,9 @@ def _link_or_copy(src: Path, dst: Path) -> None:
 
 
 def _job(args):
+    from .._native import drop_inherited_blender_paths
+
+    drop_inherited_blender_paths()
     cfg_json, man_json, model_id, flip = args
     from ..pipeline import _manifest_args
 

@@ -112,10 +112,15 @@ def surface_voxels(mesh: trimesh.Trimesh, res: int, pad: float) -> np.ndarray:
     return grid
 
 
-def flood_fill(mesh: trimesh.Trimesh, res: int = 128, pad: float = 0.05) -> trimesh.Trimesh:
+def flood_fill(mesh: trimesh.Trimesh, res: int = 128, pad: float = 0.05, thicken: bool = False) -> trimesh.Trimesh:
+    """``thicken`` grows structures thinner than about two voxels by one voxel, so that
+    quadric decimation can collapse their two sides without making them touch."""
     lo, pitch = _grid(res, pad)
     shell = surface_voxels(mesh, res, pad)
     solid = ndimage.binary_fill_holes(shell)
+    if thicken:
+        thick = ndimage.binary_opening(solid)
+        solid = thick | ndimage.binary_dilation(solid & ~thick)
     return _mc(solid, lo, pitch)
 
 
@@ -142,10 +147,10 @@ def union(pieces: list[trimesh.Trimesh]) -> trimesh.Trimesh:
     return out
 
 
-def auto(pieces: list[trimesh.Trimesh], res: int = 128, pad: float = 0.05) -> trimesh.Trimesh:
+def auto(pieces: list[trimesh.Trimesh], res: int = 128, pad: float = 0.05, thicken: bool = False) -> trimesh.Trimesh:
     if closed_pieces(pieces) is not None:
         return union(pieces)
-    return flood_fill(trimesh.util.concatenate(pieces), res, pad)
+    return flood_fill(trimesh.util.concatenate(pieces), res, pad, thicken)
 
 
 def _fibonacci(n: int) -> np.ndarray:
@@ -234,7 +239,7 @@ METHODS = {"auto": auto, "flood_fill": flood_fill, "union": union, "tsdf": tsdf,
 
 
 def make_watertight(pieces: list[trimesh.Trimesh] | trimesh.Trimesh, method: str = "auto", res: int = 128,
-                    pad: float = 0.05, where: str = "part") -> trimesh.Trimesh:
+                    pad: float = 0.05, where: str = "part", thicken: bool = False) -> trimesh.Trimesh:
     """A closed volume from a part's pieces (meshes in normalized part space)."""
     if isinstance(pieces, trimesh.Trimesh):
         pieces = [pieces]
@@ -242,10 +247,14 @@ def make_watertight(pieces: list[trimesh.Trimesh] | trimesh.Trimesh, method: str
         raise ShapeError(f"{where}: part mesh is empty")
     whole = trimesh.util.concatenate(pieces) if len(pieces) > 1 else pieces[0]
     check_input(whole, where)
-    if method in ("auto", "union"):
-        out = METHODS[method](pieces, **({"res": res, "pad": pad} if method == "auto" else {}))
+    if method == "auto":
+        out = auto(pieces, res, pad, thicken)
+    elif method == "union":
+        out = union(pieces)
     elif method == "alpha_wrap":
         out = alpha_wrap(whole)
+    elif method == "flood_fill":
+        out = flood_fill(whole, res, pad, thicken)
     else:
         out = METHODS[method](whole, res=res, pad=pad)
     if len(out.faces) == 0:

@@ -1,0 +1,58 @@
+"""Shared fixtures: the real PartNet-Mobility models in ../shared, a private cache, a tiny dataset."""
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+
+import pytest
+
+warnings.filterwarnings("ignore", message=".*libvulkan.*")
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+FIXTURES = SHARED / "fixtures" / "partnet_mobility"
+FIXTURE_IDS = sorted(p.name for p in FIXTURES.iterdir()) if FIXTURES.is_dir() else []
+
+needs_fixtures = pytest.mark.skipif(
+    not FIXTURES.is_dir(), reason=f"PartNet-Mobility fixtures not found at {FIXTURES} (../shared is absent)")
+
+
+@pytest.fixture(scope="session")
+def cache_dir(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("cache")
+    os.environ["DATAGEN_CACHE"] = str(d)
+    return d
+
+
+@pytest.fixture(scope="session")
+def test_config(cache_dir):
+    from datagen.config import load_config
+
+    return load_config(REPO / "configs" / "test.yaml", [f"cache_dir={cache_dir}"])
+
+
+@pytest.fixture(scope="session")
+def manifest(test_config):
+    from datagen.assets.library import resolve_manifest
+
+    return resolve_manifest(test_config, progress=False)
+
+
+@pytest.fixture(scope="session")
+def tiny_dataset(tmp_path_factory, test_config) -> Path:
+    """A dataset from configs/test.yaml (3 scenes, 6 frames), generated once per session."""
+    from datagen.pipeline import generate
+
+    out = tmp_path_factory.mktemp("tiny") / "ds"
+    generate(test_config, out, progress=False)
+    return out
+
+
+@pytest.fixture(scope="session")
+def fixture_models():
+    from datagen.assets.loader import load_model
+
+    if not FIXTURES.is_dir():
+        pytest.skip(f"PartNet-Mobility fixtures not found at {FIXTURES} (../shared is absent)")
+    return {mid: load_model(FIXTURES / mid) for mid in FIXTURE_IDS}

@@ -1,0 +1,74 @@
+"""Configs: validated on load, one-line errors naming key, value and what is allowed."""
+import subprocess
+import sys
+
+import pytest
+
+from datagen.config import ConfigError, load_config
+
+from conftest import REPO
+
+
+@pytest.mark.parametrize("name", ["default.yaml", "paper.yaml", "test.yaml"])
+def test_shipped_configs_load(name):
+    cfg = load_config(REPO / "configs" / name)
+    assert cfg.camera.hfov_deg == pytest.approx(86.64) or name == "test.yaml"
+
+
+def test_paper_config_has_the_papers_numbers():
+    cfg = load_config(REPO / "configs" / "paper.yaml")
+    assert (cfg.camera.width, cfg.camera.height, cfg.camera.hfov_deg) == (640, 360, 86.64)
+    assert cfg.camera.per_scene == 10 and cfg.camera.min_distance == 0.5 and cfg.camera.sector_deg == 80
+    assert cfg.scene.instances == (1, 4) and cfg.scene.gap == (0.1, 0.8) and cfg.scene.yaw_deg == 90
+    assert cfg.visibility.max_occlusion == 0.5 and cfg.visibility.max_truncation == 0.25
+    assert cfg.augment.revolute_max_deg == 135
+    assert cfg.materials.room_pool == {"trainval": 353, "test": 85}
+    assert cfg.lighting.pool == {"trainval": 113, "test": 29}
+    assert cfg.shape.faces_per_instance == 10000 and cfg.shape.occupancy_points == 100000
+    assert cfg.shape.surface_sigmas == (0.1, 0.01)
+    assert cfg.assets.source == "partnet" and cfg.assets.test_fraction == 0.2
+
+
+@pytest.mark.parametrize("override, key, allowed", [
+    ("render.samplez=3", "render.samplez", "unknown key"),
+    ("camera.width=abc", "camera.width", "valid integer"),
+    ("camera.hfov_deg=200", "camera.hfov_deg", "less than 179"),
+    ("scene.instances=[0,5]", "scene.instances", "1 <= min <= max <= 4"),
+    ("assets.categories=[sofa]", "assets.categories", "allowed"),
+    ("render.device=tpu", "render.device", "'auto', 'cpu' or 'gpu'"),
+    ("seed=-1", "seed", "greater than or equal to 0"),
+    ("scene.gap=[0.8,0.1]", "scene.gap", "min <= max"),
+])
+def test_bad_values_give_one_line_naming_key_value_and_allowed(override, key, allowed):
+    with pytest.raises(ConfigError) as e:
+        load_config(REPO / "configs" / "default.yaml", [override])
+    msg = str(e.value)
+    assert "\n" not in msg
+    assert key in msg and allowed in msg
+    value = override.split("=", 1)[1]
+    assert value.strip("[]").split(",")[0] in msg
+
+
+def test_overrides_are_typed():
+    cfg = load_config(REPO / "configs" / "default.yaml", ["render.samples=3", "render.denoise=false",
+                                                          "camera.distance=[1.5, 2.5]"])
+    assert cfg.render.samples == 3 and cfg.render.denoise is False and cfg.camera.distance == (1.5, 2.5)
+
+
+def test_missing_file_and_bad_yaml(tmp_path):
+    with pytest.raises(ConfigError, match="does not exist"):
+        load_config(tmp_path / "nope.yaml")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("seed: [1, 2\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_config(bad)
+
+
+def test_cli_config_error_exits_2_and_writes_nothing(tmp_path):
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "datagen", "generate", "--config", str(REPO / "configs" / "test.yaml"),
+                        "--out", str(out), "camera.per_scene=11"], capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 2
+    assert "camera.per_scene = 11" in r.stderr and "less than or equal to 10" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    assert not out.exists()

@@ -1,0 +1,174 @@
+"""A whole (tiny) dataset: determinism, the reader, the validator, interruption and resume."""
+import json
+import shutil
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from datagen.io import Dataset
+from datagen.pipeline import generate
+from datagen.validate.checks import validate
+
+from conftest import REPO
+
+pytestmark = pytest.mark.heavy
+
+
+def _frames(root):
+    out = {}
+    for f in sorted(root.glob("*/*/*/frame.json")):
+        rel = f.parent.relative_to(root)
+        out[str(rel)] = {n: (f.parent / n).read_bytes() for n in ("frame.json", "part.png", "instance.png", "rgb.png")}
+    return out
+
+
+def test_tiny_dataset_validates_deep(tiny_dataset):
+    rep = validate(tiny_dataset, deep=True)
+    assert rep.ok, rep.summary()
+    assert rep.frames == 6 and rep.scenes == 3 and rep.deep["frames"] == 6
+    assert max(rep.deep["depth_median_mm"]) < 1.0 and min(rep.deep["part_agreement"]) >= 0.99
+
+
+def test_dataset_json_counts(tiny_dataset):
+    d = json.loads((tiny_dataset / "dataset.json").read_text())
+    assert d["splits"] == {"trainval": {"scenes": 2, "frames": 4}, "test": {"scenes": 1, "frames": 2}}
+    assert d["seed"] == 0 and d["generator"]["name"] == "datagen" and d["config"]["camera"]["width"] == 160
+
+
+def test_same_seed_same_labels_whatever_the_workers(tiny_dataset, test_config, tmp_path):
+    """Same config and seed, two workers running scenes in whatever order: identical frames."""
+    cfg = test_config.model_copy(deep=True)
+    cfg.workers = 2
+    generate(cfg, tmp_path / "b", progress=False)
+    a, b = _frames(tiny_dataset), _frames(tmp_path / "b")
+    assert a.keys() == b.keys() and len(a) == 6
+    for k in a:
+        for name in ("frame.json", "part.png", "instance.png", "rgb.png"):
+            assert a[k][name] == b[k][name], (k, name)
+
+
+def test_other_seed_other_scenes(tiny_dataset, test_config, tmp_path):
+    cfg = test_config.model_copy(deep=True)
+    cfg.seed = 1
+    cfg.splits = {"test": cfg.splits["test"]}
+    generate(cfg, tmp_path / "c", progress=False, shapes=False)
+    a = json.loads((tiny_dataset / "test" / "000000" / "scene.json").read_text())
+    c = json.loads((tmp_path / "c" / "test" / "000000" / "scene.json").read_text())
+    assert a["instances"] != c["instances"]
+
+
+def test_reader_round_trip(tiny_dataset):
+    from datagen.export.images import read_depth_exr
+    from PIL import Image
+
+    ds = Dataset(tiny_dataset)
+    refs = ds.frames()
+    assert len(refs) == 6 and {r.split for r in refs} == {"trainval", "test"}
+    f = ds.load(refs[0])
+    meta = json.loads((refs[0].path / "frame.json").read_text())
+    assert f.rgb.shape == (90, 160, 3) and f.rgb.dtype == np.uint8
+    assert np.array_equal(f.rgb, np.asarray(Image.open(refs[0].path / "rgb.png")))
+    assert f.depth.dtype == np.float32 and np.array_equal(f.depth, read_depth_exr(refs[0].path / "depth.exr"))
+    assert f.part.dtype == np.uint16 and f.instance.dtype == np.uint8
+    assert np.allclose(f.K, meta["camera"]["K"])
+    assert [p.id for p in f.parts] == [p["id"] for p in meta["parts"]]
+    for p, pj in zip(f.parts, meta["parts"]):
+        assert np.allclose(p.box.center, pj["box"]["center"]) and p.joint.type == pj["joint"]["type"]
+        assert p.pixels == int((f.part == p.id).sum())
+    pts = f.points(f.part > 0)
+    assert pts.shape == ((f.part > 0).sum(), 3) and np.all(pts[:, 2] > 0)
+    asset = ds.asset(f.parts[0].asset.split("/")[0])
+    assert asset["parts"][0]["index"] == 0
+    assert ds.part_shape_path(f.parts[0]).exists()
+
+
+def _copy(src, dst):
+    shutil.copytree(src, dst)
+    return dst
+
+
+def test_validator_rejects_corrupted_copies(tiny_dataset, tmp_path):
+    frame = sorted(tiny_dataset.glob("trainval/*/*/frame.json"))[0].parent.relative_to(tiny_dataset)
+
+    bad = _copy(tiny_dataset, tmp_path / "png")
+    data = (bad / frame / "part.png").read_bytes()
+    (bad / frame / "part.png").write_bytes(data[: len(data) // 2])
+    rep = validate(bad)
+    assert not rep.ok and any("part.png cannot be read" in e for e in rep.errors)
+
+    bad = _copy(tiny_dataset, tmp_path / "key")
+    meta = json.loads((bad / frame / "frame.json").read_text())
+    del meta["parts"][0]["box_closed"]
+    (bad / frame / "frame.json").write_text(json.dumps(meta))
+    rep = validate(bad)
+    assert not rep.ok and any("missing key 'box_closed'" in e for e in rep.errors)
+
+    bad = _copy(tiny_dataset, tmp_path / "rot")
+    meta = json.loads((bad / frame / "frame.json").read_text())
+    R = np.asarray(meta["parts"][0]["box"]["rotation"])
+    meta["parts"][0]["box"]["rotation"] = (R @ np.diag([1.0, 1.0, -1.0])).tolist()  # a reflection
+    (bad / frame / "frame.json").write_text(json.dumps(meta))
+    rep = validate(bad)
+    assert not rep.ok and any("not a proper rotation" in e for e in rep.errors)
+
+    bad = _copy(tiny_dataset, tmp_path / "state")
+    meta = json.loads((bad / frame / "frame.json").read_text())
+    j = next(p for p in meta["parts"] if p["joint"]["type"] != "fixed")["joint"]
+    j["state"] = j["state_max"] + 0.5
+    (bad / frame / "frame.json").write_text(json.dumps(meta))
+    rep = validate(bad)
+    assert not rep.ok and any("outside [0, state_max" in e for e in rep.errors)
+
+    bad = _copy(tiny_dataset, tmp_path / "mask")
+    from datagen.export.images import read_png, write_png
+
+    part = read_png(bad / frame / "part.png")
+    part[part > 0] = 999
+    write_png(bad / frame / "part.png", part.astype(np.uint16))
+    rep = validate(bad)
+    assert not rep.ok and any("999" in e for e in rep.errors)
+
+
+def test_deep_validation_catches_wrong_labels(tiny_dataset, tmp_path):
+    bad = _copy(tiny_dataset, tmp_path / "deep")
+    f = sorted(bad.glob("trainval/*/*/frame.json"))[0]
+    from datagen.export.images import read_depth_exr, write_depth_exr
+
+    d = read_depth_exr(f.parent / "depth.exr")
+    write_depth_exr(f.parent / "depth.exr", np.where(d > 0, d + 0.01, 0).astype(np.float32))
+    assert validate(bad).ok  # structurally fine ...
+    rep = validate(bad, deep=True)  # ... but 1 cm off the geometry
+    assert not rep.ok and any("depth differs" in e for e in rep.errors)
+
+
+def test_killed_run_leaves_no_partial_scene_and_resume_completes(tiny_dataset, tmp_path, cache_dir):
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "datagen", "generate", "--config", str(REPO / "configs" / "test.yaml"),
+           "--out", str(out), "--no-progress", f"cache_dir={cache_dir}"]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and not any((out / "trainval").glob("*/scene.json")):
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    finished = [d for d in (out / "trainval").iterdir() if not d.name.startswith(".")]
+    assert 1 <= len(finished) < 3
+    for d in finished:  # whatever is visible is complete
+        spec = json.loads((d / "scene.json").read_text())
+        for c in spec["cameras"]:
+            assert (d / c["id"] / "frame.json").exists() and (d / c["id"] / "rgb.png").exists()
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 2 and "--resume" in r.stderr  # refuses to mix into an existing run
+    r = subprocess.run(cmd + ["--resume"], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert "resumed" in r.stdout
+    assert not list(out.glob("*/.tmp-*"))
+    a, b = _frames(tiny_dataset), _frames(out)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert a[k]["frame.json"] == b[k]["frame.json"] and a[k]["part.png"] == b[k]["part.png"]
+    assert validate(out).ok
