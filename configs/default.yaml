@@ -1,14 +1,16 @@
 # The default dataset: embedded procedural assets of all ten categories, paper camera
-# (640x360, 86.64 deg), a few scenes per split. About two minutes on 2 cores.
+# (640x360, 86.64 deg), a few scenes per split. About four minutes on 2 cores.
 name: default
 seed: 0
 splits:
-  trainval: {scenes: 6}
-  test: {scenes: 2}
+  trainval: {scenes: 7}
+  test: {scenes: 3}
 workers: 1
 assets:
   source: procedural
   procedural: {per_category: 10, seed: 0}
+scene:
+  cover_categories: true   # 10 scenes: every category leads one of them
 camera:
   per_scene: 3
 render:

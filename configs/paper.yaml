@@ -41,7 +41,7 @@ camera:
 visibility:
   max_occlusion: 0.5           # ignored if more than 50% of the silhouette is occluded
   max_truncation: 0.25         # ... or more than 25% truncated by the image border
-  scale: 0.25
+  scale: 0.5
 render:
   samples: 32
   denoise: true

@@ -145,6 +145,7 @@ class SceneConfig(_Strict):
     gap: Range = (0.1, 0.8)
     placement_tries: int = Field(200, ge=1, le=100000)
     max_attempts: int = Field(20, ge=1, le=1000, description="scene re-samples before giving up")
+    cover_categories: bool = Field(False, description="first category of scene i cycles over the categories")
     room: RoomConfig = RoomConfig()
 
     @field_validator("instances")
@@ -181,7 +182,7 @@ class CameraConfig(_Strict):
 
 
 class VisibilityConfig(_Strict):
-    scale: float = Field(0.25, gt=0.0, le=1.0, description="ray-cast resolution relative to the image")
+    scale: float = Field(0.5, gt=0.0, le=1.0, description="ray-cast resolution relative to the image")
     border: float = Field(1.0, ge=0.0, le=4.0, description="virtual image margin, in image sizes per side")
     max_occlusion: float = Field(0.5, ge=0.0, le=1.0)
     max_truncation: float = Field(0.25, ge=0.0, le=1.0)

@@ -41,7 +41,7 @@ class SceneResult:
     frames: int = 0
     error: str = ""
     timings: dict = field(default_factory=dict)
-    skipped: bool = False
+    cameras_sampled: int = 0
 
 
 def scene_complete(scene_dir: Path) -> bool:
@@ -67,11 +67,12 @@ class _Worker:
         res = SceneResult(split, index)
         t0 = time.perf_counter()
         try:
-            spec = sample_scene(self.cfg, self.man, split, index, self.pools[split])
+            spec = sample_scene(self.cfg, self.man, split, index, self.pools[split], res.timings)
         except (SceneFailed, AssetError) as e:
             res.error = str(e)
             return res
         res.timings["scene"] = time.perf_counter() - t0
+        res.cameras_sampled = spec.log["cameras_sampled"]
         self.render_scene(spec, res)
         return res
 
@@ -205,7 +206,7 @@ def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resu
 
 
 def _timing_summary(results: list[SceneResult]) -> dict:
-    keys = ("scene", "build", "render", "export")
+    keys = ("scene", "placement", "cameras", "build", "render", "export")
     tot = {k: sum(r.timings.get(k, 0.0) for r in results) for k in keys}
     frames = sum(r.frames for r in results)
     return {"frames": frames, "scenes": len(results), **{f"{k}_seconds": v for k, v in tot.items()}}

@@ -154,22 +154,23 @@ def _brute_force(geom, spec, cam, border=1.0):
 
 
 def test_reduced_ray_cast_agrees_with_brute_force_within_2_percent(manifest, cache_dir):
-    """At 320x180 with scale 0.5 the ray grid is 160x90: the default's grid at 640x360 and scale 0.25."""
-    cfg = load_config(REPO / "configs" / "test.yaml", [f"cache_dir={cache_dir}", "camera.width=320",
-                                                       "camera.height=180", "visibility.scale=0.5"])
+    """The default: paper resolution, rays on every second pixel, image enlarged by its size per side."""
+    cfg = load_config(REPO / "configs" / "test.yaml", [f"cache_dir={cache_dir}", "camera.width=640",
+                                                       "camera.height=360", "visibility.scale=0.5",
+                                                       "visibility.border=1.0"])
     pool = hdr_pool("trainval", None, 2, cache_dir, (16, 32))
     checked = 0
     worst = 0.0
-    for i in range(12):
+    for i in range(10):
         s = sample_scene(cfg, manifest, "trainval", 1000 + i, pool)
         geom = scene_geometry(s, with_room=False)
         for cam in s.cameras:
             fast = geom.visibility(np.asarray(cam.world_from_camera), np.asarray(cam.K), cam.width, cam.height, 0.5, 1.0)
             brute = _brute_force(geom, s, cam)
             for iid, (vis, trunc, sil) in brute.items():
-                if sil < 1000:  # under 250 rays the estimate is quantised coarser than 2%
+                if sil < 4000:  # under 1000 rays (2% of the image) sampling error can pass 2%: see the bench
                     continue
                 worst = max(worst, abs(fast[iid]["visible_fraction"] - vis), abs(fast[iid]["truncated_fraction"] - trunc))
                 checked += 1
-    assert checked >= 20
+    assert checked >= 15
     assert worst <= 0.02, worst

@@ -15,7 +15,11 @@ import numpy as np
 
 from ..seeding import rng as make_rng
 
-HDRI_VERSION = 1
+HDRI_VERSION = 2
+# Generated maps are scaled so an upward-facing surface receives the irradiance of a
+# uniform sky of radiance 1 (pi W/m^2 in Blender's units): rooms come out well exposed
+# at strength 1, and the configured strength range then varies the exposure.
+TARGET_IRRADIANCE = np.pi
 KINDS = ("sky", "overcast", "interior")
 
 
@@ -82,6 +86,16 @@ def make_hdri(kind: str, rng: np.random.Generator, h: int = 128, w: int = 256) -
     return img.astype(np.float32), params
 
 
+def irradiance(img: np.ndarray) -> float:
+    """Luminance irradiance on an upward-facing surface from an equirectangular map."""
+    h, w = img.shape[:2]
+    d = _directions(h, w)
+    lum = img[..., :3] @ np.array([0.2126, 0.7152, 0.0722])
+    theta = (0.5 - (np.arange(h) + 0.5) / h) * np.pi
+    solid = (np.pi / h) * (2 * np.pi / w) * np.cos(theta)[:, None]
+    return float((lum * np.clip(d[..., 1], 0, None) * solid).sum())
+
+
 def write_exr(path: Path, rgb: np.ndarray) -> None:
     import OpenEXR
 
@@ -91,6 +105,40 @@ def write_exr(path: Path, rgb: np.ndarray) -> None:
     with OpenEXR.File(header, {"RGB": np.ascontiguousarray(rgb, dtype=np.float32)}) as f:
         f.write(str(tmp))
     os.replace(tmp, path)
+
+
+def read_exr_rgb(path: Path) -> np.ndarray:
+    import OpenEXR
+
+    with OpenEXR.File(str(path)) as f:
+        ch = f.channels()
+        if "RGB" in ch:
+            return np.asarray(ch["RGB"].pixels, np.float32)[..., :3]
+        if "RGBA" in ch:
+            return np.asarray(ch["RGBA"].pixels, np.float32)[..., :3]
+        return np.stack([np.asarray(ch[c].pixels, np.float32) for c in ("R", "G", "B")], -1)
+
+
+def file_scale(path: Path, cache_dir: Path) -> float:
+    """Strength factor that brings a user's HDR map to the same irradiance (cached per file)."""
+    import json
+
+    st = path.stat()
+    key = hashlib.sha256(f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}".encode()).hexdigest()[:16]
+    side = cache_dir / "hdri" / "scales" / f"{key}.json"
+    if side.exists():
+        return float(json.loads(side.read_text())["scale"])
+    if path.suffix.lower() == ".exr":
+        img = read_exr_rgb(path)
+    else:
+        import imageio.v3 as iio
+
+        img = np.asarray(iio.imread(path), np.float32)[..., :3]
+    step = max(1, img.shape[0] // 256)
+    scale = TARGET_IRRADIANCE / max(irradiance(img[::step, ::step]), 1e-6)
+    side.parent.mkdir(parents=True, exist_ok=True)
+    side.write_text(json.dumps({"path": str(path), "scale": scale}))
+    return scale
 
 
 def split_of(name: str, test_fraction: float = 0.2) -> str:
@@ -105,8 +153,8 @@ def hdr_pool(split: str, hdr_dir: str | None, count: int, cache_dir: Path, resol
         files = sorted(p for p in Path(hdr_dir).expanduser().iterdir() if p.suffix.lower() in (".hdr", ".exr"))
         if not files:
             raise FileNotFoundError(f"lighting.hdr_dir {hdr_dir!r} holds no .hdr or .exr files")
-        pool = [{"id": f"hdr-{p.stem}", "path": str(p.resolve()), "kind": "file"} for p in files
-                if split_of(p.name, test_fraction) == split]
+        pool = [{"id": f"hdr-{p.stem}", "path": str(p.resolve()), "kind": "file",
+                 "scale": file_scale(p, cache_dir)} for p in files if split_of(p.name, test_fraction) == split]
         if not pool:
             raise FileNotFoundError(f"lighting.hdr_dir {hdr_dir!r} has no maps for split {split!r}")
         return pool
@@ -118,7 +166,7 @@ def hdr_pool(split: str, hdr_dir: str | None, count: int, cache_dir: Path, resol
         path = cache_dir / "hdri" / f"v{HDRI_VERSION}-{h}x{w}" / f"{split}-{k:04d}-{kind}.exr"
         entry = {"id": f"gen-{split}-{k:04d}", "path": str(path), "kind": kind}
         if not path.exists():
-            img, params = make_hdri(kind, r, h, w)
-            write_exr(path, img)
+            img, _ = make_hdri(kind, r, h, w)
+            write_exr(path, img * (TARGET_IRRADIANCE / irradiance(img)))
         pool.append(entry)
     return pool

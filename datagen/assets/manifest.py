@@ -44,6 +44,8 @@ class Manifest:
     root: str
     models: list[ModelEntry] = field(default_factory=list)
     skipped: list[dict] = field(default_factory=list)
+    textures: list[dict] = field(default_factory=list)
+    hdris: list[dict] = field(default_factory=list)
 
     def model_dir(self, entry: ModelEntry) -> Path:
         return Path(self.root) / entry.path
@@ -62,14 +64,22 @@ class Manifest:
         raise KeyError(f"model {model_id!r} is not in the manifest of {self.root}")
 
     def to_json(self) -> dict:
-        return {"format": FORMAT, "source": self.source, "root": self.root,
-                "models": [m.to_json() for m in self.models], "skipped": self.skipped}
+        d = {"format": FORMAT, "source": self.source, "root": self.root,
+             "models": [m.to_json() for m in self.models], "skipped": self.skipped}
+        if self.textures:
+            d["textures"] = self.textures
+        if self.hdris:
+            d["hdris"] = self.hdris
+        return d
 
-    def write(self, path: str | Path) -> None:
+    def write(self, path: str | Path, relative_root: bool = False) -> None:
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
+        d = self.to_json()
+        if relative_root:
+            d["root"] = os.path.relpath(self.root, path.parent.resolve())
         tmp = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
-        tmp.write_text(json.dumps(self.to_json(), indent=1))
+        tmp.write_text(json.dumps(d, indent=1))
         os.replace(tmp, path)
 
     @classmethod
@@ -84,7 +94,8 @@ class Manifest:
         root = d["root"]
         if not os.path.isabs(root):
             root = str((path.parent / root).resolve())
-        return cls(d["source"], root, [ModelEntry(**m) for m in d["models"]], d.get("skipped", []))
+        return cls(d["source"], root, [ModelEntry(**m) for m in d["models"]], d.get("skipped", []),
+                   d.get("textures", []), d.get("hdris", []))
 
 
 def _rank(model_id: str) -> str:
@@ -132,3 +143,32 @@ def index_models(root: str | Path, source: str, freeze: FreezeConfig | None = No
         man.models.append(ModelEntry(m.model_id, m.category, source, d.name, "", m.checksum, len(m.articulated)))
     assign_splits(man.models, test_fraction)
     return man
+
+
+def file_checksum(paths) -> str:
+    h = hashlib.sha256()
+    for f in sorted(paths):
+        h.update(Path(f).name.encode())
+        h.update(Path(f).read_bytes())
+    return h.hexdigest()
+
+
+def index_textures(folder: str | Path, test_fraction: float = 0.2) -> list[dict]:
+    """Texture sets (sub-folders with a colour map) with their split and checksum."""
+    from .lighting import split_of
+    from .textures import library_sets
+
+    out = []
+    for s in library_sets(str(folder)):
+        files = [v for k, v in s.items() if k != "name"]
+        out.append({"id": f"tex-{s['name']}", "path": s["name"], "split": split_of(s["name"], test_fraction),
+                    "checksum": file_checksum(files)})
+    return out
+
+
+def index_hdris(folder: str | Path, test_fraction: float = 0.2) -> list[dict]:
+    from .lighting import split_of
+
+    files = sorted(p for p in Path(folder).expanduser().iterdir() if p.suffix.lower() in (".hdr", ".exr"))
+    return [{"id": f"hdr-{p.stem}", "path": p.name, "split": split_of(p.name, test_fraction),
+             "checksum": file_checksum([p])} for p in files]

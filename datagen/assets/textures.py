@@ -19,6 +19,7 @@ from .lighting import cct_rgb, split_of
 PART_FAMILIES = ("wood", "painted_metal", "brushed_steel", "plastic", "laminate")
 FLOOR_FAMILIES = ("wood_floor", "tiles", "concrete", "carpet")
 WALL_FAMILIES = ("paint", "plaster", "tiles")
+ROOM_FAMILIES = set(FLOOR_FAMILIES) | set(WALL_FAMILIES)
 MAP_KEYS = {"color": ("color", "albedo", "diffuse", "basecolor"), "roughness": ("roughness",),
             "normal": ("normalgl", "normal")}
 
@@ -35,7 +36,11 @@ def _color(rng, family: str) -> list:
         return (c / max(1.0, c.max())).clip(0, 1).tolist()
     if rng.random() < 0.3:
         return [float(rng.uniform(0.7, 0.95))] * 3
-    return rng.uniform(0.05, 0.95, 3).tolist()
+    c = rng.uniform(0.05, 0.95, 3)
+    if family in ROOM_FAMILIES:  # rooms: muted colours, as real floors and walls are
+        g = c.mean()
+        c = g + rng.uniform(0.1, 0.45) * (c - g)
+    return c.clip(0, 1).tolist()
 
 
 def procedural_material(family: str, rng: np.random.Generator, mid: str) -> dict:

@@ -86,8 +86,14 @@ def cmd_assets_index(args) -> int:
     from ..assets.manifest import index_models
     from ..config import FreezeConfig
 
+    from ..assets.manifest import index_hdris, index_textures
+
     man = index_models(args.partnet_dir, "partnet", FreezeConfig(), args.test_fraction, progress=True)
-    man.write(args.out)
+    if args.textures:
+        man.textures = index_textures(args.textures, args.test_fraction)
+    if args.hdris:
+        man.hdris = index_hdris(args.hdris, args.test_fraction)
+    man.write(args.out, relative_root=args.relative)
     by_cat = {}
     for m in man.models:
         by_cat.setdefault(m.category, {"trainval": 0, "test": 0})[m.split] += 1
@@ -183,6 +189,9 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--partnet-dir", required=True)
     i.add_argument("--out", required=True)
     i.add_argument("--test-fraction", type=float, default=0.2)
+    i.add_argument("--textures", help="also list the texture sets of this folder")
+    i.add_argument("--hdris", help="also list the HDR maps of this folder")
+    i.add_argument("--relative", action="store_true", help="store the root relative to the manifest file")
     i.set_defaults(fn=cmd_assets_index)
     s = asub.add_parser("build-shapes", help="fill the shape cache for every asset of the configured source")
     cfg_args(s)

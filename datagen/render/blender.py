@@ -88,6 +88,7 @@ class BlenderSession:
         c.use_denoising = bool(r.get("denoise", True))
         c.max_bounces = int(r.get("max_bounces", 4))
         c.use_animated_seed = False
+        c.use_light_tree = False  # one environment and at most one lamp: the tree only costs time
         scene.render.threads_mode = "FIXED" if self.threads else "AUTO"
         if self.threads:
             scene.render.threads = self.threads
@@ -113,7 +114,7 @@ class BlenderSession:
         world.use_nodes = True
         nt = world.node_tree
         bg = nt.nodes.get("Background")
-        bg.inputs["Strength"].default_value = float(L.get("strength", 1.0))
+        bg.inputs["Strength"].default_value = float(L.get("strength", 1.0)) * float(L.get("hdr", {}).get("scale", 1.0))
         if L.get("hdr"):
             env = nt.nodes.new("ShaderNodeTexEnvironment")
             env.image = bpy.data.images.load(L["hdr"]["path"], check_existing=True)

@@ -68,15 +68,26 @@ def scene_geometry(spec: SceneSpec, with_room: bool = True) -> SceneGeometry:
     return SceneGeometry(pieces, {i.id: instance_boxes(i) for i in spec.instances})
 
 
-def _choose_instances(cfg: Config, man: Manifest, split: str, rs: np.random.Generator) -> list[InstanceSpec]:
-    pools = {c: ms for c, ms in man.by_split(split, cfg.assets.categories).items() if ms}
-    if not pools:
+def available_categories(cfg: Config, man: Manifest, split: str) -> list[str]:
+    """Categories with at least one model in the split, in the config's order."""
+    pools = man.by_split(split, cfg.assets.categories)
+    return [c for c in cfg.assets.categories if pools.get(c)]
+
+
+def _choose_instances(cfg: Config, man: Manifest, split: str, index: int, rs: np.random.Generator) -> list[InstanceSpec]:
+    pools = man.by_split(split, cfg.assets.categories)
+    cats = available_categories(cfg, man, split)
+    if not cats:
         raise SceneFailed(f"no models for split {split!r} in categories {cfg.assets.categories}")
-    cats = sorted(pools)
     n = int(rs.integers(cfg.scene.instances[0], cfg.scene.instances[1] + 1))
     out = []
     for k in range(n):
         cat = cats[int(rs.integers(len(cats)))]
+        if k == 0 and cfg.scene.cover_categories:
+            # the scene's first category cycles over scenes (numbered across splits), so a
+            # short run still shows every category; marginals stay uniform
+            offset = cfg.splits["trainval"].scenes if split == "test" and "trainval" in cfg.splits else 0
+            cat = cats[(index + offset) % len(cats)]
         entry = pools[cat][int(rs.integers(len(pools[cat])))]
         inst = sample_instance(load_entry(man, entry.id, cfg), rs, cfg.augment)
         inst.id = k + 1
@@ -106,7 +117,7 @@ def _appearance(cfg: Config, spec: SceneSpec, rm: np.random.Generator, rl: np.ra
         spec.lighting["area_light"] = {
             "position": [float(rl.uniform(*c.x)), float(c.height - 0.05), float(rl.uniform(*c.z))],
             "size": float(rl.uniform(0.5, 1.5)),
-            "power": float(rl.uniform(100, 600)),
+            "power": float(rl.uniform(15, 80)),  # watts: a ceiling lamp, comparable to the sky through the open top
             "color": cct_rgb(rl.uniform(2700, 6500)).clip(0, 10).tolist(),
         }
 
@@ -138,16 +149,25 @@ def sample_cameras(cfg: Config, spec: SceneSpec, geom: SceneGeometry, footprints
     return cams, rejected
 
 
-def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: list[dict]) -> SceneSpec:
-    log = {"attempts": 0, "placement_rejections": 0, "camera_rejections": {}, "failures": []}
+def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: list[dict],
+                 timings: dict | None = None) -> SceneSpec:
+    """``timings`` (optional) receives seconds spent in instances + placement and in cameras + visibility."""
+    import time
+
+    log = {"attempts": 0, "placement_rejections": 0, "camera_rejections": {}, "cameras_sampled": 0, "failures": []}
+    timings = timings if timings is not None else {}
+    timings.setdefault("placement", 0.0)
+    timings.setdefault("cameras", 0.0)
     for attempt in range(cfg.scene.max_attempts):
         log["attempts"] = attempt + 1
+        t0 = time.perf_counter()
         rs = scene_rng(cfg.seed, split, index, attempt, "scene")
-        instances = _choose_instances(cfg, man, split, rs)
+        instances = _choose_instances(cfg, man, split, index, rs)
         try:
             footprints, rej = place_instances(instances, rs, cfg.scene)
         except PlacementFailed as e:
             log["failures"].append(f"attempt {attempt}: {e}")
+            timings["placement"] += time.perf_counter() - t0
             continue
         log["placement_rejections"] += rej
         center = scene_center(footprints)
@@ -155,9 +175,13 @@ def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: l
         room = RoomSpec(x, z, float(rs.uniform(*cfg.scene.room.wall_height)))
         spec = SceneSpec(split, index, cfg.seed, attempt, room, instances)
         geom = scene_geometry(spec)
+        t1 = time.perf_counter()
+        timings["placement"] += t1 - t0
         cams, rejected = sample_cameras(cfg, spec, geom, footprints, scene_rng(cfg.seed, split, index, attempt, "camera"))
+        timings["cameras"] += time.perf_counter() - t1
         for k, v in rejected.items():
             log["camera_rejections"][k] = log["camera_rejections"].get(k, 0) + v
+        log["cameras_sampled"] += len(cams) + sum(rejected.values())
         if not cams:
             log["failures"].append(f"attempt {attempt}: no camera sees a non-ignored instance")
             continue

@@ -149,7 +149,9 @@ def union(pieces: list[trimesh.Trimesh]) -> trimesh.Trimesh:
 
 def auto(pieces: list[trimesh.Trimesh], res: int = 128, pad: float = 0.05, thicken: bool = False) -> trimesh.Trimesh:
     if closed_pieces(pieces) is not None:
-        return union(pieces)
+        out = union(pieces)
+        if is_closed_volume(out):  # solids touching only along an edge union to a non-manifold edge
+            return out
     return flood_fill(trimesh.util.concatenate(pieces), res, pad, thicken)
 
 

@@ -62,36 +62,46 @@ def cylinder(center, radius: float, length: float, axis: str = "z", sections: in
     return m
 
 
-def ring(center, r_in: float, r_out: float, length: float, axis: str = "z", sections: int = 12) -> list[trimesh.Trimesh]:
-    """A polygonal tube made of flat slabs (drums, porthole rims)."""
-    out = []
-    r_mid, t = (r_in + r_out) / 2, r_out - r_in
-    w = 2 * r_out * np.tan(np.pi / sections) + 1e-3
-    for k in range(sections):
-        ang = 2 * np.pi * k / sections
-        slab = box((-w / 2, -t / 2, -length / 2), (w / 2, t / 2, length / 2))
-        R = np.array([[np.cos(ang), -np.sin(ang), 0], [np.sin(ang), np.cos(ang), 0], [0, 0, 1.0]])
-        slab.apply_transform(rigid(R, R @ np.array([0, r_mid, 0])))
-        if axis == "y":
-            slab.apply_transform(rigid(np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0.0]])))
-        slab.apply_translation(center)
-        out.append(slab)
-    return out
+def ring(center, r_in: float, r_out: float, length: float, axis: str = "z", sections: int = 24) -> trimesh.Trimesh:
+    """A closed tube (drums, porthole rims)."""
+    m = trimesh.creation.annulus(r_min=r_in, r_max=r_out, height=length, sections=sections)
+    R = {"z": np.eye(3), "y": np.array([[1, 0, 0], [0, 0, 1], [0, -1, 0.0]])}[axis]
+    m.apply_transform(rigid(R, center))
+    return m
 
 
-def hollow_box(lo, hi, t: float, open_face: str = "front") -> list[trimesh.Trimesh]:
-    """Five panels of a box with one face open ('front' = +z, 'top' = +y)."""
+def hollow_box(lo, hi, t: float, open_face: str | tuple = "front") -> list[trimesh.Trimesh]:
+    """The panels of a box with one face (or several) open ('front' = +z, 'top' = +y).
+
+    Panels meet without overlapping: overlapping panels would leave coplanar duplicate
+    faces on the outside, which render as shadow acne (a face shadowing its twin).
+    """
     (x0, y0, z0), (x1, y1, z1) = lo, hi
-    panels = {
-        "bottom": ((x0, y0, z0), (x1, y0 + t, z1)),
-        "top": ((x0, y1 - t, z0), (x1, y1, z1)),
-        "left": ((x0, y0, z0), (x0 + t, y1, z1)),
-        "right": ((x1 - t, y0, z0), (x1, y1, z1)),
-        "back": ((x0, y0, z0), (x1, y1, z0 + t)),
-        "front": ((x0, y0, z1 - t), (x1, y1, z1)),
-    }
-    panels.pop(open_face)
-    return [box(a, b) for a, b in panels.values()]
+    opened = {open_face} if isinstance(open_face, str) else set(open_face)
+    bottom = "bottom" not in opened
+    top = "top" not in opened
+    ya, yb = y0 + (t if bottom else 0.0), y1 - (t if top else 0.0)
+    back = "back" not in opened
+    front = "front" not in opened
+    za, zb = z0 + (t if back else 0.0), z1 - (t if front else 0.0)
+    panels = []
+    if bottom:
+        panels.append(((x0, y0, z0), (x1, y0 + t, z1)))
+    if top:
+        panels.append(((x0, y1 - t, z0), (x1, y1, z1)))
+    panels.append(((x0, ya, z0), (x0 + t, yb, z1)))
+    panels.append(((x1 - t, ya, z0), (x1, yb, z1)))
+    if back:
+        panels.append(((x0 + t, ya, z0), (x1 - t, yb, z0 + t)))
+    if front:
+        panels.append(((x0 + t, ya, z1 - t), (x1 - t, yb, z1)))
+    return [box(a, b) for a, b in panels]
+
+
+def frame(x0, x1, y0, y1, z0, z1, fw: float) -> list[trimesh.Trimesh]:
+    """A rectangular frame (door window surround) of four bars that do not overlap."""
+    return [box((x0, y0, z0), (x1, y0 + fw, z1)), box((x0, y1 - fw, z0), (x1, y1, z1)),
+            box((x0, y0 + fw, z0), (x0 + fw, y1 - fw, z1)), box((x1 - fw, y0 + fw, z0), (x1, y1 - fw, z1))]
 
 
 def bar_handle(center, length: float, along: str, standoff: float = 0.03, radius: float = 0.008) -> list[trimesh.Trimesh]:

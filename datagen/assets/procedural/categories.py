@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .builder import ModelBuilder, bar_handle, box, cylinder, hollow_box, ring, wood_texture
+from .builder import ModelBuilder, bar_handle, box, cylinder, frame, hollow_box, ring, wood_texture
 
 T = 0.018  # panel thickness
 GAP = 0.003
@@ -58,8 +58,7 @@ def side_door(b: ModelBuilder, x0, x1, y0, y1, z0, hinge: str, t=T, label="door"
     d = b.articulated(label, "hinge", "revolute", axis, origin, _revolute_upper(b))
     if glass:
         fw = min(0.06, (x1 - x0) / 5)
-        b.add(d, [box((x0, y0, z0), (x1, y0 + fw, z0 + t)), box((x0, y1 - fw, z0), (x1, y1, z0 + t)),
-                  box((x0, y0, z0), (x0 + fw, y1, z0 + t)), box((x1 - fw, y0, z0), (x1, y1, z0 + t))], "front")
+        b.add(d, frame(x0, x1, y0, y1, z0, z0 + t, fw), "front")
         b.add(d, box((x0 + fw, y0 + fw, z0 + t * 0.3), (x1 - fw, y1 - fw, z0 + t * 0.6)), "glass")
     else:
         b.add(d, box((x0, y0, z0), (x1, y1, z0 + t)), "front")
@@ -74,11 +73,12 @@ def flap_door(b: ModelBuilder, x0, x1, y0, y1, z0, t=T, label="door", window=Fal
     """A door hinged along its bottom edge (dishwashers, ovens); opening tips it forward."""
     d = b.articulated(label, "hinge", "revolute", (1, 0, 0), (0.0, y0, z0), _revolute_upper(b))
     if window:
-        h = y1 - y0
-        b.add(d, [box((x0, y0, z0), (x1, y0 + 0.25 * h, z0 + t)), box((x0, y1 - 0.25 * h, z0), (x1, y1, z0 + t)),
-                  box((x0, y0, z0), (x0 + 0.12 * (x1 - x0), y1, z0 + t)), box((x1 - 0.12 * (x1 - x0), y0, z0), (x1, y1, z0 + t))],
+        h, w = y1 - y0, x1 - x0
+        fy, fx = 0.25 * h, 0.12 * w
+        b.add(d, [box((x0, y0, z0), (x1, y0 + fy, z0 + t)), box((x0, y1 - fy, z0), (x1, y1, z0 + t)),
+                  box((x0, y0 + fy, z0), (x0 + fx, y1 - fy, z0 + t)), box((x1 - fx, y0 + fy, z0), (x1, y1 - fy, z0 + t))],
               "front")
-        b.add(d, box((x0 + 0.1 * (x1 - x0), y0 + 0.2 * h, z0 + 0.3 * t), (x1 - 0.1 * (x1 - x0), y1 - 0.2 * h, z0 + 0.6 * t)), "glass")
+        b.add(d, box((x0 + 0.1 * w, y0 + 0.2 * h, z0 + 0.3 * t), (x1 - 0.1 * w, y1 - 0.2 * h, z0 + 0.6 * t)), "glass")
     else:
         b.add(d, box((x0, y0, z0), (x1, y1, z0 + t)), "front")
     if handle:
@@ -92,9 +92,8 @@ def drawer(b: ModelBuilder, x0, x1, y0, y1, z0, depth, t=T, label="drawer", hand
                       float(depth * b.rng.uniform(0.6, 0.9)))
     b.add(d, box((x0, y0, z0), (x1, y1, z0 + t)), "front")
     ix0, ix1, iy0, iy1 = x0 + 0.02, x1 - 0.02, y0 + 0.015, y1 - 0.03
-    if ix1 - ix0 > 0.04 and iy1 - iy0 > 0.02:
-        b.add(d, hollow_box((ix0, iy0, z0 - depth), (ix1, iy1, z0), 0.012, open_face="top")[:-1] +
-              [box((ix0, iy0, z0 - depth), (ix1, iy1, z0 - depth + 0.012))], "interior")
+    if ix1 - ix0 > 0.04 and iy1 - iy0 > 0.02:  # the drawer box: no front (the front panel is it)
+        b.add(d, hollow_box((ix0, iy0, z0 - depth), (ix1, iy1, z0), 0.012, open_face=("top", "front")), "interior")
     if handle:
         b.add(d, bar_handle(((x0 + x1) / 2, (y0 + y1) / 2 + 0.25 * (y1 - y0), z0 + t), min(0.3, 0.5 * (x1 - x0)), "x"), "handle")
     return d
@@ -146,14 +145,16 @@ def make_storage(b: ModelBuilder) -> None:
     for c in range(cols):
         x0 = -W / 2 + T + c * col_w
         if c > 0:
-            b.add(b.body, box((x0 - T / 2, base_h + T, -D / 2 + T), (x0 + T / 2, H - T, D / 2)), "body")
+            b.add(b.body, box((x0 - T / 2, base_h + T, -D / 2 + T), (x0 + T / 2, H - T, D / 2 - 0.002)), "body")
         k = int(per_col[c])
         heights = rng.dirichlet(np.full(k, 4.0)) * (H - base_h - 2 * T)
         y = base_h + T
         for r, h in enumerate(heights):
             y0, y1 = y, y + h
             if r > 0:
-                b.add(b.body, box((x0, y0 - T / 2, -D / 2 + T), (x0 + col_w, y0 + T / 2, D / 2)), "body")
+                sx0 = x0 + (T / 2 if c > 0 else 0.0)
+                sx1 = x0 + col_w - (T / 2 if c < cols - 1 else 0.0)
+                b.add(b.body, box((sx0, y0 - T / 2, -D / 2 + T), (sx1, y0 + T / 2, D / 2 - 0.004)), "body")
             fx0, fx1, fy0, fy1 = x0 + GAP, x0 + col_w - GAP, y0 + GAP, y1 - GAP
             if h < 0.35 and rng.random() < 0.8 or rng.random() < 0.3:
                 drawer(b, fx0, fx1, fy0, fy1, D / 2, D - 2 * T - 0.01)
@@ -246,10 +247,12 @@ def make_trashcan(b: ModelBuilder) -> None:
     if cabinet:  # kitchen bin cabinet: a pull-out drawer under the lid
         b.add(b.body, hollow_box((-W / 2, 0, -D / 2), (W / 2, H, D / 2), T, open_face="front"), "body")
         drawer(b, -W / 2 + GAP, W / 2 - GAP, 0.02, H * 0.6, D / 2, D - 0.06)
-        b.add(b.body, box((-W / 2, H * 0.6, D / 2 - T), (W / 2, H, D / 2)), "body")
+        b.add(b.body, box((-W / 2 + T, H * 0.6, D / 2 - T), (W / 2 - T, H - T, D / 2)), "body")
     else:
         b.add(b.body, hollow_box((-W / 2, 0, -D / 2), (W / 2, H, D / 2), 0.01, open_face="top"), "body")
-        b.add(b.body, box((-W / 2 - 0.005, H - 0.03, -D / 2 - 0.005), (W / 2 + 0.005, H, D / 2 + 0.005)), "dark")
+        rim = frame(-W / 2 - 0.005, W / 2 + 0.005, -D / 2 - 0.005, D / 2 + 0.005, H - 0.03, H + 0.002, 0.015)
+        b.add(b.body, [m.apply_transform(np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, 1, 0, 0], [0, 0, 0, 1.0]]))
+                       for m in rim], "dark")
     if rng.random() < 0.5 and not cabinet:  # pedal bin
         b.add(b.body, box((-0.05, 0.01, D / 2), (0.05, 0.03, D / 2 + 0.06)), "dark")
     lid_t = rng.uniform(0.02, 0.05)
@@ -267,7 +270,7 @@ def make_safe(b: ModelBuilder) -> None:
     b.add(b.body, hollow_box((-W / 2, 0.02, -D / 2), (W / 2, H, D / 2), wall), "body")
     plinth_or_feet(b, W, D, 0.02)
     if H > 0.6:
-        b.add(b.body, box((-W / 2 + wall, H * 0.5, -D / 2 + wall), (W / 2 - wall, H * 0.5 + 0.015, D / 2 - 0.01)), "interior")
+        b.add(b.body, box((-W / 2 + wall, H * 0.5, -D / 2 + wall), (W / 2 - wall, H * 0.5 + 0.015, D / 2 - wall - 0.01)), "interior")
     hinge = "right" if rng.random() < 0.6 else "left"
     door = side_door(b, -W / 2 + GAP, W / 2 - GAP, 0.02 + GAP, H - GAP, D / 2, hinge, t=rng.uniform(0.04, 0.07), handle=False)
     t_door = max(m.bounds[1][2] for m, _ in door.pieces)
@@ -285,7 +288,8 @@ def make_oven(b: ModelBuilder) -> None:
     H = rng.uniform(0.35, 0.6) if n == 1 and rng.random() < 0.4 else rng.uniform(0.8, 0.95)
     panel_h = 0.1
     b.add(b.body, hollow_box((-W / 2, 0, -D / 2), (W / 2, H, D / 2), T), "body")
-    b.add(b.body, box((-W / 2, H - panel_h, D / 2 - T), (W / 2, H, D / 2 + 0.01)), "dark")
+    # fronts overlap the carcass a little: edge-only contact would make the union non-manifold
+    b.add(b.body, box((-W / 2 + T / 2, H - panel_h, D / 2 - T / 2), (W / 2 - T / 2, H - T / 2, D / 2 + 0.01)), "dark")
     knobs(b, b.body, np.linspace(-W / 3, W / 3, int(rng.integers(2, 6))), H - panel_h / 2, D / 2 + 0.01)
     span = H - panel_h - 0.01
     heights = {1: [1.0], 2: [0.5, 0.5], 3: [0.42, 0.42, 0.16]}[n]
@@ -293,7 +297,7 @@ def make_oven(b: ModelBuilder) -> None:
     for k, frac in enumerate(reversed(heights)):
         h = frac * span
         if k > 0:
-            b.add(b.body, box((-W / 2 + T, y - T / 2, -D / 2 + T), (W / 2 - T, y + T / 2, D / 2)), "body")
+            b.add(b.body, box((-W / 2 + T, y - T / 2, -D / 2 + T), (W / 2 - T, y + T / 2, D / 2 - 0.002)), "body")
         small = n == 3 and k == 0
         flap_door(b, -W / 2 + GAP, W / 2 - GAP, y + GAP, y + h - GAP, D / 2, t=0.03, window=not small,
                   label="door")
@@ -315,8 +319,8 @@ def make_microwave(b: ModelBuilder) -> None:
         y0 = dh
     panel = rng.uniform(0.1, 0.14)
     b.add(b.body, hollow_box((-W / 2, y0, -D / 2), (W / 2, y0 + H, D / 2), T), "body")
-    b.add(b.body, box((W / 2 - panel, y0 + T, -D / 2 + T), (W / 2 - panel + T, y0 + H - T, D / 2)), "body")
-    b.add(b.body, box((W / 2 - panel, y0, D / 2 - 0.005), (W / 2, y0 + H, D / 2)), "dark")
+    b.add(b.body, box((W / 2 - panel, y0 + T, -D / 2 + T), (W / 2 - panel + T, y0 + H - T, D / 2 - 0.005)), "body")
+    b.add(b.body, box((W / 2 - panel, y0 + T / 2, D / 2 - T / 2), (W / 2 - T / 2, y0 + H - T / 2, D / 2 + 0.004)), "dark")
     buttons(b, b.body, np.linspace(W / 2 - panel + 0.03, W / 2 - 0.03, 2), y0 + H * 0.6, D / 2)
     tray = b.articulated("rotation_tray", "hinge", "continuous", (0, 1, 0), (-panel / 2, y0 + T, 0.0), 0.0,
                          reversed_=False)
@@ -336,6 +340,7 @@ def make_refrigerator(b: ModelBuilder) -> None:
     b.add(b.body, hollow_box((-W / 2, base_h, -D / 2), (W / 2, H, D / 2), 0.03), "body")
     for fy in np.linspace(base_h + 0.3, H - 0.3, 3):
         b.add(b.body, box((-W / 2 + 0.03, fy, -D / 2 + 0.03), (W / 2 - 0.03, fy + 0.006, D / 2 - 0.06)), "glass")
+    inner = (-W / 2 + 0.03, W / 2 - 0.03)
     t = rng.uniform(0.04, 0.06)
     z = D / 2
     left_hinge = rng.random() < 0.5
@@ -343,17 +348,17 @@ def make_refrigerator(b: ModelBuilder) -> None:
         side_door(b, -W / 2, W / 2, base_h, H, z, "left" if left_hinge else "right", t=t)
     elif layout == "top_freezer":
         ys = base_h + 0.7 * (H - base_h)
-        b.add(b.body, box((-W / 2, ys - 0.015, -D / 2 + 0.03), (W / 2, ys + 0.015, D / 2)), "body")
+        b.add(b.body, box((inner[0], ys - 0.015, -D / 2 + 0.03), (inner[1], ys + 0.015, D / 2 - 0.002)), "body")
         side_door(b, -W / 2, W / 2, base_h, ys - GAP, z, "left" if left_hinge else "right", t=t)
         side_door(b, -W / 2, W / 2, ys + GAP, H, z, "left" if left_hinge else "right", t=t)
     elif layout == "side_by_side":
         split = rng.uniform(-0.08, 0.0) * W
-        b.add(b.body, box((split - 0.015, base_h, -D / 2 + 0.03), (split + 0.015, H, D / 2)), "body")
+        b.add(b.body, box((split - 0.015, base_h + 0.03, -D / 2 + 0.03), (split + 0.015, H - 0.03, D / 2 - 0.002)), "body")
         side_door(b, -W / 2, split - GAP, base_h, H, z, "left", t=t)
         side_door(b, split + GAP, W / 2, base_h, H, z, "right", t=t)
     else:
         ys = base_h + 0.32 * (H - base_h)
-        b.add(b.body, box((-W / 2, ys - 0.015, -D / 2 + 0.03), (W / 2, ys + 0.015, D / 2)), "body")
+        b.add(b.body, box((inner[0], ys - 0.015, -D / 2 + 0.03), (inner[1], ys + 0.015, D / 2 - 0.002)), "body")
         side_door(b, -W / 2, -GAP, ys + GAP, H, z, "left", t=t)
         side_door(b, GAP, W / 2, ys + GAP, H, z, "right", t=t)
         side_door(b, -W / 2, W / 2, base_h, ys - GAP, z, "left" if left_hinge else "right", t=t)
@@ -371,14 +376,14 @@ def make_washing_machine(b: ModelBuilder) -> None:
     zf = D / 2 - T
     b.add(b.body, [box((-W / 2, 0, zf), (W / 2, cy - r, D / 2)), box((-W / 2, cy + r, zf), (W / 2, H, D / 2)),
                    box((-W / 2, cy - r, zf), (-r, cy + r, D / 2)), box((r, cy - r, zf), (W / 2, cy + r, D / 2))], "body")
-    b.add(b.body, ring((0, cy, 0.0), r * 0.95, r, D - 0.1, sections=12), "handle")
-    b.add(b.body, box((-W / 2, panel_y, D / 2), (W / 2, H, D / 2 + 0.005)), "dark")
+    b.add(b.body, ring((0, cy, 0.0), r * 0.95, r, D - 0.1, sections=24), "handle")
+    b.add(b.body, box((-W / 2 + 0.01, panel_y, D / 2), (W / 2 - 0.01, H - 0.01, D / 2 + 0.005)), "dark")
     knobs(b, b.body, [W / 2 - 0.1], (panel_y + H) / 2, D / 2 + 0.005, r=0.03)
     buttons(b, b.body, np.linspace(-W / 2 + 0.06, -0.05, int(rng.integers(2, 6))), (panel_y + H) / 2, D / 2 + 0.005)
     ro = r * rng.uniform(1.08, 1.2)
     hinge_x = -ro
     door = b.articulated("door", "hinge", "revolute", (0, -1, 0), (hinge_x, cy, D / 2), _revolute_upper(b))
-    b.add(door, ring((ro * 0.0, cy, D / 2 + 0.025), ro * 0.75, ro, 0.05, sections=16), "front")
+    b.add(door, ring((0.0, cy, D / 2 + 0.025), ro * 0.75, ro, 0.05, sections=32), "front")
     b.add(door, cylinder((0, cy, D / 2 + 0.02), ro * 0.78, 0.02), "glass")
     b.add(door, box((ro * 0.85, cy - 0.04, D / 2 + 0.04), (ro * 1.02, cy + 0.04, D / 2 + 0.065)), "dark")
 

@@ -1,0 +1,253 @@
+"""``make bench``: speed and memory figures, printed (never asserted in tests).
+
+    python -m datagen.bench                  # all sections at their default sizes
+    python -m datagen.bench scene render     # some sections
+    python -m datagen.bench memory --frames 400
+    python -m datagen.bench shapes --all-methods --markdown docs/SHAPES.md
+
+scene:  placement + cameras + visibility of 4-instance scenes, pinned to one core, and the
+        share of sampled cameras rejected (and why).
+render: the default config with warm caches: seconds per frame by stage (scene sampling,
+        visibility, Blender scene build, Cycles render, export), and the overhead ratio
+        (end-to-end wall time / Cycles render time).
+memory: one worker rendering many frames (tiny images, so it is quick): resident memory
+        every 50 frames and the peak.
+shapes: seconds per part for the configured watertight method, and for the alternatives.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+REPO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
+
+
+def _cfg(overrides=(), cache=None):
+    from .config import load_config
+
+    over = list(overrides)
+    if cache:
+        over.append(f"cache_dir={cache}")
+    return load_config(REPO_CONFIG, over)
+
+
+def _rss_mb() -> tuple[float, float]:
+    cur = peak = 0.0
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                cur = int(line.split()[1]) / 1024
+            elif line.startswith("VmHWM:"):
+                peak = int(line.split()[1]) / 1024
+    return cur, peak
+
+
+def bench_scene(n: int, cache) -> dict:
+    from .assets.library import resolve_manifest
+    from .assets.lighting import hdr_pool
+    from .scene.sample import sample_scene
+
+    cfg = _cfg(["scene.instances=[4,4]"], cache)
+    man = resolve_manifest(cfg, progress=False)
+    pool = hdr_pool("trainval", None, cfg.lighting.pool["trainval"], cfg.resolved_cache_dir(), cfg.lighting.resolution)
+    sample_scene(cfg, man, "trainval", 10_000, pool)  # load models once
+    try:
+        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+        pinned = True
+    except (AttributeError, OSError):
+        pinned = False
+    tot = {"placement": 0.0, "cameras": 0.0}
+    sampled = accepted = 0
+    reasons: dict = {}
+    t = time.perf_counter()
+    for i in range(n):
+        tm: dict = {}
+        s = sample_scene(cfg, man, "trainval", i, pool, tm)
+        for k in tot:
+            tot[k] += tm[k]
+        sampled += s.log["cameras_sampled"]
+        accepted += len(s.cameras)
+        for k, v in s.log["camera_rejections"].items():
+            reasons[k] = reasons.get(k, 0) + v
+    wall = time.perf_counter() - t
+    if pinned:
+        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    out = {"scenes": n, "one_core": pinned, "seconds_per_scene": wall / n,
+           "placement_seconds_per_scene": tot["placement"] / n, "cameras_visibility_seconds_per_scene": tot["cameras"] / n,
+           "cameras_sampled": sampled, "cameras_rejected_share": 1 - accepted / max(sampled, 1), "rejections": reasons}
+    print(f"[scene] 4-instance scenes, {'one core' if pinned else 'all cores'}: {out['seconds_per_scene']:.3f} s/scene "
+          f"(instances + placement {out['placement_seconds_per_scene']:.3f} s, cameras + visibility "
+          f"{out['cameras_visibility_seconds_per_scene']:.3f} s; target < 1 s)")
+    print(f"[scene] cameras sampled {sampled}, rejected {out['cameras_rejected_share'] * 100:.1f}% {reasons}")
+    return out
+
+
+def bench_render(scenes: int, cache) -> dict:
+    from .pipeline import generate
+
+    cfg = _cfg([], cache)
+    cfg.splits = {"trainval": cfg.splits["trainval"].model_copy(update={"scenes": scenes})}
+    with tempfile.TemporaryDirectory() as tmp:
+        warm = cfg.model_copy(deep=True)
+        warm.splits = {"trainval": warm.splits["trainval"].model_copy(update={"scenes": 1})}
+        generate(warm, Path(tmp) / "warm", progress=False)  # procedural library, HDR maps, shapes
+        t = time.perf_counter()
+        summary = generate(cfg, Path(tmp) / "run", progress=False)
+        wall = time.perf_counter() - t
+    tm = summary["timings"]
+    frames = max(tm["frames"], 1)
+    scene_only = tm["scene_seconds"]
+    out = {"frames": tm["frames"], "wall_seconds": wall, "device": "see scene.json log",
+           "per_frame": {"scene_sampling": (scene_only - tm.get("cameras_seconds", 0)) / frames,
+                         "visibility": tm.get("cameras_seconds", 0) / frames,
+                         "blender_build": tm["build_seconds"] / frames, "cycles_render": tm["render_seconds"] / frames,
+                         "export": tm["export_seconds"] / frames, "end_to_end": wall / frames},
+           "overhead_ratio": wall / max(tm["render_seconds"], 1e-9)}
+    pf = out["per_frame"]
+    print(f"[render] default config, warm caches, {tm['frames']} frames at {cfg.camera.width}x{cfg.camera.height}, "
+          f"{cfg.render.samples} samples: {pf['end_to_end']:.2f} s/frame end to end")
+    print("[render] per frame: " + ", ".join(f"{k} {v:.3f} s" for k, v in pf.items() if k != "end_to_end"))
+    print(f"[render] overhead ratio (wall / Cycles) {out['overhead_ratio']:.3f} (target <= 1.25)")
+    return out
+
+
+def bench_memory(frames: int, cache) -> dict:
+    from .assets.library import resolve_manifest
+    from .assets.lighting import hdr_pool
+    from .export.writer import write_frame
+    from .render.blender import BlenderSession
+    from .scene.sample import sample_scene
+
+    cfg = _cfg(["camera.width=160", "camera.height=90", "render.samples=1", "render.denoise=false",
+                "camera.per_scene=5"], cache)
+    man = resolve_manifest(cfg, progress=False)
+    pool = hdr_pool("trainval", None, cfg.lighting.pool["trainval"], cfg.resolved_cache_dir(), cfg.lighting.resolution)
+    session = BlenderSession("cpu")
+    done, marks, i = 0, [], 0
+    start = _rss_mb()[0]
+    t = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        while done < frames:
+            spec = sample_scene(cfg, man, "trainval", 20_000 + i, pool)
+            i += 1
+            session.build(spec)
+            for cam in spec.cameras:
+                fr = session.render(cam)
+                write_frame(Path(tmp) / f"{i}" / cam.id, spec, cam, fr.rgb, fr.depth, fr.part)
+                done += 1
+                if done % 50 == 0:
+                    cur, peak = _rss_mb()
+                    marks.append({"frames": done, "rss_mb": cur, "peak_mb": peak})
+                    print(f"[memory] {done:4d} frames ({i} scenes): resident {cur:7.1f} MB, peak {peak:7.1f} MB", flush=True)
+    session.close()
+    growth = marks[-1]["rss_mb"] - marks[0]["rss_mb"] if len(marks) > 1 else 0.0
+    print(f"[memory] {done} frames in {time.perf_counter() - t:.0f} s; resident at start {start:.0f} MB, "
+          f"growth from frame 50 to {done}: {growth:+.1f} MB")
+    return {"frames": done, "scenes": i, "marks": marks, "growth_mb": growth}
+
+
+def _shape_parts(cache, limit_fixture: int | None):
+    from .assets.loader import load_model
+    from .assets.procedural import build_model
+    from .categories import CATEGORIES
+    from .shape.export import asset_parts, part_pieces, to_normalized
+
+    shared = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "partnet_mobility"
+    out = []
+    tmp = Path(tempfile.mkdtemp(prefix="datagen-bench-"))
+    for c in CATEGORIES:
+        m = load_model(build_model(c, 0, tmp), source="procedural")
+        out += [("procedural", f"{m.model_id}/{p.index}", [to_normalized(x, p.box_center, p.box_size) for x in part_pieces(p)])
+                for p in asset_parts(m, False)]
+    if shared.is_dir():
+        fixture = []
+        for d in sorted(shared.iterdir()):
+            m = load_model(d)
+            fixture += [("partnet", f"{m.model_id}/{p.index}", [to_normalized(x, p.box_center, p.box_size) for x in part_pieces(p)])
+                        for p in asset_parts(m, False)]
+        out += fixture[:limit_fixture] if limit_fixture else fixture
+    else:
+        print(f"[shapes] {shared} not found: PartNet-Mobility parts left out")
+    return out
+
+
+def bench_shapes(all_methods: bool, markdown: str | None, cache) -> dict:
+    import numpy as np
+
+    from .shape.compare import markdown_table, measure, summarize
+
+    cfg = _cfg([], cache)
+    parts = _shape_parts(cache, None)
+    methods = [(cfg.shape.method, cfg.shape.resolution)]
+    if all_methods:
+        methods += [("flood_fill", 96), ("flood_fill", 128), ("tsdf", 128), ("alpha_wrap", 0), ("mesh2sdf", 128)]
+    rows = []
+    for source, name, pieces in parts:
+        for method, res in methods:
+            if method == "mesh2sdf":
+                try:
+                    import mesh2sdf  # noqa: F401
+                except ImportError:
+                    continue
+            r = measure(pieces, method, res or 128, 3000, name)
+            r["method"] = f"{method}@{res}" if res else method
+            r["source"] = source
+            rows.append(r)
+    result = {}
+    for source in ("procedural", "partnet"):
+        sub = [r for r in rows if r["source"] == source]
+        if not sub:
+            continue
+        summ = summarize(sub)
+        result[source] = summ
+        print(f"[shapes] {source} parts ({len({r.get('method') for r in sub}) and len(sub) // max(len(methods), 1)} parts):")
+        for s in summ:
+            print(f"[shapes]   {s['method']:16s} {s['seconds_mean']:.2f} s/part mean, {s['seconds_max']:.2f} max; "
+                  f"closed {s['closed_pct']:.0f}%; Chamfer {s['chamfer_pct_mean']:.3f}% of diag (max {s['chamfer_pct_max']:.3f}); "
+                  f"min recall {s['recall_min']:.3f}")
+    if markdown:
+        text = "\n".join(f"### {src} parts\n\n" + markdown_table(s) for src, s in result.items())
+        Path(markdown).write_text(text)
+        print(f"[shapes] wrote {markdown}")
+    per_part = [r["seconds_total"] for r in rows if r.get("method", "").startswith(cfg.shape.method) and "error" not in r]
+    print(f"[shapes] chosen method '{cfg.shape.method}': {np.mean(per_part):.2f} s/part mean over {len(per_part)} parts "
+          "(target <= 2 s on one core)")
+    return result
+
+
+def main(argv=None) -> int:
+    warnings.filterwarnings("ignore")
+    p = argparse.ArgumentParser(prog="python -m datagen.bench", description=__doc__.split("\n\n")[0])
+    p.add_argument("sections", nargs="*", default=["scene", "render", "memory", "shapes"],
+                   choices=["scene", "render", "memory", "shapes"])
+    p.add_argument("--scenes", type=int, default=20, help="scene section: 4-instance scenes")
+    p.add_argument("--render-scenes", type=int, default=4, help="render section: scenes of the default config")
+    p.add_argument("--frames", type=int, default=200, help="memory section: frames in one worker")
+    p.add_argument("--all-methods", action="store_true", help="shapes: also measure the alternatives")
+    p.add_argument("--markdown", help="shapes: write the comparison table here")
+    p.add_argument("--cache", help="cache folder (default: the config's)")
+    p.add_argument("--json", help="write all figures to this file")
+    args = p.parse_args(argv)
+    out = {}
+    for s in args.sections:
+        if s == "scene":
+            out[s] = bench_scene(args.scenes, args.cache)
+        elif s == "render":
+            out[s] = bench_render(args.render_scenes, args.cache)
+        elif s == "memory":
+            out[s] = bench_memory(args.frames, args.cache)
+        elif s == "shapes":
+            out[s] = bench_shapes(args.all_methods, args.markdown, args.cache)
+    if args.json:
+        Path(args.json).write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
