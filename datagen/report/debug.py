@@ -57,65 +57,105 @@ def part_label(frame: Frame, part) -> str:
     return f"{inst.category}:{part.name} {j.type} {state}"
 
 
-def draw_frame(frame: Frame, path: Path, dpi: int = 100) -> Path:
-    import matplotlib
+def overlay(frame: Frame, scale: int = 2, labels: bool = True) -> tuple[np.ndarray, dict[int, tuple]]:
+    """The RGB (upscaled by ``scale``) with boxes, axes and labels drawn in each part's colour.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Lines are drawn without anti-aliasing in exact palette colours, so a program can find
+    them again (the tests do). Returns the image and part id -> RGB colour.
+    """
+    from PIL import Image, ImageDraw, ImageFont
 
     H, W = frame.depth.shape
-    colours = palette(max([p.id for p in frame.parts], default=0) + 1)
-    fig, axes = plt.subplots(2, 2, figsize=(2 * W / dpi, 2 * H / dpi + 0.4), dpi=dpi)
-    ax = axes[0, 0]
-    ax.imshow(frame.rgb, extent=(0, W, H, 0))
-    ignored = {i.id for i in frame.instances if i.ignored}
+    colours = (palette(max([p.id for p in frame.parts], default=0) + 1) * 255).astype(int)
+    img = Image.fromarray(frame.rgb).resize((W * scale, H * scale), Image.NEAREST)
+    draw = ImageDraw.Draw(img)
+    font = ImageFont.load_default(size=max(8, 6 * scale))
+    col = {p.id: tuple(int(c) for c in colours[p.id]) for p in frame.parts}
+
+    def line(seg, c, width, dashed=False):
+        a, b = seg * scale
+        if not dashed:
+            draw.line([tuple(a), tuple(b)], fill=c, width=width)
+            return
+        n = max(2, int(np.linalg.norm(b - a) / 6))
+        for k in range(0, n, 2):
+            p0, p1 = a + (b - a) * k / n, a + (b - a) * min(k + 1, n) / n
+            draw.line([tuple(p0), tuple(p1)], fill=c, width=width)
+
     for p in frame.parts:
-        c = colours[p.id]
         for seg in box_segments(frame.K, p.box_closed):
-            ax.plot(seg[:, 0], seg[:, 1], color=c, lw=0.8, ls=(0, (3, 3)), antialiased=False)
+            line(seg, col[p.id], 1, dashed=True)
         for seg in box_segments(frame.K, p.box):
-            ax.plot(seg[:, 0], seg[:, 1], color=c, lw=1.2, antialiased=False)
+            line(seg, col[p.id], 2)
         if p.joint.type != "fixed":
             start = p.joint.origin if p.joint.type == "revolute" else p.box.center
             length = 0.5 * float(np.max(p.box.size))
             uv, front = project(frame.K, np.stack([start, start + length * p.joint.axis]))
             if front.all():
-                ax.annotate("", xy=uv[1], xytext=uv[0], arrowprops=dict(arrowstyle="->", color=c, lw=1.5))
+                a, b = uv * scale
+                draw.line([tuple(a), tuple(b)], fill=col[p.id], width=3)
+                d = (b - a) / max(np.linalg.norm(b - a), 1e-9)
+                nrm = np.array([-d[1], d[0]])
+                head = [tuple(b), tuple(b - 8 * d + 4 * nrm), tuple(b - 8 * d - 4 * nrm)]
+                draw.polygon(head, fill=col[p.id])
                 if p.joint.type == "revolute":
-                    ax.plot(*uv[0], marker="o", ms=4, color=c, mec="k", mew=0.5)
+                    draw.ellipse([a[0] - 4, a[1] - 4, a[0] + 4, a[1] + 4], outline=(0, 0, 0), fill=col[p.id])
+    for p in frame.parts if labels else []:
         uv, front = project(frame.K, p.box.center[None])
         if front[0] and 0 <= uv[0, 0] < W and 0 <= uv[0, 1] < H:
-            ax.text(uv[0, 0], uv[0, 1], part_label(frame, p), fontsize=5, color="w",
-                    bbox=dict(facecolor=c, alpha=0.7, lw=0, pad=1))
-    for inst in frame.instances:
+            x, y = uv[0] * scale
+            text = part_label(frame, p)
+            box = draw.textbbox((x, y), text, font=font)
+            draw.rectangle(box, fill=(0, 0, 0))
+            draw.text((x, y), text, fill=(255, 255, 255), font=font)
+    for inst in frame.instances if labels else []:
         m = frame.instance == inst.id
-        if inst.id in ignored and m.any():
+        if inst.ignored and m.any():
             vs, us = np.nonzero(m)
-            ax.plot([us.min(), us.max()], [vs.min(), vs.max()], color="r", lw=2)
-            ax.plot([us.min(), us.max()], [vs.max(), vs.min()], color="r", lw=2)
-            ax.text(us.min(), vs.min(), f"ignored {inst.category}", color="r", fontsize=6)
-    ax.set_xlim(0, W)
-    ax.set_ylim(H, 0)
-    ax.set_title("RGB, boxes (solid: current, dashed: closed), joint axes", fontsize=7)
-    axes[0, 1].imshow(colours[frame.part], extent=(0, W, H, 0), interpolation="nearest")
-    axes[0, 1].set_title("part mask", fontsize=7)
-    inst_col = palette(max([i.id for i in frame.instances], default=0) + 3)[::-1][: max(frame.instance.max() + 1, 1)]
-    inst_col[0] = 0
-    axes[1, 0].imshow(inst_col[frame.instance], extent=(0, W, H, 0), interpolation="nearest")
-    axes[1, 0].set_title("instance mask", fontsize=7)
-    d = np.where(frame.depth > 0, frame.depth, np.nan)
-    im = axes[1, 1].imshow(d, cmap="turbo", extent=(0, W, H, 0), interpolation="nearest")
-    fig.colorbar(im, ax=axes[1, 1], fraction=0.03, label="z-depth (m)")
-    axes[1, 1].set_title("depth", fontsize=7)
-    for a in axes.ravel():
-        a.set_xticks([])
-        a.set_yticks([])
-    ref = frame.ref
-    fig.suptitle(f"{ref.split}/{ref.scene}/{ref.frame}  {len(frame.instances)} instances, {len(frame.parts)} parts",
-                 fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
+            x0, x1, y0, y1 = us.min() * scale, (us.max() + 1) * scale, vs.min() * scale, (vs.max() + 1) * scale
+            draw.line([(x0, y0), (x1, y1)], fill=(255, 0, 0), width=3)
+            draw.line([(x0, y1), (x1, y0)], fill=(255, 0, 0), width=3)
+            draw.text((x0 + 2, y0 + 2), f"IGNORED {inst.category}", fill=(255, 0, 0), font=font)
+    return np.asarray(img), col
+
+
+PANEL_HEADER = 6  # plus 8 * scale pixels of title above each panel
+
+
+def draw_frame(frame: Frame, path: Path, scale: int = 2) -> Path:
+    """Four panels (scale x image size each): overlay, part mask, instance mask, depth."""
+    import matplotlib
+    from PIL import Image, ImageDraw
+
+    H, W = frame.depth.shape
+    over, _ = overlay(frame, scale)
+    pcol = (palette(max([p.id for p in frame.parts], default=0) + 1) * 255).astype(np.uint8)
+    icol = (palette(12)[::-1] * 255).astype(np.uint8)
+    icol[0] = 0
+    d = frame.depth
+    valid = d > 0
+    dn = np.zeros_like(d)
+    if valid.any():
+        lo, hi = np.percentile(d[valid], [1, 99])
+        dn = np.clip((d - lo) / max(hi - lo, 1e-6), 0, 1)
+    depth_rgb = (matplotlib.colormaps["turbo"](dn)[..., :3] * 255).astype(np.uint8)
+    depth_rgb[~valid] = 0
+    up = lambda a: np.asarray(Image.fromarray(a).resize((W * scale, H * scale), Image.NEAREST))  # noqa: E731
+    panels = [over, up(pcol[frame.part]), up(icol[np.clip(frame.instance, 0, len(icol) - 1)]), up(depth_rgb)]
+    titles = ["RGB: boxes (solid current, dashed closed), joint axes, labels", "part mask", "instance mask",
+              f"depth {d[valid].min():.2f}-{d[valid].max():.2f} m (turbo, 1-99 percentile)" if valid.any() else "depth"]
+    from PIL import ImageFont
+
+    head = 8 * scale + PANEL_HEADER
+    font = ImageFont.load_default(size=8 * scale)
+    sheet = Image.new("RGB", (2 * W * scale, 2 * (H * scale + head)), (255, 255, 255))
+    draw = ImageDraw.Draw(sheet)
+    for k, (im, t) in enumerate(zip(panels, titles)):
+        x, y = (k % 2) * W * scale, (k // 2) * (H * scale + head)
+        draw.text((x + 4, y + 2), t if k else f"{frame.ref.split}/{frame.ref.scene}/{frame.ref.frame}  {t}",
+                  fill=(0, 0, 0), font=font)
+        sheet.paste(Image.fromarray(im), (x, y + head))
+    sheet.save(path)
     return path
 
 

@@ -80,7 +80,7 @@ def summarize(raw: dict) -> dict:
         pc = Counter(i["parts"] for i in ci)
         table[c] = {
             "joint_types": sorted({p["type"] for p in cp}),
-            "part_count": {"most_frequent": pc.most_common(1)[0][0] if pc else None,
+            "part_count": {"most_frequent": min(k for k, v in pc.items() if v == max(pc.values())) if pc else None,
                            "min": min(pc) if pc else None, "max": max(pc) if pc else None},
             "instances": {s: sum(1 for i in ci if i["split"] == s) for s in ("trainval", "test")},
             "instances_non_ignored": {s: sum(1 for i in ci if i["split"] == s and not i["ignored"]) for s in ("trainval", "test")},
