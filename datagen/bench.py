@@ -161,10 +161,10 @@ def _shape_parts(cache, limit_fixture: int | None):
     shared = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "partnet_mobility"
     out = []
     tmp = Path(tempfile.mkdtemp(prefix="datagen-bench-"))
-    for c in CATEGORIES:
+    for c in CATEGORIES:  # the base and the first articulated part of one model per category
         m = load_model(build_model(c, 0, tmp), source="procedural")
         out += [("procedural", f"{m.model_id}/{p.index}", [to_normalized(x, p.box_center, p.box_size) for x in part_pieces(p)])
-                for p in asset_parts(m, False)]
+                for p in asset_parts(m, False)[:2]]
     if shared.is_dir():
         fixture = []
         for d in sorted(shared.iterdir()):
@@ -206,7 +206,7 @@ def bench_shapes(all_methods: bool, markdown: str | None, cache) -> dict:
             continue
         summ = summarize(sub)
         result[source] = summ
-        print(f"[shapes] {source} parts ({len({r.get('method') for r in sub}) and len(sub) // max(len(methods), 1)} parts):")
+        print(f"[shapes] {source} parts ({len(sub) // max(len(methods), 1)} parts):")
         for s in summ:
             print(f"[shapes]   {s['method']:16s} {s['seconds_mean']:.2f} s/part mean, {s['seconds_max']:.2f} max; "
                   f"closed {s['closed_pct']:.0f}%; Chamfer {s['chamfer_pct_mean']:.3f}% of diag (max {s['chamfer_pct_max']:.3f}); "

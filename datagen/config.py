@@ -38,6 +38,12 @@ def _check_range(v, lo=None, hi=None):
     return v
 
 
+def _known_categories(names) -> None:
+    bad = [c for c in names if c not in CATEGORIES]
+    if bad:
+        raise ValueError(f"unknown categories {bad}; allowed: {list(CATEGORIES)}")
+
+
 class SplitConfig(_Strict):
     scenes: int = Field(4, ge=0, description="scenes to generate in this split")
 
@@ -69,9 +75,7 @@ class AssetsConfig(_Strict):
     @field_validator("categories")
     @classmethod
     def _known(cls, v):
-        bad = [c for c in v if c not in CATEGORIES]
-        if bad:
-            raise ValueError(f"unknown categories {bad}; allowed: {list(CATEGORIES)}")
+        _known_categories(v)
         if not v:
             raise ValueError("at least one category is needed")
         return v
@@ -120,9 +124,7 @@ class AugmentConfig(_Strict):
     @field_validator("sizes")
     @classmethod
     def _cats(cls, v):
-        bad = [c for c in v if c not in CATEGORIES]
-        if bad:
-            raise ValueError(f"unknown categories {bad}; allowed: {list(CATEGORIES)}")
+        _known_categories(v)
         missing = [c for c in CATEGORIES if c not in v]
         if missing:
             raise ValueError(f"size ranges missing for {missing}")

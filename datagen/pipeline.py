@@ -42,6 +42,7 @@ class SceneResult:
     error: str = ""
     timings: dict = field(default_factory=dict)
     cameras_sampled: int = 0
+    skipped_models: dict = field(default_factory=dict)
 
 
 def scene_complete(scene_dir: Path) -> bool:
@@ -73,6 +74,7 @@ class _Worker:
             return res
         res.timings["scene"] = time.perf_counter() - t0
         res.cameras_sampled = spec.log["cameras_sampled"]
+        res.skipped_models = spec.log["skipped_models"]
         self.render_scene(spec, res)
         return res
 
@@ -166,6 +168,12 @@ def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resu
     cache = cfg.resolved_cache_dir()
     pools = {s: hdr_pool(s, cfg.lighting.hdr_dir, cfg.lighting.pool[s], cache, cfg.lighting.resolution,
                          cfg.assets.test_fraction) for s in splits}
+    from .scene.sample import available_categories
+
+    missing = {s: [c for c in cfg.assets.categories if c not in available_categories(cfg, man, s)] for s in splits}
+    for s, cats in missing.items():
+        if cats:
+            log.warning("split %s: no %s models in the %s source; left out of sampling", s, ", ".join(cats), man.source)
     jobs, done = plan_jobs(cfg, out, splits, resume)
     results: list[SceneResult] = []
     bar = None
@@ -193,12 +201,17 @@ def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resu
     failures = [{"split": r.split, "scene": f"{r.index:06d}", "error": r.error} for r in results if r.error]
     for f in failures:
         log.warning("scene %s/%s skipped: %s", f["split"], f["scene"], f["error"].splitlines()[0])
+    for s in splits:
+        clean_stale_tmp(out / s)  # scenes that failed half-way
+    skipped_models = {}
+    for r in results:
+        skipped_models.update(r.skipped_models)
     asset_report = {}
     if shapes:
         from .shape.export import export_assets
 
         asset_report = export_assets(cfg, man, out, progress=progress)
-    summary = write_dataset_json(cfg, out, man, failures, asset_report)
+    summary = write_dataset_json(cfg, out, man, failures, asset_report, missing, skipped_models, pools)
     summary["wall_seconds"] = time.perf_counter() - t_start
     summary["timings"] = _timing_summary(results)
     summary["resumed_scenes"] = done
@@ -223,7 +236,8 @@ def count_dataset(out: Path) -> dict:
     return splits
 
 
-def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, asset_report: dict) -> dict:
+def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, asset_report: dict,
+                       missing: dict, skipped_models: dict, pools: dict) -> dict:
     prev = {}
     if (out / "dataset.json").exists():
         try:
@@ -242,7 +256,9 @@ def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, as
         "seed": cfg.seed,
         "config": cfg.to_json(),
         "assets": {"source": man.source, "root": man.root, "models": len(man.models),
-                   "skipped_models": man.skipped},
+                   "skipped_models": man.skipped + [{"model": k, "reason": v} for k, v in sorted(skipped_models.items())],
+                   "missing_categories": missing},
+        "lighting": {s: [{"id": e["id"], "path": e["path"], "kind": e["kind"]} for e in p] for s, p in pools.items()},
         "splits": count_dataset(out),
         "skipped_scenes": skipped,
         "shapes": asset_report,

@@ -13,7 +13,7 @@ import trimesh
 from ..articulation.instance import InstanceSpec, sample_instance
 from ..assets.library import load_entry
 from ..assets.manifest import Manifest
-from ..assets.model import load_mesh
+from ..assets.model import AssetError, load_mesh
 from ..assets.textures import MaterialPool
 from ..camera.sampling import camera_intrinsics, sample_camera
 from ..config import Config
@@ -74,7 +74,8 @@ def available_categories(cfg: Config, man: Manifest, split: str) -> list[str]:
     return [c for c in cfg.assets.categories if pools.get(c)]
 
 
-def _choose_instances(cfg: Config, man: Manifest, split: str, index: int, rs: np.random.Generator) -> list[InstanceSpec]:
+def _choose_instances(cfg: Config, man: Manifest, split: str, index: int, rs: np.random.Generator,
+                      bad_models: dict) -> list[InstanceSpec]:
     pools = man.by_split(split, cfg.assets.categories)
     cats = available_categories(cfg, man, split)
     if not cats:
@@ -88,8 +89,18 @@ def _choose_instances(cfg: Config, man: Manifest, split: str, index: int, rs: np
             # short run still shows every category; marginals stay uniform
             offset = cfg.splits["trainval"].scenes if split == "test" and "trainval" in cfg.splits else 0
             cat = cats[(index + offset) % len(cats)]
-        entry = pools[cat][int(rs.integers(len(pools[cat])))]
-        inst = sample_instance(load_entry(man, entry.id, cfg), rs, cfg.augment)
+        candidates = [e for e in pools[cat] if e.id not in bad_models]
+        model = None
+        while candidates and model is None:
+            entry = candidates[int(rs.integers(len(candidates)))]
+            try:
+                model = load_entry(man, entry.id, cfg)
+            except AssetError as e:  # skip the model, report it, draw another
+                bad_models[entry.id] = str(e)
+                candidates = [c for c in candidates if c.id != entry.id]
+        if model is None:
+            raise SceneFailed(f"no usable {cat} model in split {split!r}: {sorted(bad_models)}")
+        inst = sample_instance(model, rs, cfg.augment)
         inst.id = k + 1
         out.append(inst)
     return out
@@ -154,7 +165,8 @@ def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: l
     """``timings`` (optional) receives seconds spent in instances + placement and in cameras + visibility."""
     import time
 
-    log = {"attempts": 0, "placement_rejections": 0, "camera_rejections": {}, "cameras_sampled": 0, "failures": []}
+    log = {"attempts": 0, "placement_rejections": 0, "camera_rejections": {}, "cameras_sampled": 0, "failures": [],
+           "skipped_models": {}}
     timings = timings if timings is not None else {}
     timings.setdefault("placement", 0.0)
     timings.setdefault("cameras", 0.0)
@@ -162,7 +174,7 @@ def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: l
         log["attempts"] = attempt + 1
         t0 = time.perf_counter()
         rs = scene_rng(cfg.seed, split, index, attempt, "scene")
-        instances = _choose_instances(cfg, man, split, index, rs)
+        instances = _choose_instances(cfg, man, split, index, rs, log["skipped_models"])
         try:
             footprints, rej = place_instances(instances, rs, cfg.scene)
         except PlacementFailed as e:

@@ -1,0 +1,64 @@
+"""The `datagen` command's subcommands, run as a user runs them."""
+import json
+import subprocess
+import sys
+
+import pytest
+
+from conftest import FIXTURES, REPO, needs_fixtures
+
+pytestmark = pytest.mark.heavy
+
+
+def run(*args, cache):
+    r = subprocess.run([sys.executable, "-m", "datagen", *args], capture_output=True, text=True, cwd=REPO,
+                       env={**__import__("os").environ, "DATAGEN_CACHE": str(cache)})
+    return r
+
+
+def test_help_lists_the_subcommands():
+    r = subprocess.run([sys.executable, "-m", "datagen", "--help"], capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0
+    for cmd in ("generate", "validate", "assets", "debug-scene", "stats"):
+        assert cmd in r.stdout
+
+
+def test_build_procedural_and_shapes(tmp_path, cache_dir):
+    r = run("assets", "build-procedural", "--count", "2", "--out", str(tmp_path / "lib"), cache=cache_dir)
+    assert r.returncode == 0, r.stderr
+    man = json.loads((tmp_path / "lib" / "manifest.json").read_text())
+    assert len(man["models"]) == 20 and {m["category"] for m in man["models"]} == {
+        "dishwasher", "trashcan", "safe", "oven", "storage", "table", "microwave", "refrigerator", "washing_machine", "box"}
+    r = run("assets", "build-shapes", "--config", "configs/test.yaml", "--limit", "2", "assets.source=manifest",
+            f"assets.manifest={tmp_path / 'lib' / 'manifest.json'}", f"cache_dir={cache_dir}", cache=cache_dir)
+    assert r.returncode == 0, r.stderr
+    assert "shapes for 2 assets" in r.stdout
+
+
+@needs_fixtures
+def test_index_a_partnet_folder(tmp_path, cache_dir):
+    r = run("assets", "index", "--partnet-dir", str(FIXTURES), "--out", str(tmp_path / "pm.json"), cache=cache_dir)
+    assert r.returncode == 0, r.stderr
+    man = json.loads((tmp_path / "pm.json").read_text())
+    assert len(man["models"]) == 9 and not man["skipped"]
+    committed = json.loads((REPO / "assets_manifest" / "fixtures.json").read_text())
+    assert {(m["id"], m["checksum"], m["split"]) for m in man["models"]} == {
+        (m["id"], m["checksum"], m["split"]) for m in committed["models"]}
+
+
+def test_debug_scene_fresh_and_stats(tmp_path, cache_dir, tiny_dataset):
+    r = run("debug-scene", "--config", "configs/test.yaml", "--split", "test", "--index", "0", "--out",
+            str(tmp_path / "dbg"), f"cache_dir={cache_dir}", cache=cache_dir)
+    assert r.returncode == 0, r.stderr
+    assert len(list((tmp_path / "dbg").glob("test-000000-*.png"))) == 2
+    assert (tmp_path / "dbg" / "test-000000.glb").exists()
+    r = run("stats", str(tiny_dataset), "--out", str(tmp_path / "rep"), cache=cache_dir)
+    assert r.returncode == 0, r.stderr
+    assert (tmp_path / "rep" / "report.html").exists() and (tmp_path / "rep" / "stats.json").exists()
+
+
+def test_validate_exit_codes(tiny_dataset, tmp_path, cache_dir):
+    assert run("validate", str(tiny_dataset), "--no-progress", cache=cache_dir).returncode == 0
+    (tmp_path / "empty").mkdir()
+    r = run("validate", str(tmp_path / "empty"), "--no-progress", cache=cache_dir)
+    assert r.returncode == 1 and "dataset.json is missing" in r.stdout
