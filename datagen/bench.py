@@ -48,6 +48,23 @@ def _rss_mb() -> tuple[float, float]:
     return cur, peak
 
 
+class one_core:
+    """Pin this process to one CPU for a measurement (a no-op where affinity is unsupported)."""
+
+    def __enter__(self):
+        try:
+            self.before = os.sched_getaffinity(0)
+            os.sched_setaffinity(0, {min(self.before)})
+            self.pinned = True
+        except (AttributeError, OSError):
+            self.pinned = False
+        return self
+
+    def __exit__(self, *exc):
+        if self.pinned:
+            os.sched_setaffinity(0, self.before)
+
+
 def bench_scene(n: int, cache) -> dict:
     from .assets.library import resolve_manifest
     from .assets.lighting import hdr_pool
@@ -57,27 +74,22 @@ def bench_scene(n: int, cache) -> dict:
     man = resolve_manifest(cfg, progress=False)
     pool = hdr_pool("trainval", None, cfg.lighting.pool["trainval"], cfg.resolved_cache_dir(), cfg.lighting.resolution)
     sample_scene(cfg, man, "trainval", 10_000, pool)  # load models once
-    try:
-        os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
-        pinned = True
-    except (AttributeError, OSError):
-        pinned = False
     tot = {"placement": 0.0, "cameras": 0.0}
     sampled = accepted = 0
     reasons: dict = {}
-    t = time.perf_counter()
-    for i in range(n):
-        tm: dict = {}
-        s = sample_scene(cfg, man, "trainval", i, pool, tm)
-        for k in tot:
-            tot[k] += tm[k]
-        sampled += s.log["cameras_sampled"]
-        accepted += len(s.cameras)
-        for k, v in s.log["camera_rejections"].items():
-            reasons[k] = reasons.get(k, 0) + v
-    wall = time.perf_counter() - t
-    if pinned:
-        os.sched_setaffinity(0, range(os.cpu_count() or 1))
+    with one_core() as pin:
+        t = time.perf_counter()
+        for i in range(n):
+            tm: dict = {}
+            s = sample_scene(cfg, man, "trainval", i, pool, tm)
+            for k in tot:
+                tot[k] += tm[k]
+            sampled += s.log["cameras_sampled"]
+            accepted += len(s.cameras)
+            for k, v in s.log["camera_rejections"].items():
+                reasons[k] = reasons.get(k, 0) + v
+        wall = time.perf_counter() - t
+    pinned = pin.pinned
     out = {"scenes": n, "one_core": pinned, "seconds_per_scene": wall / n,
            "placement_seconds_per_scene": tot["placement"] / n, "cameras_visibility_seconds_per_scene": tot["cameras"] / n,
            "cameras_sampled": sampled, "cameras_rejected_share": 1 - accepted / max(sampled, 1), "rejections": reasons}
@@ -184,21 +196,42 @@ def bench_shapes(all_methods: bool, markdown: str | None, cache) -> dict:
 
     cfg = _cfg([], cache)
     parts = _shape_parts(cache, None)
-    methods = [(cfg.shape.method, cfg.shape.resolution)]
+    methods = [(cfg.shape.method, cfg.shape.resolution, {})]
     if all_methods:
-        methods += [("flood_fill", 96), ("flood_fill", 128), ("tsdf", 128), ("alpha_wrap", 0), ("mesh2sdf", 128)]
+        methods += [("flood_fill", 96, {}), ("flood_fill", 128, {}), ("tsdf", 128, {}), ("mesh2sdf", 128, {}),
+                    ("alpha_wrap", 0, {"alpha": 1.0, "offset": 0.2}), ("alpha_wrap", 0, {"alpha": 2.0, "offset": 0.1})]
     rows = []
+    pin = one_core()
+    pin.__enter__()
     for source, name, pieces in parts:
-        for method, res in methods:
+        for method, res, kw in methods:
             if method == "mesh2sdf":
                 try:
                     import mesh2sdf  # noqa: F401
                 except ImportError:
                     continue
-            r = measure(pieces, method, res or 128, 3000, name)
-            r["method"] = f"{method}@{res}" if res else method
+            if method in ("auto", "alpha_wrap") and not kw:
+                kw = {"alpha": cfg.shape.alpha, "offset": cfg.shape.offset}
+            r = measure(pieces, method, res or 128, 3000, name, **kw)
+            label = f"{method}@{res}" if method in ("flood_fill", "tsdf", "mesh2sdf") else method
+            if kw:
+                label += f"(alpha {kw['alpha']}%, offset {kw['offset']}%)"
+            r["method"] = label
             r["source"] = source
             rows.append(r)
+    occ_times = []
+    from .shape.occupancy import OccupancySampler
+    from .shape.watertight import make_watertight
+
+    for _, name, pieces in parts[:: max(1, len(parts) // 8)]:
+        w = make_watertight(pieces, cfg.shape.method, cfg.shape.resolution, cfg.shape.padding,
+                            alpha=cfg.shape.alpha, offset=cfg.shape.offset)
+        t = time.perf_counter()
+        OccupancySampler(w, cfg.shape.surface_sigmas).sample(cfg.shape.occupancy_points, np.random.default_rng(0))
+        occ_times.append(time.perf_counter() - t)
+    pin.__exit__()
+    print(f"[shapes] occupancy samples ({cfg.shape.occupancy_points} points, 3-ray majority vote): "
+          f"{np.mean(occ_times):.2f} s/part mean over {len(occ_times)} parts")
     result = {}
     for source in ("procedural", "partnet"):
         sub = [r for r in rows if r["source"] == source]
@@ -216,8 +249,8 @@ def bench_shapes(all_methods: bool, markdown: str | None, cache) -> dict:
         Path(markdown).write_text(text)
         print(f"[shapes] wrote {markdown}")
     per_part = [r["seconds_total"] for r in rows if r.get("method", "").startswith(cfg.shape.method) and "error" not in r]
-    print(f"[shapes] chosen method '{cfg.shape.method}': {np.mean(per_part):.2f} s/part mean over {len(per_part)} parts "
-          "(target <= 2 s on one core)")
+    print(f"[shapes] chosen method '{cfg.shape.method}': {np.mean(per_part):.2f} s/part mean over {len(per_part)} parts, "
+          f"{'one core' if pin.pinned else 'all cores'} (target <= 2 s on one core)")
     return result
 
 

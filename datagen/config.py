@@ -229,6 +229,8 @@ class ShapeConfig(_Strict):
     occupancy_points: int = Field(100_000, ge=8, le=10_000_000)
     surface_sigmas: tuple[float, float] = (0.1, 0.01)
     padding: float = Field(0.05, ge=0.0, le=0.5)
+    alpha: float = Field(2.0, gt=0.0, le=50.0, description="alpha wrap: largest sealed gap, % of the box diagonal")
+    offset: float = Field(0.1, gt=0.0, le=10.0, description="alpha wrap: distance off the surface, % of the diagonal")
 
 
 class Config(_Strict):

@@ -79,7 +79,10 @@ class BlenderSession:
         bpy.data.orphans_purge(do_recursive=True)
         scene = bpy.context.scene
         scene.render.engine = "CYCLES"
+        first = self.device is None
         self.device = select_device(self.device_pref)
+        if first:
+            log.info("Cycles renders on %s", self.device)
         r = spec.render
         c = scene.cycles
         c.samples = int(r.get("samples", 8))

@@ -52,11 +52,11 @@ def visible_points(mesh: trimesh.Trimesh, n: int = 10000, views: int = 48, seed:
     return pts[seen]
 
 
-def measure(pieces: list[trimesh.Trimesh], method: str, res: int, faces: int, where: str) -> dict:
+def measure(pieces: list[trimesh.Trimesh], method: str, res: int, faces: int, where: str, **kwargs) -> dict:
     whole = trimesh.util.concatenate(pieces)
     t = time.perf_counter()
     try:
-        w = make_watertight(pieces, method, res, 0.05, where)
+        w = make_watertight(pieces, method, res, 0.05, where, **kwargs)
     except (ShapeError, Exception) as e:
         return {"method": method, "error": f"{e.__class__.__name__}: {e}"}
     t_wt = time.perf_counter() - t

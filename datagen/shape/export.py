@@ -29,7 +29,7 @@ from ..seeding import rng as make_rng
 from .occupancy import OccupancySampler, decimate, write_occupancy
 from .watertight import ShapeError, is_closed_volume, make_watertight
 
-SHAPE_VERSION = 2
+SHAPE_VERSION = 3
 
 
 def shape_key(model: ArticulatedModel, flip: bool, sc: ShapeConfig) -> str:
@@ -88,7 +88,8 @@ def build_asset_shapes(model: ArticulatedModel, flip: bool, sc: ShapeConfig, cac
         where = f"{aid} part {p.index} ({p.name})"
         try:
             pieces[p.index] = [to_normalized(m, p.box_center, p.box_size) for m in part_pieces(p)]
-            watertight[p.index] = make_watertight(pieces[p.index], sc.method, sc.resolution, sc.padding, where)
+            watertight[p.index] = make_watertight(pieces[p.index], sc.method, sc.resolution, sc.padding, where,
+                                                  alpha=sc.alpha, offset=sc.offset)
         except (ShapeError, AssetError) as e:
             errors[p.index] = str(e)
         timings[p.index] = time.perf_counter() - t
@@ -106,7 +107,7 @@ def build_asset_shapes(model: ArticulatedModel, flip: bool, sc: ShapeConfig, cac
         d.mkdir(parents=True, exist_ok=True)
         try:
             m = decimate(watertight[p.index], budget[p.index], f"{aid} part {p.index}")
-            if len(m.faces) > 1.5 * budget[p.index] and sc.method in ("auto", "flood_fill"):
+            if len(m.faces) > 1.5 * budget[p.index] and sc.method == "flood_fill":
                 # sheets one voxel thin stop the decimation early: thicken them and retry
                 w = make_watertight(pieces[p.index], sc.method, sc.resolution, sc.padding, thicken=True)
                 m2 = decimate(w, budget[p.index], f"{aid} part {p.index}")

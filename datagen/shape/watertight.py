@@ -9,11 +9,12 @@ consistently oriented trimesh in the same space.
   voxel; thin parts survive as at least one voxel of thickness.
 - ``union``: when every connected component is already a closed volume (the procedural
   solids), their exact boolean union (manifold3d). No discretisation error at all.
-- ``auto``: ``union`` where it applies, else ``flood_fill``. The default; docs/SHAPES.md
+- ``auto``: ``union`` where it applies, else ``alpha_wrap``. The default; docs/SHAPES.md
   has the measurements behind that choice.
 - ``tsdf``: the Occupancy Networks procedure (depth maps from views on a sphere, shifted
   by 1.5 voxels and eroded, TSDF fusion, marching cubes).
-- ``alpha_wrap``: CGAL alpha wrapping through pymeshlab.
+- ``alpha_wrap``: CGAL alpha wrapping through pymeshlab: shrink-wraps the surface from the
+  outside, sealing gaps narrower than alpha, staying ``offset`` off the surface.
 - ``mesh2sdf``: mesh2sdf with ``fix=True`` (keeps only the largest component).
 """
 from __future__ import annotations
@@ -147,12 +148,12 @@ def union(pieces: list[trimesh.Trimesh]) -> trimesh.Trimesh:
     return out
 
 
-def auto(pieces: list[trimesh.Trimesh], res: int = 128, pad: float = 0.05, thicken: bool = False) -> trimesh.Trimesh:
+def auto(pieces: list[trimesh.Trimesh], alpha: float = 2.0, offset: float = 0.1) -> trimesh.Trimesh:
     if closed_pieces(pieces) is not None:
         out = union(pieces)
         if is_closed_volume(out):  # solids touching only along an edge union to a non-manifold edge
             return out
-    return flood_fill(trimesh.util.concatenate(pieces), res, pad, thicken)
+    return alpha_wrap(trimesh.util.concatenate(pieces), alpha, offset)
 
 
 def _fibonacci(n: int) -> np.ndarray:
@@ -211,8 +212,9 @@ def tsdf(mesh: trimesh.Trimesh, res: int = 128, pad: float = 0.05, views: int = 
     return _mc(occ, lo, pitch)
 
 
-def alpha_wrap(mesh: trimesh.Trimesh, alpha: float = 1.0, offset: float = 0.2) -> trimesh.Trimesh:
-    """alpha and offset in percent of the bounding-box diagonal."""
+def alpha_wrap(mesh: trimesh.Trimesh, alpha: float = 2.0, offset: float = 0.1) -> trimesh.Trimesh:
+    """alpha (the largest gap that gets sealed) and offset (how far the wrap stays off the
+    surface) in percent of the bounding-box diagonal."""
     import pymeshlab
 
     ms = pymeshlab.MeshSet()
@@ -241,7 +243,8 @@ METHODS = {"auto": auto, "flood_fill": flood_fill, "union": union, "tsdf": tsdf,
 
 
 def make_watertight(pieces: list[trimesh.Trimesh] | trimesh.Trimesh, method: str = "auto", res: int = 128,
-                    pad: float = 0.05, where: str = "part", thicken: bool = False) -> trimesh.Trimesh:
+                    pad: float = 0.05, where: str = "part", thicken: bool = False, alpha: float = 2.0,
+                    offset: float = 0.1) -> trimesh.Trimesh:
     """A closed volume from a part's pieces (meshes in normalized part space)."""
     if isinstance(pieces, trimesh.Trimesh):
         pieces = [pieces]
@@ -250,11 +253,11 @@ def make_watertight(pieces: list[trimesh.Trimesh] | trimesh.Trimesh, method: str
     whole = trimesh.util.concatenate(pieces) if len(pieces) > 1 else pieces[0]
     check_input(whole, where)
     if method == "auto":
-        out = auto(pieces, res, pad, thicken)
+        out = auto(pieces, alpha, offset)
     elif method == "union":
         out = union(pieces)
     elif method == "alpha_wrap":
-        out = alpha_wrap(whole)
+        out = alpha_wrap(whole, alpha, offset)
     elif method == "flood_fill":
         out = flood_fill(whole, res, pad, thicken)
     else:
