@@ -36,10 +36,10 @@ def visible_points(mesh: trimesh.Trimesh, n: int = 10000, views: int = 48, seed:
     distances are measured on what is visible from outside, as the Occupancy Networks
     procedure (which fuses depth maps) sees it.
     """
-    from ..visibility.raycast import _intersector
+    from ..visibility.raycast import ray_intersector
 
     pts, fidx = trimesh.sample.sample_surface(mesh, n, seed=seed)
-    ray = _intersector(mesh)
+    ray = ray_intersector(mesh)
     k = np.arange(views) + 0.5
     phi, theta = np.arccos(1 - 2 * k / views), np.pi * (1 + 5 ** 0.5) * k
     dirs = np.stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)], 1)

@@ -47,9 +47,9 @@ def decimate(mesh: trimesh.Trimesh, faces: int, where: str = "part") -> trimesh.
 
 def inside(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
     """Majority vote of ray parity along three directions."""
-    from ..visibility.raycast import _intersector
+    from ..visibility.raycast import ray_intersector
 
-    ray = _intersector(mesh)
+    ray = ray_intersector(mesh)
     votes = np.zeros(len(points), dtype=np.int32)
     for d in DIRECTIONS:
         dirs = np.broadcast_to(d / np.linalg.norm(d), points.shape).copy()

@@ -165,10 +165,10 @@ def _fibonacci(n: int) -> np.ndarray:
 
 def tsdf(mesh: trimesh.Trimesh, res: int = 128, pad: float = 0.05, views: int = 100, image: int = 256) -> trimesh.Trimesh:
     """Occupancy Networks' fusion, with its 1.5-voxel depth shift and 3x3 erosion."""
-    from ..visibility.raycast import _intersector
+    from ..visibility.raycast import ray_intersector
 
     lo, pitch = _grid(res, pad)
-    ray = _intersector(mesh)
+    ray = ray_intersector(mesh)
     c = lo + pitch * (np.arange(res) + 0.5)
     X = np.stack(np.meshgrid(c, c, c, indexing="ij"), -1).reshape(-1, 3)
     trunc = 10 * pitch

@@ -16,7 +16,7 @@ import trimesh
 from ..geometry import box_corners
 
 
-def _intersector(mesh: trimesh.Trimesh):
+def ray_intersector(mesh: trimesh.Trimesh):
     if trimesh.ray.has_embree:
         from trimesh.ray.ray_pyembree import RayMeshIntersector
 
@@ -39,7 +39,7 @@ class SceneGeometry:
         self.mesh = trimesh.util.concatenate(meshes)
         self.face_instance = np.concatenate([np.full(len(p.mesh.faces), p.instance) for p in pieces])
         self.face_part = np.concatenate([np.full(len(p.mesh.faces), p.part) for p in pieces])
-        self.ray = _intersector(self.mesh)
+        self.ray = ray_intersector(self.mesh)
         self.instance_ids = sorted({p.instance for p in pieces if p.instance > 0})
         self._alone = {}
         self._pieces = pieces
@@ -48,7 +48,7 @@ class SceneGeometry:
     def alone(self, instance: int):
         if instance not in self._alone:
             m = trimesh.util.concatenate([p.mesh for p in self._pieces if p.instance == instance])
-            self._alone[instance] = _intersector(m)
+            self._alone[instance] = ray_intersector(m)
         return self._alone[instance]
 
     # Exact renders for checks ------------------------------------------------
