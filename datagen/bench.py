@@ -17,6 +17,7 @@ shapes: seconds per part for the configured watertight method, and for the alter
 from __future__ import annotations
 
 import argparse
+import importlib.util
 import json
 import os
 import sys
@@ -205,11 +206,8 @@ def bench_shapes(all_methods: bool, markdown: str | None, cache) -> dict:
     pin.__enter__()
     for source, name, pieces in parts:
         for method, res, kw in methods:
-            if method == "mesh2sdf":
-                try:
-                    import mesh2sdf  # noqa: F401
-                except ImportError:
-                    continue
+            if method == "mesh2sdf" and importlib.util.find_spec("mesh2sdf") is None:
+                continue
             if method in ("auto", "alpha_wrap") and not kw:
                 kw = {"alpha": cfg.shape.alpha, "offset": cfg.shape.offset}
             r = measure(pieces, method, res or 128, 3000, name, **kw)

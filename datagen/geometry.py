@@ -26,10 +26,6 @@ def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
     return points @ T[:3, :3].T + T[:3, 3]
 
 
-def transform_directions(T: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-    return np.asarray(dirs, dtype=np.float64) @ T[:3, :3].T
-
-
 def normalize(v: np.ndarray, eps: float = 1e-12) -> np.ndarray:
     v = np.asarray(v, dtype=np.float64)
     n = np.linalg.norm(v, axis=-1, keepdims=True)
@@ -95,13 +91,6 @@ def is_rotation(R: np.ndarray, tol: float = 1e-4) -> bool:
     return R.shape == (3, 3) and np.allclose(R.T @ R, np.eye(3), atol=tol) and abs(np.linalg.det(R) - 1) < tol
 
 
-def project_to_rotation(M: np.ndarray) -> np.ndarray:
-    """Closest proper rotation in Frobenius norm (SVD)."""
-    U, _, Vt = np.linalg.svd(M)
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    return U @ D @ Vt
-
-
 def box_corners(center, rotation, size) -> np.ndarray:
     """The eight corners (8x3) of a box ``(c, R, s)``; corner order is binary xyz."""
     signs = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=np.float64) - 0.5
@@ -137,20 +126,6 @@ def intrinsics(width: int, height: int, hfov_deg: float) -> np.ndarray:
     """Pinhole K with square pixels; pixel centres at (u + 0.5, v + 0.5)."""
     fx = (width / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
     return np.array([[fx, 0.0, width / 2.0], [0.0, fx, height / 2.0], [0.0, 0.0, 1.0]])
-
-
-def pixel_rays(K: np.ndarray, width: int, height: int, stride: float = 1.0):
-    """Unit ray directions (camera frame, OpenCV) through pixel centres of a grid.
-
-    ``stride`` > 1 samples a coarser grid over the same image. Returns (dirs HxWx3, uv HxWx2).
-    """
-    us = (np.arange(int(np.ceil(width / stride))) + 0.5) * stride
-    vs = (np.arange(int(np.ceil(height / stride))) + 0.5) * stride
-    U, V = np.meshgrid(us, vs)
-    x = (U - K[0, 2]) / K[0, 0]
-    y = (V - K[1, 2]) / K[1, 1]
-    d = np.stack([x, y, np.ones_like(x)], axis=-1)
-    return d / np.linalg.norm(d, axis=-1, keepdims=True), np.stack([U, V], axis=-1)
 
 
 def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:

@@ -1,6 +1,5 @@
 """Watertight part meshes and occupancy samples (SPEC.md section 9)."""
 import json
-import os
 
 import numpy as np
 import pytest

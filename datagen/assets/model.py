@@ -61,11 +61,6 @@ class Part:
     joint: Joint
     visuals: list[Visual] = field(default_factory=list)
 
-    def mesh(self) -> trimesh.Trimesh:
-        """The part's surface in the object frame at the closed state."""
-        meshes = [load_mesh(v.mesh).copy().apply_transform(v.object_from_mesh) for v in self.visuals]
-        return trimesh.util.concatenate(meshes) if len(meshes) > 1 else meshes[0]
-
     def bounds(self) -> np.ndarray:
         pts = np.concatenate(
             [transform_points(v.object_from_mesh, load_mesh(v.mesh).vertices) for v in self.visuals]
@@ -91,14 +86,6 @@ class ArticulatedModel:
     def bounds(self) -> np.ndarray:
         b = np.stack([p.bounds() for p in self.parts])
         return np.stack([b[:, 0].min(0), b[:, 1].max(0)])
-
-    def summary(self) -> dict:
-        return {
-            "model_id": self.model_id,
-            "category": self.category,
-            "source": self.source,
-            "parts": [{"index": p.index, "name": p.name, "joint": p.joint.type, "links": p.links} for p in self.parts],
-        }
 
 
 @lru_cache(maxsize=512)

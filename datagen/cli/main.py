@@ -2,9 +2,7 @@
 from __future__ import annotations
 
 import argparse
-import json
 import logging
-import os
 import sys
 import time
 import warnings
@@ -106,7 +104,7 @@ def cmd_assets_index(args) -> int:
 
 
 def cmd_assets_shapes(args) -> int:
-    from ..assets.library import load_entry, resolve_manifest
+    from ..assets.library import resolve_manifest
     from ..shape.export import fill_cache
 
     cfg = _config(args)

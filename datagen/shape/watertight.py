@@ -238,10 +238,6 @@ def mesh2sdf_fix(mesh: trimesh.Trimesh, res: int = 128, pad: float = 0.05) -> tr
     return out
 
 
-METHODS = {"auto": auto, "flood_fill": flood_fill, "union": union, "tsdf": tsdf, "alpha_wrap": alpha_wrap,
-           "mesh2sdf": mesh2sdf_fix}
-
-
 def make_watertight(pieces: list[trimesh.Trimesh] | trimesh.Trimesh, method: str = "auto", res: int = 128,
                     pad: float = 0.05, where: str = "part", thicken: bool = False, alpha: float = 2.0,
                     offset: float = 0.1) -> trimesh.Trimesh:
@@ -260,8 +256,12 @@ def make_watertight(pieces: list[trimesh.Trimesh] | trimesh.Trimesh, method: str
         out = alpha_wrap(whole, alpha, offset)
     elif method == "flood_fill":
         out = flood_fill(whole, res, pad, thicken)
+    elif method == "tsdf":
+        out = tsdf(whole, res, pad)
+    elif method == "mesh2sdf":
+        out = mesh2sdf_fix(whole, res, pad)
     else:
-        out = METHODS[method](whole, res=res, pad=pad)
+        raise ValueError(f"unknown watertight method {method!r}")
     if len(out.faces) == 0:
         raise ShapeError(f"{where}: {method} produced an empty mesh")
     return out

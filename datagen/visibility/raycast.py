@@ -26,6 +26,14 @@ def ray_intersector(mesh: trimesh.Trimesh):
     return RayMeshIntersector(mesh)
 
 
+def camera_rays(K: np.ndarray, world_from_camera: np.ndarray, us: np.ndarray, vs: np.ndarray) -> np.ndarray:
+    """Unit world-frame directions through the pixel positions us x vs (row-major)."""
+    U, V = np.meshgrid(us, vs)
+    d = np.stack([(U - K[0, 2]) / K[0, 0], (V - K[1, 2]) / K[1, 1], np.ones_like(U)], -1).reshape(-1, 3)
+    d = d @ world_from_camera[:3, :3].T
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
 @dataclass
 class Labelled:
     mesh: trimesh.Trimesh  # world frame
@@ -56,11 +64,8 @@ class SceneGeometry:
         """Z-depth, instance id and part id at pixel centres (0 where nothing is hit)."""
         us = (np.arange(int(np.ceil(width / stride))) + 0.5) * stride
         vs = (np.arange(int(np.ceil(height / stride))) + 0.5) * stride
-        U, V = np.meshgrid(us, vs)
-        d_cam = np.stack([(U - K[0, 2]) / K[0, 0], (V - K[1, 2]) / K[1, 1], np.ones_like(U)], -1).reshape(-1, 3)
         R, t = world_from_camera[:3, :3], world_from_camera[:3, 3]
-        dirs = d_cam @ R.T
-        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        dirs = camera_rays(K, world_from_camera, us, vs)
         origins = np.broadcast_to(t, dirs.shape).copy()
         tri, ray_idx, loc = self.ray.intersects_id(origins, dirs, multiple_hits=False, return_locations=True)
         depth = np.zeros(len(dirs))
@@ -69,7 +74,7 @@ class SceneGeometry:
         depth[ray_idx] = (loc - t) @ R[:, 2]
         inst[ray_idx] = self.face_instance[tri]
         part[ray_idx] = self.face_part[tri]
-        shape = U.shape
+        shape = (len(vs), len(us))
         return depth.reshape(shape), inst.reshape(shape), part.reshape(shape)
 
     # Visibility --------------------------------------------------------------
@@ -77,7 +82,7 @@ class SceneGeometry:
                    scale: float = 0.25, border: float = 1.0) -> dict[int, dict]:
         """Per instance: visible_fraction, truncated_fraction, pixels (full-resolution estimate)."""
         stride = 1.0 / scale
-        R, t = world_from_camera[:3, :3], world_from_camera[:3, 3]
+        t = world_from_camera[:3, 3]
         nu = int(np.ceil(width * (1 + 2 * border) / stride))
         nv = int(np.ceil(height * (1 + 2 * border) / stride))
         us = (np.arange(nu) + 0.5) * stride - border * width
@@ -85,12 +90,7 @@ class SceneGeometry:
         in_u = (us >= 0) & (us < width)
         in_v = (vs >= 0) & (vs < height)
 
-        def dirs_for(uu, vv):
-            U, V = np.meshgrid(uu, vv)
-            d = np.stack([(U - K[0, 2]) / K[0, 0], (V - K[1, 2]) / K[1, 1], np.ones_like(U)], -1).reshape(-1, 3) @ R.T
-            return d / np.linalg.norm(d, axis=1, keepdims=True)
-
-        real = dirs_for(us[in_u], vs[in_v])
+        real = camera_rays(K, world_from_camera, us[in_u], vs[in_v])
         first = self.ray.intersects_first(np.broadcast_to(t, real.shape).copy(), real)
         hit_inst = np.where(first >= 0, self.face_instance[np.maximum(first, 0)], 0)
         out = {}
@@ -98,7 +98,7 @@ class SceneGeometry:
             iu, iv = self._window(iid, world_from_camera, K, us, vs)
             U, V = np.meshgrid(us[iu], vs[iv])
             inside = ((U >= 0) & (U < width) & (V >= 0) & (V < height)).reshape(-1)
-            d = dirs_for(us[iu], vs[iv])
+            d = camera_rays(K, world_from_camera, us[iu], vs[iv])
             hits = self.alone(iid).intersects_any(np.broadcast_to(t, d.shape).copy(), d) if len(d) else np.zeros(0, bool)
             sil_all = int(hits.sum())
             sil_in = int((hits & inside).sum())

@@ -83,7 +83,6 @@ def hollow_box(lo, hi, t: float, open_face: str | tuple = "front") -> list[trime
     ya, yb = y0 + (t if bottom else 0.0), y1 - (t if top else 0.0)
     back = "back" not in opened
     front = "front" not in opened
-    za, zb = z0 + (t if back else 0.0), z1 - (t if front else 0.0)
     panels = []
     if bottom:
         panels.append(((x0, y0, z0), (x1, y0 + t, z1)))
@@ -191,7 +190,7 @@ class ModelBuilder:
         for ld in self.links:
             if ld.joint is not None:
                 origin_of[ld.name] = np.asarray(ld.joint.origin, float)
-        urdf = [f'<?xml version="1.0" ?>', f'<robot name="{self.model_id}">', '\t<link name="base"/>']
+        urdf = ['<?xml version="1.0" ?>', f'<robot name="{self.model_id}">', '\t<link name="base"/>']
         v2 = []
         for k, ld in enumerate(self.links):
             if not ld.pieces:
