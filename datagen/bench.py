@@ -10,9 +10,10 @@ scene:  placement + cameras + visibility of 4-instance scenes, pinned to one cor
 render: the default config with warm caches: seconds per frame by stage (scene sampling,
         visibility, Blender scene build, Cycles render, export), and the overhead ratio
         (end-to-end wall time / Cycles render time).
-memory: one worker rendering many frames (tiny images, so it is quick): resident memory
-        every 50 frames and the peak.
-shapes: seconds per part for the configured watertight method, and for the alternatives.
+memory: one worker rendering many frames (tiny images, so it is quick; --full for the default
+        config's size): resident memory every 50 frames and the peak.
+shapes: seconds per part for the configured watertight method on every part, and for the
+        alternatives on a few parts (--all-methods: on all, about 40 minutes).
 """
 from __future__ import annotations
 
@@ -130,15 +131,16 @@ def bench_render(scenes: int, cache) -> dict:
     return out
 
 
-def bench_memory(frames: int, cache) -> dict:
+def bench_memory(frames: int, cache, full: bool = False) -> dict:
     from .assets.library import resolve_manifest
     from .assets.lighting import hdr_pool
     from .export.writer import write_frame
     from .render.blender import BlenderSession
     from .scene.sample import sample_scene
 
-    cfg = _cfg(["camera.width=160", "camera.height=90", "render.samples=1", "render.denoise=false",
-                "camera.per_scene=5"], cache)
+    small = ["camera.width=160", "camera.height=90", "render.samples=1", "render.denoise=false"]
+    cfg = _cfg(([] if full else small) + ["camera.per_scene=5"], cache)
+    print(f"[memory] {'default config' if full else 'tiny images (160x90, 1 sample)'}, one worker")
     man = resolve_manifest(cfg, progress=False)
     pool = hdr_pool("trainval", None, cfg.lighting.pool["trainval"], cfg.resolved_cache_dir(), cfg.lighting.resolution)
     session = BlenderSession("cpu")
@@ -190,21 +192,27 @@ def _shape_parts(cache, limit_fixture: int | None):
     return out
 
 
-def bench_shapes(all_methods: bool, markdown: str | None, cache) -> dict:
+def bench_shapes(all_methods: bool, markdown: str | None, cache, alt_parts: int = 4) -> dict:
     import numpy as np
 
     from .shape.compare import markdown_table, measure, summarize
 
     cfg = _cfg([], cache)
     parts = _shape_parts(cache, None)
-    methods = [(cfg.shape.method, cfg.shape.resolution, {})]
-    if all_methods:
-        methods += [("flood_fill", 96, {}), ("flood_fill", 128, {}), ("tsdf", 128, {}), ("mesh2sdf", 128, {}),
+    chosen = [(cfg.shape.method, cfg.shape.resolution, {})]
+    alternatives = [("flood_fill", 96, {}), ("flood_fill", 128, {}), ("tsdf", 128, {}), ("mesh2sdf", 128, {}),
                     ("alpha_wrap", 0, {"alpha": 1.0, "offset": 0.2}), ("alpha_wrap", 0, {"alpha": 2.0, "offset": 0.1})]
+    # the alternatives are slow (TSDF and mesh2sdf take 15-20 s a part): by default they run on
+    # a few parts of each source, with --all-methods on all of them
+    by_source = {}
+    for k, (source, _, _) in enumerate(parts):
+        by_source.setdefault(source, []).append(k)
+    sample = set() if not alt_parts else {k for ks in by_source.values() for k in ks[:: max(1, len(ks) // alt_parts)][:alt_parts]}
     rows = []
     pin = one_core()
     pin.__enter__()
-    for source, name, pieces in parts:
+    for k, (source, name, pieces) in enumerate(parts):
+        methods = chosen + (alternatives if all_methods or k in sample else [])
         for method, res, kw in methods:
             if method == "mesh2sdf" and importlib.util.find_spec("mesh2sdf") is None:
                 continue
@@ -216,6 +224,7 @@ def bench_shapes(all_methods: bool, markdown: str | None, cache) -> dict:
                 label += f"(alpha {kw['alpha']}%, offset {kw['offset']}%)"
             r["method"] = label
             r["source"] = source
+            r["part"] = name
             rows.append(r)
     occ_times = []
     from .shape.occupancy import OccupancySampler
@@ -237,7 +246,8 @@ def bench_shapes(all_methods: bool, markdown: str | None, cache) -> dict:
             continue
         summ = summarize(sub)
         result[source] = summ
-        print(f"[shapes] {source} parts ({len(sub) // max(len(methods), 1)} parts):")
+        print(f"[shapes] {source} parts ({len({r['part'] for r in sub})} parts; alternatives on "
+              f"{'all' if all_methods else len({r['part'] for r in sub if not r['method'].startswith(cfg.shape.method)})}):")
         for s in summ:
             print(f"[shapes]   {s['method']:16s} {s['seconds_mean']:.2f} s/part mean, {s['seconds_max']:.2f} max; "
                   f"closed {s['closed_pct']:.0f}%; Chamfer {s['chamfer_pct_mean']:.3f}% of diag (max {s['chamfer_pct_max']:.3f}); "
@@ -260,7 +270,9 @@ def main(argv=None) -> int:
     p.add_argument("--scenes", type=int, default=20, help="scene section: 4-instance scenes")
     p.add_argument("--render-scenes", type=int, default=4, help="render section: scenes of the default config")
     p.add_argument("--frames", type=int, default=200, help="memory section: frames in one worker")
-    p.add_argument("--all-methods", action="store_true", help="shapes: also measure the alternatives")
+    p.add_argument("--all-methods", action="store_true", help="shapes: measure the alternatives on every part")
+    p.add_argument("--alt-parts", type=int, default=2, help="shapes: parts per source the alternatives run on")
+    p.add_argument("--full", action="store_true", help="memory: at the default config's size instead of tiny images")
     p.add_argument("--markdown", help="shapes: write the comparison table here")
     p.add_argument("--cache", help="cache folder (default: the config's)")
     p.add_argument("--json", help="write all figures to this file")
@@ -272,9 +284,9 @@ def main(argv=None) -> int:
         elif s == "render":
             out[s] = bench_render(args.render_scenes, args.cache)
         elif s == "memory":
-            out[s] = bench_memory(args.frames, args.cache)
+            out[s] = bench_memory(args.frames, args.cache, args.full)
         elif s == "shapes":
-            out[s] = bench_shapes(args.all_methods, args.markdown, args.cache)
+            out[s] = bench_shapes(args.all_methods, args.markdown, args.cache, args.alt_parts)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
     return 0
