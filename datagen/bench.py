@@ -51,12 +51,29 @@ def _rss_mb() -> tuple[float, float]:
 
 
 class one_core:
-    """Pin this process to one CPU for a measurement (a no-op where affinity is unsupported)."""
+    """Pin this process to one CPU for a measurement (a no-op where affinity is unsupported).
+
+    Linux affinity is per thread, and numpy's BLAS and embree start their worker threads
+    early, so every thread of the process is pinned, not only the calling one."""
+
+    @staticmethod
+    def _threads() -> list[int]:
+        try:
+            return [int(t) for t in os.listdir("/proc/self/task")]
+        except OSError:
+            return [0]
+
+    def _set(self, cpus) -> None:
+        for tid in self._threads():
+            try:
+                os.sched_setaffinity(tid, cpus)
+            except ProcessLookupError:  # the thread ended meanwhile
+                pass
 
     def __enter__(self):
         try:
             self.before = os.sched_getaffinity(0)
-            os.sched_setaffinity(0, {min(self.before)})
+            self._set({min(self.before)})
             self.pinned = True
         except (AttributeError, OSError):
             self.pinned = False
@@ -64,7 +81,7 @@ class one_core:
 
     def __exit__(self, *exc):
         if self.pinned:
-            os.sched_setaffinity(0, self.before)
+            self._set(self.before)
 
 
 def bench_scene(n: int, cache) -> dict:
@@ -192,7 +209,24 @@ def _shape_parts(cache, limit_fixture: int | None):
     return out
 
 
-def bench_shapes(all_methods: bool, markdown: str | None, cache, alt_parts: int = 4) -> dict:
+def _parse_methods(text: str) -> list[tuple[str, int, dict]]:
+    """'tsdf@256:image=640,flood_fill@96,alpha_wrap:alpha=1:offset=0.2' -> the bench's
+    (method, resolution, keyword arguments) rows."""
+    out = []
+    for item in filter(None, (t.strip() for t in text.split(","))):
+        head, *options = item.split(":")
+        method, _, res = head.partition("@")
+        if method not in ("flood_fill", "tsdf", "mesh2sdf", "alpha_wrap", "auto"):
+            raise SystemExit(f"--methods: unknown method {method!r} in {item!r}")
+        try:
+            kw = {k: float(v) if "." in v else int(v) for k, _, v in (o.partition("=") for o in options)}
+            out.append((method, int(res) if res else 0, kw))
+        except ValueError:
+            raise SystemExit(f"--methods: {item!r}: expected method@resolution:key=number") from None
+    return out
+
+
+def bench_shapes(all_methods: bool, markdown: str | None, cache, alt_parts: int = 4, methods: str | None = None) -> dict:
     import numpy as np
 
     from .shape.compare import markdown_table, measure, summarize
@@ -202,6 +236,8 @@ def bench_shapes(all_methods: bool, markdown: str | None, cache, alt_parts: int 
     chosen = [(cfg.shape.method, cfg.shape.resolution, {})]
     alternatives = [("flood_fill", 96, {}), ("flood_fill", 128, {}), ("tsdf", 128, {}), ("mesh2sdf", 128, {}),
                     ("alpha_wrap", 0, {"alpha": 1.0, "offset": 0.2}), ("alpha_wrap", 0, {"alpha": 2.0, "offset": 0.1})]
+    if methods:
+        alternatives = _parse_methods(methods)
     # the alternatives are slow (TSDF and mesh2sdf take 15-20 s a part): by default they run on
     # a few parts of each source, with --all-methods on all of them
     by_source = {}
@@ -211,7 +247,9 @@ def bench_shapes(all_methods: bool, markdown: str | None, cache, alt_parts: int 
     rows = []
     pin = one_core()
     pin.__enter__()
-    for k, (source, name, pieces) in enumerate(parts):
+    from tqdm import tqdm
+
+    for k, (source, name, pieces) in enumerate(tqdm(parts, desc="[shapes] parts", unit="part", file=sys.stderr)):
         methods = chosen + (alternatives if all_methods or k in sample else [])
         for method, res, kw in methods:
             if method == "mesh2sdf" and importlib.util.find_spec("mesh2sdf") is None:
@@ -220,8 +258,10 @@ def bench_shapes(all_methods: bool, markdown: str | None, cache, alt_parts: int 
                 kw = {"alpha": cfg.shape.alpha, "offset": cfg.shape.offset}
             r = measure(pieces, method, res or 128, 3000, name, **kw)
             label = f"{method}@{res}" if method in ("flood_fill", "tsdf", "mesh2sdf") else method
-            if kw:
+            if "alpha" in kw:
                 label += f"(alpha {kw['alpha']}%, offset {kw['offset']}%)"
+            elif kw:
+                label += "(" + ", ".join(f"{k} {v}" for k, v in kw.items()) + ")"
             r["method"] = label
             r["source"] = source
             r["part"] = name
@@ -272,6 +312,7 @@ def main(argv=None) -> int:
     p.add_argument("--frames", type=int, default=200, help="memory section: frames in one worker")
     p.add_argument("--all-methods", action="store_true", help="shapes: measure the alternatives on every part")
     p.add_argument("--alt-parts", type=int, default=2, help="shapes: parts per source the alternatives run on")
+    p.add_argument("--methods", help="shapes: alternatives to measure instead of the default set, e.g. tsdf@256,flood_fill@96")
     p.add_argument("--full", action="store_true", help="memory: at the default config's size instead of tiny images")
     p.add_argument("--markdown", help="shapes: write the comparison table here")
     p.add_argument("--cache", help="cache folder (default: the config's)")
@@ -286,7 +327,7 @@ def main(argv=None) -> int:
         elif s == "memory":
             out[s] = bench_memory(args.frames, args.cache, args.full)
         elif s == "shapes":
-            out[s] = bench_shapes(args.all_methods, args.markdown, args.cache, args.alt_parts)
+            out[s] = bench_shapes(args.all_methods, args.markdown, args.cache, args.alt_parts, args.methods)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
     return 0

@@ -240,8 +240,9 @@ def mesh2sdf_fix(mesh: trimesh.Trimesh, res: int = 128, pad: float = 0.05) -> tr
 
 def make_watertight(pieces: list[trimesh.Trimesh] | trimesh.Trimesh, method: str = "auto", res: int = 128,
                     pad: float = 0.05, where: str = "part", thicken: bool = False, alpha: float = 2.0,
-                    offset: float = 0.1) -> trimesh.Trimesh:
-    """A closed volume from a part's pieces (meshes in normalized part space)."""
+                    offset: float = 0.1, image: int = 256) -> trimesh.Trimesh:
+    """A closed volume from a part's pieces (meshes in normalized part space); ``image`` is
+    the depth-map size of ``tsdf``."""
     if isinstance(pieces, trimesh.Trimesh):
         pieces = [pieces]
     if not pieces:
@@ -257,7 +258,7 @@ def make_watertight(pieces: list[trimesh.Trimesh] | trimesh.Trimesh, method: str
     elif method == "flood_fill":
         out = flood_fill(whole, res, pad, thicken)
     elif method == "tsdf":
-        out = tsdf(whole, res, pad)
+        out = tsdf(whole, res, pad, image=image)
     elif method == "mesh2sdf":
         out = mesh2sdf_fix(whole, res, pad)
     else:
