@@ -184,7 +184,7 @@ def bench_memory(frames: int, cache, full: bool = False) -> dict:
     return {"frames": done, "scenes": i, "marks": marks, "growth_mb": growth}
 
 
-def _shape_parts(cache, limit_fixture: int | None):
+def _shape_parts():
     from .assets.loader import load_model
     from .assets.procedural import build_model
     from .categories import CATEGORIES
@@ -203,7 +203,7 @@ def _shape_parts(cache, limit_fixture: int | None):
             m = load_model(d)
             fixture += [("partnet", f"{m.model_id}/{p.index}", [to_normalized(x, p.box_center, p.box_size) for x in part_pieces(p)])
                         for p in asset_parts(m, False)]
-        out += fixture[:limit_fixture] if limit_fixture else fixture
+        out += fixture
     else:
         print(f"[shapes] {shared} not found: PartNet-Mobility parts left out")
     return out
@@ -232,7 +232,7 @@ def bench_shapes(all_methods: bool, markdown: str | None, cache, alt_parts: int 
     from .shape.compare import markdown_table, measure, summarize
 
     cfg = _cfg([], cache)
-    parts = _shape_parts(cache, None)
+    parts = _shape_parts()
     chosen = [(cfg.shape.method, cfg.shape.resolution, {})]
     alternatives = [("flood_fill", 96, {}), ("flood_fill", 128, {}), ("tsdf", 128, {}), ("mesh2sdf", 128, {}),
                     ("alpha_wrap", 0, {"alpha": 1.0, "offset": 0.2}), ("alpha_wrap", 0, {"alpha": 2.0, "offset": 0.1})]
@@ -244,39 +244,32 @@ def bench_shapes(all_methods: bool, markdown: str | None, cache, alt_parts: int 
     for k, (source, _, _) in enumerate(parts):
         by_source.setdefault(source, []).append(k)
     sample = set() if not alt_parts else {k for ks in by_source.values() for k in ks[:: max(1, len(ks) // alt_parts)][:alt_parts]}
-    rows = []
-    pin = one_core()
-    pin.__enter__()
     from tqdm import tqdm
 
-    for k, (source, name, pieces) in enumerate(tqdm(parts, desc="[shapes] parts", unit="part", file=sys.stderr)):
-        methods = chosen + (alternatives if all_methods or k in sample else [])
-        for method, res, kw in methods:
-            if method == "mesh2sdf" and importlib.util.find_spec("mesh2sdf") is None:
-                continue
-            if method in ("auto", "alpha_wrap") and not kw:
-                kw = {"alpha": cfg.shape.alpha, "offset": cfg.shape.offset}
-            r = measure(pieces, method, res or 128, 3000, name, **kw)
-            label = f"{method}@{res}" if method in ("flood_fill", "tsdf", "mesh2sdf") else method
-            if "alpha" in kw:
-                label += f"(alpha {kw['alpha']}%, offset {kw['offset']}%)"
-            elif kw:
-                label += "(" + ", ".join(f"{k} {v}" for k, v in kw.items()) + ")"
-            r["method"] = label
-            r["source"] = source
-            r["part"] = name
-            rows.append(r)
-    occ_times = []
     from .shape.occupancy import OccupancySampler
     from .shape.watertight import make_watertight
 
-    for _, name, pieces in parts[:: max(1, len(parts) // 8)]:
-        w = make_watertight(pieces, cfg.shape.method, cfg.shape.resolution, cfg.shape.padding,
-                            alpha=cfg.shape.alpha, offset=cfg.shape.offset)
-        t = time.perf_counter()
-        OccupancySampler(w, cfg.shape.surface_sigmas).sample(cfg.shape.occupancy_points, np.random.default_rng(0))
-        occ_times.append(time.perf_counter() - t)
-    pin.__exit__()
+    rows, occ_times = [], []
+    with one_core() as pin:
+        for k, (source, name, pieces) in enumerate(tqdm(parts, desc="[shapes] parts", unit="part", file=sys.stderr)):
+            for method, res, kw in chosen + (alternatives if all_methods or k in sample else []):
+                if method == "mesh2sdf" and importlib.util.find_spec("mesh2sdf") is None:
+                    continue
+                if method in ("auto", "alpha_wrap") and not kw:
+                    kw = {"alpha": cfg.shape.alpha, "offset": cfg.shape.offset}
+                r = measure(pieces, method, res or 128, 3000, name, **kw)
+                label = f"{method}@{res}" if method in ("flood_fill", "tsdf", "mesh2sdf") else method
+                if "alpha" in kw:
+                    label += f"(alpha {kw['alpha']}%, offset {kw['offset']}%)"
+                elif kw:
+                    label += "(" + ", ".join(f"{k} {v}" for k, v in kw.items()) + ")"
+                rows.append({**r, "method": label, "source": source, "part": name})
+        for _, name, pieces in parts[:: max(1, len(parts) // 8)]:
+            w = make_watertight(pieces, cfg.shape.method, cfg.shape.resolution, cfg.shape.padding,
+                                alpha=cfg.shape.alpha, offset=cfg.shape.offset)
+            t = time.perf_counter()
+            OccupancySampler(w, cfg.shape.surface_sigmas).sample(cfg.shape.occupancy_points, np.random.default_rng(0))
+            occ_times.append(time.perf_counter() - t)
     print(f"[shapes] occupancy samples ({cfg.shape.occupancy_points} points, 3-ray majority vote): "
           f"{np.mean(occ_times):.2f} s/part mean over {len(occ_times)} parts")
     result = {}
