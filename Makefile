@@ -6,7 +6,7 @@ STAMP := $(VENV)/.stamp-$(shell cat pyproject.toml | sha1sum | cut -c1-12)
 OUT ?= data/default
 CONFIG ?= configs/default.yaml
 
-.PHONY: setup dataset validate test bench debug-scene stats preview clean
+.PHONY: setup dataset validate test bench debug-scene stats preview check-fixtures clean
 
 setup: $(STAMP)
 
@@ -37,6 +37,9 @@ stats: $(STAMP)
 
 preview: $(STAMP)
 	$(BIN)/datagen assets preview --config $(CONFIG) --out $(or $(PREVIEW_OUT),preview.png)
+
+check-fixtures: $(STAMP)
+	$(BIN)/python scripts/check_fixtures.py
 
 clean:
 	rm -rf $(VENV) data debug preview.png

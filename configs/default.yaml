@@ -10,7 +10,7 @@ assets:
   source: procedural
   procedural: {per_category: 10, seed: 0}
 scene:
-  cover_categories: true   # 10 scenes: every category leads one of them
+  cover: categories        # 10 scenes: every category leads one of them
 camera:
   per_scene: 3
 render:

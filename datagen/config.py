@@ -147,7 +147,8 @@ class SceneConfig(_Strict):
     gap: Range = (0.1, 0.8)
     placement_tries: int = Field(200, ge=1, le=100000)
     max_attempts: int = Field(20, ge=1, le=1000, description="scene re-samples before giving up")
-    cover_categories: bool = Field(False, description="first category of scene i cycles over the categories")
+    cover: Literal["none", "categories", "models"] = Field(
+        "none", description="what the first instance of scene i cycles over, so short runs show every category or model")
     room: RoomConfig = RoomConfig()
 
     @field_validator("instances")

@@ -22,7 +22,7 @@ from .assets.lighting import hdr_pool
 from .assets.manifest import Manifest
 from .assets.model import AssetError
 from .config import Config
-from .export.writer import FRAME_FILES, clean_stale_tmp, finish_scene, scene_tmp_dir, write_frame
+from .export.writer import CHECK_FILE, FRAME_FILES, clean_stale_tmp, finish_scene, scene_tmp_dir, write_frame
 from .scene.sample import SceneFailed, sample_scene
 from .scene.spec import SceneSpec, write_json
 
@@ -42,6 +42,24 @@ class SceneResult:
     timings: dict = field(default_factory=dict)
     cameras_sampled: int = 0
     skipped_models: dict = field(default_factory=dict)
+    check: dict | None = None
+
+
+def check_written_scene(tmp: Path, final: Path, hfov_deg: float) -> dict:
+    """``validate --deep`` of a scene before it is moved into place; the result goes to check.json."""
+    from .validate.checks import Report, check_scene
+
+    rep = Report()
+    check_scene(tmp, rep, None, True, hfov_deg)
+    d = rep.deep
+    result = {"ok": rep.ok, "errors": [e.replace(str(tmp), str(final.name)) for e in rep.errors],
+              "frames": {k.rsplit("/", 1)[1]: {"depth_median_mm": a, "part_agreement": b}
+                         for k, a, b in zip(d["frame_keys"], d["depth_median_mm"], d["part_agreement"])}}
+    failed = {e.split(":", 1)[0].rsplit("/", 1)[-1] for e in result["errors"]}
+    for fid, f in result["frames"].items():
+        f["ok"] = fid not in failed
+    write_json(tmp / CHECK_FILE, result)
+    return result
 
 
 def scene_complete(scene_dir: Path) -> bool:
@@ -59,8 +77,8 @@ def scene_complete(scene_dir: Path) -> bool:
 class _Worker:
     """Per-process state: the manifest, HDR pools and one Blender session."""
 
-    def __init__(self, cfg: Config, man: Manifest, pools: dict, out: Path):
-        self.cfg, self.man, self.pools, self.out = cfg, man, pools, out
+    def __init__(self, cfg: Config, man: Manifest, pools: dict, out: Path, check: bool = False):
+        self.cfg, self.man, self.pools, self.out, self.check = cfg, man, pools, out, check
         self.session = None
 
     def run(self, split: str, index: int) -> SceneResult:
@@ -100,19 +118,23 @@ class _Worker:
             res.timings["export"] += time.perf_counter() - t
             res.frames += 1
         spec.write(tmp / "scene.json")
+        if self.check:
+            t = time.perf_counter()
+            res.check = check_written_scene(tmp, split_dir / spec.scene_id, self.cfg.camera.hfov_deg)
+            res.timings["check"] = time.perf_counter() - t
         finish_scene(tmp, split_dir / spec.scene_id)
 
 
 _WORKER: _Worker | None = None
 
 
-def _init_worker(cfg_json: str, man_json: str, pools: dict, out: str) -> None:
+def _init_worker(cfg_json: str, man_json: str, pools: dict, out: str, check: bool) -> None:
     global _WORKER
     from ._native import drop_inherited_blender_paths
 
     drop_inherited_blender_paths()
     logging.getLogger("bpy").setLevel(logging.WARNING)
-    _WORKER = _Worker(Config.model_validate_json(cfg_json), Manifest(**_manifest_args(man_json)), pools, Path(out))
+    _WORKER = _Worker(Config.model_validate_json(cfg_json), Manifest(**_manifest_args(man_json)), pools, Path(out), check)
 
 
 def _manifest_args(man_json: str) -> dict:
@@ -149,7 +171,9 @@ def existing_scenes(out: Path) -> bool:
 
 
 def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resume: bool = False,
-             progress: bool = True, shapes: bool = True) -> dict:
+             progress: bool = True, shapes: bool = True, check: bool = False) -> dict:
+    """Generate the configured scenes into ``out``; ``check`` runs ``validate --deep`` on each
+    scene as it is finished (``check.json`` beside its ``scene.json``)."""
     out = Path(out)
     splits = splits or [s for s in ("trainval", "test") if s in cfg.splits]
     for s in splits:
@@ -182,7 +206,7 @@ def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resu
         bar = tqdm(total=len(jobs), desc="scenes", unit="scene", file=sys.stderr)
     if cfg.workers <= 1 or len(jobs) <= 1:
         global _WORKER
-        _WORKER = _Worker(cfg, man, pools, out)
+        _WORKER = _Worker(cfg, man, pools, out, check)
         for job in jobs:
             results.append(_run_job(job))
             if bar:
@@ -190,7 +214,7 @@ def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resu
     else:
         ctx = mp.get_context("spawn")
         with ctx.Pool(min(cfg.workers, len(jobs)), initializer=_init_worker,
-                      initargs=(cfg.model_dump_json(), json.dumps(man.to_json()), pools, str(out))) as pool:
+                      initargs=(cfg.model_dump_json(), json.dumps(man.to_json()), pools, str(out), check)) as pool:
             for r in pool.imap_unordered(_run_job, jobs):
                 results.append(r)
                 if bar:
@@ -206,14 +230,22 @@ def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resu
     for r in results:
         skipped_models.update(r.skipped_models)
     asset_report = {}
+    t_shapes = time.perf_counter()
     if shapes:
         from .shape.export import export_assets
 
         asset_report = export_assets(cfg, man, out, progress=progress)
+    t_shapes = time.perf_counter() - t_shapes
     summary = write_dataset_json(cfg, out, man, failures, asset_report, missing, skipped_models, pools)
     summary["wall_seconds"] = time.perf_counter() - t_start
     summary["timings"] = _timing_summary(results)
+    summary["timings"]["shapes_seconds"] = t_shapes
     summary["resumed_scenes"] = done
+    checked = [r.check for r in results if r.check is not None]
+    if check:
+        summary["check"] = {"scenes": len(checked), "frames": sum(len(c["frames"]) for c in checked),
+                            "failed_frames": sum(not f["ok"] for c in checked for f in c["frames"].values()),
+                            "errors": [e for c in checked for e in c["errors"]]}
     return summary
 
 

@@ -114,3 +114,80 @@ def test_same_seed_same_pixels_other_seed_other_noise(session, cache_dir):
 
 def test_device_choice_is_logged(session):
     assert session.device == "CPU" or session.device.split(":")[0] in ("OPTIX", "CUDA", "HIP", "ONEAPI", "METAL")
+
+
+def test_blender_object_transforms_cannot_hold_shear(session):
+    """Why meshes are placed in two steps: a sheared matrix_world does not survive in Blender."""
+    import bpy
+    import mathutils
+
+    from datagen.geometry import rigid, rot_y
+
+    ob = bpy.data.objects.new("probe", None)
+    bpy.context.scene.collection.objects.link(ob)
+    M = rigid(np.diag([1.5, 1.0, 0.5]) @ rot_y(0.8), [0.2, 0.1, -0.3])
+    ob.matrix_world = mathutils.Matrix(M.tolist())
+    bpy.context.view_layer.update()
+    assert np.abs(np.array(ob.matrix_world) - M).max() > 0.1
+
+
+def _sheared_instance(tmp_path, scale=(0.6, 1.3, 1.6)):
+    from derived import modelled_open
+
+    model = load_model(modelled_open(FIXTURES / "11178", tmp_path / "11178", "link_0", 0.7))
+    inst = make_instance(model, True, np.asarray(scale), states={1: 0.5})
+    return model, inst
+
+
+def test_sheared_placement_is_exact(session, cache_dir, tmp_path):
+    """A mesh modelled open, closed by a non-right angle and stretched: Blender puts every
+    vertex where the spec does (matrix_world and evaluated vertices)."""
+    import bpy
+    from scipy.spatial import cKDTree
+
+    from datagen.assets.model import load_mesh
+    from datagen.geometry import transform_points
+    from datagen.render.blender import BLENDER_FROM_WORLD
+    from datagen.scene.posed import placed_meshes
+
+    model, inst = _sheared_instance(tmp_path)
+    door = [pm for pm in placed_meshes(inst) if pm.part == 1]
+    G = door[0].world_from_mesh[:3, :3]
+    AtA = G.T @ G
+    assert np.abs(AtA - np.diag(np.diag(AtA))).max() > 0.05 * np.diag(AtA).max()  # the door's placement shears
+    spec = one_model_scene(model, cache_dir)
+    inst.id = 1
+    spec.instances = [inst]
+    session.build(spec)
+    assert len(session.placed) == len(placed_meshes(inst))
+    dg = bpy.context.evaluated_depsgraph_get()
+    for ob, pm in session.placed:
+        want = BLENDER_FROM_WORLD @ pm.object_matrix
+        assert np.abs(np.array(ob.matrix_world) - want).max() < 1e-6 * max(1.0, np.abs(want).max())
+        ev = ob.evaluated_get(dg)
+        co = np.empty(3 * len(ev.data.vertices), np.float32)
+        ev.data.vertices.foreach_get("co", co)
+        M = np.array(ev.matrix_world)
+        got = (co.reshape(-1, 3) @ M[:3, :3].T + M[:3, 3]) @ BLENDER_FROM_WORLD[:3, :3]  # back to the y-up world
+        expected = transform_points(pm.world_from_mesh, load_mesh(pm.mesh).vertices)
+        d, _ = cKDTree(expected).query(got)
+        assert d.max() < 1e-5, (pm.mesh, d.max())
+        assert np.allclose(got.min(0), expected.min(0), atol=1e-5) and np.allclose(got.max(0), expected.max(0), atol=1e-5)
+
+
+def test_placement_guard_fails_loudly(session, cache_dir, tmp_path, monkeypatch):
+    """The guard compares Blender's matrices with the spec's: a wrong object matrix is refused."""
+    import datagen.render.blender as blender
+
+    model, inst = _sheared_instance(tmp_path)
+    spec = one_model_scene(model, cache_dir)
+    inst.id = 1
+    spec.instances = [inst]
+    real = blender.placed_meshes
+
+    def full_matrix_on_the_object(i, parts=None):  # the pre-fix placement: everything on matrix_world
+        return [type(pm)(pm.part, pm.mesh, pm.world_from_mesh, np.eye(4)) for pm in real(i, parts)]
+
+    monkeypatch.setattr(blender, "placed_meshes", full_matrix_on_the_object)
+    with pytest.raises(RuntimeError, match="off its spec"):
+        session.build(spec)

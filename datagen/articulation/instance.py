@@ -114,10 +114,9 @@ class InstanceSpec:
         T[:3, 3] = self.position
         return T
 
-    def world_from_mesh(self) -> list[tuple[int, str, np.ndarray]]:
-        """(part index, mesh path, world_from_mesh) for every visual at the current state."""
-        W = self.world_from_object()
-        return [(p.index, v["mesh"], W @ p.motion() @ np.asarray(v["object_from_mesh"])) for p in self.parts for v in p.visuals]
+    def linear(self) -> np.ndarray:
+        """4x4 map from the model's frame to the instance's object frame: scale after flip."""
+        return linear_map(self.flip, self.scale)
 
     def to_json(self) -> dict:
         return {
@@ -136,6 +135,10 @@ class InstanceSpec:
     def from_json(cls, d: dict) -> "InstanceSpec":
         return cls(d["model"], d["category"], d["flip"], d["scale"], [PartSpec.from_json(p) for p in d["parts"]],
                    d["yaw"], d["position"], d["id"])
+
+
+def linear_map(flip: bool, scale) -> np.ndarray:
+    return np.diag(list(np.asarray(scale, dtype=np.float64)) + [1.0]) @ (FLIP if flip else np.eye(4))
 
 
 def transformed_joint(part: Part, L: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
@@ -227,9 +230,8 @@ def make_instance(model: ArticulatedModel, flip: bool, scale, states=None, cfg: 
     cfg = cfg or AugmentConfig()
     states = states or {}
     scale = np.asarray(scale, dtype=np.float64)
-    L = np.diag(scale) @ (FLIP[:3, :3] if flip else np.eye(3))
-    L4 = np.eye(4)
-    L4[:3, :3] = L
+    L4 = linear_map(flip, scale)
+    L = L4[:3, :3]
     parts = []
     for p in model.parts:
         b = p.bounds()

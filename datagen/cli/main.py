@@ -40,7 +40,7 @@ def cmd_generate(args) -> int:
             print(f"config error: --split {bad[0]!r} is not in the config's splits {sorted(cfg.splits)}", file=sys.stderr)
             return EXIT_CONFIG
     try:
-        summary = generate(cfg, args.out, splits, resume=args.resume, progress=not args.no_progress)
+        summary = generate(cfg, args.out, splits, resume=args.resume, progress=not args.no_progress, check=args.check)
     except OutputExists as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_CONFIG
@@ -57,6 +57,13 @@ def cmd_generate(args) -> int:
         print(f"skipped scene {f['split']}/{f['scene']}: {f['error'].splitlines()[0]}", file=sys.stderr)
     for e in summary.get("shapes", {}).get("errors", []):
         print(f"shape problem: {e}", file=sys.stderr)
+    c = summary.get("check")
+    if c is not None:
+        print(f"check: {c['frames'] - c['failed_frames']} of {c['frames']} frames of {c['scenes']} scenes pass validate --deep")
+        for e in c["errors"][:20]:
+            print(f"  {e}", file=sys.stderr)
+        if c["failed_frames"]:
+            return 1
     return 0
 
 
@@ -167,6 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--scenes", type=int, help="scenes per split (overrides the config)")
     g.add_argument("--split", action="append", choices=["trainval", "test"], help="only this split (repeatable)")
     g.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    g.add_argument("--check", action="store_true",
+                   help="run validate --deep on every scene as it is written (check.json); exit 1 if a frame fails")
     g.add_argument("--no-progress", action="store_true")
     g.set_defaults(fn=cmd_generate)
 

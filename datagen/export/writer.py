@@ -17,6 +17,7 @@ from .frame import frame_record, instance_mask
 from .images import linear_to_srgb8, write_depth_exr, write_png
 
 FRAME_FILES = ("rgb.png", "depth.exr", "instance.png", "part.png", "frame.json")
+CHECK_FILE = "check.json"  # generate --check: the scene's deep validation
 
 
 def write_frame(frame_dir: Path, spec: SceneSpec, cam, rgb: np.ndarray, depth: np.ndarray, part: np.ndarray,

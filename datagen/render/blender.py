@@ -23,13 +23,15 @@ import bpy
 
 from ..assets.procedural.builder import uv_mapped
 from ..geometry import CV_FROM_GL
-from ..scene.sample import room_mesh
+from ..scene.posed import placed_meshes, room_mesh
 from ..scene.spec import CameraSpec, SceneSpec
 from .materials import build_material, is_glass
 
 log = logging.getLogger("datagen.render")
 
 BLENDER_FROM_WORLD = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
+# Blender keeps object matrices in float32: 1e-6 relative is a few float32 steps.
+PLACEMENT_TOLERANCE = 1e-6
 
 
 @dataclass
@@ -73,6 +75,7 @@ class BlenderSession:
         self.device = None
         self.tmp = Path(tempfile.mkdtemp(prefix="datagen-render-"))
         self.build_seconds = 0.0
+        self.placed: list = []  # (Blender object, PlacedMesh) of the scene built last
 
     def _reset(self, spec: SceneSpec) -> None:
         bpy.ops.wm.read_factory_settings(use_empty=True)
@@ -157,8 +160,14 @@ class BlenderSession:
         bpy.context.scene.collection.objects.link(ob)
 
     def _instances(self, spec: SceneSpec) -> None:
+        """Import each mesh file once per placement in the model frame, then place it.
+
+        The mesh-to-model matrix is baked into the mesh data and the object gets the
+        rest (a rigid motion times a diagonal scale), so the product is exact even when
+        it has shear (posed.py); ``_check_placement`` proves it for every object.
+        """
         ids = spec.part_ids()
-        cache: dict[str, bpy.types.Object] = {}
+        meshes: dict[tuple, bpy.types.Mesh] = {}
         built: dict[str, bpy.types.Material] = {}
 
         def mat_for(mspec):
@@ -167,18 +176,22 @@ class BlenderSession:
             return built[mspec["id"]]
 
         for inst in spec.instances:
-            for part_index, path, world_from_mesh in inst.world_from_mesh():
-                if path in cache:
-                    ob = cache[path].copy()
+            for pm in placed_meshes(inst):
+                key = (pm.mesh, np.round(pm.mesh_matrix, 12).tobytes())
+                if key in meshes:
+                    ob = bpy.data.objects.new(Path(pm.mesh).stem, meshes[key])
                     bpy.context.scene.collection.objects.link(ob)
                 else:
-                    bpy.ops.wm.obj_import(filepath=path, forward_axis="Y", up_axis="Z", use_split_objects=False,
+                    bpy.ops.wm.obj_import(filepath=pm.mesh, forward_axis="Y", up_axis="Z", use_split_objects=False,
                                           use_split_groups=False, validate_meshes=False)
                     ob = bpy.context.selected_objects[0]
-                    cache[path] = ob
-                ob.matrix_world = _mat(BLENDER_FROM_WORLD @ world_from_mesh)
-                ob.pass_index = ids[(inst.id, part_index)]
-                choice = spec.part_materials.get(f"{inst.id}/{part_index}")
+                    ob.data.transform(_mat(pm.mesh_matrix))
+                    if np.linalg.det(pm.mesh_matrix[:3, :3]) < 0:
+                        ob.data.flip_normals()  # Mesh.transform keeps the winding of a mirrored mesh
+                    meshes[key] = ob.data
+                ob.matrix_world = _mat(BLENDER_FROM_WORLD @ pm.object_matrix)
+                ob.pass_index = ids[(inst.id, pm.part)]
+                choice = spec.part_materials.get(f"{inst.id}/{pm.part}")
                 if choice:
                     for slot in ob.material_slots:
                         original = slot.material
@@ -187,13 +200,27 @@ class BlenderSession:
                                                 else choice["surface"])
                     if not ob.material_slots:
                         ob.data.materials.append(mat_for(choice["surface"]))
+                self.placed.append((ob, pm))
+
+    def _check_placement(self) -> None:
+        """Fail loudly when Blender places any mesh other than where the spec puts it."""
+        bpy.context.view_layer.update()
+        for ob, pm in self.placed:
+            want = BLENDER_FROM_WORLD @ pm.object_matrix
+            got = np.array(ob.matrix_world)
+            err = np.abs(got - want).max() / max(1.0, np.abs(want[:3, 3]).max())
+            if err > PLACEMENT_TOLERANCE:
+                raise RuntimeError(f"Blender placed {pm.mesh} (part {pm.part}) off its spec by {err:.2e} "
+                                   f"(matrix_world {got.tolist()} for {want.tolist()})")
 
     def build(self, spec: SceneSpec) -> None:
         t = time.perf_counter()
         self._reset(spec)
         self._world(spec)
         self._room(spec)
+        self.placed = []
         self._instances(spec)
+        self._check_placement()
         cam = bpy.data.cameras.new("camera")
         cam.sensor_fit = "HORIZONTAL"
         cam.sensor_width = 36.0

@@ -162,7 +162,7 @@ def draw_frame(frame: Frame, path: Path, scale: int = 2) -> Path:
 def scene_glb(scene_dir: Path, path: Path) -> Path:
     import trimesh
 
-    from ..scene.sample import part_box_world, part_mesh_world
+    from ..scene.posed import part_box_world, part_mesh_world
     from ..scene.spec import SceneSpec
 
     spec = SceneSpec.read(scene_dir / "scene.json")

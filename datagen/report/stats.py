@@ -32,6 +32,7 @@ def collect(root: Path) -> dict:
             continue
         for sc in sorted((s for s in d.iterdir() if s.is_dir() and not s.name.startswith(".")), key=lambda p: int(p.name)):
             spec = json.loads((sc / "scene.json").read_text())
+            check = json.loads((sc / "check.json").read_text())["frames"] if (sc / "check.json").exists() else {}
             sizes = {}
             for inst in spec["instances"]:
                 lo = np.min([np.asarray(p["box_closed"]["center"]) - np.asarray(p["box_closed"]["size"]) / 2 for p in inst["parts"]], 0)
@@ -42,7 +43,7 @@ def collect(root: Path) -> dict:
                 key = f"{split}/{sc.name}/{fr.name}"
                 frames.append({"key": key, "split": split, "instances": len(meta["instances"]),
                                "non_ignored": sum(not i["ignored"] for i in meta["instances"]),
-                               "path": str(fr)})
+                               "path": str(fr), "check": check[fr.name]["ok"] if fr.name in check else None})
                 T = np.asarray(meta["camera"]["world_from_camera"])
                 fwd = T[:3, 2]
                 targets = [np.asarray(p["box"]["center"]) for p in meta["parts"]]
@@ -97,6 +98,8 @@ def summarize(raw: dict) -> dict:
         if not any(t["instances"].values()):
             warnings.append(f"category {c} has no instances")
     for f in frames:
+        if f["check"] is False:
+            warnings.append(f"frame {f['key']} failed validate --deep when it was generated (check.json)")
         if f["non_ignored"] == 0:
             warnings.append(f"frame {f['key']} has no non-ignored instance")
     for p in parts:
@@ -119,6 +122,8 @@ def summarize(raw: dict) -> dict:
         "non_ignored_per_frame": dict(sorted(Counter(f["non_ignored"] for f in frames).items())),
         "joint_types": dict(sorted(Counter(p["type"] for p in parts).items())),
         "ignored_instances": sum(1 for i in inst if i["ignored"]),
+        "deep_check": {"frames_checked": sum(f["check"] is not None for f in frames),
+                       "frames_failed": sorted(f["key"] for f in frames if f["check"] is False)},
         "warnings": warnings,
     }
 
@@ -224,6 +229,8 @@ img{{max-width:100%}}.grid{{display:flex;flex-wrap:wrap;gap:8px}}figure{{margin:
 <table><tr><th rowspan=2>category</th><th colspan=2>joint type</th><th colspan=3>part count</th><th colspan=2>instances</th><th colspan=2>CAD models</th></tr>
 <tr><th>rev.</th><th>pris.</th><th>most freq.</th><th>min</th><th>max</th><th>trainval</th><th>test</th><th>trainval</th><th>test</th></tr>
 {''.join(rows)}</table>
+<p>validate --deep at generation (<code>generate --check</code>): {stats['deep_check']['frames_checked']} frames checked,
+{len(stats['deep_check']['frames_failed'])} failed.</p>
 <h2>Warnings</h2><ul class="warn">{warn}</ul>
 <h2>Distributions</h2>{figs_html}
 <h2>Sample frames</h2><div class="grid">{grid}</div>

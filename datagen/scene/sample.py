@@ -8,56 +8,23 @@ no usable camera is re-sampled with the next attempt number.
 from __future__ import annotations
 
 import numpy as np
-import trimesh
 
 from ..articulation.instance import InstanceSpec, sample_instance
 from ..assets.library import load_entry
 from ..assets.manifest import Manifest
-from ..assets.model import AssetError, load_mesh
+from ..assets.model import AssetError
 from ..assets.textures import MaterialPool
 from ..camera.sampling import camera_intrinsics, sample_camera
 from ..config import Config
 from ..seeding import frame_seed, scene_rng
 from ..visibility.raycast import Labelled, SceneGeometry, is_ignored
 from .placement import PlacementFailed, place_instances, room_bounds, scene_center
+from .posed import instance_boxes, part_mesh_world, room_mesh
 from .spec import CameraSpec, RoomSpec, SceneSpec
 
 
 class SceneFailed(RuntimeError):
     pass
-
-
-def part_box_world(inst: InstanceSpec, part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The part's current box (center, rotation, size) in the world frame."""
-    T = inst.world_from_object() @ part.motion()
-    return T[:3, :3] @ np.asarray(part.box_center) + T[:3, 3], T[:3, :3], np.asarray(part.box_size)
-
-
-def instance_boxes(inst: InstanceSpec) -> list:
-    return [part_box_world(inst, p) for p in inst.parts]
-
-
-def part_mesh_world(inst: InstanceSpec, part) -> trimesh.Trimesh:
-    T = inst.world_from_object() @ part.motion()
-    ms = [load_mesh(v["mesh"]).copy().apply_transform(T @ np.asarray(v["object_from_mesh"])) for v in part.visuals]
-    return trimesh.util.concatenate(ms) if len(ms) > 1 else ms[0]
-
-
-def room_mesh(room: RoomSpec, thickness: float = 0.05) -> trimesh.Trimesh:
-    (x0, x1), (z0, z1), h = room.x, room.z, room.height
-    t = thickness
-
-    def bx(lo, hi):
-        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-        return trimesh.creation.box(extents=hi - lo, transform=trimesh.transformations.translation_matrix((lo + hi) / 2))
-
-    return trimesh.util.concatenate([
-        bx((x0 - t, -t, z0 - t), (x1 + t, 0.0, z1 + t)),
-        bx((x0 - t, 0, z0 - t), (x0, h, z1 + t)),
-        bx((x1, 0, z0 - t), (x1 + t, h, z1 + t)),
-        bx((x0, 0, z0 - t), (x1, h, z0)),
-        bx((x0, 0, z1), (x1, h, z1 + t)),
-    ])
 
 
 def scene_geometry(spec: SceneSpec, with_room: bool = True) -> SceneGeometry:
@@ -82,14 +49,17 @@ def _choose_instances(cfg: Config, man: Manifest, split: str, index: int, rs: np
         raise SceneFailed(f"no models for split {split!r} in categories {cfg.assets.categories}")
     n = int(rs.integers(cfg.scene.instances[0], cfg.scene.instances[1] + 1))
     out = []
+    # covering runs cycle the first instance over scenes numbered across splits; marginals stay uniform
+    offset = cfg.splits["trainval"].scenes if split == "test" and "trainval" in cfg.splits else 0
     for k in range(n):
         cat = cats[int(rs.integers(len(cats)))]
-        if k == 0 and cfg.scene.cover_categories:
-            # the scene's first category cycles over scenes (numbered across splits), so a
-            # short run still shows every category; marginals stay uniform
-            offset = cfg.splits["trainval"].scenes if split == "test" and "trainval" in cfg.splits else 0
+        if k == 0 and cfg.scene.cover == "categories":
             cat = cats[(index + offset) % len(cats)]
         candidates = [e for e in pools[cat] if e.id not in bad_models]
+        if k == 0 and cfg.scene.cover == "models":
+            models = sorted((e for c in cats for e in pools[c] if e.id not in bad_models), key=lambda e: e.id)
+            candidates = [models[index % len(models)]] if models else []
+            cat = candidates[0].category if candidates else cat
         model = None
         while candidates and model is None:
             entry = candidates[int(rs.integers(len(candidates)))]

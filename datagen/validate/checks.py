@@ -31,7 +31,7 @@ class Report:
     assets: int = 0
     errors: list[str] = field(default_factory=list)
     deep: dict = field(default_factory=lambda: {"depth_median_mm": [], "part_agreement": [], "in_box": [],
-                                                "frames": 0})
+                                                "frames": 0, "frame_keys": []})
 
     @property
     def ok(self) -> bool:
@@ -107,7 +107,7 @@ def check_frame_json(meta: dict, where, rep: Report) -> bool:
         return False
 
 
-def check_frame(frame_dir: Path, rep: Report, assets_dir: Path) -> dict | None:
+def check_frame(frame_dir: Path, rep: Report, assets_dir: Path | None) -> dict | None:
     from ..export.images import read_depth_exr, read_png
 
     where = str(frame_dir)
@@ -163,7 +163,7 @@ def check_frame(frame_dir: Path, rep: Report, assets_dir: Path) -> dict | None:
     for pid, p in part_ids.items():
         if "pixels" in p and int(p["pixels"]) != int(counts[pid]):
             rep.fail(where, f"part {pid}: pixels {p['pixels']} but part.png has {counts[pid]}")
-        if not (assets_dir / p["asset"]).parent.parent.joinpath("asset.json").exists():
+        if assets_dir is not None and not (assets_dir / p["asset"]).parent.parent.joinpath("asset.json").exists():
             rep.fail(where, f"part {pid}: asset {p['asset'].split('/')[0]!r} has no asset.json")
     if np.any((depth == 0) & (part > 0)):
         rep.fail(where, "part pixels without depth")
@@ -223,6 +223,7 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
         agree = float((p_rc == part)[obj].mean())
         rep.deep["depth_median_mm"].append(med_mm)
         rep.deep["part_agreement"].append(agree)
+        rep.deep["frame_keys"].append(f"{meta['split']}/{meta['scene']}/{meta['frame']}")
         rep.deep["frames"] += 1
         if med_mm >= 1.0:
             rep.fail(where, f"depth differs from the ray-cast scene by {med_mm:.3f} mm (median on object pixels)")
@@ -240,6 +241,35 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
             rep.deep["in_box"].append(float(inside))
             if inside < 0.98:
                 rep.fail(where, f"part {p['id']}: only {inside * 100:.1f}% of its pixels lie inside its box (< 98%)")
+
+
+def check_scene(sc: Path, rep: Report, assets_dir: Path | None, deep: bool, hfov_deg: float | None) -> None:
+    """One scene folder's frames (and, with ``deep``, its labels against the ray cast).
+
+    ``assets_dir`` None leaves out the check that every part's asset exists, for a scene
+    checked before the run has exported its assets (``generate --check``).
+    """
+    rep.scenes += 1
+    if not (sc / "scene.json").exists():
+        rep.fail(sc, "scene.json is missing")
+        return
+    try:
+        spec = json.loads((sc / "scene.json").read_text())
+    except json.JSONDecodeError as e:
+        rep.fail(sc, f"scene.json is not valid JSON ({e.msg})")
+        return
+    listed = {c["id"] for c in spec.get("cameras", [])}
+    present = {f.name for f in sc.iterdir() if f.is_dir()}
+    if listed != present:
+        rep.fail(sc, f"frames on disk {sorted(present)} differ from scene.json cameras {sorted(listed)}")
+    good = []
+    for fid in sorted(present):
+        rep.frames += 1
+        r = check_frame(sc / fid, rep, assets_dir)
+        if r is not None:
+            good.append(r)
+    if deep and good:
+        deep_check(sc, good, rep, hfov_deg)
 
 
 def validate(root: str | Path, deep: bool = False, progress: bool = False) -> Report:
@@ -267,27 +297,7 @@ def validate(root: str | Path, deep: bool = False, progress: bool = False) -> Re
 
         it = tqdm(scenes, desc="validate", unit="scene")
     for sc in it:
-        rep.scenes += 1
-        if not (sc / "scene.json").exists():
-            rep.fail(sc, "scene.json is missing")
-            continue
-        try:
-            spec = json.loads((sc / "scene.json").read_text())
-        except json.JSONDecodeError as e:
-            rep.fail(sc, f"scene.json is not valid JSON ({e.msg})")
-            continue
-        listed = {c["id"] for c in spec.get("cameras", [])}
-        present = {f.name for f in sc.iterdir() if f.is_dir()}
-        if listed != present:
-            rep.fail(sc, f"frames on disk {sorted(present)} differ from scene.json cameras {sorted(listed)}")
-        good = []
-        for fid in sorted(present):
-            rep.frames += 1
-            r = check_frame(sc / fid, rep, assets_dir)
-            if r is not None:
-                good.append(r)
-        if deep and good:
-            deep_check(sc, good, rep, hfov)
+        check_scene(sc, rep, assets_dir, deep, hfov)
     if assets_dir.is_dir():
         for d in sorted(assets_dir.iterdir()):
             if d.is_dir():
