@@ -23,7 +23,7 @@ validate: $(STAMP)
 	$(BIN)/datagen validate $(OUT) --deep
 
 test: $(STAMP)
-	bash scripts/ensure-chromium.sh
+	bash scripts/ensure-system-packages.sh
 	$(BIN)/python -m pytest -q tests
 
 bench: $(STAMP)

@@ -234,6 +234,9 @@ class ShapeConfig(_Strict):
     offset: float = Field(0.1, gt=0.0, le=10.0, description="alpha wrap: distance off the surface, % of the diagonal")
 
 
+PATH_KEYS = ("cache_dir", "assets.partnet_dir", "assets.manifest", "materials.library", "lighting.hdr_dir")
+
+
 class Config(_Strict):
     seed: int = Field(0, ge=0, le=2**63 - 1)
     name: str = "dataset"
@@ -273,6 +276,19 @@ class Config(_Strict):
 
     def to_json(self) -> dict:
         return json.loads(self.model_dump_json())
+
+    def portable_json(self) -> dict:
+        """The config with absolute folder paths left out (null): a dataset names no path of
+        the machine that made it; those folders are named roots there (roots.py)."""
+        d = self.to_json()
+        for dotted in PATH_KEYS:
+            *head, last = dotted.split(".")
+            node = d
+            for k in head:
+                node = node[k]
+            if node[last] and os.path.isabs(os.path.expanduser(node[last])):
+                node[last] = None
+        return d
 
 
 def _format_error(err: ValidationError) -> str:

@@ -123,15 +123,26 @@ def look_at(eye, target, up=(0.0, 1.0, 0.0)) -> np.ndarray:
 
 
 def intrinsics(width: int, height: int, hfov_deg: float) -> np.ndarray:
-    """Pinhole K with square pixels; pixel centres at (u + 0.5, v + 0.5)."""
+    """Pinhole K with square pixels, OpenCV's pixel convention: integer coordinates are pixel
+    centres, so the image spans [-0.5, W - 0.5] and a centred camera has c = ((W-1)/2, (H-1)/2)."""
     fx = (width / 2.0) / np.tan(np.radians(hfov_deg) / 2.0)
-    return np.array([[fx, 0.0, width / 2.0], [0.0, fx, height / 2.0], [0.0, 0.0, 1.0]])
+    return np.array([[fx, 0.0, (width - 1) / 2.0], [0.0, fx, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+
+
+def project(K: np.ndarray, pts: np.ndarray, min_z: float = 1e-3) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel coordinates (N x 2, OpenCV: integer coordinates are pixel centres) of camera-frame
+    points, and a mask of the points in front of the camera (z > ``min_z``)."""
+    pts = np.asarray(pts, dtype=np.float64)
+    z = pts[:, 2]
+    front = z > min_z
+    uv = (pts @ np.asarray(K).T)[:, :2] / np.where(front, z, 1.0)[:, None]
+    return uv, front
 
 
 def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """Lift a z-depth map (HxW) to camera-frame points (HxWx3) at pixel centres."""
+    """Lift a z-depth map (HxW) to camera-frame points (HxWx3) at pixel centres (u, v integers)."""
     H, W = depth.shape
-    U, V = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    U, V = np.meshgrid(np.arange(W), np.arange(H))
     x = (U - K[0, 2]) / K[0, 0] * depth
     y = (V - K[1, 2]) / K[1, 1] * depth
     return np.stack([x, y, depth], axis=-1)

@@ -147,6 +147,19 @@ class Dataset:
         return self.root / "assets" / part.asset / name
 
 
+def camera_K(meta: dict) -> np.ndarray:
+    """K of a frame.json in OpenCV's pixel convention (integer coordinates are pixel centres).
+
+    Format 1 put pixel centres at +0.5 (cx = W/2); the same camera in OpenCV's convention
+    has its principal point half a pixel lower."""
+    K = np.asarray(meta["camera"]["K"], dtype=np.float64)
+    if meta.get("format") == "datagen-frame/1":
+        K = K.copy()
+        K[0, 2] -= 0.5
+        K[1, 2] -= 0.5
+    return K
+
+
 def load_frame(path: str | Path, ref: FrameRef | None = None) -> Frame:
     path = Path(path)
     meta = json.loads((path / "frame.json").read_text())
@@ -158,7 +171,7 @@ def load_frame(path: str | Path, ref: FrameRef | None = None) -> Frame:
         read_depth_exr(path / "depth.exr"),
         read_png(path / "instance.png"),
         read_png(path / "part.png").astype(np.uint16),
-        np.asarray(cam["K"], float),
+        camera_K(meta),
         np.asarray(cam["world_from_camera"], float),
         [Instance.from_json(i) for i in meta["instances"]],
         [Part.from_json(p) for p in meta["parts"]],

@@ -17,16 +17,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from . import __version__
-from .assets.library import resolve_manifest
+from .assets.library import asset_roots, resolve_manifest
 from .assets.lighting import hdr_pool
 from .assets.manifest import Manifest
 from .assets.model import AssetError
 from .config import Config
+from .roots import Roots
 from .export.writer import CHECK_FILE, FRAME_FILES, clean_stale_tmp, finish_scene, scene_tmp_dir, write_frame
 from .scene.sample import SceneFailed, sample_scene
 from .scene.spec import SceneSpec, write_json
 
 log = logging.getLogger("datagen")
+
+
+# 2: OpenCV pixel centres (K's principal point ((W-1)/2, (H-1)/2)), depth channel Y, files
+# as root references; datagen.io reads 1 and 2.
+DATASET_FORMAT = "datagen-dataset/2"
 
 
 class OutputExists(RuntimeError):
@@ -45,12 +51,12 @@ class SceneResult:
     check: dict | None = None
 
 
-def check_written_scene(tmp: Path, final: Path, hfov_deg: float) -> dict:
+def check_written_scene(tmp: Path, final: Path, hfov_deg: float, roots: Roots) -> dict:
     """``validate --deep`` of a scene before it is moved into place; the result goes to check.json."""
     from .validate.checks import Report, check_scene
 
     rep = Report()
-    check_scene(tmp, rep, None, True, hfov_deg)
+    check_scene(tmp, rep, None, True, hfov_deg, roots)
     d = rep.deep
     result = {"ok": rep.ok, "errors": [e.replace(str(tmp), str(final.name)) for e in rep.errors],
               "frames": {k.rsplit("/", 1)[1]: {"depth_median_mm": a, "part_agreement": b}
@@ -79,6 +85,7 @@ class _Worker:
 
     def __init__(self, cfg: Config, man: Manifest, pools: dict, out: Path, check: bool = False):
         self.cfg, self.man, self.pools, self.out, self.check = cfg, man, pools, out, check
+        self.roots = asset_roots(cfg, man).with_dataset(out)
         self.session = None
 
     def run(self, split: str, index: int) -> SceneResult:
@@ -117,10 +124,10 @@ class _Worker:
             write_frame(tmp / cam.id, spec, cam, fr.rgb, fr.depth, fr.part, self.cfg.render.depth_mm_png)
             res.timings["export"] += time.perf_counter() - t
             res.frames += 1
-        spec.write(tmp / "scene.json")
+        spec.write(tmp / "scene.json", self.roots)
         if self.check:
             t = time.perf_counter()
-            res.check = check_written_scene(tmp, split_dir / spec.scene_id, self.cfg.camera.hfov_deg)
+            res.check = check_written_scene(tmp, split_dir / spec.scene_id, self.cfg.camera.hfov_deg, self.roots)
             res.timings["check"] = time.perf_counter() - t
         finish_scene(tmp, split_dir / spec.scene_id)
 
@@ -224,6 +231,7 @@ def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resu
     failures = [{"split": r.split, "scene": f"{r.index:06d}", "error": r.error} for r in results if r.error]
     for f in failures:
         log.warning("scene %s/%s skipped: %s", f["split"], f["scene"], f["error"].splitlines()[0])
+        log.debug("%s", f["error"])
     for s in splits:
         clean_stale_tmp(out / s)  # scenes that failed half-way
     skipped_models = {}
@@ -269,6 +277,8 @@ def count_dataset(out: Path) -> dict:
 
 def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, asset_report: dict,
                        missing: dict, skipped_models: dict, pools: dict) -> dict:
+    """dataset.json: no absolute path in it (roots.py); error texts name files by root."""
+    roots = asset_roots(cfg, man).with_dataset(out)
     prev = {}
     if (out / "dataset.json").exists():
         try:
@@ -277,19 +287,21 @@ def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, as
             prev = {}
     old_fail = {(f["split"], f["scene"]): f for f in prev.get("skipped_scenes", [])}
     for f in failures:
-        old_fail[(f["split"], f["scene"])] = f
+        old_fail[(f["split"], f["scene"])] = {**f, "error": roots.redact(f["error"].splitlines()[0])}
     done = {(s, d.name) for s in ("trainval", "test") if (out / s).is_dir() for d in (out / s).iterdir()}
     skipped = [f for k, f in sorted(old_fail.items()) if k not in done]
     data = {
-        "format": "datagen-dataset/1",
+        "format": DATASET_FORMAT,
         "name": cfg.name,
         "generator": {"name": "datagen", "version": __version__},
         "seed": cfg.seed,
-        "config": cfg.to_json(),
-        "assets": {"source": man.source, "root": man.root, "models": len(man.models),
-                   "skipped_models": man.skipped + [{"model": k, "reason": v} for k, v in sorted(skipped_models.items())],
+        "config": cfg.portable_json(),
+        "assets": {"source": man.source, "root": roots.ref(man.root), "models": len(man.models),
+                   "skipped_models": [{**m, "reason": roots.redact(m["reason"])} for m in man.skipped]
+                   + [{"model": k, "reason": roots.redact(v)} for k, v in sorted(skipped_models.items())],
                    "missing_categories": missing},
-        "lighting": {s: [{"id": e["id"], "path": e["path"], "kind": e["kind"]} for e in p] for s, p in pools.items()},
+        "lighting": {s: [{"id": e["id"], "path": roots.ref(e["path"]), "kind": e["kind"]} for e in p]
+                     for s, p in pools.items()},
         "splits": count_dataset(out),
         "skipped_scenes": skipped,
         "shapes": asset_report,

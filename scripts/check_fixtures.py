@@ -36,7 +36,7 @@ def link_fixtures(dst: Path) -> list[str]:
 
 
 def run(out: Path, frames: int, size: tuple[int, int], overrides: list[str], progress: bool = True) -> int:
-    from datagen.assets.library import resolve_manifest
+    from datagen.assets.library import asset_roots, resolve_manifest
     from datagen.config import load_config
     from datagen.pipeline import generate
     from datagen.validate.checks import validate
@@ -55,7 +55,7 @@ def run(out: Path, frames: int, size: tuple[int, int], overrides: list[str], pro
     tm = summary["timings"]
     print(f"generated {tm['frames']} frames in {summary['wall_seconds']:.0f} s (Cycles {tm['render_seconds']:.0f} s, "
           f"shapes {tm['shapes_seconds']:.0f} s)")
-    rep = validate(out / "dataset", deep=True, progress=progress)
+    rep = validate(out / "dataset", deep=True, progress=progress, roots=asset_roots(cfg, man))
     print(f"validated in {time.perf_counter() - t - summary['wall_seconds']:.0f} s")
     print(rep.summary())
     worst = defaultdict(lambda: 1.0)

@@ -133,10 +133,10 @@ def _brute_force(geom, spec, cam, border=1.0):
     T = np.asarray(cam.world_from_camera)
     K = np.asarray(cam.K)
     W, H = cam.width, cam.height
-    us = np.arange(-border * W, (1 + border) * W) + 0.5
-    vs = np.arange(-border * H, (1 + border) * H) + 0.5
+    us = np.arange(-border * W, (1 + border) * W)  # OpenCV: integer coordinates are pixel centres
+    vs = np.arange(-border * H, (1 + border) * H)
     U, V = np.meshgrid(us, vs)
-    inside = ((U >= 0) & (U < W) & (V >= 0) & (V < H)).ravel()
+    inside = ((U >= 0) & (U <= W - 1) & (V >= 0) & (V <= H - 1)).ravel()
     d = np.stack([(U - K[0, 2]) / K[0, 0], (V - K[1, 2]) / K[1, 1], np.ones_like(U)], -1).reshape(-1, 3) @ T[:3, :3].T
     d /= np.linalg.norm(d, axis=1, keepdims=True)
     o = np.broadcast_to(T[:3, 3], d.shape).copy()

@@ -7,6 +7,7 @@ from functools import lru_cache
 from pathlib import Path
 
 from ..config import Config
+from ..roots import Roots
 from .loader import load_model
 from .manifest import Manifest, index_models
 from .model import ArticulatedModel, AssetError
@@ -31,8 +32,8 @@ def ensure_procedural(cfg: Config, progress: bool = True) -> Manifest:
     if os.path.exists(d):
         shutil.rmtree(tmp, ignore_errors=True)  # another process finished first
         return Manifest.read(man_path)
-    man.root = str(d)
-    man.write(tmp / "manifest.json")
+    man.root = str(tmp)
+    man.write(tmp / "manifest.json", relative_root=True)  # root "." : the library can move with the cache
     os.replace(tmp, d)
     return Manifest.read(man_path)
 
@@ -41,7 +42,16 @@ def partnet_dir(cfg: Config) -> Path:
     d = cfg.assets.partnet_dir or os.environ.get("DATAGEN_PARTNET_DIR")
     if not d:
         raise AssetError("assets.source is 'partnet' but neither assets.partnet_dir nor DATAGEN_PARTNET_DIR is set")
-    return Path(d).expanduser().resolve()
+    return Path(os.path.abspath(Path(d).expanduser()))
+
+
+def asset_roots(cfg: Config, man: Manifest | None = None) -> Roots:
+    """The named roots (roots.py) of the configured asset, texture and HDR sources."""
+    partnet = cfg.assets.partnet_dir
+    if man is not None and man.source != "procedural":
+        partnet = man.root
+    return Roots.from_env(cache=cfg.resolved_cache_dir(), partnet=partnet, textures=cfg.materials.library,
+                          hdri=cfg.lighting.hdr_dir)
 
 
 def resolve_manifest(cfg: Config, progress: bool = True) -> Manifest:

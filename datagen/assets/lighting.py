@@ -153,7 +153,7 @@ def hdr_pool(split: str, hdr_dir: str | None, count: int, cache_dir: Path, resol
         files = sorted(p for p in Path(hdr_dir).expanduser().iterdir() if p.suffix.lower() in (".hdr", ".exr"))
         if not files:
             raise FileNotFoundError(f"lighting.hdr_dir {hdr_dir!r} holds no .hdr or .exr files")
-        pool = [{"id": f"hdr-{p.stem}", "path": str(p.resolve()), "kind": "file",
+        pool = [{"id": f"hdr-{p.stem}", "path": os.path.abspath(p), "kind": "file",
                  "scale": file_scale(p, cache_dir)} for p in files if split_of(p.name, test_fraction) == split]
         if not pool:
             raise FileNotFoundError(f"lighting.hdr_dir {hdr_dir!r} has no maps for split {split!r}")

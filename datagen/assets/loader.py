@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 import warnings
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
@@ -125,7 +126,7 @@ def parse_urdf(urdf: Path) -> dict[str, _Link]:
         for k, v in enumerate(link.visuals):
             if v.geometry is None or v.geometry.mesh is None:
                 raise AssetError(f"{urdf}: link '{link.name}' visual {k}: only mesh geometry is supported")
-            path = (model_dir / v.geometry.mesh.filename).resolve()
+            path = Path(os.path.abspath(model_dir / v.geometry.mesh.filename))
             if not path.exists():
                 raise AssetError(f"{urdf}: link '{link.name}': mesh file '{v.geometry.mesh.filename}' is missing")
             T = np.asarray(v.origin if v.origin is not None else np.eye(4), dtype=np.float64)
@@ -266,7 +267,7 @@ def _union_volume(a: np.ndarray, b: np.ndarray) -> float:
 def load_model(model_dir: str | Path, freeze: FreezeConfig | None = None, model_id: str | None = None,
                source: str = "partnet") -> ArticulatedModel:
     """Load one model folder; raise AssetError (or UnsupportedCategory) naming the problem."""
-    model_dir = Path(model_dir).resolve()
+    model_dir = Path(os.path.abspath(model_dir))  # symlinks kept: paths stay under their root
     freeze = freeze or FreezeConfig()
     urdf = model_dir / "mobility.urdf"
     if not urdf.exists():

@@ -77,7 +77,7 @@ class Manifest:
         path.parent.mkdir(parents=True, exist_ok=True)
         d = self.to_json()
         if relative_root:
-            d["root"] = os.path.relpath(self.root, path.parent.resolve())
+            d["root"] = os.path.relpath(self.root, os.path.abspath(path.parent))
         tmp = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
         tmp.write_text(json.dumps(d, indent=1))
         os.replace(tmp, path)
@@ -93,7 +93,7 @@ class Manifest:
             raise AssetError(f"{path}: field 'format' is {d.get('format')!r}, expected {FORMAT!r}")
         root = d["root"]
         if not os.path.isabs(root):
-            root = str((path.parent / root).resolve())
+            root = os.path.abspath(path.parent / root)
         return cls(d["source"], root, [ModelEntry(**m) for m in d["models"]], d.get("skipped", []),
                    d.get("textures", []), d.get("hdris", []))
 
@@ -118,7 +118,7 @@ def assign_splits(entries: list[ModelEntry], test_fraction: float = 0.2) -> None
 def index_models(root: str | Path, source: str, freeze: FreezeConfig | None = None, test_fraction: float = 0.2,
                  progress: bool = False) -> Manifest:
     """Load every model folder under ``root`` once; keep the usable ones, report the rest."""
-    root = Path(root).resolve()
+    root = Path(os.path.abspath(root))
     if not root.is_dir():
         raise AssetError(f"{root}: asset folder does not exist")
     dirs = sorted((d for d in root.iterdir() if (d / "mobility.urdf").exists() or (d / "meta.json").exists()),

@@ -9,6 +9,8 @@ split, so trainval and test never share a material.
 """
 from __future__ import annotations
 
+import os
+
 from pathlib import Path
 
 import numpy as np
@@ -72,7 +74,7 @@ def library_sets(folder: str) -> list[dict]:
             tag = f.stem.lower().rsplit("_", 1)[-1]
             for key, names in MAP_KEYS.items():
                 if tag in names and key not in maps:
-                    maps[key] = str(f.resolve())
+                    maps[key] = os.path.abspath(f)
         if "color" in maps:
             out.append({"name": d.name, **maps})
     if not out:

@@ -11,6 +11,10 @@ from pathlib import Path
 EXIT_CONFIG = 2
 
 
+class UsageError(ValueError):
+    """A command's input is missing or of the wrong kind; printed as one line, exit code 2."""
+
+
 def _quiet() -> None:
     warnings.filterwarnings("ignore", message=".*libvulkan.*")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
@@ -140,8 +144,9 @@ def cmd_assets_preview(args) -> int:
 def cmd_debug_scene(args) -> int:
     from ..report.debug import debug_existing, debug_fresh
 
-    if args.scene_dir:
-        paths = debug_existing(Path(args.scene_dir), Path(args.out))
+    scene_dir = args.scene_dir or args.scene
+    if scene_dir:
+        paths = debug_existing(Path(scene_dir), Path(args.out))
     else:
         cfg = _config(args)
         paths = debug_fresh(cfg, args.split, args.index, Path(args.out))
@@ -153,7 +158,10 @@ def cmd_debug_scene(args) -> int:
 def cmd_stats(args) -> int:
     from ..report.stats import write_report
 
-    paths = write_report(Path(args.dir), Path(args.out))
+    d = Path(args.dir)
+    if not (d / "dataset.json").is_file() and not any((d / s).is_dir() for s in ("trainval", "test")):
+        raise UsageError(f"{d}: not a dataset folder (no dataset.json, no trainval/ or test/)")
+    paths = write_report(d, Path(args.out))
     for p in paths:
         print(f"wrote {p}")
     return 0
@@ -166,7 +174,8 @@ def build_parser() -> argparse.ArgumentParser:
     def cfg_args(sp, default="configs/default.yaml"):
         sp.add_argument("--config", default=default, help="YAML config (default: %(default)s)")
         sp.add_argument("--seed", type=int, help="global seed (overrides the config)")
-        sp.add_argument("overrides", nargs="*", metavar="key.sub=value", help="config overrides")
+        sp.epilog = "Config overrides key.sub=value may stand anywhere among the options."
+        sp.set_defaults(takes_overrides=True)
 
     g = sub.add_parser("generate", help="generate a dataset")
     cfg_args(g)
@@ -215,7 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     d = sub.add_parser("debug-scene", help="render one scene with its labels drawn on it")
     cfg_args(d)
-    d.add_argument("--scene-dir", help="an existing scene: DATA_DIR/<split>/<scene_id>")
+    d.add_argument("scene", nargs="?", help="an existing scene folder: DATA_DIR/<split>/<scene_id>")
+    d.add_argument("--scene-dir", help="the same, as an option")
     d.add_argument("--split", default="trainval", choices=["trainval", "test"])
     d.add_argument("--index", type=int, default=0, help="scene index for a fresh scene")
     d.add_argument("--out", required=True)
@@ -233,7 +243,15 @@ def main(argv=None) -> int:
     from ..assets.model import AssetError
     from ..config import ConfigError
 
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    if getattr(args, "scene", None) and "=" in args.scene and not Path(args.scene).exists():
+        extra.insert(0, args.scene)  # debug-scene's optional positional took an override
+        args.scene = None
+    args.overrides = [x for x in extra if "=" in x and not x.startswith("-")]
+    rest = [x for x in extra if x not in args.overrides]
+    if rest or (args.overrides and not getattr(args, "takes_overrides", False)):
+        parser.error(f"unrecognized arguments: {' '.join(rest or args.overrides)}")
     try:
         return args.fn(args)
     except ConfigError as e:
@@ -241,6 +259,9 @@ def main(argv=None) -> int:
         return EXIT_CONFIG
     except AssetError as e:
         print(f"asset error: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    except (UsageError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
         return EXIT_CONFIG
 
 

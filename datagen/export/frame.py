@@ -13,8 +13,9 @@ import numpy as np
 from .. import __version__
 from ..articulation.instance import InstanceSpec, PartSpec
 from ..scene.spec import CameraSpec, SceneSpec
+from .images import DEPTH_CHANNEL
 
-FRAME_FORMAT = "datagen-frame/1"
+FRAME_FORMAT = "datagen-frame/2"  # 2: OpenCV pixel centres in K, depth channel Y
 
 
 def _r(x, nd=9):
@@ -83,7 +84,7 @@ def frame_record(spec: SceneSpec, cam: CameraSpec, part_mask: np.ndarray) -> dic
         "seed": cam.seed,
         "camera": {"K": _r(cam.K), "width": cam.width, "height": cam.height,
                    "world_from_camera": _r(world_from_camera, 12)},
-        "depth": {"file": "depth.exr", "kind": "z", "unit": "m", "invalid": 0.0},
+        "depth": {"file": "depth.exr", "channel": DEPTH_CHANNEL, "kind": "z", "unit": "m", "invalid": 0.0},
         "instances": instances,
         "parts": parts,
     }

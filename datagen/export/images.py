@@ -8,6 +8,11 @@ import numpy as np
 from PIL import Image
 
 
+# The one channel name OpenCV 4.x, imageio's FreeImage and OpenEXR all read as the same
+# float32 image; a channel named Z reads as zeros in the first two, with no error.
+DEPTH_CHANNEL = "Y"
+
+
 def linear_to_srgb8(rgb: np.ndarray) -> np.ndarray:
     """Blender's 'Standard' view transform: clip to [0, 1], sRGB OETF, round to 8 bits."""
     x = np.clip(rgb, 0.0, 1.0)
@@ -45,7 +50,7 @@ def write_depth_exr(path: str | Path, depth: np.ndarray) -> None:
     path = Path(path)
     tmp = _tmp(path)
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    with OpenEXR.File(header, {"Z": np.ascontiguousarray(depth, dtype=np.float32)}) as f:
+    with OpenEXR.File(header, {DEPTH_CHANNEL: np.ascontiguousarray(depth, dtype=np.float32)}) as f:
         f.write(str(tmp))
     os.replace(tmp, path)
 
@@ -55,6 +60,7 @@ def read_depth_exr(path: str | Path) -> np.ndarray:
 
     with OpenEXR.File(str(path)) as f:
         ch = f.channels()
-        if "Z" not in ch:
-            raise ValueError(f"{path}: no 'Z' channel (has {sorted(ch)})")
-        return np.asarray(ch["Z"].pixels, dtype=np.float32)
+        name = next((c for c in (DEPTH_CHANNEL, "Z") if c in ch), None)  # datasets of format 1 wrote Z
+        if name is None:
+            raise ValueError(f"{path}: no depth channel '{DEPTH_CHANNEL}' (has {sorted(ch)})")
+        return np.asarray(ch[name].pixels, dtype=np.float32)

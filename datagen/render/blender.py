@@ -239,8 +239,8 @@ class BlenderSession:
         scene.render.resolution_percentage = 100
         data = self.camera.data
         data.lens = K[0, 0] * data.sensor_width / W
-        data.shift_x = (W / 2 - K[0, 2]) / W
-        data.shift_y = (K[1, 2] - H / 2) / W
+        data.shift_x = ((W - 1) / 2 - K[0, 2]) / W  # Blender's image centre is OpenCV's ((W-1)/2, (H-1)/2)
+        data.shift_y = (K[1, 2] - (H - 1) / 2) / W
         self.camera.matrix_world = _mat(BLENDER_FROM_WORLD @ np.asarray(cam.world_from_camera) @ CV_FROM_GL)
         scene.cycles.seed = int(cam.seed)
         out = self.tmp / f"frame-{os.getpid()}.exr"

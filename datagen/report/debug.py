@@ -14,8 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..geometry import box_corners
+from ..geometry import box_corners, project
 from ..io import Frame, load_frame
+from ..roots import Roots
 
 EDGES = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)]
 
@@ -29,14 +30,6 @@ def palette(n: int) -> np.ndarray:
         h = (k * 0.61803398875) % 1.0
         out.append(colorsys.hsv_to_rgb(h, 0.85, 0.95 if k % 2 else 0.75))
     return np.asarray(out)
-
-
-def project(K: np.ndarray, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel coordinates (continuous; pixel centres at +0.5) and a mask of points in front."""
-    z = pts[:, 2]
-    front = z > 1e-3
-    uv = (pts @ K.T)[:, :2] / np.where(front, z, 1.0)[:, None]
-    return uv, front
 
 
 def box_segments(K: np.ndarray, box) -> list[np.ndarray]:
@@ -72,8 +65,11 @@ def overlay(frame: Frame, scale: int = 2, labels: bool = True) -> tuple[np.ndarr
     font = ImageFont.load_default(size=max(8, 6 * scale))
     col = {p.id: tuple(int(c) for c in colours[p.id]) for p in frame.parts}
 
+    def canvas(uv):  # OpenCV pixel coordinates -> the upscaled image, whose pixel (0, 0) spans [0, scale)
+        return (np.asarray(uv) + 0.5) * scale
+
     def line(seg, c, width, dashed=False):
-        a, b = seg * scale
+        a, b = canvas(seg)
         if not dashed:
             draw.line([tuple(a), tuple(b)], fill=c, width=width)
             return
@@ -92,7 +88,7 @@ def overlay(frame: Frame, scale: int = 2, labels: bool = True) -> tuple[np.ndarr
             length = 0.5 * float(np.max(p.box.size))
             uv, front = project(frame.K, np.stack([start, start + length * p.joint.axis]))
             if front.all():
-                a, b = uv * scale
+                a, b = canvas(uv)
                 draw.line([tuple(a), tuple(b)], fill=col[p.id], width=3)
                 d = (b - a) / max(np.linalg.norm(b - a), 1e-9)
                 nrm = np.array([-d[1], d[0]])
@@ -102,8 +98,8 @@ def overlay(frame: Frame, scale: int = 2, labels: bool = True) -> tuple[np.ndarr
                     draw.ellipse([a[0] - 4, a[1] - 4, a[0] + 4, a[1] + 4], outline=(0, 0, 0), fill=col[p.id])
     for p in frame.parts if labels else []:
         uv, front = project(frame.K, p.box.center[None])
-        if front[0] and 0 <= uv[0, 0] < W and 0 <= uv[0, 1] < H:
-            x, y = uv[0] * scale
+        if front[0] and -0.5 <= uv[0, 0] < W - 0.5 and -0.5 <= uv[0, 1] < H - 0.5:
+            x, y = canvas(uv[0])
             text = part_label(frame, p)
             box = draw.textbbox((x, y), text, font=font)
             draw.rectangle(box, fill=(0, 0, 0))
@@ -159,20 +155,40 @@ def draw_frame(frame: Frame, path: Path, scale: int = 2) -> Path:
     return path
 
 
-def scene_glb(scene_dir: Path, path: Path) -> Path:
+def part_geometry(inst, part, dataset: Path):
+    """The posed part meshes, or where they are not at hand (a dataset copied without its
+    caches), the dataset's own watertight part mesh placed by the part's box."""
     import trimesh
 
-    from ..scene.posed import part_box_world, part_mesh_world
+    from ..assets.model import AssetError
+    from ..geometry import rigid
+    from ..scene.posed import part_mesh_world, part_motion_world
+
+    try:
+        return part_mesh_world(inst, part)
+    except AssetError:
+        f = dataset / "assets" / inst.asset / "parts" / str(part.index) / "watertight.ply"
+        if not f.exists():
+            raise AssetError(f"{inst.asset} part {part.index}: neither its meshes nor {f} are at hand") from None
+        m = trimesh.load(f, process=False)
+        return m.apply_transform(part_motion_world(inst, part) @ rigid(np.diag(part.box_size), part.box_center))
+
+
+def scene_glb(scene_dir: Path, path: Path, roots: Roots | None = None) -> Path:
+    import trimesh
+
+    from ..scene.posed import part_box_world
     from ..scene.spec import SceneSpec
 
-    spec = SceneSpec.read(scene_dir / "scene.json")
+    dataset = scene_dir.parent.parent
+    spec = SceneSpec.read(scene_dir / "scene.json", (roots or Roots.from_env()).with_dataset(dataset), strict=False)
     ids = spec.part_ids()
     colours = (palette(max(ids.values(), default=0) + 1) * 255).astype(np.uint8)
     scene = trimesh.Scene()
     for inst in spec.instances:
         for p in inst.parts:
             pid = ids[(inst.id, p.index)]
-            m = part_mesh_world(inst, p)
+            m = part_geometry(inst, p, dataset)
             m.visual.face_colors = np.append(colours[pid], 255)
             scene.add_geometry(m, node_name=f"instance{inst.id}_part{pid}_{p.name}")
             c, R, s = part_box_world(inst, p)
@@ -190,7 +206,8 @@ def scene_glb(scene_dir: Path, path: Path) -> Path:
         K = np.asarray(cam.K)
         d = 0.3
         pts = np.array([[0, 0, 0]] + [[(u - K[0, 2]) / K[0, 0] * d, (v - K[1, 2]) / K[1, 1] * d, d]
-                                      for u, v in ((0, 0), (cam.width, 0), (cam.width, cam.height), (0, cam.height))])
+                                      for u, v in ((-0.5, -0.5), (cam.width - 0.5, -0.5), (cam.width - 0.5, cam.height - 0.5),
+                                                   (-0.5, cam.height - 0.5))])
         w = pts @ T[:3, :3].T + T[:3, 3]
         segs = [w[[0, k]] for k in range(1, 5)] + [w[[k, k % 4 + 1]] for k in range(1, 5)]
         scene.add_geometry(trimesh.load_path(np.stack(segs)), node_name=f"camera{cam.id}")
@@ -199,19 +216,22 @@ def scene_glb(scene_dir: Path, path: Path) -> Path:
     return path
 
 
-def debug_existing(scene_dir: Path, out: Path) -> list[Path]:
+def debug_existing(scene_dir: Path, out: Path, roots: Roots | None = None) -> list[Path]:
+    """Draw every frame of a scene folder and write its GLB; needs nothing but the dataset."""
+    if not (scene_dir / "scene.json").is_file():
+        raise FileNotFoundError(f"{scene_dir}: not a scene folder (no scene.json); expected DATA_DIR/<split>/<scene_id>")
     out.mkdir(parents=True, exist_ok=True)
     split, scene = scene_dir.parent.name, scene_dir.name
     paths = []
     for fr in sorted((f for f in scene_dir.iterdir() if f.is_dir()), key=lambda p: int(p.name)):
         paths.append(draw_frame(load_frame(fr), out / f"{split}-{scene}-{fr.name}.png"))
-    paths.append(scene_glb(scene_dir, out / f"{split}-{scene}.glb"))
+    paths.append(scene_glb(scene_dir, out / f"{split}-{scene}.glb", roots))
     return paths
 
 
 def debug_fresh(cfg, split: str, index: int, out: Path) -> list[Path]:
     """Sample and render one scene of the config on the spot, then draw it."""
-    from ..assets.library import resolve_manifest
+    from ..assets.library import asset_roots, resolve_manifest
     from ..assets.lighting import hdr_pool
     from ..pipeline import _Worker
 
@@ -222,4 +242,4 @@ def debug_fresh(cfg, split: str, index: int, out: Path) -> list[Path]:
     res = _Worker(cfg, man, pools, tmp).run(split, index)
     if res.error:
         raise RuntimeError(f"{split} scene {index}: {res.error}")
-    return debug_existing(tmp / split / f"{index:06d}", out)
+    return debug_existing(tmp / split / f"{index:06d}", out, asset_roots(cfg, man))

@@ -13,8 +13,10 @@ from pathlib import Path
 import numpy as np
 
 from ..articulation.instance import InstanceSpec
+from ..roots import RootError, Roots
 
-SCENE_FORMAT = "datagen-scene/1"
+SCENE_FORMAT = "datagen-scene/2"  # 2: files as root references (roots.py), OpenCV pixel centres
+READABLE_FORMATS = ("datagen-scene/1", SCENE_FORMAT)
 
 
 @dataclass
@@ -100,18 +102,55 @@ class SceneSpec:
 
     @classmethod
     def from_json(cls, d: dict) -> "SceneSpec":
-        if d.get("format") != SCENE_FORMAT:
-            raise ValueError(f"scene.json: field 'format' is {d.get('format')!r}, expected {SCENE_FORMAT!r}")
+        if d.get("format") not in READABLE_FORMATS:
+            raise ValueError(f"scene.json: field 'format' is {d.get('format')!r}, expected one of {READABLE_FORMATS}")
         return cls(d["split"], d["index"], d["seed"], d["attempt"], RoomSpec.from_json(d["room"]),
                    [InstanceSpec.from_json(i) for i in d["instances"]], [CameraSpec.from_json(c) for c in d["cameras"]],
                    d.get("part_materials", {}), d.get("lighting", {}), d.get("render", {}), d.get("log", {}))
 
-    def write(self, path: str | Path) -> None:
-        write_json(path, self.to_json())
+    def write(self, path: str | Path, roots: Roots) -> None:
+        """scene.json with every file given as a root reference, never an absolute path."""
+        write_json(path, map_files(self.to_json(), roots.ref))
 
     @classmethod
-    def read(cls, path: str | Path) -> "SceneSpec":
-        return cls.from_json(json.loads(Path(path).read_text()))
+    def read(cls, path: str | Path, roots: Roots, strict: bool = True) -> "SceneSpec":
+        """A scene.json with its file references resolved against ``roots`` (format 1 holds
+        absolute paths: kept as they are). ``strict`` False keeps a reference whose root is
+        not set here as it is, for readers that can do without the file."""
+        d = json.loads(Path(path).read_text())
+
+        def resolve(ref):
+            try:
+                return roots.resolve(ref)
+            except RootError:
+                if strict:
+                    raise
+                return ref
+
+        return cls.from_json(map_files(d, resolve))
+
+
+def map_files(d: dict, fn) -> dict:
+    """A copy of a scene's JSON with ``fn`` applied to every file it names: meshes, the HDR
+    map, texture maps."""
+    d = json.loads(json.dumps(d))
+
+    def material(m):
+        if m and "maps" in m:
+            m["maps"] = {k: fn(v) for k, v in m["maps"].items()}
+
+    for inst in d["instances"]:
+        for p in inst["parts"]:
+            for v in p["visuals"]:
+                v["mesh"] = fn(v["mesh"])
+    if d.get("lighting", {}).get("hdr"):
+        d["lighting"]["hdr"]["path"] = fn(d["lighting"]["hdr"]["path"])
+    material(d["room"].get("floor_material"))
+    material(d["room"].get("wall_material"))
+    for choice in d.get("part_materials", {}).values():
+        material(choice.get("surface"))
+        material(choice.get("glass"))
+    return d
 
 
 def _default(o):

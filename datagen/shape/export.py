@@ -20,7 +20,7 @@ import numpy as np
 import trimesh
 
 from ..articulation.instance import make_instance
-from ..assets.library import load_entry
+from ..assets.library import asset_roots, load_entry
 from ..assets.manifest import Manifest
 from ..assets.model import ArticulatedModel, AssetError, load_pieces
 from ..config import Config, ShapeConfig
@@ -29,7 +29,7 @@ from ..seeding import rng as make_rng
 from .occupancy import OccupancySampler, decimate, write_occupancy
 from .watertight import ShapeError, is_closed_volume, make_watertight
 
-SHAPE_VERSION = 3
+SHAPE_VERSION = 4  # 4: occupancy.npz has kind, loc, scale, sigmas
 
 
 def shape_key(model: ArticulatedModel, flip: bool, sc: ShapeConfig) -> str:
@@ -120,7 +120,7 @@ def build_asset_shapes(model: ArticulatedModel, flip: bool, sc: ShapeConfig, cac
         m.export(d / "watertight.ply")
         sampler = OccupancySampler(m, sc.surface_sigmas)
         pts, occ = sampler.sample(sc.occupancy_points, make_rng(0, "shape", aid, p.index))
-        write_occupancy(d / "occupancy.npz", pts, occ)
+        write_occupancy(d / "occupancy.npz", pts, occ, p.box_center, p.box_size, sc.surface_sigmas)
         entry.update(faces=int(len(m.faces)), watertight=bool(is_closed_volume(m)), inside_fraction=float(occ.mean()),
                      seconds=timings[p.index] + time.perf_counter() - t)
         info["parts"].append(entry)
@@ -208,6 +208,7 @@ def fill_cache(cfg: Config, man: Manifest, assets: list[tuple[str, bool]], progr
 def export_assets(cfg: Config, man: Manifest, out: Path, progress: bool = True) -> dict:
     """Write ``assets/<asset_id>/`` (asset.json and part shapes) for every asset in use."""
     used = used_assets(out)
+    roots = asset_roots(cfg, man).with_dataset(out)
     todo = sorted({(m, f) for m, f, _ in used.values()})
     built = fill_cache(cfg, man, todo, progress)
     report = {"assets": len(used), "errors": []}
@@ -215,7 +216,7 @@ def export_assets(cfg: Config, man: Manifest, out: Path, progress: bool = True) 
         path, err = built[(model_id, flip)]
         dst = out / "assets" / aid
         if err:
-            report["errors"].append({"asset": aid, "error": err})
+            report["errors"].append({"asset": aid, "error": roots.redact(err)})
             continue
         info = json.loads((Path(path) / "info.json").read_text())
         model = load_entry(man, model_id, cfg)
@@ -226,8 +227,8 @@ def export_assets(cfg: Config, man: Manifest, out: Path, progress: bool = True) 
                    "joint": {"type": p.joint_type, "axis": p.axis, "origin": p.origin, "state_max": p.state_max},
                    "box_closed": {"center": p.box_center, "size": p.box_size}}
             if "error" in s:
-                rec["shape_error"] = s["error"]
-                report["errors"].append({"asset": aid, "part": p.index, "error": s["error"]})
+                rec["shape_error"] = roots.redact(s["error"])
+                report["errors"].append({"asset": aid, "part": p.index, "error": roots.redact(s["error"])})
             else:
                 for name in ("watertight.ply", "occupancy.npz"):
                     _link_or_copy(Path(path) / "parts" / str(p.index) / name, dst / "parts" / str(p.index) / name)
@@ -237,6 +238,6 @@ def export_assets(cfg: Config, man: Manifest, out: Path, progress: bool = True) 
         dst.mkdir(parents=True, exist_ok=True)
         write_json(dst / "asset.json", {
             "id": aid, "model": model_id, "category": model.category, "source": model.source, "split": entry.split,
-            "flip": flip, "checksum": model.checksum, "model_path": str(man.model_dir(entry)),
+            "flip": flip, "checksum": model.checksum, "model_path": roots.ref(man.model_dir(entry)),
             "shape_key": info["key"], "shape_settings": info["settings"], "frozen": model.frozen, "parts": parts})
     return report

@@ -66,9 +66,18 @@ class OccupancySampler:
         self.mesh = mesh
         self.sigmas = sigmas
 
+    @staticmethod
+    def counts(n: int) -> list[int]:
+        """Points per kind (uniform, wide, narrow) of a sample of n, in the order they come."""
+        return [n // 2, n // 4, n - n // 2 - n // 4]
+
+    @classmethod
+    def kinds(cls, n: int) -> np.ndarray:
+        """The kind of each of n points: 0 uniform, 1 near the surface (first sigma), 2 (second)."""
+        return np.repeat(np.arange(3, dtype=np.uint8), cls.counts(n))
+
     def sample(self, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-        n_u = n // 2
-        n_s = [n // 4, n - n_u - n // 4]
+        n_u, *n_s = self.counts(n)
         pts = [rng.uniform(-0.5, 0.5, (n_u, 3))]
         for sigma, k in zip(self.sigmas, n_s):
             p, fidx = trimesh.sample.sample_surface(self.mesh, k, seed=int(rng.integers(2**31)))
@@ -77,10 +86,16 @@ class OccupancySampler:
         return pts, inside(self.mesh, pts)
 
 
-def write_occupancy(path: Path, points: np.ndarray, occ: np.ndarray) -> None:
+def write_occupancy(path: Path, points: np.ndarray, occ: np.ndarray, loc, scale, sigmas) -> None:
+    """Occupancy Networks' points.npz keys (points float16, occupancies packed bits, loc and
+    scale), plus which sampler made each point (``kind``: 0 uniform in the unit cube, 1 and
+    2 near the surface with ``sigmas``) and the point ``count``. ``loc`` and ``scale`` map
+    normalized part space to the asset's frame: x = loc + scale * x_n (per axis)."""
     buf = io.BytesIO()
     np.savez_compressed(buf, points=points.astype(np.float16), occupancies=np.packbits(occ.astype(bool)),
-                        count=np.int64(len(occ)))
+                        count=np.int64(len(occ)), kind=OccupancySampler.kinds(len(occ)),
+                        loc=np.asarray(loc, np.float32), scale=np.asarray(scale, np.float32),
+                        sigmas=np.asarray(sigmas, np.float32))
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     tmp.write_bytes(buf.getvalue())
     os.replace(tmp, path)

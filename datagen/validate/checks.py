@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from ..geometry import backproject, is_rotation, points_in_box
+from ..roots import RootError, Roots
 
 REQUIRED = ("rgb.png", "depth.exr", "instance.png", "part.png", "frame.json")
 JOINT_TYPES = ("fixed", "revolute", "prismatic")
@@ -190,29 +191,40 @@ def check_asset(d: Path, rep: Report) -> None:
         try:
             with np.load(pd / "occupancy.npz") as z:
                 pts, occ = z["points"], z["occupancies"]
+                kind = z["kind"] if "kind" in z else None
             if pts.dtype != np.float16 or pts.ndim != 2 or pts.shape[1] != 3:
                 rep.fail(where, f"part {p['index']}: occupancy points are {pts.dtype} {pts.shape}, expected float16 Nx3")
             if occ.dtype != np.uint8 or len(occ) != (len(pts) + 7) // 8:
                 rep.fail(where, f"part {p['index']}: occupancies are not packed bits of {len(pts)} points")
+            if kind is not None and (len(kind) != len(pts) or not set(np.unique(kind)) <= {0, 1, 2}
+                                     or np.abs(pts[kind == 0].astype(np.float32)).max(initial=0) > 0.5):
+                rep.fail(where, f"part {p['index']}: occupancy 'kind' does not label N points 0/1/2 "
+                                "with the uniform ones (0) inside [-0.5, 0.5]^3")
         except Exception as e:
             rep.fail(where, f"part {p['index']}: occupancy.npz unreadable ({e})")
 
 
-def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float | None) -> None:
+def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float | None, roots: Roots) -> None:
+    from ..assets.model import AssetError
+    from ..io import camera_K
     from ..scene.sample import scene_geometry
     from ..scene.spec import SceneSpec
 
-    spec = SceneSpec.read(scene_dir / "scene.json")
-    geom = scene_geometry(spec)
+    try:
+        geom = scene_geometry(SceneSpec.read(scene_dir / "scene.json", roots))
+    except (RootError, AssetError) as e:
+        rep.fail(scene_dir, f"cannot ray-cast the scene for the deep checks: {e}")
+        return
     for fr in frames:
         meta, depth, part = fr["meta"], fr["depth"], fr["part"]
         where = f"{scene_dir}/{meta['frame']}"
         cam = meta["camera"]
-        K = np.asarray(cam["K"])
+        K = camera_K(meta)
         W, H = cam["width"], cam["height"]
         if hfov_deg is not None:
             fx = W / 2 / np.tan(np.radians(hfov_deg) / 2)
-            if abs(K[0, 0] - fx) > 1e-6 * fx or abs(K[1, 1] - fx) > 1e-6 * fx or K[0, 2] != W / 2 or K[1, 2] != H / 2:
+            if abs(K[0, 0] - fx) > 1e-6 * fx or abs(K[1, 1] - fx) > 1e-6 * fx or K[0, 2] != (W - 1) / 2 \
+                    or K[1, 2] != (H - 1) / 2:
                 rep.fail(where, f"K {K.tolist()} does not match the configured field of view {hfov_deg} deg")
         d_rc, _, p_rc = geom.cast(np.asarray(cam["world_from_camera"]), K, W, H)
         obj = (p_rc > 0) | (part > 0)
@@ -243,7 +255,8 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
                 rep.fail(where, f"part {p['id']}: only {inside * 100:.1f}% of its pixels lie inside its box (< 98%)")
 
 
-def check_scene(sc: Path, rep: Report, assets_dir: Path | None, deep: bool, hfov_deg: float | None) -> None:
+def check_scene(sc: Path, rep: Report, assets_dir: Path | None, deep: bool, hfov_deg: float | None,
+                roots: Roots | None = None) -> None:
     """One scene folder's frames (and, with ``deep``, its labels against the ray cast).
 
     ``assets_dir`` None leaves out the check that every part's asset exists, for a scene
@@ -269,11 +282,14 @@ def check_scene(sc: Path, rep: Report, assets_dir: Path | None, deep: bool, hfov
         if r is not None:
             good.append(r)
     if deep and good:
-        deep_check(sc, good, rep, hfov_deg)
+        deep_check(sc, good, rep, hfov_deg, roots or Roots.from_env(sc.parent.parent))
 
 
-def validate(root: str | Path, deep: bool = False, progress: bool = False) -> Report:
+def validate(root: str | Path, deep: bool = False, progress: bool = False, roots: Roots | None = None) -> Report:
+    """Check a dataset folder; the deep checks find the meshes through ``roots`` (default: the
+    environment's, roots.py)."""
     root = Path(root)
+    roots = (roots or Roots.from_env()).with_dataset(root)
     rep = Report()
     ds_file = root / "dataset.json"
     hfov = None
@@ -297,7 +313,7 @@ def validate(root: str | Path, deep: bool = False, progress: bool = False) -> Re
 
         it = tqdm(scenes, desc="validate", unit="scene")
     for sc in it:
-        check_scene(sc, rep, assets_dir, deep, hfov)
+        check_scene(sc, rep, assets_dir, deep, hfov, roots)
     if assets_dir.is_dir():
         for d in sorted(assets_dir.iterdir()):
             if d.is_dir():

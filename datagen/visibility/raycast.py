@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from ..geometry import box_corners
+from ..geometry import box_corners, project
 
 
 def ray_intersector(mesh: trimesh.Trimesh):
@@ -24,6 +24,12 @@ def ray_intersector(mesh: trimesh.Trimesh):
     from trimesh.ray.ray_triangle import RayMeshIntersector
 
     return RayMeshIntersector(mesh)
+
+
+def in_image(u: np.ndarray, size: int) -> np.ndarray:
+    """Pixel coordinates inside an image of ``size`` pixels: it spans [-0.5, size - 0.5)
+    when integer coordinates are pixel centres (OpenCV)."""
+    return (u >= -0.5) & (u < size - 0.5)
 
 
 def camera_rays(K: np.ndarray, world_from_camera: np.ndarray, us: np.ndarray, vs: np.ndarray) -> np.ndarray:
@@ -62,8 +68,8 @@ class SceneGeometry:
     # Exact renders for checks ------------------------------------------------
     def cast(self, world_from_camera: np.ndarray, K: np.ndarray, width: int, height: int, stride: float = 1.0):
         """Z-depth, instance id and part id at pixel centres (0 where nothing is hit)."""
-        us = (np.arange(int(np.ceil(width / stride))) + 0.5) * stride
-        vs = (np.arange(int(np.ceil(height / stride))) + 0.5) * stride
+        us = np.arange(int(np.ceil(width / stride))) * stride + (stride - 1) / 2  # block centres, OpenCV pixels
+        vs = np.arange(int(np.ceil(height / stride))) * stride + (stride - 1) / 2
         R, t = world_from_camera[:3, :3], world_from_camera[:3, 3]
         dirs = camera_rays(K, world_from_camera, us, vs)
         origins = np.broadcast_to(t, dirs.shape).copy()
@@ -85,10 +91,9 @@ class SceneGeometry:
         t = world_from_camera[:3, 3]
         nu = int(np.ceil(width * (1 + 2 * border) / stride))
         nv = int(np.ceil(height * (1 + 2 * border) / stride))
-        us = (np.arange(nu) + 0.5) * stride - border * width
-        vs = (np.arange(nv) + 0.5) * stride - border * height
-        in_u = (us >= 0) & (us < width)
-        in_v = (vs >= 0) & (vs < height)
+        us = np.arange(nu) * stride + (stride - 1) / 2 - border * width  # block centres, OpenCV pixels
+        vs = np.arange(nv) * stride + (stride - 1) / 2 - border * height
+        in_u, in_v = in_image(us, width), in_image(vs, height)
 
         real = camera_rays(K, world_from_camera, us[in_u], vs[in_v])
         first = self.ray.intersects_first(np.broadcast_to(t, real.shape).copy(), real)
@@ -97,7 +102,7 @@ class SceneGeometry:
         for iid in self.instance_ids:
             iu, iv = self._window(iid, world_from_camera, K, us, vs)
             U, V = np.meshgrid(us[iu], vs[iv])
-            inside = ((U >= 0) & (U < width) & (V >= 0) & (V < height)).reshape(-1)
+            inside = (in_image(U, width) & in_image(V, height)).reshape(-1)
             d = camera_rays(K, world_from_camera, us[iu], vs[iv])
             hits = self.alone(iid).intersects_any(np.broadcast_to(t, d.shape).copy(), d) if len(d) else np.zeros(0, bool)
             sil_all = int(hits.sum())
@@ -118,11 +123,10 @@ class SceneGeometry:
         if not boxes:
             return full
         corners = np.concatenate([box_corners(*b) for b in boxes])
-        cam = (corners - world_from_camera[:3, 3]) @ world_from_camera[:3, :3]
-        if np.any(cam[:, 2] < 1e-3):
+        uv, front = project(K, (corners - world_from_camera[:3, 3]) @ world_from_camera[:3, :3])
+        if not front.all():
             return full
-        u = K[0, 0] * cam[:, 0] / cam[:, 2] + K[0, 2]
-        v = K[1, 1] * cam[:, 1] / cam[:, 2] + K[1, 2]
+        u, v = uv[:, 0], uv[:, 1]
         step_u = us[1] - us[0] if len(us) > 1 else 1.0
         step_v = vs[1] - vs[0] if len(vs) > 1 else 1.0
         return ((us >= u.min() - step_u) & (us <= u.max() + step_u), (vs >= v.min() - step_v) & (vs <= v.max() + step_v))

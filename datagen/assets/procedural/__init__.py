@@ -9,7 +9,7 @@ from .builder import ModelBuilder
 from .categories import MAKERS
 
 # Bump when the generator's output changes, so caches of older libraries are not reused.
-GENERATOR_VERSION = 6
+GENERATOR_VERSION = 7  # 7: manifest root relative, so a moved cache keeps working
 
 
 def procedural_id(category: str, index: int) -> str:
