@@ -27,7 +27,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
 bench: $(STAMP)
-	$(BIN)/python -m datagen.bench
+	$(BIN)/python -m benchmarks
 
 debug-scene: $(STAMP)
 	$(BIN)/datagen debug-scene --config $(CONFIG) --split $(or $(SPLIT),trainval) --index $(or $(INDEX),0) --out $(or $(DEBUG_OUT),debug)

@@ -6,6 +6,7 @@ matrices named ``a_from_b`` map coordinates in frame ``b`` to frame ``a``.
 from __future__ import annotations
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 # OpenCV camera (x right, y down, z forward) from Blender/OpenGL camera (x right, y up, z back).
 CV_FROM_GL = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -35,11 +36,8 @@ def normalize(v: np.ndarray, eps: float = 1e-12) -> np.ndarray:
 
 
 def axis_angle(axis: np.ndarray, angle: float) -> np.ndarray:
-    """Rotation matrix for a right-handed rotation by ``angle`` about unit ``axis``."""
-    a = normalize(axis)
-    x, y, z = a
-    K = np.array([[0, -z, y], [z, 0, -x], [-y, x, 0]])
-    return np.eye(3) + np.sin(angle) * K + (1 - np.cos(angle)) * (K @ K)
+    """Rotation matrix for a right-handed rotation by ``angle`` about ``axis``."""
+    return Rotation.from_rotvec(normalize(axis) * float(angle)).as_matrix()
 
 
 def rot_x(angle: float) -> np.ndarray:
@@ -55,20 +53,13 @@ def rot_z(angle: float) -> np.ndarray:
 
 
 def rpy_matrix(rpy) -> np.ndarray:
-    """URDF roll-pitch-yaw (fixed axes x, y, z) to a rotation matrix."""
-    r, p, y = rpy
-    return rot_z(y) @ rot_y(p) @ rot_x(r)
+    """URDF roll-pitch-yaw (fixed axes x, y, z: R = Rz(yaw) Ry(pitch) Rx(roll))."""
+    return Rotation.from_euler("xyz", np.asarray(rpy, dtype=np.float64)).as_matrix()
 
 
 def quat_wxyz_to_matrix(q) -> np.ndarray:
-    w, x, y, z = np.asarray(q, dtype=np.float64) / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
+    """A (w, x, y, z) quaternion, as SAPIEN gives it, to a rotation matrix."""
+    return Rotation.from_quat(np.asarray(q, dtype=np.float64), scalar_first=True).as_matrix()
 
 
 def joint_motion(joint_type: str, axis, origin, state: float) -> np.ndarray:

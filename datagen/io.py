@@ -5,7 +5,7 @@
         f = ds.load(ref)          # Frame: rgb, depth, instance, part, K, parts, instances
         pts = f.points()          # camera-frame point cloud of valid depth pixels
 
-The layout is docs/FORMAT.md; this module is the one place that knows it.
+The format is docs/FORMAT.md; where the files lie is ``datagen.layout``.
 """
 from __future__ import annotations
 
@@ -15,7 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .export.images import read_depth_exr, read_png
+from . import layout
+from .fileio import read_depth_exr, read_json, read_png
+from .layout import DATASET_FILE, SPLITS
 from .geometry import backproject
 
 
@@ -120,31 +122,29 @@ class Frame:
 class Dataset:
     def __init__(self, root: str | Path):
         self.root = Path(root)
-        f = self.root / "dataset.json"
-        self.info = json.loads(f.read_text()) if f.exists() else {}
+        f = self.root / DATASET_FILE
+        self.info = read_json(f) if f.exists() else {}
 
     def scenes(self, split: str) -> list[Path]:
-        d = self.root / split
-        if not d.is_dir():
-            return []
-        return sorted((s for s in d.iterdir() if s.is_dir() and not s.name.startswith(".")), key=lambda p: int(p.name))
+        return layout.scenes(self.root, split)
 
     def frames(self, split: str | None = None) -> list[FrameRef]:
         out = []
-        for s in ([split] if split else ["trainval", "test"]):
+        for s in ([split] if split else SPLITS):
             for sc in self.scenes(s):
-                for fr in sorted((f for f in sc.iterdir() if f.is_dir()), key=lambda p: int(p.name)):
-                    out.append(FrameRef(s, sc.name, fr.name, fr))
+                out += [FrameRef(s, sc.name, fr.name, fr) for fr in layout.frames(sc)]
         return out
 
     def load(self, ref: FrameRef | str | Path) -> Frame:
         return load_frame(ref.path if isinstance(ref, FrameRef) else Path(ref), ref if isinstance(ref, FrameRef) else None)
 
     def asset(self, asset_id: str) -> dict:
-        return json.loads((self.root / "assets" / asset_id / "asset.json").read_text())
+        return read_json(layout.asset_dir(self.root, asset_id) / "asset.json")
 
     def part_shape_path(self, part: Part, name: str = "occupancy.npz") -> Path:
-        return self.root / "assets" / part.asset / name
+        """A part's shape file: ``part.asset`` is ``<asset_id>/parts/<index>``."""
+        asset_id, _, index = part.asset.split("/")
+        return layout.asset_part_dir(self.root, asset_id, int(index)) / name
 
 
 def camera_K(meta: dict) -> np.ndarray:

@@ -23,9 +23,13 @@ from .assets.manifest import Manifest
 from .assets.model import AssetError
 from .config import Config
 from .roots import Roots
-from .export.writer import CHECK_FILE, FRAME_FILES, clean_stale_tmp, finish_scene, scene_tmp_dir, write_frame
+from .export.writer import finish_scene, write_frame
 from .scene.sample import SceneFailed, sample_scene
-from .scene.spec import SceneSpec, write_json
+from .faults import checkpoint
+from .fileio import read_json, write_json
+from .layout import (CHECK_FILE, DATASET_FILE, FRAME_FILES, SCENE_FILE, SPLITS, clean_stale_tmp, scene_dir,
+                     scene_tmp_dir, scenes, frames)
+from .scene.spec import SceneSpec
 
 log = logging.getLogger("datagen")
 
@@ -68,16 +72,16 @@ def check_written_scene(tmp: Path, final: Path, hfov_deg: float, roots: Roots) -
     return result
 
 
-def scene_complete(scene_dir: Path) -> bool:
+def scene_complete(folder: Path) -> bool:
     """A scene folder counts as done when its scene.json lists frames whose files all exist."""
-    f = scene_dir / "scene.json"
+    f = folder / SCENE_FILE
     if not f.exists():
         return False
     try:
-        spec = json.loads(f.read_text())
+        spec = read_json(f)
     except json.JSONDecodeError:
         return False
-    return all((scene_dir / c["id"] / name).exists() for c in spec["cameras"] for name in FRAME_FILES)
+    return all((folder / c["id"] / name).exists() for c in spec["cameras"] for name in FRAME_FILES)
 
 
 class _Worker:
@@ -124,12 +128,13 @@ class _Worker:
             write_frame(tmp / cam.id, spec, cam, fr.rgb, fr.depth, fr.part, self.cfg.render.depth_mm_png)
             res.timings["export"] += time.perf_counter() - t
             res.frames += 1
-        spec.write(tmp / "scene.json", self.roots)
+        spec.write(tmp / SCENE_FILE, self.roots)
         if self.check:
             t = time.perf_counter()
             res.check = check_written_scene(tmp, split_dir / spec.scene_id, self.cfg.camera.hfov_deg, self.roots)
             res.timings["check"] = time.perf_counter() - t
         finish_scene(tmp, split_dir / spec.scene_id)
+        checkpoint("scene_done")
 
 
 _WORKER: _Worker | None = None
@@ -137,19 +142,11 @@ _WORKER: _Worker | None = None
 
 def _init_worker(cfg_json: str, man_json: str, pools: dict, out: str, check: bool) -> None:
     global _WORKER
-    from ._native import drop_inherited_blender_paths
+    from .native import drop_inherited_blender_paths
 
     drop_inherited_blender_paths()
     logging.getLogger("bpy").setLevel(logging.WARNING)
-    _WORKER = _Worker(Config.model_validate_json(cfg_json), Manifest(**_manifest_args(man_json)), pools, Path(out), check)
-
-
-def _manifest_args(man_json: str) -> dict:
-    from .assets.manifest import ModelEntry
-
-    d = json.loads(man_json)
-    return {"source": d["source"], "root": d["root"], "models": [ModelEntry(**m) for m in d["models"]],
-            "skipped": d["skipped"]}
+    _WORKER = _Worker(Config.model_validate_json(cfg_json), Manifest.from_json(json.loads(man_json)), pools, Path(out), check)
 
 
 def _run_job(job) -> SceneResult:
@@ -160,12 +157,28 @@ def _run_job(job) -> SceneResult:
         return SceneResult(split, index, error=f"{e.__class__.__name__}: {e}\n{traceback.format_exc(limit=4)}")
 
 
+def hdr_pools(cfg: Config, splits) -> dict[str, list[dict]]:
+    """The HDR maps each split may use (generated into the cache on first use)."""
+    return {s: hdr_pool(s, cfg.lighting.hdr_dir, cfg.lighting.pool[s], cfg.resolved_cache_dir(), cfg.lighting.resolution,
+                        cfg.assets.test_fraction) for s in splits}
+
+
+def generate_scene(cfg: Config, split: str, index: int, out: Path) -> Path:
+    """Sample, render and write one scene of the config into ``out`` (no shapes, no
+    dataset.json); returns its folder. For looking at one scene (``debug-scene``)."""
+    man = resolve_manifest(cfg, progress=False)
+    res = _Worker(cfg, man, hdr_pools(cfg, [split]), Path(out)).run(split, index)
+    if res.error:
+        raise SceneFailed(f"{split} scene {index}: {res.error}")
+    return scene_dir(out, split, index)
+
+
 def plan_jobs(cfg: Config, out: Path, splits: list[str], resume: bool) -> tuple[list, int]:
     jobs, done = [], 0
     for split in splits:
         n = cfg.splits[split].scenes
         for i in range(n):
-            if resume and scene_complete(out / split / f"{i:06d}"):
+            if resume and scene_complete(scene_dir(out, split, i)):
                 done += 1
                 continue
             jobs.append((split, i))
@@ -173,8 +186,7 @@ def plan_jobs(cfg: Config, out: Path, splits: list[str], resume: bool) -> tuple[
 
 
 def existing_scenes(out: Path) -> bool:
-    return any(d.is_dir() and not d.name.startswith(".") for s in ("trainval", "test") if (out / s).is_dir()
-               for d in (out / s).iterdir())
+    return any(scenes(out, s) for s in SPLITS)
 
 
 def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resume: bool = False,
@@ -182,7 +194,7 @@ def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resu
     """Generate the configured scenes into ``out``; ``check`` runs ``validate --deep`` on each
     scene as it is finished (``check.json`` beside its ``scene.json``)."""
     out = Path(out)
-    splits = splits or [s for s in ("trainval", "test") if s in cfg.splits]
+    splits = splits or [s for s in SPLITS if s in cfg.splits]
     for s in splits:
         if s not in cfg.splits:
             raise ValueError(f"split {s!r} is not in the config's splits {sorted(cfg.splits)}")
@@ -195,9 +207,7 @@ def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resu
             log.info("removed %d unfinished scene folders from an interrupted run in %s", n, out / s)
     t_start = time.perf_counter()
     man = resolve_manifest(cfg, progress=progress)
-    cache = cfg.resolved_cache_dir()
-    pools = {s: hdr_pool(s, cfg.lighting.hdr_dir, cfg.lighting.pool[s], cache, cfg.lighting.resolution,
-                         cfg.assets.test_fraction) for s in splits}
+    pools = hdr_pools(cfg, splits)
     from .scene.sample import available_categories
 
     missing = {s: [c for c in cfg.assets.categories if c not in available_categories(cfg, man, s)] for s in splits}
@@ -266,12 +276,10 @@ def _timing_summary(results: list[SceneResult]) -> dict:
 
 def count_dataset(out: Path) -> dict:
     splits = {}
-    for s in ("trainval", "test"):
-        d = out / s
-        scenes = sorted(x for x in d.iterdir() if x.is_dir() and not x.name.startswith(".")) if d.is_dir() else []
-        frames = sum(len([f for f in sc.iterdir() if f.is_dir()]) for sc in scenes)
-        if scenes:
-            splits[s] = {"scenes": len(scenes), "frames": frames}
+    for s in SPLITS:
+        found = scenes(out, s)
+        if found:
+            splits[s] = {"scenes": len(found), "frames": sum(len(frames(sc)) for sc in found)}
     return splits
 
 
@@ -280,15 +288,15 @@ def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, as
     """dataset.json: no absolute path in it (roots.py); error texts name files by root."""
     roots = asset_roots(cfg, man).with_dataset(out)
     prev = {}
-    if (out / "dataset.json").exists():
+    if (out / DATASET_FILE).exists():
         try:
-            prev = json.loads((out / "dataset.json").read_text())
+            prev = read_json(out / DATASET_FILE)
         except json.JSONDecodeError:
             prev = {}
     old_fail = {(f["split"], f["scene"]): f for f in prev.get("skipped_scenes", [])}
     for f in failures:
         old_fail[(f["split"], f["scene"])] = {**f, "error": roots.redact(f["error"].splitlines()[0])}
-    done = {(s, d.name) for s in ("trainval", "test") if (out / s).is_dir() for d in (out / s).iterdir()}
+    done = {(s, d.name) for s in SPLITS for d in scenes(out, s)}
     skipped = [f for k, f in sorted(old_fail.items()) if k not in done]
     data = {
         "format": DATASET_FORMAT,
@@ -300,11 +308,12 @@ def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, as
                    "skipped_models": [{**m, "reason": roots.redact(m["reason"])} for m in man.skipped]
                    + [{"model": k, "reason": roots.redact(v)} for k, v in sorted(skipped_models.items())],
                    "missing_categories": missing},
-        "lighting": {s: [{"id": e["id"], "path": roots.ref(e["path"]), "kind": e["kind"]} for e in p]
+        "lighting": {s: [{"id": e.id, "path": roots.ref(e.path), "kind": e.kind} for e in p]
                      for s, p in pools.items()},
         "splits": count_dataset(out),
         "skipped_scenes": skipped,
         "shapes": asset_report,
     }
-    write_json(out / "dataset.json", data)
+    checkpoint("dataset_json")
+    write_json(out / DATASET_FILE, data)
     return data

@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from datagen.assets.lighting import hdr_pool, irradiance, read_exr_rgb, write_exr, TARGET_IRRADIANCE
+from datagen.assets.lighting import hdr_pool, irradiance, TARGET_IRRADIANCE
+from datagen.fileio import read_exr_rgb, write_exr
 from datagen.assets.textures import MaterialPool
 
 from conftest import FIXTURES, needs_fixtures
@@ -15,31 +16,32 @@ def test_generated_pools_are_split_disjoint(cache_dir):
     rng = np.random.default_rng(0)
     tv, te = MaterialPool("trainval", size=64, room_size=16), MaterialPool("test", size=64, room_size=16)
     for kind in ("part", "floor", "wall", "glass"):
-        a = {getattr(tv, kind)(rng)["id"] for _ in range(300)}
-        b = {getattr(te, kind)(rng)["id"] for _ in range(300)}
+        a = {getattr(tv, kind)(rng).id for _ in range(300)}
+        b = {getattr(te, kind)(rng).id for _ in range(300)}
         assert a and b and not (a & b)
     h_tv = hdr_pool("trainval", None, 4, cache_dir, (16, 32))
     h_te = hdr_pool("test", None, 3, cache_dir, (16, 32))
-    assert not ({e["id"] for e in h_tv} & {e["id"] for e in h_te})
-    assert not ({e["path"] for e in h_tv} & {e["path"] for e in h_te})
-    assert {e["kind"] for e in h_tv} == {"sky", "overcast", "interior"}
+    assert not ({e.id for e in h_tv} & {e.id for e in h_te})
+    assert not ({e.path for e in h_tv} & {e.path for e in h_te})
+    assert {e.kind for e in h_tv} == {"sky", "overcast", "interior"}
     for e in h_tv + h_te:  # generated maps are scaled to the target irradiance
-        assert irradiance(read_exr_rgb(__import__("pathlib").Path(e["path"]))) == pytest.approx(TARGET_IRRADIANCE, rel=1e-3)
+        assert irradiance(read_exr_rgb(__import__("pathlib").Path(e.path))) == pytest.approx(TARGET_IRRADIANCE, rel=1e-3)
 
 
 def test_hdr_folder_is_split_by_name_and_normalised(tmp_path, cache_dir):
     d = tmp_path / "hdr"
     rng = np.random.default_rng(1)
     for k in range(12):
-        write_exr(d / f"map_{k:02d}.exr", (rng.random((16, 32, 3)) * (k + 1)).astype(np.float32))
+        d.mkdir(exist_ok=True)
+        write_exr(d / f"map_{k:02d}.exr", {"RGB": (rng.random((16, 32, 3)) * (k + 1)).astype(np.float32)})
     tv = hdr_pool("trainval", str(d), 0, cache_dir)
     te = hdr_pool("test", str(d), 0, cache_dir)
-    names_tv, names_te = {e["path"] for e in tv}, {e["path"] for e in te}
+    names_tv, names_te = {e.path for e in tv}, {e.path for e in te}
     assert names_tv and names_te and not (names_tv & names_te)
     assert len(names_tv | names_te) == 12
     for e in tv:
-        img = read_exr_rgb(__import__("pathlib").Path(e["path"]))
-        assert irradiance(img) * e["scale"] == pytest.approx(TARGET_IRRADIANCE, rel=0.05)
+        img = read_exr_rgb(__import__("pathlib").Path(e.path))
+        assert irradiance(img) * e.scale == pytest.approx(TARGET_IRRADIANCE, rel=0.05)
 
 
 def _texture_library(root, n=10):
@@ -60,12 +62,12 @@ def test_texture_library_pools_are_split_disjoint(tmp_path):
     rng = np.random.default_rng(0)
     tv = MaterialPool("trainval", str(tmp_path / "lib"))
     te = MaterialPool("test", str(tmp_path / "lib"))
-    a = {tv.part(rng)["id"] for _ in range(100)} | {tv.floor(rng)["id"] for _ in range(50)}
-    b = {te.part(rng)["id"] for _ in range(100)} | {te.wall(rng)["id"] for _ in range(50)}
+    a = {tv.part(rng).id for _ in range(100)} | {tv.floor(rng).id for _ in range(50)}
+    b = {te.part(rng).id for _ in range(100)} | {te.wall(rng).id for _ in range(50)}
     assert a and b and not (a & b)
     assert a | b <= {f"tex-{n}" for n in colours}
     spec = tv.part(rng)
-    assert spec["family"] == "texture" and set(spec["maps"]) == {"color", "roughness", "normal"}
+    assert spec.family == "texture" and set(spec.maps) == {"color", "roughness", "normal"}
 
 
 @pytest.mark.heavy
@@ -75,15 +77,16 @@ def test_library_textures_show_on_randomized_parts(tmp_path, cache_dir):
     from datagen.assets.loader import load_model
     from datagen.export.images import linear_to_srgb8
     from datagen.render.blender import BlenderSession
+    from datagen.assets.textures import MaterialSpec
+    from datagen.scene.spec import PartMaterials
     from test_render import one_model_scene
 
     lib = tmp_path / "lib" / "Red001"
     lib.mkdir(parents=True)
     Image.new("RGB", (16, 16), (230, 10, 10)).save(lib / "Red001_Color.png")
     spec = one_model_scene(load_model(FIXTURES / "11178"), cache_dir, split="trainval", samples=8)
-    mat = {"id": "tex-Red001", "family": "texture", "maps": {"color": str(lib / "Red001_Color.png")}, "scale": 1.0,
-           "rotation": 0.0}
-    spec.part_materials = {f"1/{p.index}": {"surface": mat, "glass": mat} for p in spec.instances[0].parts}
+    mat = MaterialSpec("tex-Red001", "texture", scale=1.0, rotation=0.0, maps={"color": str(lib / "Red001_Color.png")})
+    spec.part_materials = {f"1/{p.index}": PartMaterials(mat, mat) for p in spec.instances[0].parts}
     session = BlenderSession("cpu")
     session.build(spec)
     fr = session.render(spec.cameras[0])

@@ -5,7 +5,8 @@ import shutil
 import numpy as np
 import pytest
 
-from datagen.assets.loader import Kinematics, load_model
+from datagen.assets.kinematics import Kinematics
+from datagen.assets.loader import load_model
 from datagen.assets.model import AssetError
 from datagen.geometry import joint_motion, transform_points
 

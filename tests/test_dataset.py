@@ -1,10 +1,10 @@
 """A whole (tiny) dataset: determinism, the reader, the validator, interruption and resume."""
 import json
+import os
 import shutil
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -62,7 +62,7 @@ def test_other_seed_other_scenes(tiny_dataset, test_config, tmp_path):
 
 
 def test_reader_round_trip(tiny_dataset):
-    from datagen.export.images import read_depth_exr
+    from datagen.fileio import read_depth_exr
     from PIL import Image
 
     ds = Dataset(tiny_dataset)
@@ -124,7 +124,7 @@ def test_validator_rejects_corrupted_copies(tiny_dataset, tmp_path):
     assert not rep.ok and any("outside [0, state_max" in e for e in rep.errors)
 
     bad = _copy(tiny_dataset, tmp_path / "mask")
-    from datagen.export.images import read_png, write_png
+    from datagen.fileio import read_png, write_png
 
     part = read_png(bad / frame / "part.png")
     part[part > 0] = 999
@@ -136,7 +136,7 @@ def test_validator_rejects_corrupted_copies(tiny_dataset, tmp_path):
 def test_deep_validation_catches_wrong_labels(tiny_dataset, tmp_path):
     bad = _copy(tiny_dataset, tmp_path / "deep")
     f = sorted(bad.glob("trainval/*/*/frame.json"))[0]
-    from datagen.export.images import read_depth_exr, write_depth_exr
+    from datagen.fileio import read_depth_exr, write_depth_exr
 
     d = read_depth_exr(f.parent / "depth.exr")
     write_depth_exr(f.parent / "depth.exr", np.where(d > 0, d + 0.01, 0).astype(np.float32))
@@ -145,27 +145,29 @@ def test_deep_validation_catches_wrong_labels(tiny_dataset, tmp_path):
     assert not rep.ok and any("depth differs" in e for e in rep.errors)
 
 
-def test_killed_run_leaves_no_partial_scene_and_resume_completes(tiny_dataset, tmp_path, cache_dir):
+@pytest.mark.parametrize("kill_at, finished_scenes", [("scene_done:1", 1), ("frame_file:7", 0)])
+def test_killed_run_leaves_no_partial_scene_and_resume_completes(tiny_dataset, tmp_path, cache_dir, kill_at,
+                                                                 finished_scenes):
+    """SIGKILL at an exact moment (datagen/faults.py): right after the first scene is moved in,
+    and half-way through the second frame's files."""
     out = tmp_path / "killed"
     cmd = [sys.executable, "-m", "datagen", "generate", "--config", str(REPO / "configs" / "test.yaml"),
            "--out", str(out), "--no-progress", f"cache_dir={cache_dir}"]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
-    while time.time() < deadline and not any((out / "trainval").glob("*/scene.json")):
-        time.sleep(0.05)
-    proc.send_signal(signal.SIGKILL)
-    proc.wait()
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env={**os.environ, "DATAGEN_KILL_AT": kill_at})
+    assert r.returncode == -signal.SIGKILL
     finished = [d for d in (out / "trainval").iterdir() if not d.name.startswith(".")]
-    assert 1 <= len(finished) < 3
+    assert len(finished) == finished_scenes
     for d in finished:  # whatever is visible is complete
         spec = json.loads((d / "scene.json").read_text())
         for c in spec["cameras"]:
             assert (d / c["id"] / "frame.json").exists() and (d / c["id"] / "rgb.png").exists()
-    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
-    assert r.returncode == 2 and "--resume" in r.stderr  # refuses to mix into an existing run
+    assert any((out / "trainval").glob(".tmp-*")) == (finished_scenes == 0)  # the half-written one is hidden
+    if finished_scenes:
+        r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+        assert r.returncode == 2 and "--resume" in r.stderr  # refuses to mix into an existing run
     r = subprocess.run(cmd + ["--resume"], cwd=REPO, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
-    assert "resumed" in r.stdout
+    assert ("resumed" in r.stdout) == bool(finished_scenes)
     assert not list(out.glob("*/.tmp-*"))
     a, b = _frames(tiny_dataset), _frames(out)
     assert a.keys() == b.keys()

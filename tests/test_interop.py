@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from datagen.export.images import read_depth_exr, read_png
+from datagen.fileio import read_depth_exr, read_png
 from datagen.geometry import points_in_box
 from datagen.io import Dataset
 

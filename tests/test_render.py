@@ -13,7 +13,10 @@ from datagen.config import CameraConfig
 from datagen.export.images import linear_to_srgb8
 from datagen.geometry import look_at
 from datagen.scene.sample import scene_geometry
-from datagen.scene.spec import CameraSpec, RoomSpec, SceneSpec
+from datagen.assets.textures import MaterialSpec
+from datagen.config import RenderConfig
+from datagen.scene.spec import CameraSpec, LightingSpec, RoomSpec, SceneSpec
+from datagen.visibility.raycast import Visibility
 
 from conftest import FIXTURES, needs_fixtures
 
@@ -23,16 +26,16 @@ pytestmark = [pytest.mark.heavy, needs_fixtures]
 def one_model_scene(model, cache_dir, split="test", state=0.6, width=160, height=90, samples=4):
     inst = make_instance(model, False, np.full(3, 0.8), states={1: state})
     inst.id = 1
-    room = RoomSpec([-3.0, 3.0], [-1.5, 4.0], 2.8, {"family": "concrete", "color": [0.5, 0.5, 0.5]},
-                    {"family": "paint", "color": [0.8, 0.8, 0.75]})
+    room = RoomSpec([-3.0, 3.0], [-1.5, 4.0], 2.8, MaterialSpec(family="concrete", color=[0.5, 0.5, 0.5]),
+                    MaterialSpec(family="paint", color=[0.8, 0.8, 0.75]))
     pool = hdr_pool(split, None, 1, cache_dir, (32, 64))
     cc = CameraConfig(width=width, height=height)
     top = max(p.box_center[1] + p.box_size[1] / 2 for p in inst.parts)
     T = look_at([0.4, top + 0.6, 2.2], [0.0, top * 0.5, 0.0])
     cam = CameraSpec("00", T.tolist(), camera_intrinsics(cc).tolist(), width, height, seed=7,
-                     visibility={"1": {"visible_fraction": 1.0, "truncated_fraction": 0.0, "ignored": False}})
-    spec = SceneSpec(split, 0, 0, 0, room, [inst], [cam], lighting={"hdr": pool[0], "rotation": 0.3, "strength": 1.0},
-                     render={"samples": samples, "denoise": False, "adaptive_threshold": 0.0, "max_bounces": 2})
+                     visibility={1: Visibility(1.0, 0.0)})
+    spec = SceneSpec(split, 0, 0, 0, room, [inst], [cam], lighting=LightingSpec(pool[0], 0.3, 1.0),
+                     render=RenderConfig(samples=samples, denoise=False, adaptive_threshold=0.0, max_bounces=2))
     return spec
 
 
@@ -112,8 +115,23 @@ def test_same_seed_same_pixels_other_seed_other_noise(session, cache_dir):
     assert not np.array_equal(a, c)
 
 
-def test_device_choice_is_logged(session):
-    assert session.device == "CPU" or session.device.split(":")[0] in ("OPTIX", "CUDA", "HIP", "ONEAPI", "METAL")
+def test_device_choice_is_logged(cache_dir, caplog, tiny_dataset):
+    """The device is logged once per worker (at its first scene) and recorded in scene.json."""
+    import json
+    import logging
+
+    from datagen.render.blender import BlenderSession
+
+    s = BlenderSession("cpu")
+    spec = one_model_scene(load_model(FIXTURES / "11178"), cache_dir)
+    with caplog.at_level(logging.INFO, logger="datagen.render"):
+        s.build(spec)
+        s.build(spec)
+    s.close()
+    said = [r.getMessage() for r in caplog.records if r.name == "datagen.render"]
+    assert said == ["Cycles renders on CPU"] and s.device == "CPU"
+    logged = {json.loads(f.read_text())["log"]["device"] for f in tiny_dataset.glob("*/*/scene.json")}
+    assert logged == {"CPU"}  # no GPU on the test machine; select_device would name it
 
 
 def test_blender_object_transforms_cannot_hold_shear(session):

@@ -52,9 +52,9 @@ def test_stats_match_a_direct_count(tiny_dataset, report):
         assert t["models"] == {s: len(v) for s, v in models[cat].items()}
         assert t["joint_types"] == sorted(joint_types[cat])
         if part_counts[cat]:
-            c = Counter(part_counts[cat])
-            top = max(c.values())
-            assert t["part_count"] == {"most_frequent": min(k for k in c if c[k] == top), "min": min(c), "max": max(c)}
+            ranked = sorted(set(part_counts[cat]), key=lambda k: (-part_counts[cat].count(k), k))  # ties: the smaller
+            assert t["part_count"] == {"most_frequent": ranked[0], "min": min(part_counts[cat]),
+                                       "max": max(part_counts[cat])}
         else:
             assert t["part_count"]["min"] is None and f"category {cat} has no instances" in stats["warnings"]
 

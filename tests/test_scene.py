@@ -113,10 +113,10 @@ def test_every_frame_has_a_non_ignored_instance(scenes, test_config):
     v = test_config.visibility
     for s in scenes:
         for c in s.cameras:
-            assert any(not d["ignored"] for d in c.visibility.values())
+            assert any(not d.ignored for d in c.visibility.values())
             for d in c.visibility.values():
-                assert d["ignored"] == is_ignored(d, v.max_occlusion, v.max_truncation, v.min_pixels)
-                assert 0 <= d["visible_fraction"] <= 1 and 0 <= d["truncated_fraction"] <= 1
+                assert d.ignored == is_ignored(d, v.max_occlusion, v.max_truncation, v.min_pixels)
+                assert 0 <= d.visible_fraction <= 1 and 0 <= d.truncated_fraction <= 1
 
 
 def test_same_seed_same_scene_json(test_config, manifest, cache_dir):
@@ -170,7 +170,7 @@ def test_reduced_ray_cast_agrees_with_brute_force_within_2_percent(manifest, cac
             for iid, (vis, trunc, sil) in brute.items():
                 if sil < 4000:  # under 1000 rays (2% of the image) sampling error can pass 2%: see the bench
                     continue
-                worst = max(worst, abs(fast[iid]["visible_fraction"] - vis), abs(fast[iid]["truncated_fraction"] - trunc))
+                worst = max(worst, abs(fast[iid].visible_fraction - vis), abs(fast[iid].truncated_fraction - trunc))
                 checked += 1
     assert checked >= 15
     assert worst <= 0.02, worst

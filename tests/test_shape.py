@@ -11,7 +11,7 @@ from datagen.assets.procedural.builder import ModelBuilder, box, cylinder
 from datagen.categories import CATEGORIES
 from datagen.config import ShapeConfig
 from datagen.shape.compare import DIAG, surface_distance, visible_points
-from datagen.shape.export import asset_parts, build_asset_shapes, part_pieces, to_normalized
+from datagen.shape.cache import asset_parts, build_asset_shapes, part_pieces, to_normalized
 from datagen.shape.occupancy import OccupancySampler, read_occupancy
 from datagen.shape.watertight import ShapeError, is_closed_volume, make_watertight
 

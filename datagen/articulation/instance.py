@@ -18,7 +18,7 @@ import numpy as np
 
 from ..assets.model import ArticulatedModel, Part, load_mesh
 from ..config import AugmentConfig
-from ..geometry import foot_on_line, joint_motion, normalize, transform_points
+from ..geometry import foot_on_line, joint_motion, normalize, rigid, rot_y, transform_points
 
 FLIP = np.diag([-1.0, 1.0, 1.0, 1.0])
 
@@ -26,6 +26,22 @@ FLIP = np.diag([-1.0, 1.0, 1.0, 1.0])
 def asset_id(model_id: str, flip: bool) -> str:
     """A flipped model is its own asset (its shapes differ)."""
     return f"{model_id}-flip" if flip else model_id
+
+
+@dataclass
+class VisualSpec:
+    """One visual mesh of a part: its file and its placement in the instance's object frame
+    at the closed state (flip and scale applied)."""
+
+    mesh: str
+    object_from_mesh: list  # 4x4
+
+    def to_json(self) -> dict:
+        return {"mesh": self.mesh, "object_from_mesh": self.object_from_mesh}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "VisualSpec":
+        return cls(d["mesh"], d["object_from_mesh"])
 
 
 @dataclass
@@ -41,7 +57,7 @@ class PartSpec:
     state_max: float
     box_center: list  # closed-state box (rotation = identity in the object frame)
     box_size: list
-    visuals: list  # [{"mesh": path, "object_from_mesh": 4x4}] at the closed state, scaled
+    visuals: list[VisualSpec]
 
     def motion(self, state: float | None = None) -> np.ndarray:
         """object_from_object motion of this part at ``state`` (default: current)."""
@@ -53,10 +69,10 @@ class PartSpec:
         M = self.motion(state)
         pts = []
         for v in self.visuals:
-            verts = load_mesh(v["mesh"]).vertices
+            verts = load_mesh(v.mesh).vertices
             if len(verts) > max_points:
                 verts = verts[np.linspace(0, len(verts) - 1, max_points).astype(int)]
-            pts.append(transform_points(M @ np.asarray(v["object_from_mesh"]), verts))
+            pts.append(transform_points(M @ np.asarray(v.object_from_mesh), verts))
         return np.concatenate(pts)
 
     def sweep_points(self, step: float = np.radians(10), max_points: int = 2000) -> np.ndarray:
@@ -82,14 +98,14 @@ class PartSpec:
                 "state_max": float(self.state_max),
             },
             "box_closed": {"center": [float(x) for x in self.box_center], "size": [float(x) for x in self.box_size]},
-            "visuals": self.visuals,
+            "visuals": [v.to_json() for v in self.visuals],
         }
 
     @classmethod
     def from_json(cls, d: dict) -> "PartSpec":
         j = d["joint"]
         return cls(d["index"], d["name"], j["type"], j["axis"], j["origin"], j["state"], j["state_max"],
-                   d["box_closed"]["center"], d["box_closed"]["size"], d["visuals"])
+                   d["box_closed"]["center"], d["box_closed"]["size"], [VisualSpec.from_json(v) for v in d["visuals"]])
 
 
 @dataclass
@@ -108,11 +124,7 @@ class InstanceSpec:
         return asset_id(self.model_id, self.flip)
 
     def world_from_object(self) -> np.ndarray:
-        T = np.eye(4)
-        c, s = np.cos(self.yaw), np.sin(self.yaw)
-        T[:3, :3] = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-        T[:3, 3] = self.position
-        return T
+        return rigid(rot_y(self.yaw), self.position)
 
     def linear(self) -> np.ndarray:
         """4x4 map from the model's frame to the instance's object frame: scale after flip."""
@@ -238,7 +250,7 @@ def make_instance(model: ArticulatedModel, flip: bool, scale, states=None, cfg: 
         corners = np.array([[b[i][0], b[j][1], b[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)]) @ L.T
         lo, hi = corners.min(0), corners.max(0)
         center, size = (lo + hi) / 2, hi - lo
-        visuals = [{"mesh": v.mesh, "object_from_mesh": (L4 @ v.object_from_mesh).tolist()} for v in p.visuals]
+        visuals = [VisualSpec(v.mesh, (L4 @ v.object_from_mesh).tolist()) for v in p.visuals]
         if p.joint.type == "fixed":
             axis, origin, smax = np.zeros(3), center, 0.0
         else:

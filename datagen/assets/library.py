@@ -2,11 +2,11 @@
 from __future__ import annotations
 
 import os
-import shutil
 from functools import lru_cache
 from pathlib import Path
 
 from ..config import Config
+from ..fileio import atomic_dir
 from ..roots import Roots
 from .loader import load_model
 from .manifest import Manifest, index_models
@@ -25,16 +25,10 @@ def ensure_procedural(cfg: Config, progress: bool = True) -> Manifest:
     man_path = d / "manifest.json"
     if man_path.exists():
         return Manifest.read(man_path)
-    tmp = d.with_name(d.name + f".tmp{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    build_library(tmp, cfg.assets.procedural.per_category, cfg.assets.procedural.seed, progress=progress)
-    man = index_models(tmp, "procedural", cfg.assets.freeze, cfg.assets.test_fraction)
-    if os.path.exists(d):
-        shutil.rmtree(tmp, ignore_errors=True)  # another process finished first
-        return Manifest.read(man_path)
-    man.root = str(tmp)
-    man.write(tmp / "manifest.json", relative_root=True)  # root "." : the library can move with the cache
-    os.replace(tmp, d)
+    with atomic_dir(d) as tmp:  # another process finishing first keeps its copy
+        build_library(tmp, cfg.assets.procedural.per_category, cfg.assets.procedural.seed, progress=progress)
+        man = index_models(tmp, "procedural", cfg.assets.freeze, cfg.assets.test_fraction)
+        man.write(tmp / "manifest.json", relative_root=True)  # root "." : the library can move with the cache
     return Manifest.read(man_path)
 
 

@@ -9,11 +9,15 @@ from __future__ import annotations
 
 import hashlib
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from ..colour import cct_rgb
+from ..fileio import read_exr_rgb, write_exr
 from ..seeding import rng as make_rng
+from .splits import split_of
 
 HDRI_VERSION = 2
 # Generated maps are scaled so an upward-facing surface receives the irradiance of a
@@ -21,16 +25,6 @@ HDRI_VERSION = 2
 # at strength 1, and the configured strength range then varies the exposure.
 TARGET_IRRADIANCE = np.pi
 KINDS = ("sky", "overcast", "interior")
-
-
-def cct_rgb(kelvin: float) -> np.ndarray:
-    """Linear sRGB of a blackbody-like illuminant, normalised to luminance 1."""
-    import colour
-
-    xy = colour.temperature.CCT_to_xy_Kang2002(float(np.clip(kelvin, 1667, 25000)))
-    rgb = colour.XYZ_to_RGB(colour.xy_to_XYZ(xy), "sRGB")
-    rgb = np.maximum(rgb, 0.0)
-    return rgb / (0.2126 * rgb[0] + 0.7152 * rgb[1] + 0.0722 * rgb[2])
 
 
 def _directions(h: int, w: int) -> np.ndarray:
@@ -96,29 +90,6 @@ def irradiance(img: np.ndarray) -> float:
     return float((lum * np.clip(d[..., 1], 0, None) * solid).sum())
 
 
-def write_exr(path: Path, rgb: np.ndarray) -> None:
-    import OpenEXR
-
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    with OpenEXR.File(header, {"RGB": np.ascontiguousarray(rgb, dtype=np.float32)}) as f:
-        f.write(str(tmp))
-    os.replace(tmp, path)
-
-
-def read_exr_rgb(path: Path) -> np.ndarray:
-    import OpenEXR
-
-    with OpenEXR.File(str(path)) as f:
-        ch = f.channels()
-        if "RGB" in ch:
-            return np.asarray(ch["RGB"].pixels, np.float32)[..., :3]
-        if "RGBA" in ch:
-            return np.asarray(ch["RGBA"].pixels, np.float32)[..., :3]
-        return np.stack([np.asarray(ch[c].pixels, np.float32) for c in ("R", "G", "B")], -1)
-
-
 def file_scale(path: Path, cache_dir: Path) -> float:
     """Strength factor that brings a user's HDR map to the same irradiance (cached per file)."""
     import json
@@ -141,20 +112,36 @@ def file_scale(path: Path, cache_dir: Path) -> float:
     return scale
 
 
-def split_of(name: str, test_fraction: float = 0.2) -> str:
-    h = int(hashlib.sha256(name.encode()).hexdigest()[:8], 16) / 0xFFFFFFFF
-    return "test" if h < test_fraction else "trainval"
+@dataclass
+class HdrMap:
+    """One environment map of a pool: generated (``kind`` sky / overcast / interior) or a
+    user's ``file`` with the strength factor that brings it to the target irradiance."""
+
+    id: str
+    path: str
+    kind: str
+    scale: float | None = None
+
+    def to_json(self) -> dict:
+        d = {"id": self.id, "path": self.path, "kind": self.kind}
+        if self.scale is not None:
+            d["scale"] = self.scale
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> "HdrMap":
+        return cls(d["id"], d["path"], d["kind"], d.get("scale"))
 
 
 def hdr_pool(split: str, hdr_dir: str | None, count: int, cache_dir: Path, resolution=(128, 256),
-             test_fraction: float = 0.2) -> list[dict]:
-    """Entries {id, path, kind, ...} of the split's HDR maps, generating missing ones."""
+             test_fraction: float = 0.2) -> list[HdrMap]:
+    """The split's HDR maps, generating missing ones."""
     if hdr_dir:
         files = sorted(p for p in Path(hdr_dir).expanduser().iterdir() if p.suffix.lower() in (".hdr", ".exr"))
         if not files:
             raise FileNotFoundError(f"lighting.hdr_dir {hdr_dir!r} holds no .hdr or .exr files")
-        pool = [{"id": f"hdr-{p.stem}", "path": os.path.abspath(p), "kind": "file",
-                 "scale": file_scale(p, cache_dir)} for p in files if split_of(p.name, test_fraction) == split]
+        pool = [HdrMap(f"hdr-{p.stem}", os.path.abspath(p), "file", file_scale(p, cache_dir))
+                for p in files if split_of(p.name, test_fraction) == split]
         if not pool:
             raise FileNotFoundError(f"lighting.hdr_dir {hdr_dir!r} has no maps for split {split!r}")
         return pool
@@ -164,9 +151,10 @@ def hdr_pool(split: str, hdr_dir: str | None, count: int, cache_dir: Path, resol
         r = make_rng(0, "hdri", HDRI_VERSION, split, k)
         kind = KINDS[k % len(KINDS)]
         path = cache_dir / "hdri" / f"v{HDRI_VERSION}-{h}x{w}" / f"{split}-{k:04d}-{kind}.exr"
-        entry = {"id": f"gen-{split}-{k:04d}", "path": str(path), "kind": kind}
+        entry = HdrMap(f"gen-{split}-{k:04d}", str(path), kind)
         if not path.exists():
             img, _ = make_hdri(kind, r, h, w)
-            write_exr(path, img * (TARGET_IRRADIANCE / irradiance(img)))
+            path.parent.mkdir(parents=True, exist_ok=True)
+            write_exr(path, {"RGB": img * (TARGET_IRRADIANCE / irradiance(img))})
         pool.append(entry)
     return pool

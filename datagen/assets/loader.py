@@ -8,20 +8,17 @@ from yourdfpy's parse of the same file and are read by trimesh.
 """
 from __future__ import annotations
 
-import hashlib
-import json
 import os
-import warnings
-import xml.etree.ElementTree as ET
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..categories import PARTNET_TO_CATEGORY
 from ..config import FreezeConfig
-from ..geometry import foot_on_line, quat_wxyz_to_matrix, rigid, rpy_matrix, transform_points
+from ..geometry import foot_on_line, rigid, rpy_matrix, transform_points
+from .kinematics import Kinematics
 from .model import ArticulatedModel, AssetError, Joint, Part, Visual, load_mesh
+from .urdf import Link, model_checksum, parse_urdf, read_meta, read_semantics
 
 # PartNet-Mobility roots every model with a fixed joint of this rpy, which turns the
 # mesh frame (y up, front +z) into SAPIEN's z-up frame; undoing it gives our object frame.
@@ -29,189 +26,13 @@ OBJECT_FROM_BASE_ROTATION = rpy_matrix((np.pi / 2, 0.0, -np.pi / 2)).T
 
 
 CLOSED_TIE = 0.10  # relative union-volume difference treated as a tie (fixtures differ by >= 19%)
-DEBUG_CLOSED = False
 
 
 class UnsupportedCategory(AssetError):
     """The model's category is not one of the ten; it is reported and skipped."""
 
 
-@dataclass
-class _Link:
-    name: str
-    parent: str | None
-    joint_name: str
-    joint_type: str  # fixed | revolute | prismatic | continuous
-    lower: float
-    upper: float
-    visuals: list[tuple[str, np.ndarray]]  # (absolute mesh path, link_from_mesh)
-    label: str
-
-
-def read_meta(model_dir: Path) -> dict:
-    f = model_dir / "meta.json"
-    if not f.exists():
-        raise AssetError(f"{f}: meta.json is missing")
-    try:
-        meta = json.loads(f.read_text())
-    except json.JSONDecodeError as e:
-        raise AssetError(f"{f}: not valid JSON ({e.msg} at line {e.lineno})") from None
-    if "model_cat" not in meta:
-        raise AssetError(f"{f}: missing field 'model_cat'")
-    return meta
-
-
-def read_semantics(model_dir: Path) -> dict[str, tuple[str, str]]:
-    """link name -> (joint kind, semantic label), e.g. 'link_0' -> ('hinge', 'door')."""
-    f = model_dir / "semantics.txt"
-    out = {}
-    if f.exists():
-        for n, line in enumerate(f.read_text().splitlines(), 1):
-            fields = line.split()
-            if not fields:
-                continue
-            if len(fields) < 3:
-                raise AssetError(f"{f}: line {n} should read '<link> <joint kind> <label>', got {line!r}")
-            out[fields[0]] = (fields[1], fields[2])
-    return out
-
-
-def model_checksum(model_dir: Path) -> str:
-    """sha256 over the URDF, metadata and every mesh, material and texture file."""
-    h = hashlib.sha256()
-    files = [model_dir / n for n in ("mobility.urdf", "meta.json", "semantics.txt")]
-    for sub in ("textured_objs", "images"):
-        if (model_dir / sub).is_dir():
-            files += sorted((model_dir / sub).rglob("*"))
-    for f in files:
-        if f.is_file():
-            h.update(f.relative_to(model_dir).as_posix().encode())
-            h.update(f.read_bytes())
-    return h.hexdigest()
-
-
-def _origin(el) -> np.ndarray:
-    o = el.find("origin") if el is not None else None
-    xyz = [0.0, 0.0, 0.0]
-    rpy = [0.0, 0.0, 0.0]
-    if o is not None:
-        xyz = [float(x) for x in o.get("xyz", "0 0 0").split()]
-        rpy = [float(x) for x in o.get("rpy", "0 0 0").split()]
-    return rigid(rpy_matrix(rpy), xyz)
-
-
-def parse_urdf(urdf: Path) -> dict[str, _Link]:
-    """Read links, joints and visual meshes, naming the file and field of any fault."""
-    import yourdfpy
-
-    try:
-        tree = ET.parse(urdf)
-    except ET.ParseError as e:
-        raise AssetError(f"{urdf}: malformed URDF ({e})") from None
-    root = tree.getroot()
-    if root.tag != "robot":
-        raise AssetError(f"{urdf}: malformed URDF (top element is <{root.tag}>, expected <robot>)")
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            robot = yourdfpy.URDF.load(str(urdf), build_scene_graph=False, load_meshes=False,
-                                       load_collision_meshes=False).robot
-    except Exception as e:
-        raise AssetError(f"{urdf}: malformed URDF ({e.__class__.__name__}: {e})") from None
-    model_dir = urdf.parent
-    joints = {j.child: j for j in robot.joints}
-    links: dict[str, _Link] = {}
-    for link in robot.links:
-        visuals = []
-        for k, v in enumerate(link.visuals):
-            if v.geometry is None or v.geometry.mesh is None:
-                raise AssetError(f"{urdf}: link '{link.name}' visual {k}: only mesh geometry is supported")
-            path = Path(os.path.abspath(model_dir / v.geometry.mesh.filename))
-            if not path.exists():
-                raise AssetError(f"{urdf}: link '{link.name}': mesh file '{v.geometry.mesh.filename}' is missing")
-            T = np.asarray(v.origin if v.origin is not None else np.eye(4), dtype=np.float64)
-            if v.geometry.mesh.scale is not None:
-                T = T @ np.diag(list(np.broadcast_to(v.geometry.mesh.scale, 3)) + [1.0])
-            visuals.append((str(path), T))
-        j = joints.get(link.name)
-        jtype, lower, upper, jname, parent = "fixed", 0.0, 0.0, "", None
-        if j is not None:
-            jtype, jname, parent = j.type, j.name, j.parent
-            if jtype in ("revolute", "prismatic", "continuous"):
-                axis = np.asarray(j.axis if j.axis is not None else [1, 0, 0], dtype=np.float64)
-                if not np.all(np.isfinite(axis)) or np.linalg.norm(axis) < 1e-9:
-                    raise AssetError(f"{urdf}: joint '{j.name}': axis is zero")
-            if jtype in ("revolute", "prismatic"):
-                if j.limit is None or j.limit.lower is None or j.limit.upper is None:
-                    raise AssetError(f"{urdf}: joint '{j.name}': {jtype} joint needs <limit lower= upper=>")
-                lower, upper = float(j.limit.lower), float(j.limit.upper)
-                if not (np.isfinite(lower) and np.isfinite(upper)) or lower > upper:
-                    raise AssetError(f"{urdf}: joint '{j.name}': limit lower={lower} upper={upper} is invalid")
-            if jtype not in ("fixed", "revolute", "prismatic", "continuous"):
-                raise AssetError(f"{urdf}: joint '{j.name}': type '{jtype}' is not supported")
-        links[link.name] = _Link(link.name, parent, jname, jtype, lower, upper, visuals, "")
-    return links
-
-
-def _sapien_articulation(urdf: Path):
-    """A PhysX-only articulation of the URDF (visual and collision shapes left out)."""
-    from .._native import prefer_blender_oidn
-
-    prefer_blender_oidn()
-    import sapien
-
-    root = ET.parse(urdf).getroot()
-    for link in root.findall("link"):
-        for tag in ("visual", "collision"):
-            for e in link.findall(tag):
-                link.remove(e)
-    scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
-    loader = scene.create_urdf_loader()
-    # The loader's public entry points read a file and build render shapes; its parser
-    # takes the stripped XML directly.
-    loader.urdf_dir, loader.package_dir, loader.ignore_pairs = str(urdf.parent), None, []
-    try:
-        builders, actors, _ = loader._parse_urdf(ET.tostring(root, encoding="unicode"))
-        if len(builders) != 1 or actors:
-            raise AssetError(f"{urdf}: URDF must describe exactly one articulated object")
-        art = builders[0].build()
-    except AssetError:
-        raise
-    except Exception as e:
-        raise AssetError(f"{urdf}: SAPIEN cannot build the articulation ({e})") from None
-    return scene, art
-
-
-class Kinematics:
-    """SAPIEN forward kinematics of one model: base_from_link for a joint configuration."""
-
-    def __init__(self, urdf: Path):
-        self.scene, self.art = _sapien_articulation(urdf)
-        self.joints = {j.child_link.name: j for j in self.art.get_active_joints()}
-        self.order = [j.name for j in self.art.get_active_joints()]
-        self.links = {l.name: l for l in self.art.get_links()}
-
-    def set(self, q_by_link: dict[str, float]) -> None:
-        q = np.zeros(self.art.dof)
-        for i, j in enumerate(self.art.get_active_joints()):
-            q[i] = q_by_link.get(j.child_link.name, 0.0)
-        self.art.set_qpos(q)
-
-    def link_pose(self, name: str) -> np.ndarray:
-        p = self.links[name].entity_pose
-        return rigid(quat_wxyz_to_matrix(p.q), p.p)
-
-    def joint_frame(self, link: str) -> tuple[np.ndarray, np.ndarray]:
-        """Point on and direction of the joint axis (base frame); SAPIEN joints move along x."""
-        p = self.joints[link].get_global_pose()
-        return np.asarray(p.p, np.float64), quat_wxyz_to_matrix(p.q)[:, 0]
-
-    def limits(self, link: str) -> tuple[float, float]:
-        lim = np.asarray(self.joints[link].get_limit(), dtype=np.float64).reshape(-1)
-        return float(lim[0]), float(lim[1])
-
-
-def _group_parts(links: dict[str, _Link], semantics, freeze: FreezeConfig, urdf: Path):
+def _group_parts(links: dict[str, Link], semantics, freeze: FreezeConfig, urdf: Path):
     """Assign every link to a part: base, or the articulated link it hangs from."""
     children: dict[str, list[str]] = {n: [] for n in links}
     roots = []
@@ -335,8 +156,6 @@ def load_model(model_dir: str | Path, freeze: FreezeConfig | None = None, model_
         vols = np.array([_union_volume(base_pts, part_pts(c)) for c in cands])
         near = [c for c, v in zip(cands, vols) if v <= vols.min() * (1 + CLOSED_TIE)]
         qc = min(near, key=abs)
-        if DEBUG_CLOSED:
-            print(urdf, r, list(zip(cands, np.round(vols / vols.min(), 4))))
         if qc == lo:
             sign = 1.0
         elif qc == hi:

@@ -18,6 +18,8 @@ from pathlib import Path
 
 from ..categories import CATEGORIES
 from ..config import FreezeConfig
+from ..fileio import write_json
+from .splits import split_of
 from .loader import UnsupportedCategory, load_model
 from .model import AssetError
 
@@ -78,9 +80,7 @@ class Manifest:
         d = self.to_json()
         if relative_root:
             d["root"] = os.path.relpath(self.root, os.path.abspath(path.parent))
-        tmp = path.with_suffix(path.suffix + f".tmp{os.getpid()}")
-        tmp.write_text(json.dumps(d, indent=1))
-        os.replace(tmp, path)
+        write_json(path, d)
 
     @classmethod
     def read(cls, path: str | Path) -> "Manifest":
@@ -91,10 +91,14 @@ class Manifest:
             raise AssetError(f"{path}: cannot read manifest ({e})") from None
         if d.get("format") != FORMAT:
             raise AssetError(f"{path}: field 'format' is {d.get('format')!r}, expected {FORMAT!r}")
-        root = d["root"]
-        if not os.path.isabs(root):
-            root = os.path.abspath(path.parent / root)
-        return cls(d["source"], root, [ModelEntry(**m) for m in d["models"]], d.get("skipped", []),
+        if not os.path.isabs(d["root"]):
+            d["root"] = os.path.abspath(path.parent / d["root"])
+        return cls.from_json(d)
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Manifest":
+        """The manifest of ``to_json`` (its root absolute)."""
+        return cls(d["source"], d["root"], [ModelEntry(**m) for m in d["models"]], d.get("skipped", []),
                    d.get("textures", []), d.get("hdris", []))
 
 
@@ -155,7 +159,6 @@ def file_checksum(paths) -> str:
 
 def index_textures(folder: str | Path, test_fraction: float = 0.2) -> list[dict]:
     """Texture sets (sub-folders with a colour map) with their split and checksum."""
-    from .lighting import split_of
     from .textures import library_sets
 
     out = []
@@ -167,7 +170,6 @@ def index_textures(folder: str | Path, test_fraction: float = 0.2) -> list[dict]
 
 
 def index_hdris(folder: str | Path, test_fraction: float = 0.2) -> list[dict]:
-    from .lighting import split_of
 
     files = sorted(p for p in Path(folder).expanduser().iterdir() if p.suffix.lower() in (".hdr", ".exr"))
     return [{"id": f"hdr-{p.stem}", "path": p.name, "split": split_of(p.name, test_fraction),

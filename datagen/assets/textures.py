@@ -1,7 +1,7 @@
 """Material pools: a PBR texture library folder, or families of procedural shaders.
 
-A material is a plain dict the render stage turns into a node tree: its ``family`` and
-parameters. With a library (ambientCG-style folders, each with a colour map and
+A material is a ``MaterialSpec`` the render stage turns into a node tree: its ``family``
+and parameters. With a library (ambientCG-style folders, each with a colour map and
 optional roughness and normal maps) materials reference image files; without one they
 are procedural (wood, painted metal, brushed steel, plastic, laminate for parts; wood
 floor, tiles, concrete, carpet, paint, plaster for rooms). Pool entries are keyed by
@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import os
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from ..seeding import rng as make_rng
-from .lighting import cct_rgb, split_of
+from ..colour import cct_rgb
+from .splits import split_of
 
 PART_FAMILIES = ("wood", "painted_metal", "brushed_steel", "plastic", "laminate")
 FLOOR_FAMILIES = ("wood_floor", "tiles", "concrete", "carpet")
@@ -45,22 +47,57 @@ def _color(rng, family: str) -> list:
     return c.clip(0, 1).tolist()
 
 
-def procedural_material(family: str, rng: np.random.Generator, mid: str) -> dict:
-    m = {"id": mid, "family": family, "color": _color(rng, family), "color2": _color(rng, family),
-         "roughness": float(rng.uniform(0.15, 0.85)), "scale": float(rng.uniform(2.0, 12.0)),
-         "bump": float(rng.uniform(0.0, 0.3)), "rotation": float(rng.uniform(0, np.pi))}
+@dataclass
+class MaterialSpec:
+    """A material the render stage builds as a node tree: a ``family`` and its parameters.
+
+    Unset parameters (None) take ``DEFAULTS``, the one place they are defined; ``maps``
+    (texture family) names image files by role: color, roughness, normal."""
+
+    id: str | None = None
+    family: str = "paint"
+    color: list | None = None
+    color2: list | None = None
+    roughness: float | None = None
+    scale: float | None = None
+    bump: float | None = None
+    rotation: float | None = None
+    metallic: float | None = None
+    ior: float | None = None
+    maps: dict | None = None
+
+    DEFAULTS = {"color": [0.8, 0.8, 0.8], "roughness": 0.5, "scale": 4.0, "bump": 0.1, "rotation": 0.0,
+                "metallic": 0.0, "ior": 1.45}
+
+    def get(self, name: str):
+        v = getattr(self, name)
+        if v is None and name == "color2":
+            return self.get("color")
+        return self.DEFAULTS.get(name) if v is None else v
+
+    def to_json(self) -> dict:
+        return {k: v for k, v in self.__dict__.items() if v is not None}
+
+    @classmethod
+    def from_json(cls, d: dict | None) -> "MaterialSpec | None":
+        return cls(**d) if d else None
+
+
+def procedural_material(family: str, rng: np.random.Generator, mid: str) -> MaterialSpec:
+    m = MaterialSpec(mid, family, _color(rng, family), _color(rng, family), float(rng.uniform(0.15, 0.85)),
+                     float(rng.uniform(2.0, 12.0)), float(rng.uniform(0.0, 0.3)), float(rng.uniform(0, np.pi)))
     if family == "brushed_steel":
-        m.update(metallic=1.0, roughness=float(rng.uniform(0.2, 0.45)))
+        m.metallic, m.roughness = 1.0, float(rng.uniform(0.2, 0.45))
     elif family == "painted_metal":
-        m.update(metallic=float(rng.uniform(0.0, 0.3)))
+        m.metallic = float(rng.uniform(0.0, 0.3))
     else:
-        m.update(metallic=0.0)
+        m.metallic = 0.0
     return m
 
 
-def glass_material(rng: np.random.Generator, mid: str) -> dict:
+def glass_material(rng: np.random.Generator, mid: str) -> MaterialSpec:
     tint = (1 - rng.uniform(0, 0.15, 3)).tolist()
-    return {"id": mid, "family": "glass", "color": tint, "roughness": float(rng.uniform(0.0, 0.1)), "ior": 1.45}
+    return MaterialSpec(mid, "glass", tint, roughness=float(rng.uniform(0.0, 0.1)), ior=1.45)
 
 
 def library_sets(folder: str) -> list[dict]:
@@ -95,25 +132,25 @@ class MaterialPool:
             if not self.sets:
                 raise FileNotFoundError(f"materials.library {library!r} has no texture sets for split {split!r}")
 
-    def _entry(self, kind: str, families, rng: np.random.Generator) -> dict:
+    def _entry(self, kind: str, families, rng: np.random.Generator) -> MaterialSpec:
         size = self.size if kind == "part" else self.room_size
         if self.sets is not None:
             s = self.sets[int(rng.integers(len(self.sets)))]
-            return {"id": f"tex-{s['name']}", "family": "texture", "maps": {k: v for k, v in s.items() if k != "name"},
-                    "scale": float(rng.uniform(1.0, 4.0)), "rotation": float(rng.uniform(0, np.pi))}
+            return MaterialSpec(f"tex-{s['name']}", "texture", scale=float(rng.uniform(1.0, 4.0)),
+                                rotation=float(rng.uniform(0, np.pi)), maps={k: v for k, v in s.items() if k != "name"})
         k = int(rng.integers(size))
         family = families[k % len(families)]
         return procedural_material(family, make_rng(0, "material", kind, self.split, k), f"{kind}-{self.split}-{k:04d}")
 
-    def part(self, rng) -> dict:
+    def part(self, rng) -> MaterialSpec:
         return self._entry("part", PART_FAMILIES, rng)
 
-    def floor(self, rng) -> dict:
+    def floor(self, rng) -> MaterialSpec:
         return self._entry("floor", FLOOR_FAMILIES, rng)
 
-    def wall(self, rng) -> dict:
+    def wall(self, rng) -> MaterialSpec:
         return self._entry("wall", WALL_FAMILIES, rng)
 
-    def glass(self, rng) -> dict:
+    def glass(self, rng) -> MaterialSpec:
         k = int(rng.integers(64))
         return glass_material(make_rng(0, "material", "glass", self.split, k), f"glass-{self.split}-{k:02d}")

@@ -116,7 +116,7 @@ def cmd_assets_index(args) -> int:
 
 def cmd_assets_shapes(args) -> int:
     from ..assets.library import resolve_manifest
-    from ..shape.export import fill_cache
+    from ..shape.cache import fill_cache
 
     cfg = _config(args)
     man = resolve_manifest(cfg)
@@ -133,7 +133,7 @@ def cmd_assets_shapes(args) -> int:
 
 
 def cmd_assets_preview(args) -> int:
-    from ..assets.preview import contact_sheet
+    from ..report.preview import contact_sheet
 
     cfg = _config(args)
     path = contact_sheet(cfg, args.out, size=args.size, samples=args.samples)
@@ -156,10 +156,11 @@ def cmd_debug_scene(args) -> int:
 
 
 def cmd_stats(args) -> int:
+    from ..layout import DATASET_FILE, SPLITS
     from ..report.stats import write_report
 
     d = Path(args.dir)
-    if not (d / "dataset.json").is_file() and not any((d / s).is_dir() for s in ("trainval", "test")):
+    if not (d / DATASET_FILE).is_file() and not any((d / s).is_dir() for s in SPLITS):
         raise UsageError(f"{d}: not a dataset folder (no dataset.json, no trainval/ or test/)")
     paths = write_report(d, Path(args.out))
     for p in paths:

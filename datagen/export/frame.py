@@ -11,11 +11,15 @@ from __future__ import annotations
 import numpy as np
 
 from .. import __version__
+from ..fileio import DEPTH_CHANNEL
 from ..articulation.instance import InstanceSpec, PartSpec
 from ..scene.spec import CameraSpec, SceneSpec
-from .images import DEPTH_CHANNEL
+from ..visibility.raycast import Visibility
 
 FRAME_FORMAT = "datagen-frame/2"  # 2: OpenCV pixel centres in K, depth channel Y
+
+
+NOT_SEEN = Visibility(0.0, 1.0, ignored=True)  # an instance a camera has no numbers for
 
 
 def _r(x, nd=9):
@@ -55,7 +59,7 @@ def frame_record(spec: SceneSpec, cam: CameraSpec, part_mask: np.ndarray) -> dic
     counts = np.bincount(part_mask.ravel(), minlength=max(ids.values(), default=0) + 1)
     instances, parts = [], []
     for inst in spec.instances:
-        vis = cam.visibility.get(str(inst.id), {})
+        vis = cam.visibility.get(inst.id, NOT_SEEN)
         pids = [ids[(inst.id, p.index)] for p in inst.parts]
         instances.append({
             "id": inst.id,
@@ -64,9 +68,9 @@ def frame_record(spec: SceneSpec, cam: CameraSpec, part_mask: np.ndarray) -> dic
             "model": inst.model_id,
             "flip": inst.flip,
             "scale": _r(inst.scale),
-            "visible_fraction": round(float(vis.get("visible_fraction", 0.0)), 6),
-            "truncated_fraction": round(float(vis.get("truncated_fraction", 1.0)), 6),
-            "ignored": bool(vis.get("ignored", True)),
+            "visible_fraction": round(float(vis.visible_fraction), 6),
+            "truncated_fraction": round(float(vis.truncated_fraction), 6),
+            "ignored": bool(vis.ignored),
             "parts": pids,
             "pixels": int(sum(counts[p] for p in pids)),
         })

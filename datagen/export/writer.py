@@ -12,45 +12,34 @@ from pathlib import Path
 
 import numpy as np
 
-from ..scene.spec import SceneSpec, write_json
+from ..faults import checkpoint
+from ..fileio import write_depth_exr, write_json, write_png
+from ..scene.spec import SceneSpec
 from .frame import frame_record, instance_mask
-from .images import linear_to_srgb8, write_depth_exr, write_png
+from .images import linear_to_srgb8
 
-FRAME_FILES = ("rgb.png", "depth.exr", "instance.png", "part.png", "frame.json")
-CHECK_FILE = "check.json"  # generate --check: the scene's deep validation
 
 
 def write_frame(frame_dir: Path, spec: SceneSpec, cam, rgb: np.ndarray, depth: np.ndarray, part: np.ndarray,
                 depth_mm_png: bool = False) -> dict:
     frame_dir.mkdir(parents=True, exist_ok=True)
     part16 = part.astype(np.uint16)
-    write_png(frame_dir / "rgb.png", linear_to_srgb8(rgb))
-    write_depth_exr(frame_dir / "depth.exr", depth)
-    write_png(frame_dir / "instance.png", instance_mask(spec, part16))
-    write_png(frame_dir / "part.png", part16)
+    files = [("rgb.png", write_png, linear_to_srgb8(rgb)), ("depth.exr", write_depth_exr, depth),
+             ("instance.png", write_png, instance_mask(spec, part16)), ("part.png", write_png, part16)]
     if depth_mm_png:
-        write_png(frame_dir / "depth_mm.png", np.clip(np.round(depth * 1000.0), 0, 65535).astype(np.uint16))
+        files.append(("depth_mm.png", write_png, np.clip(np.round(depth * 1000.0), 0, 65535).astype(np.uint16)))
+    for name, write, data in files:
+        write(frame_dir / name, data)
+        checkpoint("frame_file")
     rec = frame_record(spec, cam, part16)
     write_json(frame_dir / "frame.json", rec)
+    checkpoint("frame_file")
     return rec
 
 
-def scene_tmp_dir(split_dir: Path, scene_id: str) -> Path:
-    return split_dir / f".tmp-{scene_id}-{os.getpid()}"
-
-
 def finish_scene(tmp_dir: Path, final_dir: Path) -> None:
+    """Move a complete scene into place (a scene some other worker finished first is kept)."""
     if final_dir.exists():
         shutil.rmtree(tmp_dir, ignore_errors=True)
         return
     os.replace(tmp_dir, final_dir)
-
-
-def clean_stale_tmp(split_dir: Path) -> int:
-    """Remove temp folders a killed run left behind; returns how many."""
-    n = 0
-    if split_dir.exists():
-        for d in split_dir.glob(".tmp-*"):
-            shutil.rmtree(d, ignore_errors=True)
-            n += 1
-    return n

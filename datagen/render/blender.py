@@ -21,11 +21,13 @@ import numpy as np
 
 import bpy
 
-from ..assets.procedural.builder import uv_mapped
+from ..fileio import read_exr
 from ..geometry import CV_FROM_GL
+from ..mesh import uv_mapped
 from ..scene.posed import placed_meshes, room_mesh
 from ..scene.spec import CameraSpec, SceneSpec
 from .materials import build_material, is_glass
+from ..assets.textures import MaterialSpec
 
 log = logging.getLogger("datagen.render")
 
@@ -88,11 +90,11 @@ class BlenderSession:
             log.info("Cycles renders on %s", self.device)
         r = spec.render
         c = scene.cycles
-        c.samples = int(r.get("samples", 8))
-        c.use_adaptive_sampling = r.get("adaptive_threshold", 0.05) > 0
-        c.adaptive_threshold = float(r.get("adaptive_threshold", 0.05))
-        c.use_denoising = bool(r.get("denoise", True))
-        c.max_bounces = int(r.get("max_bounces", 4))
+        c.samples = int(r.samples)
+        c.use_adaptive_sampling = r.adaptive_threshold > 0
+        c.adaptive_threshold = float(r.adaptive_threshold)
+        c.use_denoising = bool(r.denoise)
+        c.max_bounces = int(r.max_bounces)
         c.use_animated_seed = False
         c.use_light_tree = False  # one environment and at most one lamp: the tree only costs time
         scene.render.threads_mode = "FIXED" if self.threads else "AUTO"
@@ -120,24 +122,25 @@ class BlenderSession:
         world.use_nodes = True
         nt = world.node_tree
         bg = nt.nodes.get("Background")
-        bg.inputs["Strength"].default_value = float(L.get("strength", 1.0)) * float(L.get("hdr", {}).get("scale", 1.0))
-        if L.get("hdr"):
+        hdr_scale = L.hdr.scale if L.hdr is not None and L.hdr.scale is not None else 1.0
+        bg.inputs["Strength"].default_value = float(L.strength) * float(hdr_scale)
+        if L.hdr is not None:
             env = nt.nodes.new("ShaderNodeTexEnvironment")
-            env.image = bpy.data.images.load(L["hdr"]["path"], check_existing=True)
+            env.image = bpy.data.images.load(L.hdr.path, check_existing=True)
             tc = nt.nodes.new("ShaderNodeTexCoord")
             mp = nt.nodes.new("ShaderNodeMapping")
-            mp.inputs["Rotation"].default_value = (0.0, 0.0, float(L.get("rotation", 0.0)))
+            mp.inputs["Rotation"].default_value = (0.0, 0.0, float(L.rotation))
             nt.links.new(tc.outputs["Generated"], mp.inputs["Vector"])
             nt.links.new(mp.outputs["Vector"], env.inputs["Vector"])
             nt.links.new(env.outputs["Color"], bg.inputs["Color"])
-        a = L.get("area_light")
-        if a:
+        a = L.area_light
+        if a is not None:
             light = bpy.data.lights.new("area", "AREA")
-            light.size = a["size"]
-            light.energy = a["power"]
-            light.color = a["color"]
+            light.size = a.size
+            light.energy = a.power
+            light.color = a.color
             ob = bpy.data.objects.new("area", light)
-            ob.matrix_world = _mat(BLENDER_FROM_WORLD @ _translation(a["position"]) @ _facing_down())
+            ob.matrix_world = _mat(BLENDER_FROM_WORLD @ _translation(a.position) @ _facing_down())
             bpy.context.scene.collection.objects.link(ob)
 
     def _room(self, spec: SceneSpec) -> None:
@@ -147,8 +150,8 @@ class BlenderSession:
         mesh.from_pydata((v @ BLENDER_FROM_WORLD[:3, :3].T).tolist(), [], f.tolist())
         layer = mesh.uv_layers.new(name="UVMap")
         layer.data.foreach_set("uv", uv.astype(np.float32).ravel())
-        floor_mat = build_material(spec.room.floor_material or {"family": "concrete"}, "floor")
-        wall_mat = build_material(spec.room.wall_material or {"family": "paint"}, "wall")
+        floor_mat = build_material(spec.room.floor_material or MaterialSpec(family="concrete"), "floor")
+        wall_mat = build_material(spec.room.wall_material or MaterialSpec(family="paint"), "wall")
         mesh.materials.append(floor_mat)
         mesh.materials.append(wall_mat)
         n_floor = 12  # the first box of room_mesh is the floor slab
@@ -170,10 +173,10 @@ class BlenderSession:
         meshes: dict[tuple, bpy.types.Mesh] = {}
         built: dict[str, bpy.types.Material] = {}
 
-        def mat_for(mspec):
-            if mspec["id"] not in built:
-                built[mspec["id"]] = build_material(mspec)
-            return built[mspec["id"]]
+        def mat_for(mspec: MaterialSpec):
+            if mspec.id not in built:
+                built[mspec.id] = build_material(mspec)
+            return built[mspec.id]
 
         for inst in spec.instances:
             for pm in placed_meshes(inst):
@@ -196,10 +199,10 @@ class BlenderSession:
                     for slot in ob.material_slots:
                         original = slot.material
                         slot.link = "OBJECT"
-                        slot.material = mat_for(choice["glass"] if original is not None and is_glass(original)
-                                                else choice["surface"])
+                        slot.material = mat_for(choice.glass if original is not None and is_glass(original)
+                                                else choice.surface)
                     if not ob.material_slots:
-                        ob.data.materials.append(mat_for(choice["surface"]))
+                        ob.data.materials.append(mat_for(choice.surface))
                 self.placed.append((ob, pm))
 
     def _check_placement(self) -> None:
@@ -261,17 +264,10 @@ class BlenderSession:
 
 
 def read_multilayer(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    import OpenEXR
-
-    with OpenEXR.File(str(path)) as f:
-        ch = {}
-        for part in f.parts:
-            for name, c in part.channels.items():
-                ch[name] = c.pixels
-    rgb = ch["ViewLayer.Combined"][..., :3].astype(np.float32)
-    depth = ch["ViewLayer.Depth.Z"].astype(np.float32)
-    index = ch["ViewLayer.Object Index.X"].astype(np.float32)
-    return rgb, depth, index
+    """Combined RGB, Z and Object Index of Blender's multilayer EXR."""
+    ch = read_exr(path)
+    return (ch["ViewLayer.Combined"][..., :3].astype(np.float32), ch["ViewLayer.Depth.Z"].astype(np.float32),
+            ch["ViewLayer.Object Index.X"].astype(np.float32))
 
 
 def _mat(T: np.ndarray):

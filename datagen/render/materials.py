@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import bpy
 
+from ..assets.textures import MaterialSpec
+
 
 def _coords(nt, scale: float, rotation: float = 0.0):
     tc = nt.nodes.new("ShaderNodeTexCoord")
@@ -31,26 +33,26 @@ def _bump(nt, height, strength: float, bsdf):
     nt.links.new(b.outputs["Normal"], bsdf.inputs["Normal"])
 
 
-def build_material(spec: dict, name: str | None = None) -> bpy.types.Material:
-    """A Principled-BSDF material for a spec dict {family, color, roughness, ...}."""
-    mat = bpy.data.materials.new(name or spec.get("id", "material"))
+def build_material(spec: MaterialSpec, name: str | None = None) -> bpy.types.Material:
+    """A Principled-BSDF node tree for a material spec (family and parameters)."""
+    mat = bpy.data.materials.new(name or spec.id or "material")
     mat.use_nodes = True
     nt = mat.node_tree
     bsdf = nt.nodes.get("Principled BSDF")
-    fam = spec["family"]
-    c1 = tuple(spec.get("color", (0.8, 0.8, 0.8)))[:3]
-    c2 = tuple(spec.get("color2", c1))[:3]
-    bsdf.inputs["Roughness"].default_value = spec.get("roughness", 0.5)
-    bsdf.inputs["Metallic"].default_value = spec.get("metallic", 0.0)
-    scale, rot, bump = spec.get("scale", 4.0), spec.get("rotation", 0.0), spec.get("bump", 0.1)
+    fam = spec.family
+    c1 = tuple(spec.get("color"))[:3]
+    c2 = tuple(spec.get("color2"))[:3]
+    bsdf.inputs["Roughness"].default_value = spec.get("roughness")
+    bsdf.inputs["Metallic"].default_value = spec.get("metallic")
+    scale, rot, bump = spec.get("scale"), spec.get("rotation"), spec.get("bump")
     if fam == "glass":
         bsdf.inputs["Base Color"].default_value = (*c1, 1.0)
         bsdf.inputs["Transmission Weight"].default_value = 1.0
-        bsdf.inputs["IOR"].default_value = spec.get("ior", 1.45)
+        bsdf.inputs["IOR"].default_value = spec.get("ior")
         return mat
     if fam == "texture":
-        maps = spec["maps"]
-        vec = _coords(nt, spec.get("scale", 2.0), rot)
+        maps = spec.maps
+        vec = _coords(nt, scale, rot)
         for key, socket, colorspace in (("color", "Base Color", "sRGB"), ("roughness", "Roughness", "Non-Color"),
                                         ("normal", None, "Non-Color")):
             if key not in maps:

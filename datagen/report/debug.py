@@ -231,15 +231,8 @@ def debug_existing(scene_dir: Path, out: Path, roots: Roots | None = None) -> li
 
 def debug_fresh(cfg, split: str, index: int, out: Path) -> list[Path]:
     """Sample and render one scene of the config on the spot, then draw it."""
-    from ..assets.library import asset_roots, resolve_manifest
-    from ..assets.lighting import hdr_pool
-    from ..pipeline import _Worker
+    from ..assets.library import asset_roots
+    from ..pipeline import generate_scene
 
-    man = resolve_manifest(cfg, progress=False)
-    pools = {split: hdr_pool(split, cfg.lighting.hdr_dir, cfg.lighting.pool[split], cfg.resolved_cache_dir(),
-                             cfg.lighting.resolution, cfg.assets.test_fraction)}
-    tmp = Path(tempfile.mkdtemp(prefix="datagen-debug-"))
-    res = _Worker(cfg, man, pools, tmp).run(split, index)
-    if res.error:
-        raise RuntimeError(f"{split} scene {index}: {res.error}")
-    return debug_existing(tmp / split / f"{index:06d}", out, asset_roots(cfg, man))
+    folder = generate_scene(cfg, split, index, Path(tempfile.mkdtemp(prefix="datagen-debug-")))
+    return debug_existing(folder, out, asset_roots(cfg))

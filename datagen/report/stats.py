@@ -11,14 +11,15 @@ from __future__ import annotations
 import base64
 import html
 import io
-import json
 from collections import Counter, defaultdict
 from pathlib import Path
 
 import numpy as np
 
 from ..categories import CATEGORIES
-from ..scene.spec import write_json
+from ..fileio import read_depth_exr, read_json, write_json
+from ..layout import CHECK_FILE, SCENE_FILE, SPLITS, iter_scenes
+from ..layout import frames as frames_of
 
 
 def collect(root: Path) -> dict:
@@ -26,48 +27,42 @@ def collect(root: Path) -> dict:
     frames, instances, parts, cameras = [], [], [], []
     depth_samples = []
     rng = np.random.default_rng(0)
-    for split in ("trainval", "test"):
-        d = root / split
-        if not d.is_dir():
-            continue
-        for sc in sorted((s for s in d.iterdir() if s.is_dir() and not s.name.startswith(".")), key=lambda p: int(p.name)):
-            spec = json.loads((sc / "scene.json").read_text())
-            check = json.loads((sc / "check.json").read_text())["frames"] if (sc / "check.json").exists() else {}
-            sizes = {}
-            for inst in spec["instances"]:
-                lo = np.min([np.asarray(p["box_closed"]["center"]) - np.asarray(p["box_closed"]["size"]) / 2 for p in inst["parts"]], 0)
-                hi = np.max([np.asarray(p["box_closed"]["center"]) + np.asarray(p["box_closed"]["size"]) / 2 for p in inst["parts"]], 0)
-                sizes[inst["id"]] = (hi - lo).tolist()
-            for fr in sorted((f for f in sc.iterdir() if f.is_dir()), key=lambda p: int(p.name)):
-                meta = json.loads((fr / "frame.json").read_text())
-                key = f"{split}/{sc.name}/{fr.name}"
-                frames.append({"key": key, "split": split, "instances": len(meta["instances"]),
-                               "non_ignored": sum(not i["ignored"] for i in meta["instances"]),
-                               "path": str(fr), "check": check[fr.name]["ok"] if fr.name in check else None})
-                T = np.asarray(meta["camera"]["world_from_camera"])
-                fwd = T[:3, 2]
-                targets = [np.asarray(p["box"]["center"]) for p in meta["parts"]]
-                dist = float(np.median([np.linalg.norm(t) for t in targets])) if targets else float("nan")
-                cameras.append({"key": key, "height": float(T[1, 3]), "distance": dist,
-                                "elevation_deg": float(np.degrees(np.arcsin(np.clip(-fwd[1], -1, 1))))})
-                for inst in meta["instances"]:
-                    n_art = sum(1 for p in meta["parts"] if p["instance"] == inst["id"] and p["joint"]["type"] != "fixed")
-                    instances.append({"key": key, "split": split, "category": inst["category"], "model": inst["model"],
-                                      "asset": inst["asset"], "ignored": inst["ignored"], "parts": n_art,
-                                      "visible_fraction": inst["visible_fraction"],
-                                      "truncated_fraction": inst["truncated_fraction"], "size": sizes[inst["id"]]})
-                for p in meta["parts"]:
-                    inst = next(i for i in meta["instances"] if i["id"] == p["instance"])
-                    j = p["joint"]
-                    parts.append({"key": key, "split": split, "category": inst["category"], "type": j["type"],
-                                  "state": j["state"], "state_max": j["state_max"],
-                                  "axis_norm": float(np.linalg.norm(j["axis"])), "ignored": inst["ignored"]})
-                from ..export.images import read_depth_exr
-
-                dep = read_depth_exr(fr / "depth.exr")
-                v = dep[dep > 0]
-                if len(v):
-                    depth_samples.append(rng.choice(v, size=min(2000, len(v)), replace=False))
+    for split, sc in iter_scenes(root):
+        spec = read_json(sc / SCENE_FILE)
+        check = read_json(sc / CHECK_FILE)["frames"] if (sc / CHECK_FILE).exists() else {}
+        sizes = {}
+        for inst in spec["instances"]:
+            lo = np.min([np.asarray(p["box_closed"]["center"]) - np.asarray(p["box_closed"]["size"]) / 2 for p in inst["parts"]], 0)
+            hi = np.max([np.asarray(p["box_closed"]["center"]) + np.asarray(p["box_closed"]["size"]) / 2 for p in inst["parts"]], 0)
+            sizes[inst["id"]] = (hi - lo).tolist()
+        for fr in frames_of(sc):
+            meta = read_json(fr / "frame.json")
+            key = f"{split}/{sc.name}/{fr.name}"
+            frames.append({"key": key, "split": split, "instances": len(meta["instances"]),
+                           "non_ignored": sum(not i["ignored"] for i in meta["instances"]),
+                           "path": str(fr), "check": check[fr.name]["ok"] if fr.name in check else None})
+            T = np.asarray(meta["camera"]["world_from_camera"])
+            fwd = T[:3, 2]
+            targets = [np.asarray(p["box"]["center"]) for p in meta["parts"]]
+            dist = float(np.median([np.linalg.norm(t) for t in targets])) if targets else float("nan")
+            cameras.append({"key": key, "height": float(T[1, 3]), "distance": dist,
+                            "elevation_deg": float(np.degrees(np.arcsin(np.clip(-fwd[1], -1, 1))))})
+            for inst in meta["instances"]:
+                n_art = sum(1 for p in meta["parts"] if p["instance"] == inst["id"] and p["joint"]["type"] != "fixed")
+                instances.append({"key": key, "split": split, "category": inst["category"], "model": inst["model"],
+                                  "asset": inst["asset"], "ignored": inst["ignored"], "parts": n_art,
+                                  "visible_fraction": inst["visible_fraction"],
+                                  "truncated_fraction": inst["truncated_fraction"], "size": sizes[inst["id"]]})
+            for p in meta["parts"]:
+                inst = next(i for i in meta["instances"] if i["id"] == p["instance"])
+                j = p["joint"]
+                parts.append({"key": key, "split": split, "category": inst["category"], "type": j["type"],
+                              "state": j["state"], "state_max": j["state_max"],
+                              "axis_norm": float(np.linalg.norm(j["axis"])), "ignored": inst["ignored"]})
+            dep = read_depth_exr(fr / "depth.exr")
+            v = dep[dep > 0]
+            if len(v):
+                depth_samples.append(rng.choice(v, size=min(2000, len(v)), replace=False))
     return {"frames": frames, "instances": instances, "parts": parts, "cameras": cameras,
             "depth": np.concatenate(depth_samples) if depth_samples else np.zeros(0)}
 
@@ -83,9 +78,9 @@ def summarize(raw: dict) -> dict:
             "joint_types": sorted({p["type"] for p in cp}),
             "part_count": {"most_frequent": min(k for k, v in pc.items() if v == max(pc.values())) if pc else None,
                            "min": min(pc) if pc else None, "max": max(pc) if pc else None},
-            "instances": {s: sum(1 for i in ci if i["split"] == s) for s in ("trainval", "test")},
-            "instances_non_ignored": {s: sum(1 for i in ci if i["split"] == s and not i["ignored"]) for s in ("trainval", "test")},
-            "models": {s: len({i["model"] for i in ci if i["split"] == s}) for s in ("trainval", "test")},
+            "instances": {s: sum(1 for i in ci if i["split"] == s) for s in SPLITS},
+            "instances_non_ignored": {s: sum(1 for i in ci if i["split"] == s and not i["ignored"]) for s in SPLITS},
+            "models": {s: len({i["model"] for i in ci if i["split"] == s}) for s in SPLITS},
         }
     warnings = []
     model_splits = defaultdict(set)
@@ -114,7 +109,7 @@ def summarize(raw: dict) -> dict:
     splits = {s: {"frames": sum(1 for f in frames if f["split"] == s),
                   "scenes": len({f["key"].rsplit("/", 1)[0] for f in frames if f["split"] == s}),
                   "instances": sum(1 for i in inst if i["split"] == s),
-                  "parts": sum(1 for p in parts if p["split"] == s)} for s in ("trainval", "test")}
+                  "parts": sum(1 for p in parts if p["split"] == s)} for s in SPLITS}
     return {
         "splits": splits,
         "categories": table,

@@ -48,7 +48,7 @@ def placed_meshes(inst: InstanceSpec, parts: list[PartSpec] | None = None) -> li
     out = []
     for p in inst.parts if parts is None else parts:
         A = part_motion_world(inst, p) @ L
-        out += [PlacedMesh(p.index, v["mesh"], A, L_inv @ np.asarray(v["object_from_mesh"], np.float64))
+        out += [PlacedMesh(p.index, v.mesh, A, L_inv @ np.asarray(v.object_from_mesh, np.float64))
                 for v in p.visuals]
     return out
 

@@ -11,16 +11,19 @@ import numpy as np
 
 from ..articulation.instance import InstanceSpec, sample_instance
 from ..assets.library import load_entry
+from ..assets.lighting import HdrMap
 from ..assets.manifest import Manifest
 from ..assets.model import AssetError
 from ..assets.textures import MaterialPool
 from ..camera.sampling import camera_intrinsics, sample_camera
+from ..colour import cct_rgb
 from ..config import Config
+from ..layout import frame_id
 from ..seeding import frame_seed, scene_rng
 from ..visibility.raycast import Labelled, SceneGeometry, is_ignored
 from .placement import PlacementFailed, place_instances, room_bounds, scene_center
 from .posed import instance_boxes, part_mesh_world, room_mesh
-from .spec import CameraSpec, RoomSpec, SceneSpec
+from .spec import AreaLight, CameraSpec, LightingSpec, PartMaterials, RoomSpec, SceneSpec
 
 
 class SceneFailed(RuntimeError):
@@ -76,7 +79,8 @@ def _choose_instances(cfg: Config, man: Manifest, split: str, index: int, rs: np
     return out
 
 
-def _appearance(cfg: Config, spec: SceneSpec, rm: np.random.Generator, rl: np.random.Generator, hdr_pool: list[dict]):
+def _appearance(cfg: Config, spec: SceneSpec, rm: np.random.Generator, rl: np.random.Generator,
+                hdr_pool: list[HdrMap]):
     pool = MaterialPool(spec.split, cfg.materials.library, cfg.materials.part_pool,
                         cfg.materials.room_pool.get(spec.split, 64))
     spec.room.floor_material = pool.floor(rm)
@@ -87,20 +91,16 @@ def _appearance(cfg: Config, spec: SceneSpec, rm: np.random.Generator, rl: np.ra
             choices = [pool.part(rm) for _ in range(k)]
             glass = pool.glass(rm)
             for p in inst.parts:
-                spec.part_materials[f"{inst.id}/{p.index}"] = {"surface": choices[int(rm.integers(k))], "glass": glass}
+                spec.part_materials[f"{inst.id}/{p.index}"] = PartMaterials(choices[int(rm.integers(k))], glass)
     hdr = hdr_pool[int(rl.integers(len(hdr_pool)))]
-    spec.lighting = {"hdr": hdr, "rotation": float(rl.uniform(0, 2 * np.pi)),
-                     "strength": float(rl.uniform(*cfg.lighting.strength))}
+    spec.lighting = LightingSpec(hdr, float(rl.uniform(0, 2 * np.pi)), float(rl.uniform(*cfg.lighting.strength)))
     if rl.random() < cfg.lighting.interior_light_probability:
-        from ..assets.lighting import cct_rgb
-
         c = spec.room
-        spec.lighting["area_light"] = {
-            "position": [float(rl.uniform(*c.x)), float(c.height - 0.05), float(rl.uniform(*c.z))],
-            "size": float(rl.uniform(0.5, 1.5)),
-            "power": float(rl.uniform(15, 80)),  # watts: a ceiling lamp, comparable to the sky through the open top
-            "color": cct_rgb(rl.uniform(2700, 6500)).clip(0, 10).tolist(),
-        }
+        spec.lighting.area_light = AreaLight(
+            position=[float(rl.uniform(*c.x)), float(c.height - 0.05), float(rl.uniform(*c.z))],
+            size=float(rl.uniform(0.5, 1.5)),
+            power=float(rl.uniform(15, 80)),  # watts: a ceiling lamp, comparable to the sky through the open top
+            color=cct_rgb(rl.uniform(2700, 6500)).clip(0, 10).tolist())
 
 
 def sample_cameras(cfg: Config, spec: SceneSpec, geom: SceneGeometry, footprints, rc: np.random.Generator):
@@ -118,19 +118,19 @@ def sample_cameras(cfg: Config, spec: SceneSpec, geom: SceneGeometry, footprints
             continue
         vis = geom.visibility(T, K, cfg.camera.width, cfg.camera.height, cfg.visibility.scale, cfg.visibility.border)
         v = cfg.visibility
-        for iid, d in vis.items():
-            d["ignored"] = bool(is_ignored(d, v.max_occlusion, v.max_truncation, v.min_pixels))
-        if all(d["ignored"] for d in vis.values()):
+        for d in vis.values():
+            d.ignored = bool(is_ignored(d, v.max_occlusion, v.max_truncation, v.min_pixels))
+            d.region = why
+        if all(d.ignored for d in vis.values()):
             rejected["no_visible_instance"] = rejected.get("no_visible_instance", 0) + 1
             continue
         fid = len(cams)
-        cams.append(CameraSpec(f"{fid:02d}", T.tolist(), K.tolist(), cfg.camera.width, cfg.camera.height,
-                               frame_seed(cfg.seed, spec.split, spec.index, fid),
-                               {str(k): dict(val, region=why) for k, val in vis.items()}))
+        cams.append(CameraSpec(frame_id(fid), T.tolist(), K.tolist(), cfg.camera.width, cfg.camera.height,
+                               frame_seed(cfg.seed, spec.split, spec.index, fid), vis))
     return cams, rejected
 
 
-def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: list[dict],
+def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: list[HdrMap],
                  timings: dict | None = None) -> SceneSpec:
     """``timings`` (optional) receives seconds spent in instances + placement and in cameras + visibility."""
     import time
@@ -170,7 +170,7 @@ def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: l
         spec.cameras = cams
         _appearance(cfg, spec, scene_rng(cfg.seed, split, index, attempt, "materials"),
                     scene_rng(cfg.seed, split, index, attempt, "lighting"), hdr_pool)
-        spec.render = cfg.render.model_dump()
+        spec.render = cfg.render.model_copy()
         spec.log = log
         return spec
     raise SceneFailed(f"{split} scene {index}: no valid scene after {cfg.scene.max_attempts} attempts ({log['failures'][-3:]})")

@@ -6,14 +6,16 @@ floor at y = 0; cameras are OpenCV (x right, y down, z forward).
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from ..articulation.instance import InstanceSpec
+from ..assets.lighting import HdrMap
+from ..assets.textures import MaterialSpec
+from ..config import RenderConfig
+from ..fileio import write_json
 from ..roots import RootError, Roots
+from ..visibility.raycast import Visibility
 
 SCENE_FORMAT = "datagen-scene/2"  # 2: files as root references (roots.py), OpenCV pixel centres
 READABLE_FORMATS = ("datagen-scene/1", SCENE_FORMAT)
@@ -27,16 +29,21 @@ class CameraSpec:
     width: int
     height: int
     seed: int = 0
-    visibility: dict = field(default_factory=dict)  # instance id (str) -> numbers
+    visibility: dict[int, Visibility] = field(default_factory=dict)  # by instance id
 
     def to_json(self) -> dict:
         return {"id": self.id, "world_from_camera": self.world_from_camera, "K": self.K, "width": self.width,
-                "height": self.height, "seed": self.seed, "visibility": self.visibility}
+                "height": self.height, "seed": self.seed,
+                "visibility": {str(k): v.to_json() for k, v in self.visibility.items()}}
 
     @classmethod
     def from_json(cls, d: dict) -> "CameraSpec":
         return cls(d["id"], d["world_from_camera"], d["K"], d["width"], d["height"], d.get("seed", 0),
-                   d.get("visibility", {}))
+                   {int(k): Visibility.from_json(v) for k, v in d.get("visibility", {}).items()})
+
+
+def _material_json(m: MaterialSpec | None) -> dict:
+    return m.to_json() if m is not None else {}
 
 
 @dataclass
@@ -44,16 +51,65 @@ class RoomSpec:
     x: list  # [x0, x1]
     z: list  # [z0, z1]
     height: float
-    floor_material: dict = field(default_factory=dict)
-    wall_material: dict = field(default_factory=dict)
+    floor_material: MaterialSpec | None = None  # None: the render stage's plain default
+    wall_material: MaterialSpec | None = None
 
     def to_json(self) -> dict:
-        return {"x": self.x, "z": self.z, "height": self.height, "floor_material": self.floor_material,
-                "wall_material": self.wall_material}
+        return {"x": self.x, "z": self.z, "height": self.height, "floor_material": _material_json(self.floor_material),
+                "wall_material": _material_json(self.wall_material)}
 
     @classmethod
     def from_json(cls, d: dict) -> "RoomSpec":
-        return cls(d["x"], d["z"], d["height"], d.get("floor_material", {}), d.get("wall_material", {}))
+        return cls(d["x"], d["z"], d["height"], MaterialSpec.from_json(d.get("floor_material")),
+                   MaterialSpec.from_json(d.get("wall_material")))
+
+
+@dataclass
+class PartMaterials:
+    """The randomized materials of one part (trainval): its surfaces, and any glass in it."""
+
+    surface: MaterialSpec
+    glass: MaterialSpec
+
+    def to_json(self) -> dict:
+        return {"surface": self.surface.to_json(), "glass": self.glass.to_json()}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "PartMaterials":
+        return cls(MaterialSpec.from_json(d["surface"]), MaterialSpec.from_json(d["glass"]))
+
+
+@dataclass
+class AreaLight:
+    """A ceiling lamp: an area light facing the floor (world frame, watts, linear RGB)."""
+
+    position: list
+    size: float
+    power: float
+    color: list
+
+    def to_json(self) -> dict:
+        return {"position": self.position, "size": self.size, "power": self.power, "color": self.color}
+
+
+@dataclass
+class LightingSpec:
+    hdr: HdrMap | None = None  # environment map, rotated about the vertical by ``rotation``
+    rotation: float = 0.0
+    strength: float = 1.0
+    area_light: AreaLight | None = None
+
+    def to_json(self) -> dict:
+        d = {"hdr": self.hdr.to_json() if self.hdr else None, "rotation": self.rotation, "strength": self.strength}
+        if self.area_light is not None:
+            d["area_light"] = self.area_light.to_json()
+        return d
+
+    @classmethod
+    def from_json(cls, d: dict) -> "LightingSpec":
+        a = d.get("area_light")
+        return cls(HdrMap.from_json(d["hdr"]) if d.get("hdr") else None, d.get("rotation", 0.0), d.get("strength", 1.0),
+                   AreaLight(**a) if a else None)
 
 
 @dataclass
@@ -65,9 +121,9 @@ class SceneSpec:
     room: RoomSpec
     instances: list[InstanceSpec]
     cameras: list[CameraSpec] = field(default_factory=list)
-    part_materials: dict = field(default_factory=dict)  # "inst/part" -> material spec; empty = original
-    lighting: dict = field(default_factory=dict)
-    render: dict = field(default_factory=dict)
+    part_materials: dict[str, PartMaterials] = field(default_factory=dict)  # "inst/part"; empty = original
+    lighting: LightingSpec = field(default_factory=LightingSpec)
+    render: RenderConfig = field(default_factory=RenderConfig)
     log: dict = field(default_factory=dict)
 
     @property
@@ -93,10 +149,10 @@ class SceneSpec:
             "attempt": self.attempt,
             "room": self.room.to_json(),
             "instances": [i.to_json() for i in self.instances],
-            "part_materials": self.part_materials,
-            "lighting": self.lighting,
+            "part_materials": {k: v.to_json() for k, v in self.part_materials.items()},
+            "lighting": self.lighting.to_json(),
             "cameras": [c.to_json() for c in self.cameras],
-            "render": self.render,
+            "render": self.render.model_dump(),
             "log": self.log,
         }
 
@@ -106,7 +162,9 @@ class SceneSpec:
             raise ValueError(f"scene.json: field 'format' is {d.get('format')!r}, expected one of {READABLE_FORMATS}")
         return cls(d["split"], d["index"], d["seed"], d["attempt"], RoomSpec.from_json(d["room"]),
                    [InstanceSpec.from_json(i) for i in d["instances"]], [CameraSpec.from_json(c) for c in d["cameras"]],
-                   d.get("part_materials", {}), d.get("lighting", {}), d.get("render", {}), d.get("log", {}))
+                   {k: PartMaterials.from_json(v) for k, v in d.get("part_materials", {}).items()},
+                   LightingSpec.from_json(d.get("lighting", {})), RenderConfig.model_validate(d.get("render", {})),
+                   d.get("log", {}))
 
     def write(self, path: str | Path, roots: Roots) -> None:
         """scene.json with every file given as a root reference, never an absolute path."""
@@ -151,19 +209,3 @@ def map_files(d: dict, fn) -> dict:
         material(choice.get("surface"))
         material(choice.get("glass"))
     return d
-
-
-def _default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer, np.bool_)):
-        return o.item()
-    raise TypeError(f"not JSON serializable: {type(o)}")
-
-
-def write_json(path: str | Path, data, indent: int | None = 1) -> None:
-    """Write JSON atomically (temp file + rename) so readers never see half a file."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(data, indent=indent, default=_default))
-    os.replace(tmp, path)

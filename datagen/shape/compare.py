@@ -14,6 +14,8 @@ import time
 import numpy as np
 import trimesh
 
+from ..mesh import ray_intersector
+
 from .occupancy import decimate
 from .watertight import ShapeError, is_closed_volume, make_watertight
 
@@ -36,8 +38,6 @@ def visible_points(mesh: trimesh.Trimesh, n: int = 10000, views: int = 48, seed:
     distances are measured on what is visible from outside, as the Occupancy Networks
     procedure (which fuses depth maps) sees it.
     """
-    from ..visibility.raycast import ray_intersector
-
     pts, fidx = trimesh.sample.sample_surface(mesh, n, seed=seed)
     ray = ray_intersector(mesh)
     k = np.arange(views) + 0.5

@@ -1,151 +1,24 @@
-"""Shape ground truth per asset: compute once into a content-addressed cache, then export.
-
-The cache key hashes the model's content checksum, the flip, and every shape setting,
-so a second run (or another dataset using the same assets) computes nothing. The
-decimation budget is shared between an asset's parts by surface area, so an instance
-totals about ``faces_per_instance`` faces.
-"""
+"""Export shape ground truth into a dataset: ``assets/<asset_id>/`` for every asset in use."""
 from __future__ import annotations
 
-import hashlib
-import json
-import multiprocessing as mp
 import os
 import shutil
-import sys
-import time
 from pathlib import Path
 
-import numpy as np
-import trimesh
-
-from ..articulation.instance import make_instance
 from ..assets.library import asset_roots, load_entry
 from ..assets.manifest import Manifest
-from ..assets.model import ArticulatedModel, AssetError, load_pieces
-from ..config import Config, ShapeConfig
-from ..scene.spec import write_json
-from ..seeding import rng as make_rng
-from .occupancy import OccupancySampler, decimate, write_occupancy
-from .watertight import ShapeError, is_closed_volume, make_watertight
-
-SHAPE_VERSION = 4  # 4: occupancy.npz has kind, loc, scale, sigmas
-
-
-def shape_key(model: ArticulatedModel, flip: bool, sc: ShapeConfig) -> str:
-    h = hashlib.sha256()
-    h.update(json.dumps({"v": SHAPE_VERSION, "model": model.checksum, "flip": bool(flip),
-                         "parts": [p.links for p in model.parts], "shape": sc.model_dump()}, sort_keys=True).encode())
-    return h.hexdigest()
-
-
-def asset_parts(model: ArticulatedModel, flip: bool):
-    """The asset's parts (flip applied, natural size, closed) as instance PartSpecs."""
-    return make_instance(model, flip, np.ones(3)).parts
-
-
-def part_pieces(part) -> list[trimesh.Trimesh]:
-    """The part's surface as pieces (one per OBJ object) in the asset frame, closed state."""
-    out = []
-    for v in part.visuals:
-        T = np.asarray(v["object_from_mesh"])
-        out += [p.copy().apply_transform(T) for p in load_pieces(v["mesh"])]
-    return out
-
-
-def part_surface(part) -> trimesh.Trimesh:
-    return trimesh.util.concatenate(part_pieces(part))
-
-
-def to_normalized(mesh: trimesh.Trimesh, center, size) -> trimesh.Trimesh:
-    m = mesh.copy()
-    m.apply_translation(-np.asarray(center))
-    m.apply_transform(np.diag(list(1.0 / np.asarray(size)) + [1.0]))
-    return m
-
-
-def face_budget(meshes: list[trimesh.Trimesh], sizes, total: int, floor: int = 200) -> list[int]:
-    """Faces per part, shared by each part's metric surface area."""
-    areas = np.array([m.copy().apply_transform(np.diag(list(s) + [1.0])).area for m, s in zip(meshes, sizes)])
-    share = areas / areas.sum() if areas.sum() > 0 else np.full(len(areas), 1 / len(areas))
-    return [max(floor, int(round(total * a))) for a in share]
-
-
-def build_asset_shapes(model: ArticulatedModel, flip: bool, sc: ShapeConfig, cache_dir: Path) -> Path:
-    """Compute (or find) the asset's shapes; returns the cache folder."""
-    key = shape_key(model, flip, sc)
-    final = cache_dir / "shapes" / key[:2] / key
-    if (final / "info.json").exists():
-        return final
-    aid = f"{model.model_id}-flip" if flip else model.model_id
-    tmp = final.with_name(final.name + f".tmp{os.getpid()}")
-    shutil.rmtree(tmp, ignore_errors=True)
-    parts = asset_parts(model, flip)
-    info = {"asset": aid, "key": key, "settings": sc.model_dump(), "parts": []}
-    watertight, errors, timings, pieces = {}, {}, {}, {}
-    for p in parts:
-        t = time.perf_counter()
-        where = f"{aid} part {p.index} ({p.name})"
-        try:
-            pieces[p.index] = [to_normalized(m, p.box_center, p.box_size) for m in part_pieces(p)]
-            watertight[p.index] = make_watertight(pieces[p.index], sc.method, sc.resolution, sc.padding, where,
-                                                  alpha=sc.alpha, offset=sc.offset)
-        except (ShapeError, AssetError) as e:
-            errors[p.index] = str(e)
-        timings[p.index] = time.perf_counter() - t
-    ok = [p for p in parts if p.index in watertight]
-    budget = dict(zip([p.index for p in ok], face_budget([watertight[p.index] for p in ok],
-                                                          [p.box_size for p in ok], sc.faces_per_instance))) if ok else {}
-    for p in parts:
-        entry = {"index": p.index, "name": p.name}
-        if p.index in errors:
-            entry["error"] = errors[p.index]
-            info["parts"].append(entry)
-            continue
-        t = time.perf_counter()
-        d = tmp / "parts" / str(p.index)
-        d.mkdir(parents=True, exist_ok=True)
-        try:
-            m = decimate(watertight[p.index], budget[p.index], f"{aid} part {p.index}")
-            if len(m.faces) > 1.5 * budget[p.index] and sc.method == "flood_fill":
-                # sheets one voxel thin stop the decimation early: thicken them and retry
-                w = make_watertight(pieces[p.index], sc.method, sc.resolution, sc.padding, thicken=True)
-                m2 = decimate(w, budget[p.index], f"{aid} part {p.index}")
-                if len(m2.faces) < len(m.faces):
-                    m, entry["thickened"] = m2, True
-        except ShapeError as e:
-            entry["error"] = str(e)
-            info["parts"].append(entry)
-            continue
-        m.export(d / "watertight.ply")
-        sampler = OccupancySampler(m, sc.surface_sigmas)
-        pts, occ = sampler.sample(sc.occupancy_points, make_rng(0, "shape", aid, p.index))
-        write_occupancy(d / "occupancy.npz", pts, occ, p.box_center, p.box_size, sc.surface_sigmas)
-        entry.update(faces=int(len(m.faces)), watertight=bool(is_closed_volume(m)), inside_fraction=float(occ.mean()),
-                     seconds=timings[p.index] + time.perf_counter() - t)
-        info["parts"].append(entry)
-    tmp.mkdir(parents=True, exist_ok=True)
-    write_json(tmp / "info.json", info)
-    final.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        os.replace(tmp, final)
-    except OSError:  # another worker got there first
-        shutil.rmtree(tmp, ignore_errors=True)
-    return final
+from ..config import Config
+from ..fileio import read_json, write_json
+from ..layout import SCENE_FILE, asset_dir, asset_part_dir, iter_scenes
+from .cache import asset_parts, fill_cache
 
 
 def used_assets(out: Path) -> dict[str, tuple[str, bool, str]]:
     """asset id -> (model id, flip, split) for every instance of every finished scene."""
     found = {}
-    for split in ("trainval", "test"):
-        d = out / split
-        if not d.is_dir():
-            continue
-        for sc in sorted(d.iterdir()):
-            f = sc / "scene.json"
-            if sc.name.startswith(".") or not f.exists():
-                continue
-            for inst in json.loads(f.read_text())["instances"]:
+    for split, sc in iter_scenes(out):
+        if (sc / SCENE_FILE).exists():
+            for inst in read_json(sc / SCENE_FILE)["instances"]:
                 found[inst["asset"]] = (inst["model"], bool(inst["flip"]), split)
     return found
 
@@ -160,51 +33,6 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         shutil.copy2(src, dst)
 
 
-def _job(args):
-    from .._native import drop_inherited_blender_paths
-
-    drop_inherited_blender_paths()
-    cfg_json, man_json, model_id, flip = args
-    from ..pipeline import _manifest_args
-
-    cfg = Config.model_validate_json(cfg_json)
-    man = Manifest(**_manifest_args(man_json))
-    try:
-        model = load_entry(man, model_id, cfg)
-        return model_id, flip, str(build_asset_shapes(model, flip, cfg.shape, cfg.resolved_cache_dir())), ""
-    except Exception as e:
-        return model_id, flip, "", f"{e.__class__.__name__}: {e}"
-
-
-def fill_cache(cfg: Config, man: Manifest, assets: list[tuple[str, bool]], progress: bool = True,
-               workers: int | None = None) -> dict[tuple[str, bool], tuple[str, str]]:
-    """Build the shapes of ``assets`` (model id, flip) in parallel; returns cache dir or error."""
-    workers = workers or cfg.workers
-    jobs = [(cfg.model_dump_json(), json.dumps(man.to_json()), m, f) for m, f in assets]
-    bar = None
-    if progress and jobs:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(jobs), desc="shapes", unit="asset", file=sys.stderr)
-    results = {}
-    if workers <= 1 or len(jobs) <= 1:
-        it = map(_job, jobs)
-        pool = None
-    else:
-        pool = mp.get_context("spawn").Pool(min(workers, len(jobs)))
-        it = pool.imap_unordered(_job, jobs)
-    for model_id, flip, path, err in it:
-        results[(model_id, flip)] = (path, err)
-        if bar:
-            bar.update(1)
-    if pool:
-        pool.close()
-        pool.join()
-    if bar:
-        bar.close()
-    return results
-
-
 def export_assets(cfg: Config, man: Manifest, out: Path, progress: bool = True) -> dict:
     """Write ``assets/<asset_id>/`` (asset.json and part shapes) for every asset in use."""
     used = used_assets(out)
@@ -214,11 +42,11 @@ def export_assets(cfg: Config, man: Manifest, out: Path, progress: bool = True) 
     report = {"assets": len(used), "errors": []}
     for aid, (model_id, flip, split) in sorted(used.items()):
         path, err = built[(model_id, flip)]
-        dst = out / "assets" / aid
+        dst = asset_dir(out, aid)
         if err:
             report["errors"].append({"asset": aid, "error": roots.redact(err)})
             continue
-        info = json.loads((Path(path) / "info.json").read_text())
+        info = read_json(Path(path) / "info.json")
         model = load_entry(man, model_id, cfg)
         entry = man.get(model_id)
         parts = []
@@ -231,7 +59,7 @@ def export_assets(cfg: Config, man: Manifest, out: Path, progress: bool = True) 
                 report["errors"].append({"asset": aid, "part": p.index, "error": roots.redact(s["error"])})
             else:
                 for name in ("watertight.ply", "occupancy.npz"):
-                    _link_or_copy(Path(path) / "parts" / str(p.index) / name, dst / "parts" / str(p.index) / name)
+                    _link_or_copy(Path(path) / "parts" / str(p.index) / name, asset_part_dir(out, aid, p.index) / name)
                 rec.update(watertight=f"parts/{p.index}/watertight.ply", occupancy=f"parts/{p.index}/occupancy.npz",
                            faces=s["faces"])
             parts.append(rec)

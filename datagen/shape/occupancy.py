@@ -8,12 +8,13 @@ three fixed, non-axis-aligned directions, so a ray grazing an edge cannot flip a
 from __future__ import annotations
 
 import io
-import os
 from pathlib import Path
 
 import numpy as np
 import trimesh
 
+from ..fileio import write_bytes
+from ..mesh import ray_intersector
 from .watertight import ShapeError, is_closed_volume
 
 DIRECTIONS = np.array([[0.5773, 0.5774, 0.5773], [-0.6247, 0.4851, 0.6120], [0.2673, -0.8018, 0.5345]])
@@ -47,8 +48,6 @@ def decimate(mesh: trimesh.Trimesh, faces: int, where: str = "part") -> trimesh.
 
 def inside(mesh: trimesh.Trimesh, points: np.ndarray) -> np.ndarray:
     """Majority vote of ray parity along three directions."""
-    from ..visibility.raycast import ray_intersector
-
     ray = ray_intersector(mesh)
     votes = np.zeros(len(points), dtype=np.int32)
     for d in DIRECTIONS:
@@ -96,9 +95,7 @@ def write_occupancy(path: Path, points: np.ndarray, occ: np.ndarray, loc, scale,
                         count=np.int64(len(occ)), kind=OccupancySampler.kinds(len(occ)),
                         loc=np.asarray(loc, np.float32), scale=np.asarray(scale, np.float32),
                         sigmas=np.asarray(sigmas, np.float32))
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_bytes(buf.getvalue())
-    os.replace(tmp, path)
+    write_bytes(path, buf.getvalue())
 
 
 def read_occupancy(path: str | Path) -> tuple[np.ndarray, np.ndarray]:

@@ -23,6 +23,8 @@ import numpy as np
 import trimesh
 from scipy import ndimage
 
+from ..mesh import ray_intersector
+
 
 class ShapeError(ValueError):
     """A part cannot give a watertight mesh; the message names the part and why."""
@@ -165,8 +167,6 @@ def _fibonacci(n: int) -> np.ndarray:
 
 def tsdf(mesh: trimesh.Trimesh, res: int = 128, pad: float = 0.05, views: int = 100, image: int = 256) -> trimesh.Trimesh:
     """Occupancy Networks' fusion, with its 1.5-voxel depth shift and 3x3 erosion."""
-    from ..visibility.raycast import ray_intersector
-
     lo, pitch = _grid(res, pad)
     ray = ray_intersector(mesh)
     c = lo + pitch * (np.arange(res) + 0.5)

@@ -18,10 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..fileio import read_depth_exr, read_png
 from ..geometry import backproject, is_rotation, points_in_box
+from ..layout import DATASET_FILE, FRAME_FILES, SCENE_FILE, iter_scenes
 from ..roots import RootError, Roots
 
-REQUIRED = ("rgb.png", "depth.exr", "instance.png", "part.png", "frame.json")
 JOINT_TYPES = ("fixed", "revolute", "prismatic")
 
 
@@ -109,10 +110,8 @@ def check_frame_json(meta: dict, where, rep: Report) -> bool:
 
 
 def check_frame(frame_dir: Path, rep: Report, assets_dir: Path | None) -> dict | None:
-    from ..export.images import read_depth_exr, read_png
-
     where = str(frame_dir)
-    for name in REQUIRED:
+    for name in FRAME_FILES:
         if not (frame_dir / name).exists():
             rep.fail(where, f"{name} is missing")
             return None
@@ -211,7 +210,7 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
     from ..scene.spec import SceneSpec
 
     try:
-        geom = scene_geometry(SceneSpec.read(scene_dir / "scene.json", roots))
+        geom = scene_geometry(SceneSpec.read(scene_dir / SCENE_FILE, roots))
     except (RootError, AssetError) as e:
         rep.fail(scene_dir, f"cannot ray-cast the scene for the deep checks: {e}")
         return
@@ -263,11 +262,11 @@ def check_scene(sc: Path, rep: Report, assets_dir: Path | None, deep: bool, hfov
     checked before the run has exported its assets (``generate --check``).
     """
     rep.scenes += 1
-    if not (sc / "scene.json").exists():
+    if not (sc / SCENE_FILE).exists():
         rep.fail(sc, "scene.json is missing")
         return
     try:
-        spec = json.loads((sc / "scene.json").read_text())
+        spec = json.loads((sc / SCENE_FILE).read_text())
     except json.JSONDecodeError as e:
         rep.fail(sc, f"scene.json is not valid JSON ({e.msg})")
         return
@@ -291,7 +290,7 @@ def validate(root: str | Path, deep: bool = False, progress: bool = False, roots
     root = Path(root)
     roots = (roots or Roots.from_env()).with_dataset(root)
     rep = Report()
-    ds_file = root / "dataset.json"
+    ds_file = root / DATASET_FILE
     hfov = None
     if not ds_file.exists():
         rep.fail(root, "dataset.json is missing")
@@ -305,8 +304,7 @@ def validate(root: str | Path, deep: bool = False, progress: bool = False, roots
         except json.JSONDecodeError as e:
             rep.fail(ds_file, f"not valid JSON ({e.msg})")
     assets_dir = root / "assets"
-    scenes = [sc for split in ("trainval", "test") if (root / split).is_dir()
-              for sc in sorted((root / split).iterdir()) if sc.is_dir() and not sc.name.startswith(".")]
+    scenes = [sc for _, sc in iter_scenes(root)]
     it = scenes
     if progress:
         from tqdm import tqdm

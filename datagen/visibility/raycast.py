@@ -14,16 +14,7 @@ import numpy as np
 import trimesh
 
 from ..geometry import box_corners, project
-
-
-def ray_intersector(mesh: trimesh.Trimesh):
-    if trimesh.ray.has_embree:
-        from trimesh.ray.ray_pyembree import RayMeshIntersector
-
-        return RayMeshIntersector(mesh, scale_to_box=False)
-    from trimesh.ray.ray_triangle import RayMeshIntersector
-
-    return RayMeshIntersector(mesh)
+from ..mesh import ray_intersector
 
 
 def in_image(u: np.ndarray, size: int) -> np.ndarray:
@@ -38,6 +29,28 @@ def camera_rays(K: np.ndarray, world_from_camera: np.ndarray, us: np.ndarray, vs
     d = np.stack([(U - K[0, 2]) / K[0, 0], (V - K[1, 2]) / K[1, 1], np.ones_like(U)], -1).reshape(-1, 3)
     d = d @ world_from_camera[:3, :3].T
     return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+@dataclass
+class Visibility:
+    """How much of one instance a camera sees, decided before anything is rendered."""
+
+    visible_fraction: float  # share of its in-image silhouette not occluded by others
+    truncated_fraction: float  # share of its silhouette (enlarged image) outside the image
+    pixels: int = 0  # visible pixels, full-resolution estimate
+    silhouette_pixels: int = 0
+    ignored: bool = False
+    region: str = ""  # where the camera was sampled: hull or sector
+
+    def to_json(self) -> dict:
+        return {"visible_fraction": self.visible_fraction, "truncated_fraction": self.truncated_fraction,
+                "pixels": self.pixels, "silhouette_pixels": self.silhouette_pixels, "ignored": self.ignored,
+                "region": self.region}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "Visibility":
+        return cls(d["visible_fraction"], d["truncated_fraction"], d.get("pixels", 0), d.get("silhouette_pixels", 0),
+                   d.get("ignored", False), d.get("region", ""))
 
 
 @dataclass
@@ -85,7 +98,7 @@ class SceneGeometry:
 
     # Visibility --------------------------------------------------------------
     def visibility(self, world_from_camera: np.ndarray, K: np.ndarray, width: int, height: int,
-                   scale: float = 0.25, border: float = 1.0) -> dict[int, dict]:
+                   scale: float = 0.25, border: float = 1.0) -> dict[int, Visibility]:
         """Per instance: visible_fraction, truncated_fraction, pixels (full-resolution estimate)."""
         stride = 1.0 / scale
         t = world_from_camera[:3, 3]
@@ -108,12 +121,8 @@ class SceneGeometry:
             sil_all = int(hits.sum())
             sil_in = int((hits & inside).sum())
             vis = int((hit_inst == iid).sum())
-            out[iid] = {
-                "visible_fraction": vis / sil_in if sil_in else 0.0,
-                "truncated_fraction": 1.0 - sil_in / sil_all if sil_all else 1.0,
-                "pixels": int(round(vis * stride * stride)),
-                "silhouette_pixels": int(round(sil_in * stride * stride)),
-            }
+            out[iid] = Visibility(vis / sil_in if sil_in else 0.0, 1.0 - sil_in / sil_all if sil_all else 1.0,
+                                  int(round(vis * stride * stride)), int(round(sil_in * stride * stride)))
         return out
 
     def _window(self, iid, world_from_camera, K, us, vs):
@@ -132,5 +141,5 @@ class SceneGeometry:
         return ((us >= u.min() - step_u) & (us <= u.max() + step_u), (vs >= v.min() - step_v) & (vs <= v.max() + step_v))
 
 
-def is_ignored(v: dict, max_occlusion: float, max_truncation: float, min_pixels: int) -> bool:
-    return (1.0 - v["visible_fraction"]) > max_occlusion or v["truncated_fraction"] > max_truncation or v["pixels"] < min_pixels
+def is_ignored(v: Visibility, max_occlusion: float, max_truncation: float, min_pixels: int) -> bool:
+    return (1.0 - v.visible_fraction) > max_occlusion or v.truncated_fraction > max_truncation or v.pixels < min_pixels

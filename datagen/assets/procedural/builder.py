@@ -19,6 +19,7 @@ from PIL import Image
 
 from ...categories import CATEGORY_TO_PARTNET
 from ...geometry import rigid
+from ...mesh import uv_mapped
 
 
 @dataclass
@@ -118,18 +119,6 @@ def bar_handle(center, length: float, along: str, standoff: float = 0.03, radius
         p = c + s * half
         out.append(box(p - np.array([radius, radius, 0]) * 0.9, p + np.array([radius * 0.9, radius * 0.9, standoff])))
     return out
-
-
-def uv_mapped(mesh: trimesh.Trimesh, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per-face planar UVs (box mapping by the dominant normal axis), metres -> UV units."""
-    tri = mesh.vertices[mesh.faces]
-    normals = mesh.face_normals
-    dom = np.argmax(np.abs(normals), axis=1)
-    keep = np.array([[1, 2], [0, 2], [0, 1]])[dom]
-    uv = np.take_along_axis(tri, keep[:, None, :].repeat(3, 1), axis=2) / scale
-    v = tri.reshape(-1, 3)
-    f = np.arange(len(v)).reshape(-1, 3)
-    return v, uv.reshape(-1, 2), f
 
 
 def wood_texture(rng: np.random.Generator, size: int = 256) -> np.ndarray:

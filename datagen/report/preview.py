@@ -14,8 +14,11 @@ import numpy as np
 def _spec(model, states_frac: float, size: int, samples: int, cache: Path):
     from ..articulation.instance import make_instance
     from ..geometry import intrinsics, look_at
-    from ..scene.spec import CameraSpec, RoomSpec, SceneSpec
-    from .lighting import hdr_pool
+    from ..assets.textures import MaterialSpec
+    from ..config import RenderConfig
+    from ..scene.spec import CameraSpec, LightingSpec, RoomSpec, SceneSpec
+    from ..visibility.raycast import Visibility
+    from ..assets.lighting import hdr_pool
 
     probe = make_instance(model, False, np.ones(3))
     states = {p.index: states_frac * p.state_max for p in probe.parts}
@@ -28,12 +31,12 @@ def _spec(model, states_frac: float, size: int, samples: int, cache: Path):
     eye = center + radius * np.array([0.9, 0.8, 2.0]) / np.linalg.norm([0.9, 0.8, 2.0]) * 2.6
     K = intrinsics(size, size, 40.0)
     cam = CameraSpec("00", look_at(eye, center).tolist(), K.tolist(), size, size, seed=1,
-                     visibility={"1": {"visible_fraction": 1.0, "truncated_fraction": 0.0, "ignored": False}})
-    room = RoomSpec([-20.0, 20.0], [-20.0, 20.0], 0.01, {"family": "paint", "color": [0.85, 0.85, 0.85], "roughness": 0.9},
-                    {"family": "paint", "color": [0.85, 0.85, 0.85]})
+                     visibility={1: Visibility(1.0, 0.0)})
+    room = RoomSpec([-20.0, 20.0], [-20.0, 20.0], 0.01, MaterialSpec(family="paint", color=[0.85] * 3, roughness=0.9),
+                    MaterialSpec(family="paint", color=[0.85] * 3))
     hdr = hdr_pool("test", None, 2, cache, (64, 128))[1]
-    return SceneSpec("test", 0, 0, 0, room, [inst], [cam], lighting={"hdr": hdr, "rotation": 0.5, "strength": 1.2},
-                     render={"samples": samples, "denoise": True, "adaptive_threshold": 0.02, "max_bounces": 4})
+    return SceneSpec("test", 0, 0, 0, room, [inst], [cam], lighting=LightingSpec(hdr, 0.5, 1.2),
+                     render=RenderConfig(samples=samples, denoise=True, adaptive_threshold=0.02, max_bounces=4))
 
 
 def contact_sheet(cfg, out: str | Path, size: int = 256, samples: int = 16, per_category: int = 1) -> Path:
@@ -41,7 +44,7 @@ def contact_sheet(cfg, out: str | Path, size: int = 256, samples: int = 16, per_
 
     from ..export.images import linear_to_srgb8
     from ..render.blender import BlenderSession
-    from .library import load_entry, resolve_manifest
+    from ..assets.library import load_entry, resolve_manifest
 
     man = resolve_manifest(cfg, progress=False)
     rows = []

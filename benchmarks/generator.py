@@ -1,9 +1,9 @@
 """``make bench``: speed and memory figures, printed (never asserted in tests).
 
-    python -m datagen.bench                  # all sections at their default sizes
-    python -m datagen.bench scene render     # some sections
-    python -m datagen.bench memory --frames 400
-    python -m datagen.bench shapes --all-methods --markdown docs/SHAPES.md
+    python -m benchmarks                  # all sections at their default sizes
+    python -m benchmarks scene render     # some sections
+    python -m benchmarks memory --frames 400
+    python -m benchmarks shapes --all-methods --markdown docs/SHAPES.md
 
 scene:  placement + cameras + visibility of 4-instance scenes, pinned to one core, and the
         share of sampled cameras rejected (and why).
@@ -27,11 +27,12 @@ import time
 import warnings
 from pathlib import Path
 
-REPO_CONFIG = Path(__file__).resolve().parents[1] / "configs" / "default.yaml"
+REPO = Path(__file__).resolve().parents[1]
+REPO_CONFIG = REPO / "configs" / "default.yaml"
 
 
 def _cfg(overrides=(), cache=None):
-    from .config import load_config
+    from datagen.config import load_config
 
     over = list(overrides)
     if cache:
@@ -85,9 +86,9 @@ class one_core:
 
 
 def bench_scene(n: int, cache) -> dict:
-    from .assets.library import resolve_manifest
-    from .assets.lighting import hdr_pool
-    from .scene.sample import sample_scene
+    from datagen.assets.library import resolve_manifest
+    from datagen.assets.lighting import hdr_pool
+    from datagen.scene.sample import sample_scene
 
     cfg = _cfg(["scene.instances=[4,4]"], cache)
     man = resolve_manifest(cfg, progress=False)
@@ -120,7 +121,7 @@ def bench_scene(n: int, cache) -> dict:
 
 
 def bench_render(scenes: int, cache) -> dict:
-    from .pipeline import generate
+    from datagen.pipeline import generate
 
     cfg = _cfg([], cache)
     cfg.splits = {"trainval": cfg.splits["trainval"].model_copy(update={"scenes": scenes})}
@@ -149,11 +150,11 @@ def bench_render(scenes: int, cache) -> dict:
 
 
 def bench_memory(frames: int, cache, full: bool = False) -> dict:
-    from .assets.library import resolve_manifest
-    from .assets.lighting import hdr_pool
-    from .export.writer import write_frame
-    from .render.blender import BlenderSession
-    from .scene.sample import sample_scene
+    from datagen.assets.library import resolve_manifest
+    from datagen.assets.lighting import hdr_pool
+    from datagen.export.writer import write_frame
+    from datagen.render.blender import BlenderSession
+    from datagen.scene.sample import sample_scene
 
     small = ["camera.width=160", "camera.height=90", "render.samples=1", "render.denoise=false"]
     cfg = _cfg(([] if full else small) + ["camera.per_scene=5"], cache)
@@ -185,12 +186,12 @@ def bench_memory(frames: int, cache, full: bool = False) -> dict:
 
 
 def _shape_parts():
-    from .assets.loader import load_model
-    from .assets.procedural import build_model
-    from .categories import CATEGORIES
-    from .shape.export import asset_parts, part_pieces, to_normalized
+    from datagen.assets.loader import load_model
+    from datagen.assets.procedural import build_model
+    from datagen.categories import CATEGORIES
+    from datagen.shape.cache import asset_parts, part_pieces, to_normalized
 
-    shared = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "partnet_mobility"
+    shared = REPO.parent / "shared" / "fixtures" / "partnet_mobility"
     out = []
     tmp = Path(tempfile.mkdtemp(prefix="datagen-bench-"))
     for c in CATEGORIES:  # the base and the first articulated part of one model per category
@@ -229,7 +230,7 @@ def _parse_methods(text: str) -> list[tuple[str, int, dict]]:
 def bench_shapes(all_methods: bool, markdown: str | None, cache, alt_parts: int = 4, methods: str | None = None) -> dict:
     import numpy as np
 
-    from .shape.compare import markdown_table, measure, summarize
+    from datagen.shape.compare import markdown_table, measure, summarize
 
     cfg = _cfg([], cache)
     parts = _shape_parts()
@@ -246,8 +247,8 @@ def bench_shapes(all_methods: bool, markdown: str | None, cache, alt_parts: int 
     sample = set() if not alt_parts else {k for ks in by_source.values() for k in ks[:: max(1, len(ks) // alt_parts)][:alt_parts]}
     from tqdm import tqdm
 
-    from .shape.occupancy import OccupancySampler
-    from .shape.watertight import make_watertight
+    from datagen.shape.occupancy import OccupancySampler
+    from datagen.shape.watertight import make_watertight
 
     rows, occ_times = [], []
     with one_core() as pin:
@@ -295,11 +296,14 @@ def bench_shapes(all_methods: bool, markdown: str | None, cache, alt_parts: int 
     return result
 
 
+SECTIONS = ("scene", "render", "memory", "shapes")
+
+
 def main(argv=None) -> int:
     warnings.filterwarnings("ignore")
-    p = argparse.ArgumentParser(prog="python -m datagen.bench", description=__doc__.split("\n\n")[0])
-    p.add_argument("sections", nargs="*", default=["scene", "render", "memory", "shapes"],
-                   choices=["scene", "render", "memory", "shapes"])
+    p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n\n")[0])
+    p.add_argument("sections", nargs="*", default=list(SECTIONS), metavar="section",
+                   help=f"some of {', '.join(SECTIONS)} (default: all)")
     p.add_argument("--scenes", type=int, default=20, help="scene section: 4-instance scenes")
     p.add_argument("--render-scenes", type=int, default=4, help="render section: scenes of the default config")
     p.add_argument("--frames", type=int, default=200, help="memory section: frames in one worker")
@@ -311,6 +315,9 @@ def main(argv=None) -> int:
     p.add_argument("--cache", help="cache folder (default: the config's)")
     p.add_argument("--json", help="write all figures to this file")
     args = p.parse_args(argv)
+    bad = [s for s in args.sections if s not in SECTIONS]
+    if bad:  # argparse checks a list default against choices, so the check is here
+        p.error(f"unknown section {bad[0]!r}; choose from {', '.join(SECTIONS)}")
     out = {}
     for s in args.sections:
         if s == "scene":

@@ -1,0 +1,1 @@
+"""Benchmarks: speed, memory and quality figures, printed (never asserted in tests). ``make bench``."""

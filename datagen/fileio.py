@@ -1,0 +1,149 @@
+"""Files, written so that no reader ever sees half of one: JSON, PNG, EXR, folders.
+
+Every writer writes to a temporary name beside its target and renames it into place
+(``os.replace`` is atomic on one filesystem), so a killed process leaves either the old
+file, the new one, or a stray temporary that ``.tmp`` in its name marks for clean-up.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Iterator
+
+import numpy as np
+
+TMP_MARK = ".tmp"
+
+
+def tmp_name(path: Path) -> Path:
+    """The temporary beside ``path`` this process writes to (hidden, pid-unique)."""
+    return path.with_name(f".{path.name}{TMP_MARK}{os.getpid()}")
+
+
+@contextmanager
+def atomic_path(path: str | Path) -> Iterator[Path]:
+    """A temporary path to write ``path``'s content to; renamed onto ``path`` on success."""
+    path = Path(path)
+    tmp = tmp_name(path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_bytes(path: str | Path, data: bytes) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(data)
+
+
+def write_text(path: str | Path, text: str) -> None:
+    write_bytes(path, text.encode())
+
+
+@contextmanager
+def atomic_dir(final: str | Path, tmp: str | Path | None = None) -> Iterator[Path]:
+    """A fresh temporary folder to fill; renamed to ``final`` when the block ends.
+
+    If ``final`` appeared meanwhile (another process finished the same work first), the
+    temporary is removed and ``final`` is kept. On an error the temporary is removed."""
+    final = Path(final)
+    tmp = Path(tmp) if tmp is not None else final.with_name(final.name + f"{TMP_MARK}{os.getpid()}")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    try:
+        yield tmp
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if final.exists():
+        shutil.rmtree(tmp, ignore_errors=True)
+        return
+    final.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        os.replace(tmp, final)
+    except OSError:  # lost a race to a process that renamed its copy in first
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def _default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer, np.bool_)):
+        return o.item()
+    raise TypeError(f"not JSON serializable: {type(o)}")
+
+
+def write_json(path: str | Path, data, indent: int | None = 1) -> None:
+    write_text(path, json.dumps(data, indent=indent, default=_default))
+
+
+def read_json(path: str | Path):
+    return json.loads(Path(path).read_text())
+
+
+def write_png(path: str | Path, array: np.ndarray) -> None:
+    """uint8 (grey or RGB) or uint16 (grey) PNG."""
+    from PIL import Image
+
+    with atomic_path(path) as tmp:
+        Image.fromarray(np.ascontiguousarray(array)).save(tmp, format="PNG")
+
+
+def read_png(path: str | Path) -> np.ndarray:
+    from PIL import Image
+
+    with Image.open(path) as im:
+        im.load()
+        if im.mode in ("I;16", "I;16B", "I;16L"):
+            return np.array(im, dtype=np.uint16)
+        if im.mode == "I":
+            return np.array(im).astype(np.uint16)
+        return np.array(im)
+
+
+def write_exr(path: str | Path, channels: dict[str, np.ndarray]) -> None:
+    """A scanline, ZIP-compressed float32 OpenEXR file of named channels (``RGB`` for colour)."""
+    import OpenEXR
+
+    header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+    data = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in channels.items()}
+    with atomic_path(path) as tmp, OpenEXR.File(header, data) as f:
+        f.write(str(tmp))
+
+
+def read_exr(path: str | Path) -> dict[str, np.ndarray]:
+    """Every channel of every part, by name (multilayer files: ``Layer.Pass.Channel``)."""
+    import OpenEXR
+
+    with OpenEXR.File(str(path)) as f:
+        return {name: np.asarray(c.pixels) for part in f.parts for name, c in part.channels.items()}
+
+
+# The one channel name OpenCV 4.x, imageio's FreeImage and OpenEXR all read as the same
+# float32 image; a channel named Z reads as zeros in the first two, with no error.
+DEPTH_CHANNEL = "Y"
+
+
+def write_depth_exr(path: str | Path, depth: np.ndarray) -> None:
+    write_exr(path, {DEPTH_CHANNEL: depth})
+
+
+def read_depth_exr(path: str | Path) -> np.ndarray:
+    ch = read_exr(path)
+    name = next((c for c in (DEPTH_CHANNEL, "Z") if c in ch), None)  # datasets of format 1 wrote Z
+    if name is None:
+        raise ValueError(f"{path}: no depth channel '{DEPTH_CHANNEL}' (has {sorted(ch)})")
+    return np.asarray(ch[name], dtype=np.float32)
+
+
+def read_exr_rgb(path: str | Path) -> np.ndarray:
+    ch = read_exr(path)
+    for key in ("RGB", "RGBA"):
+        if key in ch:
+            return np.asarray(ch[key], np.float32)[..., :3]
+    return np.stack([np.asarray(ch[c], np.float32) for c in ("R", "G", "B")], -1)

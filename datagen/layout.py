@@ -1,0 +1,80 @@
+"""Where things are in a dataset folder (docs/FORMAT.md, "Layout"): the one place that knows.
+
+    <out>/dataset.json
+    <out>/assets/<asset_id>/asset.json, parts/<k>/{watertight.ply, occupancy.npz}
+    <out>/<split>/<scene_id>/scene.json [check.json]
+    <out>/<split>/<scene_id>/<frame_id>/{rgb.png, depth.exr, instance.png, part.png, frame.json}
+
+A scene is written in ``<split>/.tmp-<scene_id>-<pid>/`` and renamed when complete, so
+every folder a walk here returns is whole.
+"""
+from __future__ import annotations
+
+import os
+import shutil
+from pathlib import Path
+from typing import Iterator
+
+SPLITS = ("trainval", "test")
+DATASET_FILE = "dataset.json"
+SCENE_FILE = "scene.json"
+CHECK_FILE = "check.json"  # generate --check: the scene's deep validation
+FRAME_FILES = ("rgb.png", "depth.exr", "instance.png", "part.png", "frame.json")
+ASSETS_DIR = "assets"
+SCENE_TMP_PREFIX = ".tmp-"
+
+
+def scene_id(index: int) -> str:
+    return f"{index:06d}"
+
+
+def frame_id(index: int) -> str:
+    return f"{index:02d}"
+
+
+def scene_dir(root: Path, split: str, index: int) -> Path:
+    return Path(root) / split / scene_id(index)
+
+
+def _numbered(folder: Path) -> list[Path]:
+    if not folder.is_dir():
+        return []
+    return sorted((d for d in folder.iterdir() if d.is_dir() and d.name.isdigit()), key=lambda d: int(d.name))
+
+
+def scenes(root: Path, split: str) -> list[Path]:
+    """Finished scene folders of a split, in index order (temporary folders left out)."""
+    return _numbered(Path(root) / split)
+
+
+def iter_scenes(root: Path, splits=SPLITS) -> Iterator[tuple[str, Path]]:
+    for split in splits:
+        for d in scenes(root, split):
+            yield split, d
+
+
+def frames(scene: Path) -> list[Path]:
+    """Frame folders of a scene folder, in camera order."""
+    return _numbered(Path(scene))
+
+
+def asset_dir(root: Path, asset_id: str) -> Path:
+    return Path(root) / ASSETS_DIR / asset_id
+
+
+def asset_part_dir(root: Path, asset_id: str, index: int) -> Path:
+    return asset_dir(root, asset_id) / "parts" / str(index)
+
+
+def scene_tmp_dir(split_dir: Path, sid: str) -> Path:
+    return Path(split_dir) / f"{SCENE_TMP_PREFIX}{sid}-{os.getpid()}"
+
+
+def clean_stale_tmp(split_dir: Path) -> int:
+    """Remove scene folders a killed run left half-written; returns how many."""
+    n = 0
+    if Path(split_dir).exists():
+        for d in Path(split_dir).glob(f"{SCENE_TMP_PREFIX}*"):
+            shutil.rmtree(d, ignore_errors=True)
+            n += 1
+    return n

@@ -1,0 +1,37 @@
+"""The import rule of docs/ARCHITECTURE.md holds on the source (scripts/import_graph.py)."""
+import sys
+
+from conftest import REPO
+
+sys.path.insert(0, str(REPO / "scripts"))
+import import_graph  # noqa: E402
+
+
+def test_imports_run_downhill_only():
+    assert import_graph.violations() == []
+
+
+def test_the_checker_catches_each_kind_of_violation(tmp_path):
+    """A copy of the package with one bad import of each kind planted in it."""
+    import shutil
+
+    for pkg in ("datagen",):
+        shutil.copytree(REPO / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    plant = {
+        "datagen/geometry.py": "from .pipeline import generate\n",  # upward
+        "datagen/assets/model.py": "from ..pipeline import _Worker\n",  # private, across packages (and upward)
+        "datagen/scene/spec.py": "import bpy\n",  # Blender outside the render stage
+        "datagen/camera/sampling.py": "from ..visibility import raycast\n",  # sideways: equal ranks
+    }
+    for f, line in plant.items():
+        p = tmp_path / f
+        p.write_text(p.read_text() + "\n" + line)
+    (tmp_path / "refmodel").mkdir()
+    (tmp_path / "refmodel" / "__init__.py").write_text("from datagen.geometry import rigid\n")
+    bad = "\n".join(import_graph.violations(tmp_path))
+    assert "geometry (rank 0) imports pipeline" in bad
+    assert "private ['_Worker']" in bad
+    assert "bpy imported outside datagen/render" in bad
+    assert "camera (rank 5) imports visibility (rank 5)" in bad
+    assert "refmodel imports datagen.geometry" in bad
+    assert "import cycle" in bad  # pipeline imports geometry, which now imports pipeline
