@@ -5,15 +5,16 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.stamp-$(shell cat pyproject.toml | sha1sum | cut -c1-12)
 OUT ?= data/default
 CONFIG ?= configs/default.yaml
+RUN ?= runs/cpu-tiny
 
-.PHONY: setup dataset validate test bench debug-scene stats preview check-fixtures clean
+.PHONY: setup dataset validate test bench debug-scene stats preview check-fixtures train eval clean
 
 setup: $(STAMP)
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev,bench]'
+	$(BIN)/pip install -q -e '.[dev,bench,model]'
 	rm -f $(VENV)/.stamp-* && touch $@
 
 dataset: $(STAMP)
@@ -41,5 +42,12 @@ preview: $(STAMP)
 check-fixtures: $(STAMP)
 	$(BIN)/python scripts/check_fixtures.py
 
+train: $(STAMP)
+	$(BIN)/refmodel train --config configs/model/cpu-tiny.yaml --data $(OUT) --out $(RUN) $(TRAIN_ARGS)
+
+eval: $(STAMP)
+	$(BIN)/refmodel predict --checkpoint $(RUN)/checkpoint.pt --data $(OUT) --split test --out $(RUN)/pred
+	$(BIN)/refmodel eval --data $(OUT) --pred $(RUN)/pred --split test --out $(RUN)/eval --name cpu-tiny
+
 clean:
-	rm -rf $(VENV) data debug preview.png
+	rm -rf $(VENV) data debug preview.png runs

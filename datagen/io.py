@@ -106,11 +106,22 @@ class Frame:
 
     def points(self, mask: np.ndarray | None = None) -> np.ndarray:
         """Camera-frame points (N x 3) of valid depth pixels, optionally within ``mask``."""
-        pts = backproject(self.depth, self.K)
-        valid = self.depth > 0
+        return self.lift(mask=mask)[0]
+
+    def lift(self, depth: np.ndarray | None = None, mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Points (N x 3, camera frame) of the pixels with depth > 0 (of ``depth``, e.g. a noisy
+        copy, else the frame's) inside ``mask``, and their (row, column) pixel indices (N x 2)."""
+        depth = self.depth if depth is None else depth
+        valid = depth > 0
         if mask is not None:
             valid &= mask
-        return pts[valid]
+        v, u = np.nonzero(valid)
+        return backproject(depth, self.K)[v, u], np.stack([v, u], 1)
+
+    @property
+    def up(self) -> np.ndarray:
+        """The floor normal (world +y) in the camera frame."""
+        return self.world_from_camera[1, :3].copy()
 
     def part_by_id(self, pid: int) -> Part:
         for p in self.parts:

@@ -1,0 +1,180 @@
+"""Model, data, loss and training settings: YAML validated into typed models.
+
+A config error is one line naming the key, the value and what is allowed (exit code 2 on
+the command line). Every size of the network is here; configs/model/*.yaml set them.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Literal, Optional
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+CATEGORIES = ("dishwasher", "trashcan", "safe", "oven", "storage", "table", "microwave", "refrigerator",
+              "washing_machine", "box")
+JOINT_TYPES = ("fixed", "revolute", "prismatic")  # the fourth class is "not a part"
+
+
+class ConfigError(ValueError):
+    pass
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", validate_assignment=True)
+
+
+class AugmentConfig(_Strict):
+    depth_noise: bool = True
+    gamma_shape: float = Field(1000.0, gt=0, description="Dex-Net multiplicative noise, Gamma(k, 1/k)")
+    gp_sigma: float = Field(0.005, ge=0, description="Dex-Net correlated noise, metres")
+    gp_rescale: float = Field(4.0, ge=1, description="pixels per noise-grid cell")
+    scale: float = Field(0.15, ge=0, lt=1, description="uniform scaling within +-scale")
+    rotate_deg: float = Field(30.0, ge=0, le=180, description="rotation about the floor normal within +-rotate_deg")
+    color: bool = True
+    mask_noise: bool = True
+
+
+class DataConfig(_Strict):
+    points: int = Field(32768, ge=64, description="N_P: points lifted from the RGBD frame")
+    foreground_mask: bool = Field(True, description="lift only pixels of non-ignored instances (the paper's 'Ours')")
+    occupancy_points: int = Field(128, ge=4, description="occupancy samples per part, drawn on the fly")
+    shape_points: int = Field(512, ge=8, description="input points per part for the shape decoder")
+    workers: int = Field(0, ge=0, le=64)
+    augment: AugmentConfig = AugmentConfig()
+
+
+class ModelConfig(_Strict):
+    preenc_points: int = Field(2048, ge=16)
+    preenc_radius: float = Field(0.2, gt=0)
+    preenc_nsample: int = Field(64, ge=1)
+    enc_dim: int = Field(256, ge=8)
+    enc_heads: int = Field(4, ge=1)
+    enc_ffn: int = Field(128, ge=8)
+    enc_layers: int = Field(3, ge=1)
+    enc_dropout: float = Field(0.1, ge=0, lt=1)
+    mask_radius: list[float] = Field(default_factory=lambda: [0.16, 0.64, 1.44], description="per encoder layer, metres")
+    interim_points: int = Field(1024, ge=8, description="points after the second set abstraction")
+    interim_radius: float = Field(0.4, gt=0)
+    interim_nsample: int = Field(32, ge=1)
+    dec_dim: int = Field(256, ge=8)
+    dec_heads: int = Field(4, ge=1)
+    dec_ffn: int = Field(256, ge=8)
+    dec_layers: int = Field(6, ge=1, description="N_D")
+    refiner_layers: int = Field(2, ge=0, description="N_R")
+    dec_dropout: float = Field(0.1, ge=0, lt=1)
+    queries: int = Field(128, ge=1, description="N_q in training")
+    mlp_dropout: float = Field(0.3, ge=0, lt=1)
+    fourier_scale: float = Field(1.0, gt=0)
+    shape_dim: int = Field(128, ge=1, description="D_h, the part shape feature")
+    embed_dim: int = Field(32, ge=1, description="D_z, the part-to-instance embedding")
+    plane_resolution: int = Field(64, ge=4)
+    unet_filters: int = Field(16, ge=1, description="first U-Net width (16, 32, 64 for depth 3)")
+    unet_depth: int = Field(3, ge=1)
+    point_hidden: int = Field(128, ge=4, description="local point encoder width")
+    point_blocks: int = Field(5, ge=1)
+    c_dim: int = Field(32, ge=1, description="plane feature channels")
+    decoder_hidden: int = Field(128, ge=4)
+    decoder_layers: int = Field(4, ge=1)
+    plane_padding: float = Field(0.1, ge=0)
+
+
+class LossConfig(_Strict):
+    match_weights: tuple[float, float, float, float] = (8.0, 10.0, 1.0, 5.0)
+    background_weight: float = Field(0.1, ge=0, description="cross-entropy weight of 'not a part' (DETR's eos_coef)")
+    intra_weight: float = Field(0.1, ge=0, description="lambda_intra of the instance loss")
+    embed_margin: float = Field(0.5, gt=0, description="tau'_z; grouping uses tau_z = 2 tau'_z")
+
+
+class TrainConfig(_Strict):
+    batch: int = Field(26, ge=1)
+    epochs: int = Field(500, ge=1)
+    max_steps: Optional[int] = Field(None, ge=1, description="stop after this many steps (overrides epochs)")
+    lr: float = Field(9e-4, gt=0)
+    min_lr: float = Field(1e-6, ge=0)
+    warmup_epochs: float = Field(9.0, ge=0)
+    weight_decay: float = Field(0.1, ge=0)
+    grad_clip: float = Field(0.1, gt=0)
+    amp: Literal["auto", "on", "off"] = "auto"
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    checkpoint_every: int = Field(500, ge=1, description="steps")
+    log_every: int = Field(10, ge=1, description="steps")
+    frames: Optional[int] = Field(None, ge=1, description="train on the first N frames only (overfit checks)")
+    split: str = "trainval"
+
+
+class InferConfig(_Strict):
+    queries: int = Field(512, ge=1, description="N_q at test time")
+    runs: int = Field(10, ge=1, description="N_Q, query oversampling runs")
+    iou_threshold: float = Field(0.25, ge=0, le=1, description="tau_IoU of both NMS steps")
+    objectness_threshold: float = Field(0.25, ge=0, le=1, description="tau_obj (and tau_obj_final)")
+    kiou_threshold: float = Field(0.5, ge=0, le=1, description="tau_kIoU of part fusion")
+    scaled_threshold: float = Field(0.1, ge=0, le=1, description="tau_scaled")
+    fusion_rounds: int = Field(3, ge=1, description="tau_count")
+    group_threshold: Optional[float] = Field(None, gt=0, description="tau_z; default 2 x loss.embed_margin")
+    mesh_resolution: int = Field(64, ge=8)
+    iso_level: float = Field(0.3775, gt=0, lt=1, description="sigmoid(-0.5)")
+    part_faces: int = Field(5000, ge=100)
+    instance_faces: int = Field(10000, ge=100)
+    fusion: bool = Field(True, description="query oversampling + kIoU NMS + part fusion (KPF); off: one run, box NMS")
+
+
+class Config(_Strict):
+    name: str = "model"
+    seed: int = Field(0, ge=0)
+    data: DataConfig = DataConfig()
+    model: ModelConfig = ModelConfig()
+    loss: LossConfig = LossConfig()
+    train: TrainConfig = TrainConfig()
+    infer: InferConfig = InferConfig()
+
+
+def _format(err: ValidationError) -> str:
+    e = err.errors()[0]
+    key = ".".join(str(p) for p in e["loc"]) or "<root>"
+    if e["type"] == "extra_forbidden":
+        return f"config error: unknown key '{key}'; check the spelling against configs/model/paper.yaml"
+    return f"config error: {key} = {json.dumps(e.get('input'), default=str)}: {e['msg'].removeprefix('Value error, ')}"
+
+
+def with_overrides(cfg: Config, overrides=()) -> Config:
+    """A copy of ``cfg`` with ``key.sub=value`` overrides applied (e.g. ``infer.runs=1``)."""
+    return _validate(_apply(json.loads(cfg.model_dump_json()), overrides))
+
+
+def _apply(data: dict, overrides) -> dict:
+    for o in overrides:
+        key, sep, raw = o.partition("=")
+        if not sep:
+            raise ConfigError(f"config error: override {o!r} is not of the form key.sub=value")
+        node = data
+        *head, last = key.strip().split(".")
+        for k in head:
+            node = node.setdefault(k, {})
+            if not isinstance(node, dict):
+                raise ConfigError(f"config error: override {key!r}: '{k}' is not a section")
+        node[last] = yaml.safe_load(raw)
+    return data
+
+
+def _validate(data: dict) -> Config:
+    try:
+        return Config.model_validate(data)
+    except ValidationError as e:
+        raise ConfigError(_format(e)) from None
+
+
+def load_config(path: str | Path | None, overrides=()) -> Config:
+    data = {}
+    if path is not None:
+        p = Path(path)
+        if not p.is_file():
+            raise ConfigError(f"config error: file {str(p)!r} does not exist")
+        try:
+            data = yaml.safe_load(p.read_text()) or {}
+        except yaml.YAMLError as e:
+            raise ConfigError(f"config error: {p}: not valid YAML ({e.__class__.__name__})") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"config error: {p}: top level must be a mapping")
+    return _validate(_apply(data, overrides))

@@ -1,0 +1,156 @@
+"""The paper's training losses (its Eq. 2 and 3, "Full loss formulation" appendix).
+
+For every decoder layer k the queries are matched to the ground truth (matcher.py) and
+
+    L_k = L_part(refined_k) + L'_part(unrefined_k) + L_instance(k)
+
+with, over the N matched, non-ignored parts (1/N each):
+- disentangled corner L1: the 8 corners from (R, c_gt, s_gt), (R_gt, c, s_gt), (R_gt, c_gt, s);
+- rotation ||I - R^T R_gt||_F^2;
+- joint states: |d - d_gt| for current and max, of the head of the part's own type;
+- axis: 1 - a^T a_gt (revolute and prismatic);
+- revolute origin: distance from the predicted origin to the ground-truth axis line;
+- joint type cross-entropy over all queries (unmatched: "not a part", weighted
+  ``background_weight`` as DETR's eos_coef; queries matched to ignored parts: no loss);
+- category cross-entropy; occupancy BCE on the part's samples (L_part only);
+- instance loss on the embeddings z: intra [eta_ij - tau']_+ (weight lambda_intra) and inter
+  [LSE(eta intra) + LSE(-eta inter) + 3 tau']_+, LogSumExp as soft max and min.
+L'_part leaves out occupancy, joint type and category. The refiner runs on every layer's
+features in training (the paper's "for each layer independently"). All weights are 1.
+The shape decoder sees each part in its ground-truth box, as in the paper.
+"""
+from __future__ import annotations
+
+import torch
+from torch.nn import functional as F
+
+from .boxes import corners
+from .config import Config
+from .matcher import hungarian_match
+
+BACKGROUND = 3
+
+
+def point_line_distance(p, origin, axis):
+    v = p - origin
+    return (v - (v * axis).sum(-1, keepdim=True) * axis).norm(dim=-1)
+
+
+def corner_l1(a, b):
+    return (a - b).abs().sum(-1).mean(-1)
+
+
+def part_terms(pred: dict, qb, qi, t: dict, full: bool) -> dict[str, torch.Tensor]:
+    """Per matched part (batch index qb, query index qi) loss terms against targets t (flat)."""
+    c, R, s = pred["center"][qb, qi], pred["rotation"][qb, qi], pred["size"][qb, qi]
+    cg, Rg, sg = t["center"], t["rotation"], t["size"]
+    out = {"corners_rot": corner_l1(corners(cg, R, sg), t["corners"]),
+           "corners_center": corner_l1(corners(c, Rg, sg), t["corners"]),
+           "corners_size": corner_l1(corners(cg, Rg, s), t["corners"]),
+           "rotation": ((torch.eye(3, device=R.device) - R.transpose(-1, -2) @ Rg) ** 2).sum((-1, -2))}
+    rev, pri = t["type"] == 1, t["type"] == 2
+    moving = rev | pri
+    zero = torch.zeros_like(out["rotation"])
+    state = torch.where(rev, pred["rev_state"][qb, qi], pred["pris_state"][qb, qi])
+    smax = torch.where(rev, pred["rev_max"][qb, qi], pred["pris_max"][qb, qi])
+    out["state"] = torch.where(moving, (state - t["state"]).abs(), zero)
+    out["state_max"] = torch.where(moving, (smax - t["state_max"]).abs(), zero)
+    a = pred["axis"][qb, qi]
+    out["axis"] = torch.where(moving, 1 - (a * t["axis"]).sum(-1), zero)
+    out["origin"] = torch.where(rev, point_line_distance(pred["origin"][qb, qi], t["origin"], t["axis"]), zero)
+    if full:
+        out["category"] = F.cross_entropy(pred["category_logits"][qb, qi], t["category"], reduction="none")
+    return out
+
+
+def instance_loss(z: torch.Tensor, instance: torch.Tensor, frame: torch.Tensor, margin: float, intra_weight: float):
+    """The embedding loss over the matched parts of each frame, averaged over frames."""
+    losses = []
+    for b in frame.unique():
+        m = frame == b
+        zb, ib = z[m], instance[m]
+        if len(zb) < 2:
+            continue
+        # explicit distances: cdist's fast path clamps tiny distances and zeroes their gradient,
+        # which keeps embeddings that start together from ever parting
+        eta = ((zb[:, None] - zb[None]) ** 2).sum(-1).add(1e-9).sqrt()
+        same = ib[:, None] == ib[None]
+        eye = torch.eye(len(zb), dtype=torch.bool, device=z.device)
+        intra = same & ~eye
+        inter = ~same
+        n_same = intra.sum(1).clamp_min(1)
+        loss = intra_weight * (F.relu(eta - margin) * intra).sum(1).div(n_same).sum()
+        both = intra.any(1) & inter.any(1)
+        if both.any():
+            big = torch.finfo(eta.dtype).max / 4
+            upper = torch.logsumexp(eta.masked_fill(~intra, -big), 1)
+            lower = -torch.logsumexp((-eta).masked_fill(~inter, -big), 1)
+            loss = loss + F.relu(upper - lower + 3 * margin)[both].sum() / len(zb)
+        losses.append(loss)
+    return torch.stack(losses).mean() if losses else z.sum() * 0
+
+
+class Criterion:
+    def __init__(self, cfg: Config):
+        self.cfg = cfg
+
+    def __call__(self, model, out: dict, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
+        """Total loss and every term (summed over layers; ``layer{k}/...`` per layer too)."""
+        lc, targets = self.cfg.loss, batch["targets"]
+        flat = {k: torch.cat([t[k] for t in targets]) for k in targets[0]}
+        offsets = torch.tensor([0] + [len(t["type"]) for t in targets]).cumsum(0)
+        keep = ~flat["ignore"]
+        planes = None
+        if keep.any() and "occ" in flat:  # the shape encoder sees each part in its ground-truth box
+            frames = torch.cat([torch.full((len(t["type"]),), b) for b, t in enumerate(targets)]).to(flat["center"].device)
+            pts, valid = model.part_points(batch["xyz"], frames[keep], flat["center"][keep], flat["rotation"][keep],
+                                           flat["size"][keep], self.cfg.data.shape_points, batch.get("generator"))
+            planes = model.shape.encode(pts, valid)
+        total, terms = 0.0, {}
+        for k, layer in enumerate(out["layers"]):
+            parts, refined = layer["parts"], layer.get("refined")
+            judge = refined if refined is not None else parts
+            matches = hungarian_match(judge, targets, lc.match_weights)
+            qb = torch.cat([torch.full((len(q),), b, dtype=torch.long) for b, (q, _) in enumerate(matches)])
+            qi = torch.cat([torch.as_tensor(q, dtype=torch.long) for q, _ in matches])
+            gi = torch.cat([torch.as_tensor(g, dtype=torch.long) + offsets[b] for b, (_, g) in enumerate(matches)])
+            t = {key: v[gi] for key, v in flat.items()}
+            ok = ~t["ignore"]
+            n = ok.sum().clamp_min(1)
+            layer_terms = {}
+            for tag, p, full in (("", judge, True), ("unrefined_", parts, False)):
+                if tag and refined is None:
+                    continue
+                for name, v in part_terms(p, qb[ok], qi[ok], {key: val[ok] for key, val in t.items()}, full).items():
+                    layer_terms[tag + name] = v.sum() / n
+            layer_terms["type"] = self._type_loss(judge, qb, qi, t["type"], t["ignore"])
+            layer_terms["instance"] = instance_loss(judge["embed"][qb[ok], qi[ok]], t["instance"][ok], qb[ok],
+                                                    lc.embed_margin, lc.intra_weight)
+            if planes is not None and ok.any():
+                # each kept target's position among the kept ones, to pick its planes
+                pos = torch.cumsum(keep.long(), 0) - 1
+                sel = pos[gi[ok]]
+                logits = model.shape.decode({kk: v[sel] for kk, v in planes.items()}, t["occ_points"][ok],
+                                            judge["shape"][qb[ok], qi[ok]])
+                layer_terms["occupancy"] = F.binary_cross_entropy_with_logits(logits, t["occ"][ok])
+            layer_sum = sum(layer_terms.values())
+            total = total + layer_sum
+            for name, v in layer_terms.items():
+                terms[name] = terms.get(name, 0.0) + float(v.detach())
+                terms[f"layer{k}/{name}"] = float(v.detach())
+        terms["total"] = float(total.detach())
+        return total, terms
+
+    def _type_loss(self, pred, qb, qi, types, ignore):
+        """Joint type incl. "not a part" over all queries; queries on ignored parts count not."""
+        logits = pred["type_logits"]  # (B, Q, 4)
+        B, Q, C = logits.shape
+        target = torch.full((B, Q), BACKGROUND, dtype=torch.long, device=logits.device)
+        target[qb, qi] = types
+        weight = torch.ones(B, Q, device=logits.device)
+        weight[qb[ignore], qi[ignore]] = 0.0
+        class_weight = torch.ones(C, device=logits.device)
+        class_weight[BACKGROUND] = self.cfg.loss.background_weight
+        ce = F.cross_entropy(logits.reshape(-1, C), target.reshape(-1), weight=class_weight, reduction="none")
+        w = weight.reshape(-1) * class_weight[target.reshape(-1)]
+        return (ce * weight.reshape(-1)).sum() / w.sum().clamp_min(1e-6)

@@ -1,0 +1,174 @@
+"""Training samples from a generated dataset, read through ``datagen.io`` only.
+
+A sample is one frame: its depth lifted with K to a camera-frame point cloud of N_P points
+with colour (only the pixels of non-ignored instances with ``foreground_mask``), zero-centred,
+and every part of the frame as a target: box (centre, rotation, size, 8 corners), joint
+(type, axis, revolute origin, state, state_max), category, instance, occupancy samples
+drawn from the part's ``occupancy.npz`` (half uniform, a quarter from each near-surface
+sigma) and ``ignore`` for parts of ignored instances. Each sample draws from a random stream
+keyed by (seed, epoch, frame index), so a seed gives the same batches whatever the number of
+loader workers.
+"""
+from __future__ import annotations
+
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from datagen.io import Dataset, Frame, FrameRef
+
+from .augment import color_jitter, dexnet_depth_noise, noisy_mask, rigid_scale
+from .config import CATEGORIES, JOINT_TYPES, Config
+
+SIGNS = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=np.float64) - 0.5
+
+
+class DataError(ValueError):
+    """A dataset folder, split or frame cannot be used; the message names it."""
+
+
+@lru_cache(maxsize=512)
+def _occupancy(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    with np.load(path) as z:
+        n = int(z["count"]) if "count" in z else len(z["points"])
+        occ = np.unpackbits(z["occupancies"])[:n].astype(bool)
+        kind = z["kind"] if "kind" in z else np.repeat(np.arange(3, dtype=np.uint8), [n // 2, n // 4, n - n // 2 - n // 4])
+        return z["points"].astype(np.float32), occ, kind
+
+
+def sample_occupancy(path: Path, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """n samples of a part: n/2 uniform, n/4 from each near-surface sigma (the paper's split)."""
+    pts, occ, kind = _occupancy(str(path))
+    counts = [n // 2, n // 4, n - n // 2 - n // 4]
+    pick = np.concatenate([rng.choice(np.flatnonzero(kind == k), c, replace=c > (kind == k).sum())
+                           for k, c in enumerate(counts)])
+    return pts[pick], occ[pick].astype(np.float32)
+
+
+def frame_targets(frame: Frame) -> dict[str, np.ndarray]:
+    """Every part of a frame as arrays (camera frame), ignored ones flagged."""
+    inst = {i.id: i for i in frame.instances}
+    rows = []
+    for p in frame.parts:
+        j = p.joint
+        rows.append({"center": p.box.center, "rotation": p.box.rotation, "size": p.box.size,
+                     "type": JOINT_TYPES.index(j.type), "axis": j.axis, "origin": j.origin if j.type == "revolute"
+                     else p.box.center, "state": j.state, "state_max": j.state_max,
+                     "category": CATEGORIES.index(inst[p.instance].category), "instance": p.instance,
+                     "ignore": inst[p.instance].ignored})
+    keys = ("center", "rotation", "size", "type", "axis", "origin", "state", "state_max", "category", "instance",
+            "ignore")
+    out = {k: np.asarray([r[k] for r in rows]) for k in keys} if rows else {}
+    if not rows:
+        out = {"center": np.zeros((0, 3)), "rotation": np.zeros((0, 3, 3)), "size": np.zeros((0, 3)),
+               "type": np.zeros(0, int), "axis": np.zeros((0, 3)), "origin": np.zeros((0, 3)), "state": np.zeros(0),
+               "state_max": np.zeros(0), "category": np.zeros(0, int), "instance": np.zeros(0, int),
+               "ignore": np.zeros(0, bool)}
+    return out
+
+
+def box_corners(center, rotation, size) -> np.ndarray:
+    return center[:, None, :] + (SIGNS[None] * size[:, None, :]) @ np.transpose(rotation, (0, 2, 1))
+
+
+def transform(points: np.ndarray, t: dict, R: np.ndarray, k: float, pivot: np.ndarray) -> tuple[np.ndarray, dict]:
+    """Points and targets under x -> k R (x - pivot): boxes, axes and origins follow; prismatic
+    states scale with k, revolute ones do not."""
+    t = dict(t)
+    points = k * (points - pivot) @ R.T
+    t["center"] = k * (t["center"] - pivot) @ R.T
+    t["origin"] = k * (t["origin"] - pivot) @ R.T
+    t["rotation"] = R[None] @ t["rotation"]
+    t["axis"] = t["axis"] @ R.T
+    t["size"] = t["size"] * k
+    prismatic = t["type"] == JOINT_TYPES.index("prismatic")
+    t["state"] = np.where(prismatic, t["state"] * k, t["state"])
+    t["state_max"] = np.where(prismatic, t["state_max"] * k, t["state_max"])
+    return points, t
+
+
+class FrameDataset(torch.utils.data.Dataset):
+    def __init__(self, root: str | Path, split: str, cfg: Config, train: bool = True, frames: int | None = None,
+                 refs: list[FrameRef] | None = None):
+        root = Path(root)
+        if not (root / "dataset.json").is_file():
+            raise DataError(f"{root}: not a dataset (dataset.json is missing)")
+        self.ds = Dataset(root)
+        self.refs = refs if refs is not None else self.ds.frames(split)
+        if frames is not None:
+            self.refs = self.refs[:frames]
+        if not self.refs:
+            raise DataError(f"{root}: split {split!r} has no frames")
+        self.cfg, self.train, self.epoch = cfg, train, 0
+
+    def __len__(self) -> int:
+        return len(self.refs)
+
+    def load(self, ref: FrameRef) -> Frame:
+        try:
+            return self.ds.load(ref)
+        except (OSError, KeyError, ValueError) as e:
+            raise DataError(f"{ref.path}: frame cannot be read ({e.__class__.__name__}: {e})") from None
+
+    def __getitem__(self, i: int) -> dict:
+        d, aug = self.cfg.data, self.cfg.data.augment
+        rng = np.random.default_rng([self.cfg.seed, self.epoch if self.train else 0, i])
+        frame = self.load(self.refs[i])
+        depth = frame.depth
+        if self.train and aug.depth_noise:
+            depth = dexnet_depth_noise(depth, rng, aug.gamma_shape, aug.gp_sigma, aug.gp_rescale)
+        mask = None
+        if d.foreground_mask:
+            keep = [inst.id for inst in frame.instances if not inst.ignored]
+            mask = np.isin(frame.instance, keep)
+            if self.train and aug.mask_noise:
+                mask = noisy_mask(mask, rng)
+        pts, pix = frame.lift(depth, mask)
+        if len(pts) == 0:
+            pts, pix = frame.lift(depth)  # nothing inside the mask: the whole frame
+        pick = rng.choice(len(pts), d.points, replace=len(pts) < d.points)
+        pts, pix = pts[pick], pix[pick]
+        rgb = frame.rgb[pix[:, 0], pix[:, 1]].astype(np.float64) / 255.0
+        if self.train and aug.color:
+            rgb = color_jitter(rgb, rng)
+        t = frame_targets(frame)
+        if self.train:
+            R, k = rigid_scale(rng, frame.up, aug.rotate_deg, aug.scale)
+        else:
+            R, k = np.eye(3), 1.0
+        pivot = pts.mean(0)
+        pts, t = transform(pts, t, R, k, pivot)  # zero-centred (about the cloud's centroid)
+        t["corners"] = box_corners(t["center"], t["rotation"], t["size"])
+        n_occ = d.occupancy_points
+        occ_pts = np.zeros((len(t["type"]), n_occ, 3), np.float32)
+        occ = np.zeros((len(t["type"]), n_occ), np.float32)
+        for j, p in enumerate(frame.parts):
+            path = self.ds.part_shape_path(p)
+            if not t["ignore"][j] and path.exists():
+                occ_pts[j], occ[j] = sample_occupancy(path, n_occ, rng)
+        t["occ_points"], t["occ"] = occ_pts, occ
+        return {"xyz": pts.astype(np.float32), "features": (rgb - 0.5).astype(np.float32), "targets": t,
+                "offset": pivot.astype(np.float32), "scale": np.float32(k), "rotation": R.astype(np.float32),
+                "index": i, "pixels": pix}
+
+
+def collate(samples: list[dict]) -> dict:
+    """Stack clouds; keep targets a list of per-frame dicts of tensors (part counts vary)."""
+    out = {"xyz": torch.from_numpy(np.stack([s["xyz"] for s in samples])),
+           "features": torch.from_numpy(np.stack([s["features"] for s in samples])),
+           "offset": torch.from_numpy(np.stack([s["offset"] for s in samples])),
+           "scale": torch.tensor([float(s["scale"]) for s in samples]),
+           "rotation": torch.from_numpy(np.stack([s["rotation"] for s in samples])),
+           "index": torch.tensor([s["index"] for s in samples])}
+    long_keys, bool_keys = ("type", "category", "instance"), ("ignore",)
+    out["targets"] = [{k: torch.as_tensor(v, dtype=torch.long if k in long_keys else torch.bool if k in bool_keys
+                                          else torch.float32) for k, v in s["targets"].items()} for s in samples]
+    return out
+
+
+def to_device(batch: dict, device) -> dict:
+    out = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items() if k != "targets"}
+    out["targets"] = [{k: v.to(device) for k, v in t.items()} for t in batch["targets"]]
+    return out

@@ -1,0 +1,136 @@
+"""The paper's metrics ("Metrics" in Experiments; docs/REFMODEL.md says where it is silent).
+
+- Shape mAP per category and mean: predicted instances ranked by score, matched to the
+  frame's ground-truth instances of the same category by F-Score >= 80 / 90 %, Chamfer
+  distance <= 5 / 1 % and volumetric IoU >= 25 / 50 %.
+  * Instance meshes: the union of the part meshes placed by their boxes (ground truth: the
+    dataset's watertight.ply), decimated to 10,000 faces; IoU on the union of part volumes.
+  * Chamfer distance: Occupancy Networks' Chamfer-L1 -- the mean of accuracy and completeness
+    (mean distance of 10,000 surface samples of each to the other), over the ground-truth
+    instance's bounding-box diagonal.
+  * F-Score (Tatarchenko et al. 2019): harmonic mean of precision and recall of the surface
+    samples at a distance of 2% of the ground-truth diagonal (Tatarchenko's 1% of the side of
+    a unit volume, for the diagonal of our rooms' objects).
+  * IoU: 100,000 points uniform in the union of both instances' boxes, inside = in any part.
+  * AP: all-point interpolated (PASCAL VOC 2010+, as 3DETR's ``voc_ap``).
+- Part mAP per category and mean: predicted parts (the category of their instance) matched to
+  ground-truth parts by the mean L2 distance of the 8 corresponding corners over the ground
+  truth part's diameter (box diagonal) <= 10 / 25 / 50 / 70 / 90 % (as ADD).
+- Kinematics of parts matched at 70%, as OPD: joint state error (degrees revolute,
+  centimetres prismatic), axis orientation error OE (degrees between the axis lines, 0-90),
+  minimum distance MD between the revolute axis lines (cm).
+- Ignored ground truth (parts of occluded or truncated instances): a prediction whose best
+  match is ignored is neither a true nor a false positive; ignored ground truth is no miss.
+"""
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+SHAPE_THRESHOLDS = {"fscore@80": ("fscore", 0.8), "fscore@90": ("fscore", 0.9), "cd@5": ("cd", 0.05),
+                    "cd@1": ("cd", 0.01), "iou@25": ("iou", 0.25), "iou@50": ("iou", 0.5)}
+PART_THRESHOLDS = {"@10": 0.1, "@25": 0.25, "@50": 0.5, "@70": 0.7, "@90": 0.9}
+HIGHER_IS_BETTER = {"fscore": True, "iou": True, "cd": False, "corner": False}
+FSCORE_DISTANCE = 0.02  # of the ground-truth instance diagonal
+
+
+def chamfer_fscore(pred: np.ndarray, gt: np.ndarray, tau: float) -> tuple[float, float]:
+    """Chamfer-L1 (mean of both directions' mean nearest distance) and F-Score at ``tau``."""
+    d_pg = cKDTree(gt).query(pred)[0]
+    d_gp = cKDTree(pred).query(gt)[0]
+    precision, recall = (d_pg < tau).mean(), (d_gp < tau).mean()
+    f = 2 * precision * recall / (precision + recall) if precision + recall > 0 else 0.0
+    return float((d_pg.mean() + d_gp.mean()) / 2), float(f)
+
+
+def voc_ap(tp: np.ndarray, fp: np.ndarray, n_gt: int) -> float:
+    """All-point interpolated AP of detections already sorted by score."""
+    if n_gt == 0:
+        return float("nan")
+    tp, fp = np.cumsum(tp), np.cumsum(fp)
+    rec = tp / n_gt
+    prec = tp / np.maximum(tp + fp, 1e-12)
+    mrec = np.concatenate([[0.0], rec, [1.0]])
+    mpre = np.concatenate([[0.0], prec, [0.0]])
+    for i in range(len(mpre) - 2, -1, -1):
+        mpre[i] = max(mpre[i], mpre[i + 1])
+    i = np.flatnonzero(mrec[1:] != mrec[:-1])
+    return float(np.sum((mrec[i + 1] - mrec[i]) * mpre[i + 1]))
+
+
+def greedy_match(preds: list[dict], gts: dict, value, threshold: float, higher: bool):
+    """VOC matching. ``preds``: dicts with ``score``, ``frame``, ``index``; ``gts``: frame ->
+    list of dicts with ``ignore``; ``value(pred, gt)`` the metric. Returns tp, fp (in score
+    order, ignored matches dropped), the number of non-ignored ground truths and the
+    (pred, gt) pairs of the true positives."""
+    order = sorted(range(len(preds)), key=lambda i: -preds[i]["score"])
+    used = {f: np.zeros(len(g), bool) for f, g in gts.items()}
+    tp, fp, pairs = [], [], []
+    for i in order:
+        p = preds[i]
+        cands = gts.get(p["frame"], [])
+        if not cands:
+            tp.append(0)
+            fp.append(1)
+            continue
+        vals = np.array([value(p, g) for g in cands])
+        best = int(np.argmax(vals) if higher else np.argmin(vals))
+        good = vals[best] >= threshold if higher else vals[best] <= threshold
+        if good and cands[best]["ignore"]:
+            continue
+        if good and not used[p["frame"]][best]:
+            used[p["frame"]][best] = True
+            tp.append(1)
+            fp.append(0)
+            pairs.append((p, cands[best]))
+        else:
+            tp.append(0)
+            fp.append(1)
+    n_gt = sum(sum(not g["ignore"] for g in v) for v in gts.values())
+    return np.array(tp, float), np.array(fp, float), n_gt, pairs
+
+
+def mean_corner_distance(p: dict, g: dict) -> float:
+    """Mean L2 distance of the 8 corresponding corners over the ground truth diameter."""
+    return float(np.linalg.norm(p["corners"] - g["corners"], axis=1).mean() / np.linalg.norm(g["size"]))
+
+
+def line_distance(o1, a1, o2, a2) -> float:
+    n = np.cross(a1, a2)
+    if np.linalg.norm(n) < 1e-8:  # parallel
+        return float(np.linalg.norm(np.cross(o2 - o1, a1)) / np.linalg.norm(a1))
+    return float(abs(np.dot(o2 - o1, n)) / np.linalg.norm(n))
+
+
+def kinematic_errors(pairs) -> dict[str, float]:
+    rev_state, pris_state, oe, md = [], [], [], []
+    for p, g in pairs:
+        if g["type"] == 0:
+            continue
+        cos = abs(float(np.dot(p["axis"], g["axis"])) / max(np.linalg.norm(p["axis"]) * np.linalg.norm(g["axis"]), 1e-12))
+        oe.append(np.degrees(np.arccos(np.clip(cos, 0, 1))))
+        if g["type"] == 1:
+            rev_state.append(np.degrees(abs(p["state"] - g["state"])))
+            md.append(100 * line_distance(p["origin"], p["axis"], g["origin"], g["axis"]))
+        else:
+            pris_state.append(100 * abs(p["state"] - g["state"]))
+
+    def mean(v):
+        return float(np.mean(v)) if v else float("nan")
+
+    return {"state_revolute_deg": mean(rev_state), "state_prismatic_cm": mean(pris_state), "oe_deg": mean(oe),
+            "md_cm": mean(md), "parts": len([1 for _, g in pairs if g["type"] != 0])}
+
+
+def per_category_ap(preds: list[dict], gts: dict, categories, value, threshold: float, higher: bool):
+    """AP per category (predictions and ground truth of that category only) and their mean."""
+    aps, pairs = {}, []
+    for c in categories:
+        pc = [p for p in preds if p["category"] == c]
+        gc = {f: [g for g in v if g["category"] == c] for f, v in gts.items()}
+        tp, fp, n_gt, pr = greedy_match(pc, gc, value, threshold, higher)
+        if n_gt:
+            aps[c] = voc_ap(tp, fp, n_gt)
+        pairs += pr
+    valid = [v for v in aps.values() if not np.isnan(v)]
+    return aps, (float(np.mean(valid)) if valid else float("nan")), pairs

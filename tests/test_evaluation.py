@@ -1,0 +1,129 @@
+"""Inference pieces (kIoU, fusion, grouping) and the paper's metrics, against known answers."""
+import json
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+
+from refmodel import kpf  # noqa: E402
+from refmodel.metrics import chamfer_fscore, greedy_match, voc_ap  # noqa: E402
+
+from conftest import REPO  # noqa: E402
+
+
+def part(center=(0.0, 0.0, 0.0), size=(0.6, 1.0, 0.02), state=0.0, state_max=1.5, type_=1, score=0.9, embed=(0.0,)):
+    """A door-like part hinged on its left edge about +y (or sliding along +z when prismatic)."""
+    c = np.asarray(center, float)
+    return {"score": score, "center": c, "rotation": np.eye(3), "size": np.asarray(size, float), "type": type_,
+            "type_prob": np.eye(4)[type_], "axis": np.array([0.0, 1.0, 0.0]) if type_ == 1 else np.array([0.0, 0, 1.0]),
+            "origin": c + [-size[0] / 2, 0, 0], "state": state, "state_max": state_max,
+            "category_prob": np.eye(10)[0], "shape": np.zeros(4), "embed": np.asarray(embed, float)}
+
+
+def test_kiou_of_a_part_with_itself_is_one_and_grows_with_the_opening():
+    door = part()
+    assert kpf.kiou(door, door) == pytest.approx(1.0, abs=1e-9)
+    assert kpf.box_iou(door, door) == pytest.approx(1.0, abs=1e-9)
+    # a thin door and the same door 3 cm further out: their boxes do not overlap at all, but
+    # their trajectories do, and more so the further they open
+    values = []
+    for smax in (0.05, 0.5, 1.0, 1.5):
+        a, b = part(state_max=smax), part(center=(0, 0, 0.03), state_max=smax)
+        assert kpf.box_iou(a, b) == 0.0
+        values.append(kpf.kiou(a, b))
+    assert values[0] < values[1] < values[2] < values[3] and values[-1] > 0.5
+
+
+def test_box_iou_is_exact_for_shifted_boxes():
+    a = part(size=(1.0, 1.0, 1.0))
+    b = part(center=(0.5, 0.0, 0.0), size=(1.0, 1.0, 1.0))
+    assert kpf.box_iou(a, b) == pytest.approx(0.5 / 1.5, abs=1e-6)
+
+
+def test_fusion_of_copies_returns_the_part():
+    p = part(state=0.4)
+    copies = [dict(p) for _ in range(5)]
+    (fused,) = kpf.part_fusion(copies, T=5, tau_kiou=0.5, tau_scaled=0.1)
+    for k in ("center", "size", "axis", "origin", "rotation"):
+        assert np.allclose(fused[k], p[k]), k
+    assert fused["state"] == pytest.approx(0.4) and fused["score"] == pytest.approx(0.9)  # 0.9 * 5 / 5
+    # a rotation averaged from noisy copies is still a rotation (special Procrustes)
+    rng = np.random.default_rng(0)
+    noisy = [dict(p, rotation=kpf.Rotation.from_rotvec(rng.normal(0, 0.05, 3)).as_matrix()) for _ in range(5)]
+    (f,) = kpf.part_fusion(noisy, 5, 0.5, 0.1)
+    assert np.allclose(f["rotation"].T @ f["rotation"], np.eye(3), atol=1e-9) and np.linalg.det(f["rotation"]) > 0
+
+
+def test_grouping_puts_parts_with_equal_embeddings_together():
+    parts = [part(embed=(0.0, 0.0)), part(embed=(0.0, 0.0), score=0.5), part(embed=(5.0, 0.0)),
+             part(embed=(5.0, 0.1), score=0.4)]
+    g = kpf.group_instances(parts, tau_z=1.0)
+    assert g[0] == g[1] and g[2] == g[3] and g[0] != g[2]
+
+
+def test_chamfer_and_fscore_of_a_shifted_sheet_by_hand():
+    """A square sheet in the yz plane and a copy 2 cm along x: every nearest distance is 2 cm."""
+    y, z = np.meshgrid(np.linspace(0, 1, 60), np.linspace(0, 1, 60))
+    gt = np.stack([np.zeros(y.size), y.ravel(), z.ravel()], 1)
+    pred = gt + [0.02, 0, 0]
+    cd, f = chamfer_fscore(pred, gt, tau=0.03)
+    assert cd == pytest.approx(0.02, abs=1e-9) and f == 1.0
+    assert chamfer_fscore(pred, gt, tau=0.01)[1] == 0.0
+
+
+def test_a_duplicate_is_one_true_and_one_false_positive():
+    gts = {"f": [{"ignore": False, "x": 0.0}, {"ignore": True, "x": 5.0}]}
+    preds = [{"frame": "f", "score": 0.9, "x": 0.01}, {"frame": "f", "score": 0.8, "x": 0.0},
+             {"frame": "f", "score": 0.7, "x": 5.0}]  # the last matches ignored ground truth: no count
+    tp, fp, n_gt, pairs = greedy_match(preds, gts, lambda p, g: abs(p["x"] - g["x"]), 0.1, higher=False)
+    assert tp.tolist() == [1, 0] and fp.tolist() == [0, 1] and n_gt == 1 and len(pairs) == 1
+    assert voc_ap(tp, fp, n_gt) == 1.0  # the duplicate comes after full recall
+    assert voc_ap(np.array([0.0, 1.0]), np.array([1.0, 0.0]), 1) == pytest.approx(0.5)
+
+
+def test_boxes_moved_by_a_fraction_of_their_diameter_drop_part_map_at_that_threshold():
+    from refmodel.evaluate import _corners
+    from refmodel.metrics import PART_THRESHOLDS, mean_corner_distance, per_category_ap
+
+    rng = np.random.default_rng(0)
+    gts, preds = {}, []
+    for f in range(6):  # one part per frame, random boxes and categories
+        c, s = rng.normal(size=3), rng.uniform(0.1, 1.0, 3)
+        R = kpf.Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+        cat = ["box", "safe"][f % 2]
+        gts[f] = [{"frame": f, "category": cat, "ignore": False, "size": s, "corners": _corners(c, R, s)}]
+        moved = c + 0.3 * np.linalg.norm(s) * kpf.Rotation.random(random_state=f).apply([1.0, 0, 0])
+        preds.append({"frame": f, "category": cat, "score": rng.random(), "corners": _corners(moved, R, s)})
+    got = {k: per_category_ap(preds, gts, ["box", "safe"], mean_corner_distance, t, False)[1]
+           for k, t in PART_THRESHOLDS.items()}
+    assert got == {"@10": 0.0, "@25": 0.0, "@50": 1.0, "@70": 1.0, "@90": 1.0}
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "refmodel", *args], cwd=REPO, capture_output=True, text=True)
+
+
+@pytest.mark.heavy
+def test_the_oracle_scores_one_through_predict_and_eval(tiny_dataset, tmp_path):
+    pred = tmp_path / "oracle"
+    r = _run("predict", "--oracle", "--data", str(tiny_dataset), "--split", "trainval", "--out", str(pred),
+             "--no-progress")
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = _run("eval", "--data", str(tiny_dataset), "--pred", str(pred), "--split", "trainval", "--out", str(tmp_path / "rep"))
+    assert r.returncode == 0, r.stderr[-2000:]
+    m = json.loads((tmp_path / "rep" / "metrics.json").read_text())
+    assert set(m["shape_map"].values()) == {1.0} and set(m["part_map"].values()) == {1.0}
+    k = m["kinematics"]
+    assert k["parts"] > 0 and all(k[x] == 0 or np.isnan(k[x]) for x in ("state_revolute_deg", "state_prismatic_cm",
+                                                                        "oe_deg", "md_cm"))
+    assert "| model | 100.00 | 100.00 | 100.00 | 100.00 | 100.00 | 100.00 |" in (tmp_path / "rep" / "metrics.md").read_text()
+    # a prediction folder that misses a frame is refused in one line
+    shifted = tmp_path / "shifted"
+    shutil.copytree(pred, shifted)
+    next(shifted.rglob("prediction.json")).unlink()
+    r = _run("eval", "--data", str(tiny_dataset), "--pred", str(shifted), "--split", "trainval", "--out", str(tmp_path / "r3"))
+    assert r.returncode == 2 and "is missing" in r.stderr

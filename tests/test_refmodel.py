@@ -1,0 +1,229 @@
+"""The reference model's pieces against independent computations, and training on real data."""
+import itertools
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from refmodel.boxes import corners, rotation_from_6d, rotation_to_6d  # noqa: E402
+from refmodel.config import ConfigError, load_config  # noqa: E402
+from refmodel.matcher import hungarian_match, match_cost  # noqa: E402
+from refmodel.ops import ball_query, furthest_point_sample  # noqa: E402
+
+from conftest import REPO  # noqa: E402
+
+TINY = REPO / "configs" / "model" / "cpu-tiny.yaml"
+
+
+def brute_fps(x: np.ndarray, n: int) -> list[int]:
+    idx, d = [0], np.full(len(x), np.inf)
+    for _ in range(n - 1):
+        d = np.minimum(d, ((x - x[idx[-1]]) ** 2).sum(1))
+        idx.append(int(np.argmax(d)))
+    return idx
+
+
+def test_furthest_point_sampling_matches_brute_force():
+    x = torch.rand(3, 500, 3, generator=torch.Generator().manual_seed(0))
+    got = furthest_point_sample(x, 40)
+    for b in range(3):
+        assert got[b].tolist() == brute_fps(x[b].numpy().astype(np.float64), 40)
+
+
+def test_ball_query_matches_brute_force():
+    g = torch.Generator().manual_seed(1)
+    x = torch.rand(2, 300, 3, generator=g)
+    centres = x[:, :20]
+    got = ball_query(x, centres, 0.15, 8, chunk=7)  # chunks of 7 centres: the chunking is tested too
+    for b in range(2):
+        for m in range(20):
+            d = ((x[b] - centres[b, m]) ** 2).sum(-1)
+            inside = torch.nonzero(d <= 0.15 ** 2).flatten().tolist()[:8]
+            want = inside + [inside[0]] * (8 - len(inside))
+            assert got[b, m].tolist() == want
+
+
+def test_6d_rotations_are_proper_and_round_trip():
+    x = torch.randn(100, 6, generator=torch.Generator().manual_seed(2))
+    R = rotation_from_6d(x)
+    eye = torch.eye(3).expand(100, 3, 3)
+    assert torch.allclose(R.transpose(1, 2) @ R, eye, atol=1e-5) and torch.allclose(torch.det(R), torch.ones(100), atol=1e-5)
+    assert torch.allclose(rotation_from_6d(rotation_to_6d(R)), R, atol=1e-5)
+    assert torch.allclose(R[..., 0], torch.nn.functional.normalize(x[:, :3], dim=-1), atol=1e-5)  # first column kept
+
+
+def test_matcher_finds_the_cheapest_assignment():
+    g = torch.Generator().manual_seed(3)
+    for trial in range(10):
+        Q, G = 6, 4
+        pc, tc = torch.randn(Q, 3, generator=g), torch.randn(G, 3, generator=g)
+        R = rotation_from_6d(torch.randn(Q + G, 6, generator=g))
+        s = torch.rand(Q + G, 3, generator=g) + 0.1
+        pk, tk = corners(pc, R[:Q], s[:Q]), corners(tc, R[Q:], s[Q:])
+        prob = torch.rand(Q, 4, generator=g).softmax(-1)
+        types = torch.randint(0, 3, (G,), generator=g)
+        C = match_cost(pk, pc, prob, tk, tc, types)
+        # one entry by hand: 8 mean-corner L1 + 10 centre L1 - p(type) + 5 p(background)
+        hand = (8 * (pk[1] - tk[2]).abs().sum(-1).mean() + 10 * (pc[1] - tc[2]).abs().sum() - prob[1, types[2]]
+                + 5 * prob[1, 3])
+        assert torch.isclose(C[1, 2], hand, atol=1e-5)
+        (q, t), = hungarian_match({"corners": pk[None], "center": pc[None], "type_prob": prob[None]},
+                                  [{"corners": tk, "center": tc, "type": types}])
+        best = min(sum(float(C[perm[j], j]) for j in range(G)) for perm in itertools.permutations(range(Q), G))
+        assert sorted(t.tolist()) == list(range(G)) and len(set(q.tolist())) == G
+        assert float(C[q, t].sum()) == pytest.approx(best, abs=1e-5)
+
+
+def test_config_errors_name_the_key():
+    with pytest.raises(ConfigError, match="model.dec_layers = 0"):
+        load_config(TINY, ["model.dec_layers=0"])
+    with pytest.raises(ConfigError, match="unknown key 'model.widht'"):
+        load_config(TINY, ["model.widht=3"])
+
+
+@pytest.fixture(scope="module")
+def tiny_cfg():
+    return load_config(TINY)
+
+
+def _part_points(sample, frame):
+    """The sample's points grouped by the part id of their pixel (part.png)."""
+    ids = frame.part[sample["pixels"][:, 0], sample["pixels"][:, 1]]
+    return {int(i): sample["xyz"][ids == i] for i in np.unique(ids) if i > 0}
+
+
+def _inside(points, t, j, tol):
+    local = (points - t["center"][j]) @ t["rotation"][j]
+    return (np.abs(local) <= t["size"][j] / 2 + tol).all(1)
+
+
+@pytest.mark.heavy
+def test_lifted_points_lie_in_their_part_boxes(tiny_dataset, tiny_cfg):
+    from refmodel.data import FrameDataset
+
+    ds = FrameDataset(tiny_dataset, "trainval", tiny_cfg, train=False)
+    checked = 0
+    for i in range(len(ds)):
+        s, frame = ds[i], ds.load(ds.refs[i])
+        t = s["targets"]
+        ids = [p.id for p in frame.parts]
+        for pid, pts in _part_points(s, frame).items():
+            j = ids.index(pid)
+            if t["ignore"][j] or len(pts) < 20:
+                continue
+            assert _inside(pts, t, j, 0.005).mean() >= 0.98
+            checked += 1
+        assert np.allclose(s["xyz"].mean(0), 0, atol=1e-4)  # zero-centred
+        assert not any(t["ignore"][ids.index(pid)] for pid in _part_points(s, frame))  # foreground mask
+    assert checked >= 4
+
+
+@pytest.mark.heavy
+def test_augmented_samples_keep_points_and_targets_together(tiny_dataset, tiny_cfg):
+    """Rotation about the floor normal, scaling, colour and centring move boxes, axes and
+    origins with the points: a rotated cloud's boxes rotate with it."""
+    from refmodel.config import with_overrides
+    from refmodel.data import FrameDataset
+
+    cfg = with_overrides(tiny_cfg, ["data.augment.depth_noise=false", "data.augment.mask_noise=false"])
+    plain = FrameDataset(tiny_dataset, "trainval", cfg, train=False)
+    aug = FrameDataset(tiny_dataset, "trainval", cfg, train=True)
+    moved = 0
+    for i in range(len(aug)):
+        s, s0, frame = aug[i], plain[i], aug.load(aug.refs[i])
+        t, t0 = s["targets"], s0["targets"]
+        ids = [p.id for p in frame.parts]
+        for pid, pts in _part_points(s, frame).items():
+            j = ids.index(pid)
+            if len(pts) >= 20:
+                assert _inside(pts, t, j, 0.005).mean() >= 0.98
+        R, k = s["rotation"], float(s["scale"])
+        assert np.allclose(t["size"], k * t0["size"], atol=1e-5)
+        assert np.allclose(t["rotation"], R[None] @ t0["rotation"], atol=1e-5)
+        moving = t["type"] > 0
+        assert np.allclose(t["axis"][moving], t0["axis"][moving] @ R.T, atol=1e-5)
+        prismatic = t["type"] == 2
+        assert np.allclose(t["state"][prismatic], k * t0["state"][prismatic], atol=1e-6)
+        assert np.allclose(t["state"][~prismatic], t0["state"][~prismatic])
+        moved += not np.allclose(R, np.eye(3), atol=1e-3)
+    assert moved >= 2
+    a, b = aug[0], aug[0]
+    assert np.array_equal(a["xyz"], b["xyz"])  # a sample is the same whoever loads it ...
+    aug.epoch = 1
+    assert not np.array_equal(a["xyz"], aug[0]["xyz"])  # ... and changes with the epoch
+
+
+def _refmodel(*args):
+    return subprocess.run([sys.executable, "-m", "refmodel", *args], cwd=REPO, capture_output=True, text=True)
+
+
+@pytest.fixture(scope="module")
+def overfit_run(tiny_dataset, tmp_path_factory):
+    """cpu-tiny on the tiny dataset's 4 trainval frames, 300 steps (a few minutes of CPU)."""
+    run = tmp_path_factory.mktemp("overfit")
+    r = _refmodel("train", "--config", str(TINY), "--data", str(tiny_dataset), "--out", str(run), "--no-progress",
+                  "train.frames=4", "train.max_steps=300", "train.log_every=20", "train.checkpoint_every=100")
+    assert r.returncode == 0, r.stderr[-3000:]
+    return run
+
+
+@pytest.mark.heavy
+def test_training_on_four_frames_halves_the_loss(overfit_run, tiny_dataset):
+    log = [json.loads(line) for line in (overfit_run / "log.jsonl").read_text().splitlines()]
+    assert [e["step"] for e in log] == list(range(20, 301, 20))
+    first, last = log[0]["total"], np.mean([e["total"] for e in log[-2:]])
+    assert last < 0.5 * first, (first, last)
+    assert {"corners_rot", "rotation", "type", "category", "occupancy", "instance", "unrefined_axis"} <= set(log[-1])
+
+
+@pytest.mark.heavy
+def test_the_overfit_model_beats_an_untrained_one_on_its_frames(overfit_run, tiny_dataset, tmp_path):
+    """predict (query oversampling + part fusion, meshes, --vis) and eval on the 4 training frames."""
+    untrained = tmp_path / "untrained"
+    r = _refmodel("train", "--config", str(TINY), "--data", str(tiny_dataset), "--out", str(untrained), "--no-progress",
+                  "train.frames=4", "train.max_steps=1", "train.lr=1e-12", "train.min_lr=1e-12")
+    assert r.returncode == 0, r.stderr[-3000:]
+    scores = {}
+    for name, run in (("overfit", overfit_run), ("untrained", untrained)):
+        pred = tmp_path / f"pred-{name}"
+        r = _refmodel("predict", "--checkpoint", str(run / "checkpoint.pt"), "--data", str(tiny_dataset), "--split",
+                      "trainval", "--frames", "4", "--out", str(pred), "--no-progress", "--vis", "infer.runs=3")
+        assert r.returncode == 0, r.stderr[-3000:]
+        r = _refmodel("eval", "--data", str(tiny_dataset), "--pred", str(pred), "--split", "trainval", "--frames", "4",
+                      "--out", str(tmp_path / f"eval-{name}"), "--name", name)
+        assert r.returncode == 0, r.stderr[-3000:]
+        scores[name] = json.loads((tmp_path / f"eval-{name}" / "metrics.json").read_text())
+    assert scores["overfit"]["part_map"]["@70"] > scores["untrained"]["part_map"]["@70"] + 0.1, scores
+    frame = next((tmp_path / "pred-overfit").rglob("prediction.json")).parent
+    assert (frame / "prediction.png").exists()
+    d = json.loads((frame / "prediction.json").read_text())
+    assert d["parts"] and {"score", "category", "instance", "box", "joint", "mesh"} <= set(d["parts"][0])
+
+
+@pytest.mark.heavy
+def test_training_resumes_from_its_checkpoint(overfit_run, tiny_dataset, tmp_path):
+    import shutil
+
+    run = tmp_path / "run"
+    shutil.copytree(overfit_run, run)
+    r = _refmodel("train", "--config", str(TINY), "--data", str(tiny_dataset), "--out", str(run), "--no-progress",
+                  "--resume", "train.frames=4", "train.max_steps=320", "train.log_every=20")
+    assert r.returncode == 0, r.stderr[-3000:]
+    log = [json.loads(line) for line in (run / "log.jsonl").read_text().splitlines()]
+    assert log[-1]["step"] == 320 and len(log) == 16
+
+
+def test_bad_input_is_one_line_and_exit_2(tmp_path, tiny_dataset):
+    def run(*args):
+        return subprocess.run([sys.executable, "-m", "refmodel", *args], cwd=REPO, capture_output=True, text=True)
+
+    r = run("train", "--config", str(TINY), "--data", str(tmp_path), "--out", str(tmp_path / "o"))
+    assert r.returncode == 2 and "dataset.json is missing" in r.stderr and "Traceback" not in r.stderr
+    r = run("train", "--config", str(TINY), "--data", str(tiny_dataset), "--out", str(tmp_path / "o"), "train.split=val")
+    assert r.returncode == 2 and "split 'val' has no frames" in r.stderr
+    r = run("train", "--config", str(TINY), "--data", str(tiny_dataset), "--out", str(tmp_path / "o"), "model.dec_lyers=2")
+    assert r.returncode == 2 and "unknown key 'model.dec_lyers'" in r.stderr
