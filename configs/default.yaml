@@ -3,7 +3,7 @@
 name: default
 seed: 0
 splits:
-  trainval: {scenes: 7}
+  trainval: {scenes: 7, train_frames: 15}   # train.txt: 15 of the 21 trainval frames; val.txt the rest
   test: {scenes: 3}
 workers: 1
 assets:

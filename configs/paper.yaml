@@ -8,21 +8,23 @@ name: paper
 seed: 0
 splits:
   # 188,726 trainval frames and 4,000 test frames at up to 10 cameras per scene.
-  trainval: {scenes: 18873}
+  trainval: {scenes: 18873, train_frames: 20000}   # 20,000 frames train (train.txt), the rest validate
   test: {scenes: 400}
 workers: 2
 assets:
   source: partnet
   partnet_dir: null            # from DATAGEN_PARTNET_DIR
   test_fraction: 0.2           # ~8:2 split by CAD model, no overlap
+  reference: assets_manifest/partnet_mobility.json   # every user gets the same split of the public ids
   categories: [dishwasher, trashcan, safe, oven, storage, table, microwave, refrigerator, washing_machine, box]
   freeze:                      # joints below an articulated part are always frozen
-    labels: [knob, button, wheel, rotation_tray, translation_tray, caster]
+    labels: [knob, button, wheel, rotation_tray, translation_tray, caster, shelf]   # shelf: dishwasher racks
     continuous: true
     min_size: 0.0
 augment:
   flip_probability: 0.5        # random horizontal flip
-  resize: range                # anisotropic resize of side lengths within category ranges
+  resize: proportional         # anisotropic resize: overall size from the category range, side ratios within proportion
+  proportion: [0.8, 1.25]      # each side ratio of the model changes by at most this factor
   revolute_max_deg: 135.0      # revolute d_max unless the part would touch the floor first
   floor_clearance: 0.0
 scene:

@@ -55,3 +55,17 @@ JOINT_TYPES = {
     "washing_machine": ("revolute",),
     "box": ("revolute",),
 }
+
+# CAD models per category used by the paper (trainval, test): its appendix table.
+PAPER_MODELS = {
+    "dishwasher": (33, 9),
+    "trashcan": (47, 11),
+    "safe": (24, 6),
+    "oven": (14, 4),
+    "storage": (266, 68),
+    "table": (60, 16),
+    "microwave": (10, 3),
+    "refrigerator": (33, 9),
+    "washing_machine": (13, 4),
+    "box": (20, 6),
+}

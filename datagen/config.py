@@ -13,7 +13,7 @@ from typing import Literal, Optional
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-from .categories import CATEGORIES
+from .categories import CATEGORIES, JOINT_TYPES, PART_COUNT_RANGE
 
 
 class ConfigError(ValueError):
@@ -44,18 +44,49 @@ def _known_categories(names) -> None:
         raise ValueError(f"unknown categories {bad}; allowed: {list(CATEGORIES)}")
 
 
+def _every_category(v: dict, what: str) -> dict:
+    """A per-category table must name known categories, and all of them."""
+    _known_categories(v)
+    missing = [c for c in CATEGORIES if c not in v]
+    if missing:
+        raise ValueError(f"{what} missing for {missing}")
+    return v
+
+
 class SplitConfig(_Strict):
     scenes: int = Field(4, ge=0, description="scenes to generate in this split")
+    train_frames: Optional[int] = Field(
+        None, ge=0, description="trainval only: frames sampled into train.txt (the paper: 20,000), the rest go to "
+                                "val.txt; unset: every trainval frame trains")
 
 
 class FreezeConfig(_Strict):
     """Which joints are frozen into their parent part (SPEC.md section 2)."""
 
+    # measured on the 20 fixtures (docs/DECISIONS.md): dishwasher racks are labelled 'shelf'
     labels: list[str] = Field(
-        default_factory=lambda: ["knob", "button", "wheel", "rotation_tray", "translation_tray", "caster"]
+        default_factory=lambda: ["knob", "button", "wheel", "rotation_tray", "translation_tray", "caster", "shelf"]
     )
     continuous: bool = True
     min_size: float = Field(0.0, ge=0.0, description="freeze parts whose largest side is below this (metres)")
+
+
+class CategoryRule(_Strict):
+    """What a real model of a category may keep (the paper's dataset table)."""
+
+    joint_types: list[Literal["revolute", "prismatic"]]
+    parts: tuple[int, int] = Field(description="articulated parts after freezing: [min, max]")
+
+    @field_validator("parts")
+    @classmethod
+    def _parts(cls, v):
+        if not 1 <= v[0] <= v[1]:
+            raise ValueError("must satisfy 1 <= min <= max")
+        return v
+
+
+def _default_rules() -> dict:
+    return {c: CategoryRule(joint_types=list(JOINT_TYPES[c]), parts=PART_COUNT_RANGE[c]) for c in CATEGORIES}
 
 
 class ProceduralConfig(_Strict):
@@ -67,10 +98,18 @@ class AssetsConfig(_Strict):
     source: Literal["procedural", "partnet", "manifest"] = "procedural"
     partnet_dir: Optional[str] = None
     manifest: Optional[str] = None
+    reference: Optional[str] = Field(None, description="a manifest of known ids whose split (and hand-set yaws) "
+                                                       "a partnet source keeps: assets_manifest/partnet_mobility.json")
     procedural: ProceduralConfig = ProceduralConfig()
     categories: list[str] = Field(default_factory=lambda: list(CATEGORIES))
     test_fraction: float = Field(0.2, gt=0.0, lt=1.0)
     freeze: FreezeConfig = FreezeConfig()
+    rules: dict[str, CategoryRule] = Field(default_factory=_default_rules)
+
+    @field_validator("rules")
+    @classmethod
+    def _rules(cls, v):
+        return _every_category(v, "rules")
 
     @field_validator("categories")
     @classmethod
@@ -113,22 +152,32 @@ DEFAULT_SIZES = {
 
 class AugmentConfig(_Strict):
     flip_probability: float = Field(0.5, ge=0.0, le=1.0)
-    resize: Literal["range", "none"] = "range"
+    resize: Literal["proportional", "range", "none"] = Field(
+        "proportional", description="proportional: overall size from the category's range, each side ratio changed "
+                                    "within 'proportion'; range: every side drawn independently; none")
+    proportion: Range = Field((0.8, 1.25), description="allowed change of each side ratio of the model (proportional)")
     sizes: dict[str, SizeRange] = Field(
         default_factory=lambda: {k: SizeRange(**v) for k, v in DEFAULT_SIZES.items()}
     )
     revolute_max_deg: float = Field(135.0, gt=0.0, le=360.0)
     floor_clearance: float = Field(0.0, ge=0.0, le=0.5, description="parts stop this far above the floor (m)")
     sweep_step_deg: float = Field(0.5, gt=0.0, le=10.0)
+    max_part_overlap: float = Field(0.01, ge=0.0, le=1.0,
+                                    description="two articulated parts may overlap by this share of the smaller one")
+    state_tries: int = Field(20, ge=1, le=1000, description="state draws before an instance's parts stay closed")
+
+    @field_validator("proportion")
+    @classmethod
+    def _prop(cls, v):
+        _check_range(v, lo=0.1, hi=10.0)
+        if not v[0] <= 1.0 <= v[1]:
+            raise ValueError("must hold 1 (the model's own proportions)")
+        return v
 
     @field_validator("sizes")
     @classmethod
     def _cats(cls, v):
-        _known_categories(v)
-        missing = [c for c in CATEGORIES if c not in v]
-        if missing:
-            raise ValueError(f"size ranges missing for {missing}")
-        return v
+        return _every_category(v, "size ranges")
 
 
 class RoomConfig(_Strict):
@@ -200,6 +249,11 @@ class RenderConfig(_Strict):
     threads: int = Field(0, ge=0, le=1024, description="0 = all cores")
     depth_mm_png: bool = False
     max_bounces: int = Field(4, ge=0, le=128)
+    denoise_guides: bool = Field(True, description="the denoiser also reads albedo and normal passes")
+    denoise_prefilter: Literal["none", "fast", "accurate"] = Field("accurate", description="guide pass prefilter")
+    light_tree: bool = Field(False, description="Cycles' light tree (one environment and at most one lamp here)")
+    caustics: bool = True
+    clamp_indirect: float = Field(10.0, ge=0.0, description="clamp of indirect samples (0 = off; Blender's default 10)")
 
 
 class MaterialsConfig(_Strict):
@@ -234,7 +288,8 @@ class ShapeConfig(_Strict):
     offset: float = Field(0.1, gt=0.0, le=10.0, description="alpha wrap: distance off the surface, % of the diagonal")
 
 
-PATH_KEYS = ("cache_dir", "assets.partnet_dir", "assets.manifest", "materials.library", "lighting.hdr_dir")
+PATH_KEYS = ("cache_dir", "assets.partnet_dir", "assets.manifest", "assets.reference", "materials.library",
+             "lighting.hdr_dir")
 
 
 class Config(_Strict):

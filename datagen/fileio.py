@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import tempfile
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Iterator
@@ -68,6 +69,62 @@ def atomic_dir(final: str | Path, tmp: str | Path | None = None) -> Iterator[Pat
         os.replace(tmp, final)
     except OSError:  # lost a race to a process that renamed its copy in first
         shutil.rmtree(tmp, ignore_errors=True)
+
+
+TMP_PREFIX = "datagen-"
+
+
+def private_tmpdir(kind: str, root: str | Path | None = None) -> Path:
+    """A fresh folder in the system temp (or ``root``) named for this process
+    (``datagen-<kind>-<pid>-*``), so a later run can tell a dead process's leftovers."""
+    return Path(tempfile.mkdtemp(prefix=f"{TMP_PREFIX}{kind}-{os.getpid()}-", dir=root))
+
+
+@contextmanager
+def private_tmp(kind: str) -> Iterator[Path]:
+    """``private_tmpdir``, removed when the block ends."""
+    d = private_tmpdir(kind)
+    try:
+        yield d
+    finally:
+        shutil.rmtree(d, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clean_dead_tmp(root: str | Path | None = None) -> int:
+    """Remove the ``private_tmpdir`` folders of processes that are gone (killed workers)."""
+    n = 0
+    for d in Path(root or tempfile.gettempdir()).glob(f"{TMP_PREFIX}*-*-*"):
+        pid = d.name[len(TMP_PREFIX):].split("-")[1]
+        if d.is_dir() and pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(d, ignore_errors=True)
+            n += 1
+    return n
+
+
+def file_sha256(path: str | Path) -> str:
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def tree_checksums(folder: Path, skip: tuple[str, ...] = ()) -> dict[str, str]:
+    """sha256 of every file under ``folder`` (by relative path), ``skip`` names left out."""
+    return {p.relative_to(folder).as_posix(): file_sha256(p) for p in sorted(Path(folder).rglob("*"))
+            if p.is_file() and p.name not in skip}
 
 
 def _default(o):

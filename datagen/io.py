@@ -140,10 +140,24 @@ class Dataset:
         return layout.scenes(self.root, split)
 
     def frames(self, split: str | None = None) -> list[FrameRef]:
+        """Frames of a split (``trainval``, ``test``), of a list (``train``, ``val``: train.txt
+        and val.txt, the paper's training subset of trainval and the rest), or of all."""
+        if split in layout.LISTS:
+            return self.listed(split)
         out = []
         for s in ([split] if split else SPLITS):
             for sc in self.scenes(s):
                 out += [FrameRef(s, sc.name, fr.name, fr) for fr in layout.frames(sc)]
+        return out
+
+    def listed(self, name: str) -> list[FrameRef]:
+        f = self.root / layout.LISTS[name]
+        if not f.exists():  # a dataset older than its lists: every trainval frame trains
+            return self.frames("trainval") if name == "train" else []
+        out = []
+        for line in f.read_text().split():
+            split, scene, frame = line.split("/")
+            out.append(FrameRef(split, scene, frame, self.root / split / scene / frame))
         return out
 
     def load(self, ref: FrameRef | str | Path) -> Frame:

@@ -21,6 +21,8 @@ SCENE_FILE = "scene.json"
 CHECK_FILE = "check.json"  # generate --check: the scene's deep validation
 FRAME_FILES = ("rgb.png", "depth.exr", "instance.png", "part.png", "frame.json")
 ASSETS_DIR = "assets"
+TRAIN_LIST, VAL_LIST = "train.txt", "val.txt"  # trainval frames for training and for validation
+LISTS = {"train": TRAIN_LIST, "val": VAL_LIST}
 SCENE_TMP_PREFIX = ".tmp-"
 
 

@@ -1,35 +1,38 @@
 """``datagen generate``: scenes -> renders -> frames, then assets -> shapes, then dataset.json.
 
 Work is split into scene jobs keyed by (split, scene index); a job's content depends on
-nothing else, so any number of workers in any order give the same dataset. Each scene
-is written to a temp folder and renamed into place when complete; ``resume`` skips
-finished scenes and removes temp folders a killed run left behind.
+nothing else, so any executor (executors.py), number of workers, order or shard split gives
+the same dataset. Each scene is written to a temp folder and renamed into place when
+complete; ``resume`` skips finished scenes and removes what a killed run left behind. One
+run at a time holds an output folder (a lock a killed run releases with its death).
+dataset.json is a function of the config, the asset source and the files on disk, plus a
+``runs`` log of each invocation, so resumed, sharded and merged runs give the same dataset.
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import logging
-import multiprocessing as mp
+import os
+import shutil
 import sys
 import time
-import traceback
-from dataclasses import dataclass, field
 from pathlib import Path
+
+import numpy as np
 
 from . import __version__
 from .assets.library import asset_roots, resolve_manifest
 from .assets.lighting import hdr_pool
 from .assets.manifest import Manifest
-from .assets.model import AssetError
 from .config import Config
-from .roots import Roots
-from .export.writer import finish_scene, write_frame
-from .scene.sample import SceneFailed, sample_scene
+from .executors import SceneResult, SceneWorker, make_executor
 from .faults import checkpoint
-from .fileio import read_json, write_json
-from .layout import (CHECK_FILE, DATASET_FILE, FRAME_FILES, SCENE_FILE, SPLITS, clean_stale_tmp, scene_dir,
-                     scene_tmp_dir, scenes, frames)
-from .scene.spec import SceneSpec
+from .fileio import TMP_MARK, clean_dead_tmp, read_json, write_json, write_text
+from .layout import (DATASET_FILE, FRAME_FILES, SCENE_FILE, SPLITS, TRAIN_LIST, VAL_LIST, clean_stale_tmp, frames,
+                     iter_scenes, scene_dir, scenes)
+from .scene.sample import SceneFailed, available_categories
+from .seeding import seed_sequence
 
 log = logging.getLogger("datagen")
 
@@ -37,39 +40,46 @@ log = logging.getLogger("datagen")
 # 2: OpenCV pixel centres (K's principal point ((W-1)/2, (H-1)/2)), depth channel Y, files
 # as root references; datagen.io reads 1 and 2.
 DATASET_FORMAT = "datagen-dataset/2"
+LOCK_FILE = ".datagen.lock"
 
 
 class OutputExists(RuntimeError):
     pass
 
 
-@dataclass
-class SceneResult:
-    split: str
-    index: int
-    frames: int = 0
-    error: str = ""
-    timings: dict = field(default_factory=dict)
-    cameras_sampled: int = 0
-    skipped_models: dict = field(default_factory=dict)
-    check: dict | None = None
+class OutputLocked(RuntimeError):
+    """Another run is writing the output folder."""
 
 
-def check_written_scene(tmp: Path, final: Path, hfov_deg: float, roots: Roots) -> dict:
-    """``validate --deep`` of a scene before it is moved into place; the result goes to check.json."""
-    from .validate.checks import Report, check_scene
+class OutputLock:
+    """An exclusive lock on an output folder (``flock``: released by the kernel when the
+    holder dies, so a killed run never leaves a stale lock; the file is removed on release)."""
 
-    rep = Report()
-    check_scene(tmp, rep, None, True, hfov_deg, roots)
-    d = rep.deep
-    result = {"ok": rep.ok, "errors": [e.replace(str(tmp), str(final.name)) for e in rep.errors],
-              "frames": {k.rsplit("/", 1)[1]: {"depth_median_mm": a, "part_agreement": b}
-                         for k, a, b in zip(d["frame_keys"], d["depth_median_mm"], d["part_agreement"])}}
-    failed = {e.split(":", 1)[0].rsplit("/", 1)[-1] for e in result["errors"]}
-    for fid, f in result["frames"].items():
-        f["ok"] = fid not in failed
-    write_json(tmp / CHECK_FILE, result)
-    return result
+    def __init__(self, out: Path):
+        self.path = Path(out) / LOCK_FILE
+        self.fd = None
+
+    def __enter__(self):
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 64).decode().strip() or "?"
+            os.close(fd)
+            raise OutputLocked(f"{self.path.parent} is being written by another datagen run (pid {holder}); "
+                               "wait for it to end or choose another --out") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self.fd = fd
+        return self
+
+    def __exit__(self, *exc):
+        if self.fd is not None:
+            self.path.unlink(missing_ok=True)
+            fcntl.flock(self.fd, fcntl.LOCK_UN)
+            os.close(self.fd)
+            self.fd = None
 
 
 def scene_complete(folder: Path) -> bool:
@@ -84,80 +94,7 @@ def scene_complete(folder: Path) -> bool:
     return all((folder / c["id"] / name).exists() for c in spec["cameras"] for name in FRAME_FILES)
 
 
-class _Worker:
-    """Per-process state: the manifest, HDR pools and one Blender session."""
-
-    def __init__(self, cfg: Config, man: Manifest, pools: dict, out: Path, check: bool = False):
-        self.cfg, self.man, self.pools, self.out, self.check = cfg, man, pools, out, check
-        self.roots = asset_roots(cfg, man).with_dataset(out)
-        self.session = None
-
-    def run(self, split: str, index: int) -> SceneResult:
-        res = SceneResult(split, index)
-        t0 = time.perf_counter()
-        try:
-            spec = sample_scene(self.cfg, self.man, split, index, self.pools[split], res.timings)
-        except (SceneFailed, AssetError) as e:
-            res.error = str(e)
-            return res
-        res.timings["scene"] = time.perf_counter() - t0
-        res.cameras_sampled = spec.log["cameras_sampled"]
-        res.skipped_models = spec.log["skipped_models"]
-        self.render_scene(spec, res)
-        return res
-
-    def render_scene(self, spec: SceneSpec, res: SceneResult) -> None:
-        from .render.blender import BlenderSession
-
-        if self.session is None:
-            self.session = BlenderSession(self.cfg.render.device, self.cfg.render.threads)
-        split_dir = self.out / spec.split
-        split_dir.mkdir(parents=True, exist_ok=True)
-        tmp = scene_tmp_dir(split_dir, spec.scene_id)
-        tmp.mkdir(parents=True, exist_ok=True)
-        spec.log["device"] = None
-        self.session.build(spec)
-        spec.log["device"] = self.session.device
-        res.timings["build"] = self.session.build_seconds
-        res.timings["render"] = 0.0
-        res.timings["export"] = 0.0
-        for cam in spec.cameras:
-            fr = self.session.render(cam)
-            res.timings["render"] += fr.render_seconds
-            t = time.perf_counter()
-            write_frame(tmp / cam.id, spec, cam, fr.rgb, fr.depth, fr.part, self.cfg.render.depth_mm_png)
-            res.timings["export"] += time.perf_counter() - t
-            res.frames += 1
-        spec.write(tmp / SCENE_FILE, self.roots)
-        if self.check:
-            t = time.perf_counter()
-            res.check = check_written_scene(tmp, split_dir / spec.scene_id, self.cfg.camera.hfov_deg, self.roots)
-            res.timings["check"] = time.perf_counter() - t
-        finish_scene(tmp, split_dir / spec.scene_id)
-        checkpoint("scene_done")
-
-
-_WORKER: _Worker | None = None
-
-
-def _init_worker(cfg_json: str, man_json: str, pools: dict, out: str, check: bool) -> None:
-    global _WORKER
-    from .native import drop_inherited_blender_paths
-
-    drop_inherited_blender_paths()
-    logging.getLogger("bpy").setLevel(logging.WARNING)
-    _WORKER = _Worker(Config.model_validate_json(cfg_json), Manifest.from_json(json.loads(man_json)), pools, Path(out), check)
-
-
-def _run_job(job) -> SceneResult:
-    split, index = job
-    try:
-        return _WORKER.run(split, index)
-    except Exception as e:  # a crash in one scene must not take the run down
-        return SceneResult(split, index, error=f"{e.__class__.__name__}: {e}\n{traceback.format_exc(limit=4)}")
-
-
-def hdr_pools(cfg: Config, splits) -> dict[str, list[dict]]:
+def hdr_pools(cfg: Config, splits) -> dict[str, list]:
     """The HDR maps each split may use (generated into the cache on first use)."""
     return {s: hdr_pool(s, cfg.lighting.hdr_dir, cfg.lighting.pool[s], cfg.resolved_cache_dir(), cfg.lighting.resolution,
                         cfg.assets.test_fraction) for s in splits}
@@ -167,17 +104,26 @@ def generate_scene(cfg: Config, split: str, index: int, out: Path) -> Path:
     """Sample, render and write one scene of the config into ``out`` (no shapes, no
     dataset.json); returns its folder. For looking at one scene (``debug-scene``)."""
     man = resolve_manifest(cfg, progress=False)
-    res = _Worker(cfg, man, hdr_pools(cfg, [split]), Path(out)).run(split, index)
+    worker = SceneWorker(cfg, man, hdr_pools(cfg, [split]), Path(out))
+    try:
+        res = worker.run(split, index)
+    finally:
+        worker.close()
     if res.error:
         raise SceneFailed(f"{split} scene {index}: {res.error}")
     return scene_dir(out, split, index)
 
 
-def plan_jobs(cfg: Config, out: Path, splits: list[str], resume: bool) -> tuple[list, int]:
+def plan_jobs(cfg: Config, out: Path, splits: list[str], resume: bool, shard: tuple[int, int] | None = None):
+    """The scene jobs still to do; with ``shard`` (i, N) only every N-th, from the i-th (0-based),
+    of the run's jobs counted over the splits in order: N shards are disjoint and cover all."""
     jobs, done = [], 0
+    k = -1
     for split in splits:
-        n = cfg.splits[split].scenes
-        for i in range(n):
+        for i in range(cfg.splits[split].scenes):
+            k += 1
+            if shard is not None and k % shard[1] != shard[0]:
+                continue
             if resume and scene_complete(scene_dir(out, split, i)):
                 done += 1
                 continue
@@ -189,10 +135,26 @@ def existing_scenes(out: Path) -> bool:
     return any(scenes(out, s) for s in SPLITS)
 
 
+def clean_leftovers(out: Path) -> int:
+    """Remove what killed runs leave: hidden scene folders, render folders and partial files."""
+    n = sum(clean_stale_tmp(out / s) for s in SPLITS)
+    for d in out.glob(".tmp-render-*"):
+        shutil.rmtree(d, ignore_errors=True)
+        n += 1
+    for f in list(out.glob(f".*{TMP_MARK}*")) + list((out / "assets").glob(f"*/.*{TMP_MARK}*")) + \
+            list((out / "assets").glob(f"*/parts/*/.*{TMP_MARK}*")):
+        shutil.rmtree(f, ignore_errors=True) if f.is_dir() else f.unlink(missing_ok=True)
+        n += 1
+    return n
+
+
 def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resume: bool = False,
-             progress: bool = True, shapes: bool = True, check: bool = False) -> dict:
+             progress: bool = True, shapes: bool = True, check: bool = False, executor: str = "local",
+             address: str | None = None, shard: tuple[int, int] | None = None, verbose: bool = True,
+             workers: int | None = None) -> dict:
     """Generate the configured scenes into ``out``; ``check`` runs ``validate --deep`` on each
-    scene as it is finished (``check.json`` beside its ``scene.json``)."""
+    scene as it is finished (``check.json`` beside its ``scene.json``). ``executor`` local or ray
+    (``address`` of a Ray cluster), ``shard`` (i, N) for batch schedulers (``merge`` after)."""
     out = Path(out)
     splits = splits or [s for s in SPLITS if s in cfg.splits]
     for s in splits:
@@ -201,63 +163,65 @@ def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resu
     if not resume and existing_scenes(out):
         raise OutputExists(f"{out} already holds scenes; pass --resume to continue it or choose a new --out")
     out.mkdir(parents=True, exist_ok=True)
-    for s in splits:
-        n = clean_stale_tmp(out / s)
+    with OutputLock(out):
+        n = clean_leftovers(out) + clean_dead_tmp()
         if n:
-            log.info("removed %d unfinished scene folders from an interrupted run in %s", n, out / s)
+            log.info("removed %d unfinished files and folders from an interrupted run in %s", n, out)
+        try:
+            return _generate(cfg, out, splits, resume, progress, shapes, check, executor, address, shard, verbose,
+                             workers or cfg.workers)
+        finally:  # a run stopped by an error (a full disk) leaves no half-written scene either
+            clean_leftovers(out)
+            clean_dead_tmp()  # the temp folders of pool workers, which end without atexit
+
+
+def _generate(cfg, out, splits, resume, progress, shapes, check, executor, address, shard, verbose, workers) -> dict:
     t_start = time.perf_counter()
     man = resolve_manifest(cfg, progress=progress)
     pools = hdr_pools(cfg, splits)
-    from .scene.sample import available_categories
-
     missing = {s: [c for c in cfg.assets.categories if c not in available_categories(cfg, man, s)] for s in splits}
     for s, cats in missing.items():
         if cats:
             log.warning("split %s: no %s models in the %s source; left out of sampling", s, ", ".join(cats), man.source)
-    jobs, done = plan_jobs(cfg, out, splits, resume)
+    jobs, done = plan_jobs(cfg, out, splits, resume, shard)
     results: list[SceneResult] = []
     bar = None
     if progress:
         from tqdm import tqdm
 
         bar = tqdm(total=len(jobs), desc="scenes", unit="scene", file=sys.stderr)
-    if cfg.workers <= 1 or len(jobs) <= 1:
-        global _WORKER
-        _WORKER = _Worker(cfg, man, pools, out, check)
-        for job in jobs:
-            results.append(_run_job(job))
+    ex = make_executor(executor, cfg, man, pools, out, check, verbose, workers, address)
+    t_scenes = time.perf_counter()
+    try:
+        for r in ex.run(jobs):
+            results.append(r)
             if bar:
+                frames_done = sum(x.frames for x in results)
+                bar.set_postfix(frames=frames_done, fps=f"{frames_done / max(time.perf_counter() - t_scenes, 1e-9):.2f}",
+                                refresh=False)
                 bar.update(1)
-    else:
-        ctx = mp.get_context("spawn")
-        with ctx.Pool(min(cfg.workers, len(jobs)), initializer=_init_worker,
-                      initargs=(cfg.model_dump_json(), json.dumps(man.to_json()), pools, str(out), check)) as pool:
-            for r in pool.imap_unordered(_run_job, jobs):
-                results.append(r)
-                if bar:
-                    bar.update(1)
-    if bar:
-        bar.close()
-    failures = [{"split": r.split, "scene": f"{r.index:06d}", "error": r.error} for r in results if r.error]
-    for f in failures:
-        log.warning("scene %s/%s skipped: %s", f["split"], f["scene"], f["error"].splitlines()[0])
-        log.debug("%s", f["error"])
-    for s in splits:
-        clean_stale_tmp(out / s)  # scenes that failed half-way
-    skipped_models = {}
-    for r in results:
-        skipped_models.update(r.skipped_models)
-    asset_report = {}
-    t_shapes = time.perf_counter()
-    if shapes:
-        from .shape.export import export_assets
+        t_scenes = time.perf_counter() - t_scenes
+        if bar:
+            bar.close()
+        failures = [{"split": r.split, "scene": f"{r.index:06d}", "error": r.error} for r in results if r.error]
+        for f in failures:
+            log.warning("scene %s/%s skipped: %s", f["split"], f["scene"], f["error"].splitlines()[0])
+            log.debug("%s", f["error"])
+        clean_leftovers(out)  # scenes that failed half-way, workers that died
+        t_shapes = time.perf_counter()
+        if shapes:
+            from .shape.export import export_assets
 
-        asset_report = export_assets(cfg, man, out, progress=progress)
-    t_shapes = time.perf_counter() - t_shapes
-    summary = write_dataset_json(cfg, out, man, failures, asset_report, missing, skipped_models, pools)
-    summary["wall_seconds"] = time.perf_counter() - t_start
-    summary["timings"] = _timing_summary(results)
-    summary["timings"]["shapes_seconds"] = t_shapes
+            export_assets(cfg, man, out, progress=progress, executor=ex)
+        t_shapes = time.perf_counter() - t_shapes
+    finally:
+        ex.close()
+    run = _run_summary(results, executor, workers, shard, done, time.perf_counter() - t_start, t_scenes, t_shapes)
+    summary = write_dataset_json(cfg, out, man, failures, missing, pools, run)
+    summary["wall_seconds"] = run["wall_seconds"]
+    summary["timings"] = {"frames": run["frames"], "scenes": run["scenes"],
+                          **{f"{k}_seconds": v for k, v in run["seconds"].items()}}
+    summary["run"] = run
     summary["resumed_scenes"] = done
     checked = [r.check for r in results if r.check is not None]
     if check:
@@ -267,11 +231,21 @@ def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resu
     return summary
 
 
-def _timing_summary(results: list[SceneResult]) -> dict:
-    keys = ("scene", "placement", "cameras", "build", "render", "export")
-    tot = {k: sum(r.timings.get(k, 0.0) for r in results) for k in keys}
-    frames = sum(r.frames for r in results)
-    return {"frames": frames, "scenes": len(results), **{f"{k}_seconds": v for k, v in tot.items()}}
+def _run_summary(results: list[SceneResult], executor: str, workers: int, shard, resumed: int, wall: float,
+                 t_scenes: float, t_shapes: float) -> dict:
+    keys = ("scene", "placement", "cameras", "build", "render", "export", "check")
+    seconds = {k: sum(r.timings.get(k, 0.0) for r in results) for k in keys}
+    seconds.update(scenes_wall=t_scenes, shapes=t_shapes)
+    rejections: dict = {}
+    for r in results:
+        for k, v in r.timings.get("camera_rejections", {}).items():
+            rejections[k] = rejections.get(k, 0) + v
+    frames_done = sum(r.frames for r in results)
+    return {"executor": executor, "workers": workers, "shard": list(shard) if shard else None,
+            "workers_used": len({r.worker for r in results if r.worker}), "scenes": len(results),
+            "frames": frames_done, "resumed_scenes": resumed, "failed_scenes": sum(1 for r in results if r.error),
+            "wall_seconds": wall, "frames_per_second": frames_done / wall if wall > 0 else 0.0,
+            "camera_rejections": rejections, "seconds": seconds}
 
 
 def count_dataset(out: Path) -> dict:
@@ -283,9 +257,32 @@ def count_dataset(out: Path) -> dict:
     return splits
 
 
-def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, asset_report: dict,
-                       missing: dict, skipped_models: dict, pools: dict) -> dict:
-    """dataset.json: no absolute path in it (roots.py); error texts name files by root."""
+def _scene_logs(out: Path) -> tuple[dict, dict]:
+    """Models skipped while sampling, and camera rejections, over every finished scene."""
+    skipped, rejections = {}, {}
+    for _, sc in iter_scenes(out):
+        lg = read_json(sc / SCENE_FILE).get("log", {})
+        skipped.update(lg.get("skipped_models", {}))
+        for k, v in lg.get("camera_rejections", {}).items():
+            rejections[k] = rejections.get(k, 0) + v
+    return skipped, rejections
+
+
+def _shape_report(out: Path, roots) -> dict:
+    """Assets on disk and their shape errors (asset.json)."""
+    errors = []
+    assets = sorted(d for d in (out / "assets").iterdir() if (d / "asset.json").exists()) if (out / "assets").is_dir() else []
+    for d in assets:
+        for p in read_json(d / "asset.json")["parts"]:
+            if "shape_error" in p:
+                errors.append({"asset": d.name, "part": p["index"], "error": roots.redact(p["shape_error"])})
+    return {"assets": len(assets), "errors": errors}
+
+
+def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, missing: dict, pools: dict,
+                       run: dict | None = None, previous: list[dict] | None = None) -> dict:
+    """dataset.json: no absolute path in it (roots.py); error texts name files by root. All but
+    ``runs`` follows from the config, the asset source and the files on disk."""
     roots = asset_roots(cfg, man).with_dataset(out)
     prev = {}
     if (out / DATASET_FILE).exists():
@@ -293,11 +290,12 @@ def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, as
             prev = read_json(out / DATASET_FILE)
         except json.JSONDecodeError:
             prev = {}
-    old_fail = {(f["split"], f["scene"]): f for f in prev.get("skipped_scenes", [])}
+    old_fail = {(f["split"], f["scene"]): f for f in (previous if previous is not None else prev.get("skipped_scenes", []))}
     for f in failures:
         old_fail[(f["split"], f["scene"])] = {**f, "error": roots.redact(f["error"].splitlines()[0])}
     done = {(s, d.name) for s in SPLITS for d in scenes(out, s)}
     skipped = [f for k, f in sorted(old_fail.items()) if k not in done]
+    skipped_models, rejections = _scene_logs(out)
     data = {
         "format": DATASET_FORMAT,
         "name": cfg.name,
@@ -312,8 +310,72 @@ def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, as
                      for s, p in pools.items()},
         "splits": count_dataset(out),
         "skipped_scenes": skipped,
-        "shapes": asset_report,
+        "camera_rejections": dict(sorted(rejections.items())),
+        "shapes": _shape_report(out, roots),
+        "runs": prev.get("runs", []) + ([run] if run else []),
     }
+    write_frame_lists(cfg, out)
     checkpoint("dataset_json")
     write_json(out / DATASET_FILE, data)
     return data
+
+
+def merge(out: str | Path, shard_dirs: list[str | Path], cfg: Config | None = None) -> dict:
+    """Copy the scenes and assets of shard outputs into ``out`` (hard links on one filesystem) and
+    write its dataset.json as one run would have (``runs`` gathers the shards')."""
+    from .config import load_config
+
+    out = Path(out)
+    shard_dirs = [Path(d) for d in shard_dirs]
+    metas = []
+    for d in shard_dirs:
+        if not (d / DATASET_FILE).is_file():
+            raise FileNotFoundError(f"{d}: not a dataset folder (dataset.json is missing)")
+        metas.append(read_json(d / DATASET_FILE))
+    configs = {json.dumps(m["config"], sort_keys=True) for m in metas}
+    if len(configs) != 1:
+        raise ValueError("the shards were made with different configs; merge only shards of one run")
+    cfg = cfg or load_config(data=metas[0]["config"])
+    out.mkdir(parents=True, exist_ok=True)
+    with OutputLock(out):
+        for d in shard_dirs:
+            for split, sc in iter_scenes(d):
+                dst = out / split / sc.name
+                if not dst.exists():
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copytree(sc, dst, copy_function=os.link if _same_fs(sc, out) else shutil.copy2)
+            for a in (d / "assets").iterdir() if (d / "assets").is_dir() else []:
+                if not (out / "assets" / a.name).exists():
+                    shutil.copytree(a, out / "assets" / a.name)
+        man = resolve_manifest(cfg, progress=False)
+        splits = [s for s in SPLITS if s in cfg.splits]
+        missing = {s: [c for c in cfg.assets.categories if c not in available_categories(cfg, man, s)] for s in splits}
+        failures = [f for m in metas for f in m.get("skipped_scenes", [])]
+        data = write_dataset_json(cfg, out, man, [], missing, hdr_pools(cfg, splits), None, previous=failures)
+        data["runs"] = [r for m in metas for r in m.get("runs", [])]
+        write_json(out / DATASET_FILE, data)
+    return data
+
+
+def _same_fs(a: Path, b: Path) -> bool:
+    try:
+        return os.stat(a).st_dev == os.stat(b).st_dev
+    except OSError:
+        return False
+
+
+def write_frame_lists(cfg: Config, out: Path) -> None:
+    """train.txt and val.txt: the trainval frames split as the paper did (a seeded sample of
+    ``splits.trainval.train_frames`` for training, the rest for validation). Drawn from all
+    finished frames, so a resumed or merged run gives the lists of an uninterrupted one."""
+    keys = [f"{s}/{sc.name}/{fr.name}" for s, sc in ((s, sc) for s in ("trainval",) for sc in scenes(out, s))
+            for fr in frames(sc)]
+    n = cfg.splits["trainval"].train_frames if "trainval" in cfg.splits else None
+    if n is None or n >= len(keys):
+        train = keys
+    else:
+        pick = np.random.default_rng(seed_sequence(cfg.seed, "train_list")).choice(len(keys), n, replace=False)
+        train = [keys[k] for k in sorted(pick)]
+    val = sorted(set(keys) - set(train), key=keys.index)
+    write_text(out / TRAIN_LIST, "".join(k + "\n" for k in train))
+    write_text(out / VAL_LIST, "".join(k + "\n" for k in val))

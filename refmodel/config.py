@@ -101,7 +101,7 @@ class TrainConfig(_Strict):
     checkpoint_every: int = Field(500, ge=1, description="steps")
     log_every: int = Field(10, ge=1, description="steps")
     frames: Optional[int] = Field(None, ge=1, description="train on the first N frames only (overfit checks)")
-    split: str = "trainval"
+    split: str = Field("train", description="frames to train on: train (train.txt), trainval, val, test")
 
 
 class InferConfig(_Strict):

@@ -61,7 +61,8 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = False, 
     device = pick_device(cfg.train.device)
     ds = FrameDataset(data, cfg.train.split, cfg, train=True, frames=cfg.train.frames)
     tc = cfg.train
-    spe = math.ceil(len(ds) / tc.batch)
+    drop_last = len(ds) >= tc.batch
+    spe = len(ds) // tc.batch if drop_last else 1  # batches per epoch, as the loader gives them
     total = tc.max_steps or tc.epochs * spe
     warmup = min(int(tc.warmup_epochs * spe), total // 2)
     model, opt = build(cfg, device)
@@ -90,7 +91,7 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = False, 
         epoch = step // spe
         ds.epoch = epoch
         loader = torch.utils.data.DataLoader(ds, batch_size=tc.batch, shuffle=True, collate_fn=collate,
-                                             num_workers=cfg.data.workers, drop_last=len(ds) >= tc.batch,
+                                             num_workers=cfg.data.workers, drop_last=drop_last,
                                              generator=torch.Generator().manual_seed(cfg.seed * 100003 + epoch))
         for k, batch in enumerate(loader):
             if k < step - epoch * spe:  # resumed in the middle of an epoch: skip what was done

@@ -82,8 +82,32 @@ def test_side_doors_get_the_full_135_degrees(fixture_models):
     assert inst.parts[1].state_max == pytest.approx(np.radians(135))
 
 
-def test_random_instances_within_ranges(fixture_models):
+def test_resize_keeps_proportions_within_bounds(fixture_models):
+    """proportional resize: over many draws every side ratio changes by a factor within
+    ``proportion`` and the overall size (geometric mean of the sides) stays in the category's range."""
+    from datagen.articulation.instance import overall_size_range, sample_scale
+
     cfg = AugmentConfig()
+    p0, p1 = cfg.proportion
+    rng = np.random.default_rng(1)
+    changes = []
+    for k in range(600):
+        m = fixture_models[sorted(fixture_models)[k % len(fixture_models)]]
+        s = sample_scale(m, rng, cfg)
+        size = m.bounds()[1] - m.bounds()[0]
+        for i in range(3):
+            for j in range(3):
+                if i != j:
+                    changes.append(s[i] / s[j])  # (new side i / new side j) / (old i / old j)
+        lo, hi = overall_size_range(cfg, m.category)
+        overall = np.exp(np.log(size * s).mean())  # the stretch moves it by at most its own geometric mean
+        assert lo * np.sqrt(p0) - 1e-9 <= overall <= hi * np.sqrt(p1) + 1e-9
+    assert min(changes) >= p0 - 1e-9 and max(changes) <= p1 + 1e-9
+    assert min(changes) < 0.85 and max(changes) > 1.18  # and the whole range is used
+
+
+def test_random_instances_within_ranges(fixture_models):
+    cfg = AugmentConfig(resize="range")
     rng = np.random.default_rng(0)
     flips = []
     for k in range(60):

@@ -23,7 +23,8 @@ def test_modelled_open_fixture_passes_deep_check(tmp_path, cache_dir):
     r = subprocess.run([sys.executable, "-m", "datagen", "generate", "--config", "configs/test.yaml", "--out", str(out),
                         "--no-progress", "--check", f"cache_dir={cache_dir}", "assets.source=partnet",
                         f"assets.partnet_dir={pm}", "assets.test_fraction=0.5", "camera.width=320", "camera.height=180",
-                        "camera.per_scene=3", "scene.instances=[1,1]", "splits.trainval.scenes=2", "splits.test.scenes=0"],
+                        "camera.per_scene=3", "scene.instances=[1,1]", "splits.trainval.scenes=2", "splits.test.scenes=0",
+                        "augment.resize=range"],
                        cwd=REPO, capture_output=True, text=True)
     assert r.returncode == 0, r.stdout + r.stderr[-3000:]
     assert "6 of 6 frames of 2 scenes pass validate --deep" in r.stdout
@@ -56,7 +57,7 @@ def test_every_fixture_passes_deep_validation(tmp_path, cache_dir, capsys):
     sys.path.insert(0, str(REPO / "scripts"))
     import check_fixtures
 
-    rc = check_fixtures.main(["--out", str(tmp_path), "--frames", "1", "--size", "192x108", "--no-progress",
+    rc = check_fixtures.main(["--out", str(tmp_path), "--frames", "1", "--size", "256x144", "--no-progress",
                               f"cache_dir={cache_dir}", "shape.alpha=10", "shape.offset=1", "render.samples=1",
                               "render.denoise=false"])
     text = capsys.readouterr().out

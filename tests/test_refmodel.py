@@ -163,10 +163,14 @@ def _refmodel(*args):
 
 @pytest.fixture(scope="module")
 def overfit_run(tiny_dataset, tmp_path_factory):
-    """cpu-tiny on the tiny dataset's 4 trainval frames, 300 steps (a few minutes of CPU)."""
+    """cpu-tiny memorizing the tiny dataset's 4 trainval frames in 300 steps (a few minutes of
+    CPU): augmentations off and a higher learning rate, so memorizing is what is measured
+    (with them the loss falls to ~0.5 of its start, too close to the bar to tell)."""
     run = tmp_path_factory.mktemp("overfit")
     r = _refmodel("train", "--config", str(TINY), "--data", str(tiny_dataset), "--out", str(run), "--no-progress",
-                  "train.frames=4", "train.max_steps=300", "train.log_every=20", "train.checkpoint_every=100")
+                  "train.frames=4", "train.max_steps=300", "train.log_every=20", "train.checkpoint_every=100",
+                  "train.lr=2e-3", "train.grad_clip=1.0", "data.augment.depth_noise=false", "data.augment.color=false",
+                  "data.augment.mask_noise=false", "data.augment.scale=0", "data.augment.rotate_deg=0")
     assert r.returncode == 0, r.stderr[-3000:]
     return run
 

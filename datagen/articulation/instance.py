@@ -221,15 +221,37 @@ def revolute_floor_limit(points: np.ndarray, axis, origin, max_angle: float, flo
     return float(lo)
 
 
+def overall_size_range(cfg: AugmentConfig, category: str) -> tuple[float, float]:
+    """A category's range of overall size (geometric mean of the three sides), from its
+    per-side real-world ranges."""
+    r = cfg.sizes[category]
+    lo = np.array([r.width[0], r.height[0], r.depth[0]])
+    hi = np.array([r.width[1], r.height[1], r.depth[1]])
+    return float(np.exp(np.log(lo).mean())), float(np.exp(np.log(hi).mean()))
+
+
 def sample_scale(model: ArticulatedModel, rng: np.random.Generator, cfg: AugmentConfig) -> np.ndarray:
-    """Per-axis factors that give the instance side lengths drawn from the category's range."""
+    """Per-axis factors of an instance's resize.
+
+    proportional (default): an overall size (geometric mean of the sides) log-uniform in the
+    category's range, then each side stretched by a log-uniform factor in
+    [sqrt(p0), sqrt(p1)], so every side ratio of the model changes by a factor within the
+    configured ``proportion`` [p0, p1] -- a 2 m cabinet stays a tall cabinet. range: every
+    side drawn independently from the category's per-side range. none: natural size."""
     if cfg.resize == "none":
         return np.ones(3)
     b = model.bounds()
     size = b[1] - b[0]
-    r = cfg.sizes[model.category]
-    target = np.array([rng.uniform(*r.width), rng.uniform(*r.height), rng.uniform(*r.depth)])
-    return target / size
+    if cfg.resize == "range":
+        r = cfg.sizes[model.category]
+        target = np.array([rng.uniform(*r.width), rng.uniform(*r.height), rng.uniform(*r.depth)])
+        return target / size
+    lo, hi = overall_size_range(cfg, model.category)
+    overall = np.exp(rng.uniform(np.log(lo), np.log(hi)))
+    k = overall / np.exp(np.log(size).mean())
+    p0, p1 = cfg.proportion
+    stretch = np.exp(rng.uniform(0.5 * np.log(p0), 0.5 * np.log(p1), 3))
+    return k * stretch
 
 
 def make_instance(model: ArticulatedModel, flip: bool, scale, states=None, cfg: AugmentConfig | None = None,
@@ -275,9 +297,68 @@ def make_instance(model: ArticulatedModel, flip: bool, scale, states=None, cfg: 
     return InstanceSpec(model.model_id, model.category, bool(flip), scale.tolist(), parts)
 
 
-def sample_instance(model: ArticulatedModel, rng: np.random.Generator, cfg: AugmentConfig) -> InstanceSpec:
-    """Random flip, resize from the category's size range, and articulation U(0, d_max)."""
+class _Hull:
+    """A part's convex hull at its state: vertices, bounds, volume, and a Delaunay for inside tests."""
+
+    def __init__(self, points: np.ndarray):
+        from scipy.spatial import ConvexHull, QhullError
+
+        self.lo, self.hi = points.min(0), points.max(0)
+        try:
+            h = ConvexHull(points)
+            self.vertices, self.volume = points[h.vertices], float(h.volume)
+        except (QhullError, ValueError):
+            self.vertices, self.volume = points, 0.0
+        self._tri = None
+
+    def contains(self, pts: np.ndarray) -> np.ndarray:
+        from scipy.spatial import Delaunay
+
+        if self._tri is None:
+            self._tri = Delaunay(self.vertices)
+        return self._tri.find_simplex(pts) >= 0
+
+
+def hull_overlap(a: "_Hull", b: "_Hull", limit: float, n: int = 4000) -> float:
+    """Share of the smaller hull's volume inside both hulls (Monte Carlo with a fixed seed, so
+    the same geometry always gives the same answer); 0 without sampling when even the
+    bounding boxes cannot overlap by ``limit``."""
+    lo, hi = np.maximum(a.lo, b.lo), np.minimum(a.hi, b.hi)
+    smaller = min(a.volume, b.volume)
+    if np.any(hi <= lo) or smaller <= 0 or np.prod(hi - lo) <= limit * smaller:
+        return 0.0
+    pts = np.random.default_rng(0).uniform(lo, hi, (n, 3))
+    return float((a.contains(pts) & b.contains(pts)).mean() * np.prod(hi - lo) / smaller)
+
+
+def parts_collide(inst: InstanceSpec, limit: float) -> bool:
+    """Whether two articulated parts overlap (convex hulls at their states) by more than
+    ``limit`` of the smaller one: an open door through an open drawer. Two closed parts are
+    not checked (the model is modelled closed)."""
+    moving = [p for p in inst.parts if p.joint_type != "fixed"]
+    hulls = [_Hull(p.points(None, 2000)) for p in moving]
+    return any(hull_overlap(hulls[i], hulls[j], limit) > limit for i in range(len(moving))
+               for j in range(i + 1, len(moving)) if moving[i].state > 0 or moving[j].state > 0)
+
+
+def sample_instance(model: ArticulatedModel, rng: np.random.Generator, cfg: AugmentConfig,
+                    log: dict | None = None) -> InstanceSpec:
+    """Random flip, resize (``sample_scale``), and articulation U(0, d_max); the states are
+    drawn again while two articulated parts interpenetrate (counted in ``log``
+    ["state_resamples"]), at most ``state_tries`` times, then every part closes."""
     flip = bool(rng.random() < cfg.flip_probability)
     scale = sample_scale(model, rng, cfg)
-    return make_instance(model, flip, scale, cfg=cfg, rng=rng)
-
+    inst = make_instance(model, flip, scale, cfg=cfg, rng=rng)
+    if len(model.articulated) < 2:
+        return inst
+    for _ in range(cfg.state_tries):
+        if not parts_collide(inst, cfg.max_part_overlap):
+            return inst
+        if log is not None:
+            log["state_resamples"] = log.get("state_resamples", 0) + 1
+        for p in inst.parts:  # the same draws make_instance makes, the geometry unchanged
+            if p.state_max > 0:
+                p.state = float(rng.uniform(0.0, p.state_max))
+    for p in inst.parts:
+        p.state = 0.0
+    return inst

@@ -6,12 +6,12 @@ the articulation, its joint types, limits and forward kinematics.
 """
 from __future__ import annotations
 
-import tempfile
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import numpy as np
 
+from ..fileio import private_tmp
 from ..geometry import quat_wxyz_to_matrix, rigid
 from .model import AssetError
 
@@ -30,7 +30,7 @@ def sapien_articulation(urdf: Path):
                 link.remove(e)
     scene = sapien.Scene([sapien.physx.PhysxCpuSystem()])
     loader = scene.create_urdf_loader()
-    with tempfile.TemporaryDirectory(prefix="datagen-urdf-") as tmp:
+    with private_tmp("urdf") as tmp:
         stripped = Path(tmp) / "kinematics.urdf"  # no meshes left, so its folder does not matter
         stripped.write_text(ET.tostring(root, encoding="unicode"))
         try:

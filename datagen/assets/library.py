@@ -1,7 +1,10 @@
 """Resolve the configured asset source into a manifest, building or indexing on first use."""
 from __future__ import annotations
 
+import json
+import logging
 import os
+import shutil
 from functools import lru_cache
 from pathlib import Path
 
@@ -9,9 +12,12 @@ from ..config import Config
 from ..fileio import atomic_dir
 from ..roots import Roots
 from .loader import load_model
+from .urdf import model_checksum
 from .manifest import Manifest, index_models
 from .model import ArticulatedModel, AssetError
 from .procedural import GENERATOR_VERSION, build_library
+
+log = logging.getLogger("datagen")
 
 
 def procedural_dir(cfg: Config) -> Path:
@@ -24,10 +30,15 @@ def ensure_procedural(cfg: Config, progress: bool = True) -> Manifest:
     d = procedural_dir(cfg)
     man_path = d / "manifest.json"
     if man_path.exists():
-        return Manifest.read(man_path)
+        man = Manifest.read(man_path)
+        damaged = [e.id for e in man.models if model_checksum(man.model_dir(e)) != e.checksum]
+        if not damaged:
+            return man
+        log.warning("procedural library %s is damaged (%s): rebuilding it", d, ", ".join(damaged[:3]))
+        shutil.rmtree(d, ignore_errors=True)
     with atomic_dir(d) as tmp:  # another process finishing first keeps its copy
         build_library(tmp, cfg.assets.procedural.per_category, cfg.assets.procedural.seed, progress=progress)
-        man = index_models(tmp, "procedural", cfg.assets.freeze, cfg.assets.test_fraction)
+        man = index_models(tmp, "procedural", cfg.assets.freeze, cfg.assets.test_fraction, rules=cfg.assets.rules)
         man.write(tmp / "manifest.json", relative_root=True)  # root "." : the library can move with the cache
     return Manifest.read(man_path)
 
@@ -57,20 +68,26 @@ def resolve_manifest(cfg: Config, progress: bool = True) -> Manifest:
             raise AssetError("assets.source is 'manifest' but assets.manifest is not set")
         return Manifest.read(cfg.assets.manifest)
     root = partnet_dir(cfg)
-    return index_models(root, "partnet", cfg.assets.freeze, cfg.assets.test_fraction, progress=progress)
+    reference = Manifest.read(cfg.assets.reference) if cfg.assets.reference else None
+    return index_models(root, "partnet", cfg.assets.freeze, cfg.assets.test_fraction, progress=progress,
+                        rules=cfg.assets.rules, reference=reference)
 
 
 @lru_cache(maxsize=64)
-def _load(model_dir: str, model_id: str, source: str, freeze_json: str) -> ArticulatedModel:
-    from ..config import FreezeConfig
+def _load(model_dir: str, model_id: str, source: str, freeze_json: str, rules_json: str, yaw_deg: float) -> ArticulatedModel:
+    from ..config import AssetsConfig, FreezeConfig
 
-    return load_model(model_dir, FreezeConfig.model_validate_json(freeze_json), model_id=model_id, source=source)
+    rules = AssetsConfig.model_validate({"rules": json.loads(rules_json)}).rules
+    return load_model(model_dir, FreezeConfig.model_validate_json(freeze_json), model_id=model_id, source=source,
+                      rules=rules, yaw_deg=yaw_deg)
 
 
 def load_entry(man: Manifest, model_id: str, cfg: Config) -> ArticulatedModel:
-    """Load (once per process) a manifest model with the configured freezing rules."""
+    """Load (once per process) a manifest model with the configured freezing and category
+    rules, turned by its yaw."""
     e = man.get(model_id)
-    m = _load(str(man.model_dir(e)), e.id, e.source, cfg.assets.freeze.model_dump_json())
+    rules = json.dumps({k: v.model_dump() for k, v in cfg.assets.rules.items()}, sort_keys=True)
+    m = _load(str(man.model_dir(e)), e.id, e.source, cfg.assets.freeze.model_dump_json(), rules, float(e.yaw_deg))
     if e.checksum and m.checksum != e.checksum:
         raise AssetError(f"{man.model_dir(e)}: content changed since it was indexed (checksum mismatch)")
     return m

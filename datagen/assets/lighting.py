@@ -15,7 +15,8 @@ from pathlib import Path
 import numpy as np
 
 from ..colour import cct_rgb
-from ..fileio import read_exr_rgb, write_exr
+from ..faults import checkpoint
+from ..fileio import file_sha256, read_exr_rgb, write_exr, write_text
 from ..seeding import rng as make_rng
 from .splits import split_of
 
@@ -133,6 +134,11 @@ class HdrMap:
         return cls(d["id"], d["path"], d["kind"], d.get("scale"))
 
 
+def _whole(path: Path) -> bool:
+    side = path.with_name(path.name + ".sha256")
+    return path.exists() and side.exists() and side.read_text().strip() == file_sha256(path)
+
+
 def hdr_pool(split: str, hdr_dir: str | None, count: int, cache_dir: Path, resolution=(128, 256),
              test_fraction: float = 0.2) -> list[HdrMap]:
     """The split's HDR maps, generating missing ones."""
@@ -152,9 +158,11 @@ def hdr_pool(split: str, hdr_dir: str | None, count: int, cache_dir: Path, resol
         kind = KINDS[k % len(KINDS)]
         path = cache_dir / "hdri" / f"v{HDRI_VERSION}-{h}x{w}" / f"{split}-{k:04d}-{kind}.exr"
         entry = HdrMap(f"gen-{split}-{k:04d}", str(path), kind)
-        if not path.exists():
+        if not _whole(path):  # missing, or truncated by a killed run: made again (the same map)
             img, _ = make_hdri(kind, r, h, w)
             path.parent.mkdir(parents=True, exist_ok=True)
             write_exr(path, {"RGB": img * (TARGET_IRRADIANCE / irradiance(img))})
+            write_text(path.with_name(path.name + ".sha256"), file_sha256(path))
+            checkpoint("hdri")
         pool.append(entry)
     return pool

@@ -15,7 +15,7 @@ import numpy as np
 
 from ..categories import PARTNET_TO_CATEGORY
 from ..config import FreezeConfig
-from ..geometry import foot_on_line, rigid, rpy_matrix, transform_points
+from ..geometry import foot_on_line, rigid, rot_y, rpy_matrix, transform_points
 from .kinematics import Kinematics
 from .model import ArticulatedModel, AssetError, Joint, Part, Visual, load_mesh
 from .urdf import Link, model_checksum, parse_urdf, read_meta, read_semantics
@@ -32,8 +32,10 @@ class UnsupportedCategory(AssetError):
     """The model's category is not one of the ten; it is reported and skipped."""
 
 
-def _group_parts(links: dict[str, Link], semantics, freeze: FreezeConfig, urdf: Path):
-    """Assign every link to a part: base, or the articulated link it hangs from."""
+def _group_parts(links: dict[str, Link], semantics, freeze: FreezeConfig, urdf: Path,
+                 allowed: tuple[str, ...] | None = None, category: str = ""):
+    """Assign every link to a part: base, or the articulated link it hangs from. A joint of a
+    type the category does not have (``allowed``, the paper's table) is frozen into the base."""
     children: dict[str, list[str]] = {n: [] for n in links}
     roots = []
     for n, l in links.items():
@@ -55,10 +57,13 @@ def _group_parts(links: dict[str, Link], semantics, freeze: FreezeConfig, urdf: 
         l.label = label
         if l.parent is not None and part == "" and l.joint_type != "fixed":
             reason = None
+            moving = "revolute" if l.joint_type == "continuous" else l.joint_type
             if l.joint_type == "continuous" and freeze.continuous:
                 reason = "continuous joint"
             elif label in freeze.labels:
                 reason = f"label '{label}'"
+            elif allowed is not None and moving not in allowed:
+                reason = f"{category} has no {moving} joints (the paper's table)"
             if reason is None:
                 part = name
             else:
@@ -86,8 +91,11 @@ def _union_volume(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def load_model(model_dir: str | Path, freeze: FreezeConfig | None = None, model_id: str | None = None,
-               source: str = "partnet") -> ArticulatedModel:
-    """Load one model folder; raise AssetError (or UnsupportedCategory) naming the problem."""
+               source: str = "partnet", rules: dict | None = None, yaw_deg: float = 0.0) -> ArticulatedModel:
+    """Load one model folder; raise AssetError (or UnsupportedCategory) naming the problem.
+
+    ``rules`` (category -> CategoryRule) freeze joints of types the category does not keep;
+    ``yaw_deg`` turns the model about +y (the manifest's alignment, so its front faces +z)."""
     model_dir = Path(os.path.abspath(model_dir))  # symlinks kept: paths stay under their root
     freeze = freeze or FreezeConfig()
     urdf = model_dir / "mobility.urdf"
@@ -101,7 +109,8 @@ def load_model(model_dir: str | Path, freeze: FreezeConfig | None = None, model_
     model_id = model_id or (f"pm-{model_dir.name}" if source == "partnet" else model_dir.name)
     semantics = read_semantics(model_dir)
     links = parse_urdf(urdf)
-    owner, frozen = _group_parts(links, semantics, freeze, urdf)
+    allowed = tuple(rules[category].joint_types) if rules and category in rules else None
+    owner, frozen = _group_parts(links, semantics, freeze, urdf, allowed, category)
     kin = Kinematics(urdf)
     for name in links:
         if name not in kin.links:
@@ -170,10 +179,11 @@ def load_model(model_dir: str | Path, freeze: FreezeConfig | None = None, model_
     kin.set(q)
     base_from_link = {n: kin.link_pose(n) for n in links}
     all_pts = _vertices(vis(list(links)), base_from_link, max_points=100000)
-    rotated = all_pts @ OBJECT_FROM_BASE_ROTATION.T
+    turn = rot_y(np.radians(yaw_deg)) @ OBJECT_FROM_BASE_ROTATION
+    rotated = all_pts @ turn.T
     lo_, hi_ = rotated.min(0), rotated.max(0)
     shift = -np.array([(lo_[0] + hi_[0]) / 2, lo_[1], (lo_[2] + hi_[2]) / 2])
-    object_from_base = rigid(OBJECT_FROM_BASE_ROTATION, shift)
+    object_from_base = rigid(turn, shift)
 
     parts = []
     for k, r in enumerate([""] + part_roots):
@@ -185,7 +195,7 @@ def load_model(model_dir: str | Path, freeze: FreezeConfig | None = None, model_
         else:
             qc, sign, rng_ = closed[r]
             point, direction = kin.joint_frame(r)
-            axis = sign * (OBJECT_FROM_BASE_ROTATION @ direction)
+            axis = sign * (turn @ direction)
             origin = transform_points(object_from_base, point[None])[0]
             jt = links[r].joint_type
             joint = Joint(jt, axis / np.linalg.norm(axis), origin, links[r].joint_name, qc, sign, rng_)
@@ -197,4 +207,5 @@ def load_model(model_dir: str | Path, freeze: FreezeConfig | None = None, model_
         if joint.type == "revolute":
             joint.origin = foot_on_line(b.mean(0), joint.origin, joint.axis)
         parts.append(part)
-    return ArticulatedModel(model_id, category, source, str(model_dir), parts, frozen, pm_cat, model_checksum(model_dir))
+    return ArticulatedModel(model_id, category, source, str(model_dir), parts, frozen, pm_cat, model_checksum(model_dir),
+                            yaw_deg)

@@ -35,6 +35,9 @@ class ModelEntry:
     split: str
     checksum: str
     parts: int = 0
+    yaw_deg: float = 0.0  # turn about +y at loading so the front faces +z (detected, or set by hand)
+    front: dict = field(default_factory=dict)  # the detection (alignment.Front), or {"status": "manual"}
+    joint_types: list = field(default_factory=list)  # of the articulated parts, after the rules
 
     def to_json(self) -> dict:
         return dict(self.__dict__)
@@ -48,6 +51,9 @@ class Manifest:
     skipped: list[dict] = field(default_factory=list)
     textures: list[dict] = field(default_factory=list)
     hdris: list[dict] = field(default_factory=list)
+    review: list[dict] = field(default_factory=list)  # models whose front could not be decided
+    missing: list[str] = field(default_factory=list)  # reference ids not in the folder
+    unknown: list[str] = field(default_factory=list)  # folder ids not in the reference
 
     def model_dir(self, entry: ModelEntry) -> Path:
         return Path(self.root) / entry.path
@@ -72,6 +78,9 @@ class Manifest:
             d["textures"] = self.textures
         if self.hdris:
             d["hdris"] = self.hdris
+        for k in ("review", "missing", "unknown"):
+            if getattr(self, k):
+                d[k] = getattr(self, k)
         return d
 
     def write(self, path: str | Path, relative_root: bool = False) -> None:
@@ -99,7 +108,8 @@ class Manifest:
     def from_json(cls, d: dict) -> "Manifest":
         """The manifest of ``to_json`` (its root absolute)."""
         return cls(d["source"], d["root"], [ModelEntry(**m) for m in d["models"]], d.get("skipped", []),
-                   d.get("textures", []), d.get("hdris", []))
+                   d.get("textures", []), d.get("hdris", []), d.get("review", []), d.get("missing", []),
+                   d.get("unknown", []))
 
 
 def _rank(model_id: str) -> str:
@@ -120,8 +130,19 @@ def assign_splits(entries: list[ModelEntry], test_fraction: float = 0.2) -> None
 
 
 def index_models(root: str | Path, source: str, freeze: FreezeConfig | None = None, test_fraction: float = 0.2,
-                 progress: bool = False) -> Manifest:
-    """Load every model folder under ``root`` once; keep the usable ones, report the rest."""
+                 progress: bool = False, rules: dict | None = None, align: bool | None = None,
+                 reference: "Manifest | None" = None) -> Manifest:
+    """Load every model folder under ``root`` once; keep the usable ones, report the rest.
+
+    ``rules`` (category -> CategoryRule): joints of types a category lacks are frozen, and a
+    model whose articulated-part count falls outside its category's range is skipped.
+    ``align`` (default: for PartNet-Mobility sources) turns each model so its front faces +z
+    (alignment.py); ambiguous ones keep their yaw and are listed in ``review``.
+    ``reference``: a manifest of known ids (assets_manifest/partnet_mobility.json) whose split
+    and hand-set yaws are kept; ids it has that the folder lacks are listed in ``missing``, ids
+    it lacks in ``unknown``."""
+    from .alignment import detect_front
+
     root = Path(os.path.abspath(root))
     if not root.is_dir():
         raise AssetError(f"{root}: asset folder does not exist")
@@ -131,21 +152,68 @@ def index_models(root: str | Path, source: str, freeze: FreezeConfig | None = No
         from tqdm import tqdm
 
         dirs = tqdm(dirs, desc=f"indexing {root.name}", unit="model")
+    align = source == "partnet" if align is None else align
+    known = {e.id: e for e in reference.models} if reference is not None else {}
     man = Manifest(source, str(root))
     for d in dirs:
+        ref = known.get(f"pm-{d.name}" if source == "partnet" else d.name)
+        manual = ref is not None and ref.front.get("status") == "manual"
         try:
-            m = load_model(d, freeze, source=source)
+            m = load_model(d, freeze, source=source, rules=rules, yaw_deg=ref.yaw_deg if manual else 0.0)
+            front = {"status": "manual"} if manual else {}
+            if align and not manual:
+                f = detect_front(m)
+                front = f.to_json()
+                if f.status == "ok" and f.yaw_deg:
+                    m = load_model(d, freeze, source=source, rules=rules, yaw_deg=f.yaw_deg)
+                if f.status != "ok":
+                    man.review.append({"model": m.model_id, "path": d.name, "category": m.category, **front})
         except UnsupportedCategory as e:
             man.skipped.append({"path": d.name, "reason": str(e), "kind": "category"})
             continue
         except AssetError as e:
-            man.skipped.append({"path": d.name, "reason": str(e), "kind": "error"})
+            man.skipped.append({"path": d.name, "reason": str(e), "kind": "error", "category": _category_of(d)})
             continue
+        n = len(m.articulated)
         if not m.articulated:
-            man.skipped.append({"path": d.name, "reason": f"{d}: no articulated part after freezing", "kind": "error"})
+            man.skipped.append({"path": d.name, "reason": f"{d}: no articulated part after freezing", "kind": "parts",
+                                "category": m.category})
             continue
-        man.models.append(ModelEntry(m.model_id, m.category, source, d.name, "", m.checksum, len(m.articulated)))
+        if rules and m.category in rules and not rules[m.category].parts[0] <= n <= rules[m.category].parts[1]:
+            lo, hi = rules[m.category].parts
+            man.skipped.append({"path": d.name, "kind": "parts", "category": m.category,
+                                "reason": f"{d}: {n} articulated parts after freezing; "
+                                          f"{m.category} keeps {lo}-{hi} (the paper's table)"})
+            continue
+        man.models.append(ModelEntry(m.model_id, m.category, source, d.name, ref.split if ref else "", m.checksum, n,
+                                     m.yaw_deg, front, sorted({p.joint.type for p in m.articulated})))
+    assign_splits([e for e in man.models if not e.split], test_fraction)
+    if reference is not None:
+        have = {e.id for e in man.models} | {f"pm-{s['path']}" for s in man.skipped}
+        man.missing = sorted(set(known) - have, key=lambda i: (len(i), i))
+        man.unknown = sorted((e.id for e in man.models if e.id not in known), key=lambda i: (len(i), i))
+    return man
+
+
+def _category_of(model_dir: Path) -> str | None:
+    """The category a model folder claims, for reporting a model that failed to load."""
+    from ..categories import PARTNET_TO_CATEGORY
+
+    try:
+        return PARTNET_TO_CATEGORY.get(json.loads((model_dir / "meta.json").read_text()).get("model_cat"))
+    except (OSError, ValueError):
+        return None
+
+
+def manifest_from_ids(rows: list[tuple[str, str]], root: str = "", test_fraction: float = 0.2) -> Manifest:
+    """A reference manifest of PartNet-Mobility ids (id, category) with the deterministic 8:2
+    split per category; checksums are recorded when a local copy is indexed against it."""
+    for mid, cat in rows:
+        if cat not in CATEGORIES:
+            raise AssetError(f"id {mid}: category {cat!r} is not one of {list(CATEGORIES)}")
+    man = Manifest("partnet", root, [ModelEntry(f"pm-{mid}", cat, "partnet", mid, "", "") for mid, cat in rows])
     assign_splits(man.models, test_fraction)
+    man.models.sort(key=lambda e: (CATEGORIES.index(e.category), len(e.path), e.path))
     return man
 
 

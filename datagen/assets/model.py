@@ -78,6 +78,7 @@ class ArticulatedModel:
     frozen: list[dict] = field(default_factory=list)  # joints folded into a parent part, and why
     partnet_category: str = ""
     checksum: str = ""
+    yaw_deg: float = 0.0  # turn about +y applied at loading (alignment), degrees
 
     @property
     def articulated(self) -> list[Part]:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import logging
 import sys
 import time
@@ -9,6 +10,7 @@ import warnings
 from pathlib import Path
 
 EXIT_CONFIG = 2
+EXIT_DISK = 3
 
 
 class UsageError(ValueError):
@@ -26,6 +28,8 @@ def _config(args, extra_overrides=()):
     overrides = list(extra_overrides) + list(getattr(args, "overrides", []) or [])
     if getattr(args, "seed", None) is not None:
         overrides.append(f"seed={args.seed}")
+    if getattr(args, "cache_dir", None):
+        overrides.append(f"cache_dir={args.cache_dir}")
     cfg = load_config(args.config, overrides)
     if getattr(args, "scenes", None) is not None:
         for split in cfg.splits:
@@ -33,8 +37,21 @@ def _config(args, extra_overrides=()):
     return cfg
 
 
+def _shard(text: str | None):
+    if not text:
+        return None
+    try:
+        i, n = (int(x) for x in text.split("/"))
+    except ValueError:
+        raise UsageError(f"--shard {text!r}: expected i/N, e.g. 0/8") from None
+    if not 0 <= i < n:
+        raise UsageError(f"--shard {text!r}: need 0 <= i < N")
+    return i, n
+
+
 def cmd_generate(args) -> int:
-    from ..pipeline import OutputExists, generate
+    from ..executors import DiskFull
+    from ..pipeline import OutputExists, OutputLocked, generate
 
     cfg = _config(args)
     splits = args.split or None
@@ -44,17 +61,32 @@ def cmd_generate(args) -> int:
             print(f"config error: --split {bad[0]!r} is not in the config's splits {sorted(cfg.splits)}", file=sys.stderr)
             return EXIT_CONFIG
     try:
-        summary = generate(cfg, args.out, splits, resume=args.resume, progress=not args.no_progress, check=args.check)
-    except OutputExists as e:
+        summary = generate(cfg, args.out, splits, resume=args.resume, progress=not args.no_progress, check=args.check,
+                           executor=args.executor, address=args.address, shard=_shard(args.shard),
+                           verbose=args.verbose, workers=args.workers)
+    except (OutputExists, OutputLocked) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_CONFIG
+    except OSError as e:
+        if not isinstance(e, DiskFull) and e.errno != errno.ENOSPC:
+            raise
+        print(f"error: no space left on the device ({e.filename or e.strerror}); the finished scenes are kept, "
+              "free some space and run again with --resume", file=sys.stderr)
+        return EXIT_DISK
     t = summary["timings"]
+    run = summary["run"]
     frames = t["frames"]
     wall = summary["wall_seconds"]
     print(f"wrote {args.out}: " + ", ".join(f"{s} {v['scenes']} scenes / {v['frames']} frames"
                                             for s, v in summary["splits"].items()))
     if frames:
-        print(f"this run: {frames} frames in {wall:.1f} s ({wall / frames:.2f} s/frame; Cycles {t['render_seconds'] / frames:.2f} s/frame)")
+        print(f"this run ({run['executor']}, {run['workers']} workers): {frames} frames of {run['scenes']} scenes in "
+              f"{wall:.1f} s ({run['frames_per_second']:.3f} frames/s; Cycles {t['render_seconds'] / frames:.2f} s/frame; "
+              "seconds by stage: " + ", ".join(f"{k} {v:.1f}" for k, v in run["seconds"].items() if v) + ")")
+    if summary["camera_rejections"]:
+        print("cameras rejected by reason: " + ", ".join(f"{k} {v}" for k, v in summary["camera_rejections"].items()))
+    for m in summary["assets"]["skipped_models"]:
+        print(f"skipped model {m.get('model') or m.get('path')}: {m['reason'].splitlines()[0]}", file=sys.stderr)
     if summary["resumed_scenes"]:
         print(f"resumed: {summary['resumed_scenes']} finished scenes kept")
     for f in summary["skipped_scenes"]:
@@ -68,6 +100,19 @@ def cmd_generate(args) -> int:
             print(f"  {e}", file=sys.stderr)
         if c["failed_frames"]:
             return 1
+    return 0
+
+
+def cmd_merge(args) -> int:
+    from ..pipeline import OutputLocked, merge
+
+    try:
+        data = merge(args.out, args.shards)
+    except (OutputLocked, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    print(f"merged {len(args.shards)} shards into {args.out}: " + ", ".join(
+        f"{s} {v['scenes']} scenes / {v['frames']} frames" for s, v in data["splits"].items()))
     return 0
 
 
@@ -92,25 +137,31 @@ def cmd_assets_build(args) -> int:
 
 
 def cmd_assets_index(args) -> int:
-    from ..assets.manifest import index_models
-    from ..config import FreezeConfig
+    from ..assets.fit import fit_markdown, paper_fit
+    from ..assets.manifest import Manifest, index_hdris, index_models, index_textures
 
-    from ..assets.manifest import index_hdris, index_textures
-
-    man = index_models(args.partnet_dir, "partnet", FreezeConfig(), args.test_fraction, progress=True)
+    cfg = _config(args)
+    reference = Manifest.read(args.manifest) if args.manifest else None
+    man = index_models(args.partnet_dir, "partnet", cfg.assets.freeze, args.test_fraction, progress=True,
+                       rules=cfg.assets.rules, reference=reference)
     if args.textures:
         man.textures = index_textures(args.textures, args.test_fraction)
     if args.hdris:
         man.hdris = index_hdris(args.hdris, args.test_fraction)
+    fit = paper_fit(man)
     man.write(args.out, relative_root=args.relative)
-    by_cat = {}
-    for m in man.models:
-        by_cat.setdefault(m.category, {"trainval": 0, "test": 0})[m.split] += 1
-    print(f"indexed {len(man.models)} models into {args.out}; skipped {len(man.skipped)}")
-    for c, v in sorted(by_cat.items()):
-        print(f"  {c:16s} trainval {v['trainval']:4d}  test {v['test']:4d}")
+    table = fit_markdown(fit)
+    Path(args.out).with_suffix(".fit.md").write_text(table)
+    print(f"indexed {len(man.models)} models into {args.out}; skipped {len(man.skipped)}; "
+          f"front turned on {sum(1 for m in man.models if m.yaw_deg)}; to review {len(man.review)}")
+    print(table)
     for s in man.skipped:
         print(f"  skipped {s['path']}: {s['reason']}")
+    for r in man.review:
+        print(f"  review {r['model']}: front {r['status']} (votes {r.get('votes')})")
+    if reference is not None:
+        print(f"  against {args.manifest}: {len(man.missing)} ids missing here, {len(man.unknown)} ids unknown to it"
+              + (f" ({', '.join(man.unknown)})" if man.unknown else ""))
     return 0
 
 
@@ -135,8 +186,10 @@ def cmd_assets_shapes(args) -> int:
 def cmd_assets_preview(args) -> int:
     from ..report.preview import contact_sheet
 
-    cfg = _config(args)
-    path = contact_sheet(cfg, args.out, size=args.size, samples=args.samples)
+    extra = ["assets.source=manifest", f"assets.manifest={args.manifest}"] if args.manifest else []
+    cfg = _config(args, extra)
+    per = None if args.all or args.manifest else 1
+    path = contact_sheet(cfg, args.out, size=args.size, samples=args.samples, per_category=per)
     print(f"wrote {path}")
     return 0
 
@@ -175,6 +228,8 @@ def build_parser() -> argparse.ArgumentParser:
     def cfg_args(sp, default="configs/default.yaml"):
         sp.add_argument("--config", default=default, help="YAML config (default: %(default)s)")
         sp.add_argument("--seed", type=int, help="global seed (overrides the config)")
+        sp.add_argument("--cache-dir", help="the asset and shape cache (overrides cache_dir; on a cluster, a folder "
+                                            "every node sees)")
         sp.epilog = "Config overrides key.sub=value may stand anywhere among the options."
         sp.set_defaults(takes_overrides=True)
 
@@ -186,8 +241,18 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     g.add_argument("--check", action="store_true",
                    help="run validate --deep on every scene as it is written (check.json); exit 1 if a frame fails")
+    g.add_argument("--executor", default="local", choices=["local", "ray"], help="where scenes run (default: %(default)s)")
+    g.add_argument("--address", help="ray: a cluster to join (auto, or HOST:PORT); none starts a local one")
+    g.add_argument("--workers", type=int, help="worker processes (overrides the config's workers)")
+    g.add_argument("--shard", help="i/N: only the i-th of N disjoint scene sets (then datagen merge)")
+    g.add_argument("--verbose", action="store_true", help="Blender's own output on the terminal, not in OUT/logs/")
     g.add_argument("--no-progress", action="store_true")
     g.set_defaults(fn=cmd_generate)
+
+    mg = sub.add_parser("merge", help="merge shard outputs (generate --shard i/N) into one dataset")
+    mg.add_argument("out")
+    mg.add_argument("shards", nargs="+")
+    mg.set_defaults(fn=cmd_merge)
 
     v = sub.add_parser("validate", help="check a dataset against its contract")
     v.add_argument("dir")
@@ -202,8 +267,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--out", required=True)
     b.set_defaults(fn=cmd_assets_build)
-    i = asub.add_parser("index", help="index a local PartNet-Mobility copy into a manifest")
+    i = asub.add_parser("index", help="index a local PartNet-Mobility copy into a manifest (and its paper-fit table)")
+    cfg_args(i)
     i.add_argument("--partnet-dir", required=True)
+    i.add_argument("--manifest", help="reference ids with their split (assets_manifest/partnet_mobility.json): "
+                                      "kept, and the copy checked against them")
     i.add_argument("--out", required=True)
     i.add_argument("--test-fraction", type=float, default=0.2)
     i.add_argument("--textures", help="also list the texture sets of this folder")
@@ -221,6 +289,8 @@ def build_parser() -> argparse.ArgumentParser:
     pv.add_argument("--out", required=True)
     pv.add_argument("--size", type=int, default=256, help="tile size in pixels")
     pv.add_argument("--samples", type=int, default=16)
+    pv.add_argument("--manifest", help="every model of this manifest (e.g. datagen assets index --out), fronts marked")
+    pv.add_argument("--all", action="store_true", help="every model of the source, not one per category")
     pv.set_defaults(fn=cmd_assets_preview)
 
     d = sub.add_parser("debug-scene", help="render one scene with its labels drawn on it")

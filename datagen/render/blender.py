@@ -12,16 +12,18 @@ from __future__ import annotations
 
 import logging
 import os
-import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-import bpy
+from . import blender_tmp
 
-from ..fileio import read_exr
+with blender_tmp():
+    import bpy
+
+from ..fileio import private_tmpdir, read_exr
 from ..geometry import CV_FROM_GL
 from ..mesh import uv_mapped
 from ..scene.posed import placed_meshes, room_mesh
@@ -71,16 +73,23 @@ def select_device(preference: str = "auto") -> str:
 class BlenderSession:
     """One worker's Blender: reset per scene so memory stays flat over many scenes."""
 
-    def __init__(self, device: str = "auto", threads: int = 0):
+    def __init__(self, device: str = "auto", threads: int = 0, tmp_root: Path | None = None):
+        """``tmp_root``: where the render's scratch folder goes (the output folder, so a killed
+        worker's files are cleaned with the rest of its leftovers); else the system temp."""
         self.device_pref = device
         self.threads = threads
         self.device = None
-        self.tmp = Path(tempfile.mkdtemp(prefix="datagen-render-"))
+        if tmp_root is not None:
+            self.tmp = Path(tmp_root) / f".tmp-render-{os.getpid()}"
+            self.tmp.mkdir(parents=True, exist_ok=True)
+        else:
+            self.tmp = private_tmpdir("render")
         self.build_seconds = 0.0
         self.placed: list = []  # (Blender object, PlacedMesh) of the scene built last
 
     def _reset(self, spec: SceneSpec) -> None:
-        bpy.ops.wm.read_factory_settings(use_empty=True)
+        with blender_tmp():
+            bpy.ops.wm.read_factory_settings(use_empty=True)
         bpy.data.orphans_purge(do_recursive=True)
         scene = bpy.context.scene
         scene.render.engine = "CYCLES"
@@ -96,7 +105,11 @@ class BlenderSession:
         c.use_denoising = bool(r.denoise)
         c.max_bounces = int(r.max_bounces)
         c.use_animated_seed = False
-        c.use_light_tree = False  # one environment and at most one lamp: the tree only costs time
+        c.denoising_input_passes = "RGB_ALBEDO_NORMAL" if r.denoise_guides else "RGB"
+        c.denoising_prefilter = r.denoise_prefilter.upper()
+        c.use_light_tree = bool(r.light_tree)
+        c.caustics_reflective = c.caustics_refractive = bool(r.caustics)
+        c.sample_clamp_indirect = float(r.clamp_indirect)
         scene.render.threads_mode = "FIXED" if self.threads else "AUTO"
         if self.threads:
             scene.render.threads = self.threads

@@ -9,11 +9,11 @@ world frame (glTF is y-up, like ours).
 """
 from __future__ import annotations
 
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from ..fileio import private_tmp
 from ..geometry import box_corners, project
 from ..io import Frame, load_frame
 from ..roots import Roots
@@ -234,5 +234,5 @@ def debug_fresh(cfg, split: str, index: int, out: Path) -> list[Path]:
     from ..assets.library import asset_roots
     from ..pipeline import generate_scene
 
-    folder = generate_scene(cfg, split, index, Path(tempfile.mkdtemp(prefix="datagen-debug-")))
-    return debug_existing(folder, out, asset_roots(cfg))
+    with private_tmp("debug") as tmp:
+        return debug_existing(generate_scene(cfg, split, index, tmp), out, asset_roots(cfg))

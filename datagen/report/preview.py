@@ -39,12 +39,34 @@ def _spec(model, states_frac: float, size: int, samples: int, cache: Path):
                      render=RenderConfig(samples=samples, denoise=True, adaptive_threshold=0.02, max_bounces=4))
 
 
-def contact_sheet(cfg, out: str | Path, size: int = 256, samples: int = 16, per_category: int = 1) -> Path:
+def _front_arrow(draw, spec, model, x0: int, y0: int) -> None:
+    """An arrow from the model's centre along its +z (the front it was aligned to)."""
+    from ..geometry import project
+
+    b = model.bounds()
+    c = b.mean(0)
+    tip = c + np.array([0.0, 0.0, 0.75 * (b[1][2] - b[0][2]) + 0.1])
+    cam = spec.cameras[0]
+    T = np.linalg.inv(np.asarray(cam.world_from_camera))
+    uv, front = project(np.asarray(cam.K), np.stack([c, tip]) @ T[:3, :3].T + T[:3, 3])
+    if front.all():
+        (ax, ay), (bx, by) = uv + 0.5 + [x0, y0]
+        draw.line([(ax, ay), (bx, by)], fill=(230, 30, 30), width=3)
+        d = np.array([bx - ax, by - ay]) / max(np.hypot(bx - ax, by - ay), 1e-9)
+        n = np.array([-d[1], d[0]])
+        draw.polygon([(bx, by), tuple(np.array([bx, by]) - 10 * d + 5 * n), tuple(np.array([bx, by]) - 10 * d - 5 * n)],
+                     fill=(230, 30, 30))
+        draw.text((bx + 3, by - 10), "front", fill=(230, 30, 30))
+
+
+def contact_sheet(cfg, out: str | Path, size: int = 256, samples: int = 16, per_category: int | None = 1) -> Path:
+    """Every category's first ``per_category`` models (None: all), closed and at 70% open, with
+    an arrow on their front (+z) and their alignment yaw, for reviewing a manifest."""
     from PIL import Image, ImageDraw
 
+    from ..assets.library import load_entry, resolve_manifest
     from ..export.images import linear_to_srgb8
     from ..render.blender import BlenderSession
-    from ..assets.library import load_entry, resolve_manifest
 
     man = resolve_manifest(cfg, progress=False)
     rows = []
@@ -61,8 +83,11 @@ def contact_sheet(cfg, out: str | Path, size: int = 256, samples: int = 16, per_
             session.build(spec)
             fr = session.render(spec.cameras[0])
             sheet.paste(Image.fromarray(linear_to_srgb8(fr.rgb)), (c * size, r * (size + 18) + 18))
-        draw.text((4, r * (size + 18) + 3), f"{cat}  {mid}  ({len(model.articulated)} parts)  closed | opened 70%",
-                  fill="black")
+            _front_arrow(draw, spec, model, c * size, r * (size + 18) + 18)
+        e = man.get(mid)
+        status = e.front.get("status", "-") if e.front else "-"
+        draw.text((4, r * (size + 18) + 3), f"{cat}  {mid}  ({len(model.articulated)} parts, yaw {e.yaw_deg:+.0f}, "
+                                            f"front {status})  closed | opened 70%", fill="black")
     session.close()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)

@@ -52,7 +52,8 @@ def collect(root: Path) -> dict:
                 instances.append({"key": key, "split": split, "category": inst["category"], "model": inst["model"],
                                   "asset": inst["asset"], "ignored": inst["ignored"], "parts": n_art,
                                   "visible_fraction": inst["visible_fraction"],
-                                  "truncated_fraction": inst["truncated_fraction"], "size": sizes[inst["id"]]})
+                                  "truncated_fraction": inst["truncated_fraction"], "size": sizes[inst["id"]],
+                                  "scale": inst["scale"]})
             for p in meta["parts"]:
                 inst = next(i for i in meta["instances"] if i["id"] == p["instance"])
                 j = p["joint"]
@@ -117,10 +118,22 @@ def summarize(raw: dict) -> dict:
         "non_ignored_per_frame": dict(sorted(Counter(f["non_ignored"] for f in frames).items())),
         "joint_types": dict(sorted(Counter(p["type"] for p in parts).items())),
         "ignored_instances": sum(1 for i in inst if i["ignored"]),
+        "stretch": _stretch_summary(inst),
         "deep_check": {"frames_checked": sum(f["check"] is not None for f in frames),
                        "frames_failed": sorted(f["key"] for f in frames if f["check"] is False)},
         "warnings": warnings,
     }
+
+
+def _stretch_summary(inst: list[dict]) -> dict:
+    """Per axis the range and quartiles of scale / geometric mean of the instance's scales."""
+    if not inst:
+        return {}
+    s = np.array([i["scale"] for i in inst])
+    r = s / np.exp(np.log(s).mean(1, keepdims=True))
+    return {ax: {"min": float(r[:, k].min()), "p25": float(np.percentile(r[:, k], 25)),
+                 "median": float(np.median(r[:, k])), "p75": float(np.percentile(r[:, k], 75)), "max": float(r[:, k].max())}
+            for k, ax in enumerate("xyz")}
 
 
 def _png(fig) -> str:
@@ -149,6 +162,14 @@ def plots(raw: dict) -> dict[str, str]:
         axes[k].set_title(f"instance {name}, m")
         axes[k].tick_params(axis="x", rotation=70, labelsize=7)
     out["Size per category and axis"] = _png(fig)
+    fig, ax = plt.subplots(1, 1, figsize=(6, 3))
+    scales = np.array([i["scale"] for i in inst]) if inst else np.ones((0, 3))
+    stretch = scales / np.exp(np.log(scales).mean(1, keepdims=True)) if len(scales) else scales
+    for k, name in enumerate(("x (width)", "y (height)", "z (depth)")):
+        ax.hist(stretch[:, k], bins=30, alpha=0.6, label=name)
+    ax.set_title("per-axis stretch of instances: scale / geometric mean of the three")
+    ax.legend(fontsize=8)
+    out["Per-axis stretch (anisotropic resize)"] = _png(fig)
     fig, axes = plt.subplots(1, 3, figsize=(12, 3))
     axes[0].hist([i["parts"] for i in inst], bins=np.arange(0.5, 15.5, 1), color="C0")
     axes[0].set_title("articulated parts per instance")

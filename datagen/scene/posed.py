@@ -68,6 +68,12 @@ def part_mesh_world(inst: InstanceSpec, part: PartSpec) -> trimesh.Trimesh:
     return trimesh.util.concatenate(ms) if len(ms) > 1 else ms[0]
 
 
+# The floor's top lies this far below y = 0, where instances stand: a model surface at y = 0
+# facing up (the floor of an open tub) would otherwise be coplanar with the floor, and the
+# render and the ray cast could each pick a different one of the two (found on 11700).
+FLOOR_DROP = 1e-3
+
+
 def room_mesh(room: RoomSpec, thickness: float = 0.05) -> trimesh.Trimesh:
     """Floor slab (the first 12 faces) and four walls, world frame."""
     (x0, x1), (z0, z1), h = room.x, room.z, room.height
@@ -78,7 +84,7 @@ def room_mesh(room: RoomSpec, thickness: float = 0.05) -> trimesh.Trimesh:
         return trimesh.creation.box(extents=hi - lo, transform=trimesh.transformations.translation_matrix((lo + hi) / 2))
 
     return trimesh.util.concatenate([
-        bx((x0 - t, -t, z0 - t), (x1 + t, 0.0, z1 + t)),
+        bx((x0 - t, -t - FLOOR_DROP, z0 - t), (x1 + t, -FLOOR_DROP, z1 + t)),
         bx((x0 - t, 0, z0 - t), (x0, h, z1 + t)),
         bx((x1, 0, z0 - t), (x1 + t, h, z1 + t)),
         bx((x0, 0, z0 - t), (x1, h, z0)),

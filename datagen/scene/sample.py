@@ -45,7 +45,8 @@ def available_categories(cfg: Config, man: Manifest, split: str) -> list[str]:
 
 
 def _choose_instances(cfg: Config, man: Manifest, split: str, index: int, rs: np.random.Generator,
-                      bad_models: dict) -> list[InstanceSpec]:
+                      log: dict) -> list[InstanceSpec]:
+    bad_models = log["skipped_models"]
     pools = man.by_split(split, cfg.assets.categories)
     cats = available_categories(cfg, man, split)
     if not cats:
@@ -73,7 +74,7 @@ def _choose_instances(cfg: Config, man: Manifest, split: str, index: int, rs: np
                 candidates = [c for c in candidates if c.id != entry.id]
         if model is None:
             raise SceneFailed(f"no usable {cat} model in split {split!r}: {sorted(bad_models)}")
-        inst = sample_instance(model, rs, cfg.augment)
+        inst = sample_instance(model, rs, cfg.augment, log)
         inst.id = k + 1
         out.append(inst)
     return out
@@ -136,7 +137,7 @@ def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: l
     import time
 
     log = {"attempts": 0, "placement_rejections": 0, "camera_rejections": {}, "cameras_sampled": 0, "failures": [],
-           "skipped_models": {}}
+           "skipped_models": {}, "state_resamples": 0}
     timings = timings if timings is not None else {}
     timings.setdefault("placement", 0.0)
     timings.setdefault("cameras", 0.0)
@@ -144,7 +145,7 @@ def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: l
         log["attempts"] = attempt + 1
         t0 = time.perf_counter()
         rs = scene_rng(cfg.seed, split, index, attempt, "scene")
-        instances = _choose_instances(cfg, man, split, index, rs, log["skipped_models"])
+        instances = _choose_instances(cfg, man, split, index, rs, log)
         try:
             footprints, rej = place_instances(instances, rs, cfg.scene)
         except PlacementFailed as e:

@@ -9,8 +9,11 @@ folder and renamed).
 from __future__ import annotations
 
 import hashlib
+import errno
 import json
+import logging
 import multiprocessing as mp
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -24,12 +27,14 @@ from ..assets.manifest import Manifest
 from ..assets.model import ArticulatedModel, AssetError, load_pieces
 from ..config import Config, ShapeConfig
 from ..faults import checkpoint
-from ..fileio import atomic_dir, write_json
+from ..fileio import atomic_dir, read_json, tree_checksums, write_json
 from ..seeding import rng as make_rng
 from .occupancy import OccupancySampler, decimate, write_occupancy
 from .watertight import ShapeError, is_closed_volume, make_watertight
 
-SHAPE_VERSION = 4  # 4: occupancy.npz has kind, loc, scale, sigmas
+log = logging.getLogger("datagen")
+
+SHAPE_VERSION = 5  # 5: info.json records every file's checksum; 4: occupancy kind, loc, scale
 
 
 def shape_key(model: ArticulatedModel, flip: bool, sc: ShapeConfig) -> str:
@@ -72,7 +77,10 @@ def build_asset_shapes(model: ArticulatedModel, flip: bool, sc: ShapeConfig, cac
     key = shape_key(model, flip, sc)
     final = cache_dir / "shapes" / key[:2] / key
     if (final / "info.json").exists():
-        return final
+        if entry_is_whole(final):
+            return final
+        log.warning("shape cache entry %s is damaged (checksums differ): rebuilding it", final)
+        shutil.rmtree(final, ignore_errors=True)
     aid = f"{model.model_id}-flip" if flip else model.model_id
     parts = asset_parts(model, flip)
     info = {"asset": aid, "key": key, "settings": sc.model_dump(), "parts": []}
@@ -92,9 +100,20 @@ def build_asset_shapes(model: ArticulatedModel, flip: bool, sc: ShapeConfig, cac
                                                           [p.box_size for p in ok], sc.faces_per_instance))) if ok else {}
     with atomic_dir(final) as tmp:
         _write_parts(tmp, parts, watertight, errors, timings, pieces, budget, sc, aid, info)
+        info["files"] = tree_checksums(tmp)
         write_json(tmp / "info.json", info)
         checkpoint("shape_asset")
     return final
+
+
+def entry_is_whole(folder: Path) -> bool:
+    """Whether a cache entry's files are those its info.json recorded (a killed worker or a full
+    disk can leave one truncated)."""
+    try:
+        recorded = read_json(folder / "info.json").get("files")
+    except (OSError, ValueError):
+        return False
+    return recorded is not None and tree_checksums(folder, skip=("info.json",)) == recorded
 
 
 def _write_parts(tmp: Path, parts, watertight, errors, timings, pieces, budget, sc: ShapeConfig, aid: str,
@@ -140,15 +159,22 @@ def _job(args):
     try:
         model = load_entry(man, model_id, cfg)
         return model_id, flip, str(build_asset_shapes(model, flip, cfg.shape, cfg.resolved_cache_dir())), ""
+    except OSError as e:
+        if e.errno == errno.ENOSPC:  # a full disk stops the run; it is not the model's fault
+            raise
+        return model_id, flip, "", f"{e.__class__.__name__}: {e}"
     except Exception as e:
         return model_id, flip, "", f"{e.__class__.__name__}: {e}"
 
 
 def fill_cache(cfg: Config, man: Manifest, assets: list[tuple[str, bool]], progress: bool = True,
-               workers: int | None = None) -> dict[tuple[str, bool], tuple[str, str]]:
-    """Build the shapes of ``assets`` (model id, flip) in parallel; returns cache dir or error."""
+               workers: int | None = None, executor=None) -> dict[tuple[str, bool], tuple[str, str]]:
+    """Build the shapes of ``assets`` (model id, flip) in parallel -- as tasks of ``executor``
+    when it has its own workers (Ray) -- and return each one's cache folder or error."""
     workers = workers or cfg.workers
     jobs = [(cfg.model_dump_json(), json.dumps(man.to_json()), m, f) for m, f in assets]
+    if executor is not None and getattr(executor, "name", "local") != "local" and jobs:
+        return {(m, f): (path, err) for m, f, path, err in executor.map_tasks(_job, jobs)}
     bar = None
     if progress and jobs:
         from tqdm import tqdm

@@ -33,12 +33,12 @@ def _link_or_copy(src: Path, dst: Path) -> None:
         shutil.copy2(src, dst)
 
 
-def export_assets(cfg: Config, man: Manifest, out: Path, progress: bool = True) -> dict:
+def export_assets(cfg: Config, man: Manifest, out: Path, progress: bool = True, executor=None) -> dict:
     """Write ``assets/<asset_id>/`` (asset.json and part shapes) for every asset in use."""
     used = used_assets(out)
     roots = asset_roots(cfg, man).with_dataset(out)
     todo = sorted({(m, f) for m, f, _ in used.values()})
-    built = fill_cache(cfg, man, todo, progress)
+    built = fill_cache(cfg, man, todo, progress, executor=executor)
     report = {"assets": len(used), "errors": []}
     for aid, (model_id, flip, split) in sorted(used.items()):
         path, err = built[(model_id, flip)]

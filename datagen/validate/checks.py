@@ -20,7 +20,8 @@ import numpy as np
 
 from ..fileio import read_depth_exr, read_png
 from ..geometry import backproject, is_rotation, points_in_box
-from ..layout import DATASET_FILE, FRAME_FILES, SCENE_FILE, iter_scenes
+from ..layout import DATASET_FILE, FRAME_FILES, LISTS, SCENE_FILE, iter_scenes
+from ..layout import frames as frames_of
 from ..roots import RootError, Roots
 
 JOINT_TYPES = ("fixed", "revolute", "prismatic")
@@ -254,6 +255,22 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
                 rep.fail(where, f"part {p['id']}: only {inside * 100:.1f}% of its pixels lie inside its box (< 98%)")
 
 
+def check_lists(root: Path, rep: Report) -> None:
+    """train.txt and val.txt, where present: disjoint, every line a trainval frame on disk, and
+    together every trainval frame."""
+    lists = {name: (root / f).read_text().split() for name, f in LISTS.items() if (root / f).exists()}
+    if not lists:
+        return
+    frames_on_disk = {f"trainval/{sc.name}/{fr.name}" for _, sc in iter_scenes(root, ("trainval",)) for fr in frames_of(sc)}
+    listed = [k for v in lists.values() for k in v]
+    if len(listed) != len(set(listed)):
+        rep.fail(root, "train.txt and val.txt share frames or repeat one")
+    if set(listed) != frames_on_disk:
+        extra, miss = sorted(set(listed) - frames_on_disk)[:3], sorted(frames_on_disk - set(listed))[:3]
+        rep.fail(root, f"train.txt + val.txt differ from the trainval frames on disk (listed, not on disk: {extra}; "
+                       f"on disk, not listed: {miss})")
+
+
 def check_scene(sc: Path, rep: Report, assets_dir: Path | None, deep: bool, hfov_deg: float | None,
                 roots: Roots | None = None) -> None:
     """One scene folder's frames (and, with ``deep``, its labels against the ray cast).
@@ -312,6 +329,7 @@ def validate(root: str | Path, deep: bool = False, progress: bool = False, roots
         it = tqdm(scenes, desc="validate", unit="scene")
     for sc in it:
         check_scene(sc, rep, assets_dir, deep, hfov, roots)
+    check_lists(root, rep)
     if assets_dir.is_dir():
         for d in sorted(assets_dir.iterdir()):
             if d.is_dir():

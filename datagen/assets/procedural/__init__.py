@@ -30,4 +30,10 @@ def build_library(out_dir: str | Path, per_category: int, seed: int = 0, categor
         from tqdm import tqdm
 
         jobs = tqdm(jobs, desc="procedural models", unit="model")
-    return [build_model(c, i, out_dir, seed) for c, i in jobs]
+    from ...faults import checkpoint
+
+    out = []
+    for c, i in jobs:
+        out.append(build_model(c, i, out_dir, seed))
+        checkpoint("library_model")
+    return out

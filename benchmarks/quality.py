@@ -1,0 +1,255 @@
+"""Render quality per second: Cycles settings against a converged reference of the same frames.
+
+    python -m benchmarks quality                       # the grid on 3 frames at half size, 1,024-sample references
+    python -m benchmarks quality --quality-scale 1     # at the config's size (4x the time)
+
+For a fixed set of frames of the default config (procedural models of both splits, and a
+PartNet-Mobility fixture scene where ``../shared`` is there), a reference is rendered once
+with ``--reference-samples`` samples, no adaptive sampling and no denoiser, and cached under
+the cache folder. Every setting of the grid then renders the same frames (same scene, same
+camera, same seed) and is scored on the 8-bit sRGB image that ``rgb.png`` stores: PSNR and
+SSIM against the reference, mean and worst frame, seconds per frame for Cycles alone and end
+to end (scene build shared over the config's frames per scene, plus export). Printed as a
+table with the Pareto front (no other setting is both faster and better on the worst frame),
+and the pick: the fastest setting whose worst frame reaches ``--min-psnr`` dB.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+FIXTURES = REPO.parent / "shared" / "fixtures" / "partnet_mobility"
+
+# (label, render overrides); the first group sweeps samples, the rest vary one thing at 4 or 8
+GRID = [
+    ("1 spp", {"samples": 1}),
+    ("2 spp", {"samples": 2}),
+    ("4 spp", {"samples": 4}),
+    ("8 spp", {"samples": 8}),
+    ("16 spp", {"samples": 16}),
+    ("32 spp", {"samples": 32}),
+    ("8 spp, no denoiser", {"samples": 8, "denoise": False}),
+    ("64 spp, no denoiser", {"samples": 64, "denoise": False}),
+    ("4 spp, no guides", {"samples": 4, "denoise_guides": False}),
+    ("8 spp, no guides", {"samples": 8, "denoise_guides": False}),
+    ("4 spp, prefilter fast", {"samples": 4, "denoise_prefilter": "fast"}),
+    ("4 spp, prefilter none", {"samples": 4, "denoise_prefilter": "none"}),
+    ("4 spp, 2 bounces", {"samples": 4, "max_bounces": 2}),
+    ("4 spp, 8 bounces", {"samples": 4, "max_bounces": 8}),
+    ("8 spp, 2 bounces", {"samples": 8, "max_bounces": 2}),
+    ("4 spp, light tree", {"samples": 4, "light_tree": True}),
+    ("4 spp, no caustics", {"samples": 4, "caustics": False}),
+    ("4 spp, clamp 3", {"samples": 4, "clamp_indirect": 3.0}),
+    ("8 spp, adaptive 0.01", {"samples": 8, "adaptive_threshold": 0.01}),
+    ("8 spp, adaptive 0.1", {"samples": 8, "adaptive_threshold": 0.1}),
+    ("16 spp, adaptive 0.1", {"samples": 16, "adaptive_threshold": 0.1}),
+    ("1024 spp, adaptive 0.01 (BlenderProc-like)", {"samples": 1024, "adaptive_threshold": 0.01}),
+]
+TINY_GRID = [GRID[0], GRID[6]]
+
+
+def _frames(cfg, fixtures: bool, count: int):
+    """(name, scene spec, camera) of the benchmark's frames: camera 0 of the first scenes."""
+    from datagen.assets.library import resolve_manifest
+    from datagen.pipeline import hdr_pools
+    from datagen.scene.sample import SceneFailed, sample_scene
+
+    sources = [("procedural", cfg)]
+    if fixtures and FIXTURES.is_dir():
+        real = cfg.model_copy(deep=True)
+        real.assets = real.assets.model_copy(update={"source": "partnet", "partnet_dir": str(FIXTURES)})
+        sources.append(("partnet", real))
+    picks = [("procedural", "trainval", 0), ("procedural", "test", 0), ("partnet", "trainval", 0),
+             ("procedural", "trainval", 1), ("partnet", "test", 0), ("procedural", "test", 1)]
+    out = []
+    for source, c in sources:
+        man = resolve_manifest(c, progress=False)
+        pools = hdr_pools(c, ["trainval", "test"])
+        for src, split, index in picks:
+            if src != source:
+                continue
+            try:
+                spec = sample_scene(c, man, split, index, pools[split])
+            except SceneFailed as e:  # e.g. no models of that split in a small library
+                print(f"[quality] {source} {split} scene {index} left out: {e}")
+                continue
+            out.append((f"{source} {split} {index}", spec, spec.cameras[0]))
+    order = {f"{s} {sp} {i}": k for k, (s, sp, i) in enumerate(picks)}
+    return sorted(out, key=lambda f: order[f[0]])[:count]
+
+
+def _with_render(spec, **settings):
+    import copy
+
+    s = copy.copy(spec)
+    s.render = spec.render.model_copy(update=settings)
+    return s
+
+
+def _srgb(rgb) -> np.ndarray:
+    from datagen.export.images import linear_to_srgb8
+
+    return linear_to_srgb8(rgb).astype(np.float64) / 255.0
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = float(np.mean((a - b) ** 2))
+    return 99.0 if mse == 0 else 10.0 * np.log10(1.0 / mse)
+
+
+def ssim(a: np.ndarray, b: np.ndarray) -> float:
+    from skimage.metrics import structural_similarity
+
+    return float(structural_similarity(a, b, channel_axis=2, data_range=1.0))
+
+
+def _render(session, spec, cam, log: Path):
+    from datagen.executors import native_output
+
+    with native_output(log):  # Blender's chatter
+        session.build(spec)
+        fr = session.render(cam)
+    return fr, session.build_seconds
+
+
+def _reference(session, spec, cam, samples: int, cache: Path, log: Path) -> np.ndarray:
+    scene = {k: v for k, v in spec.to_json().items() if k != "render"}  # the reference ignores the grid's defaults
+    key = hashlib.sha256(json.dumps([scene, cam.id, samples], sort_keys=True, default=str).encode()).hexdigest()[:16]
+    path = cache / f"{key}.npy"
+    if path.is_file():
+        return np.load(path)
+    ref = _with_render(spec, samples=samples, adaptive_threshold=0.0, denoise=False)
+    fr, _ = _render(session, ref, cam, log)
+    img = _srgb(fr.rgb)
+    cache.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp.npy")
+    np.save(tmp, img)
+    tmp.replace(path)
+    return img
+
+
+def pareto(rows: list[dict]) -> list[dict]:
+    """Rows no other row beats on end-to-end seconds and worst-frame PSNR at once."""
+    def beats(o, r):
+        return (o["seconds_end_to_end"] <= r["seconds_end_to_end"] and o["psnr_worst"] >= r["psnr_worst"]
+                and (o["seconds_end_to_end"] < r["seconds_end_to_end"] or o["psnr_worst"] > r["psnr_worst"]))
+
+    return [r for r in rows if not any(beats(o, r) for o in rows)]
+
+
+def _crops(picture: Path, names, ref_imgs, chosen_imgs, cheap_imgs, labels) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(names), 3, figsize=(10.5, 2.2 * len(names)), squeeze=False)
+    for k, name in enumerate(names):
+        h, w = ref_imgs[k].shape[:2]
+        y0, x0, ch, cw = h // 4, w // 3, h // 2, w // 3
+        for j, (img, label) in enumerate(zip((ref_imgs[k], chosen_imgs[k], cheap_imgs[k]), labels)):
+            ax = axes[k][j]
+            ax.imshow(np.clip(img[y0:y0 + ch, x0:x0 + cw], 0, 1), interpolation="nearest")
+            ax.set_xticks([])
+            ax.set_yticks([])
+            if k == 0:
+                ax.set_title(label, fontsize=9)
+            if j == 0:
+                ax.set_ylabel(name, fontsize=8)
+    fig.tight_layout()
+    picture.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(picture, dpi=110, pil_kwargs={"quality": 85})
+    plt.close(fig)
+
+
+def markdown(rows: list[dict], front: list[dict], pick: dict | None, meta: dict) -> str:
+    lines = [f"Frames: {meta['frames']} ({', '.join(meta['names'])}) at {meta['width']}x{meta['height']}, "
+             f"reference {meta['reference_samples']} samples without denoiser; {meta['cores']} CPU cores, Cycles on CPU.",
+             "", "| setting | Cycles s/frame | end to end s/frame | PSNR mean | PSNR worst | SSIM mean | SSIM worst | front |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in sorted(rows, key=lambda r: r["seconds_end_to_end"]):
+        mark = "pick" if pick is r else ("yes" if r in front else "")
+        lines.append(f"| {r['setting']} | {r['seconds_render']:.2f} | {r['seconds_end_to_end']:.2f} | {r['psnr_mean']:.2f} | "
+                     f"{r['psnr_worst']:.2f} | {r['ssim_mean']:.4f} | {r['ssim_worst']:.4f} | {mark} |")
+    return "\n".join(lines) + "\n"
+
+
+def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024, scale: float = 1.0,
+                  min_psnr: float = 37.0, grid=None, picture: str | None = None, table: str | None = None,
+                  fixtures: bool = True) -> dict:
+    import os
+
+    from datagen.config import load_config
+    from datagen.export.writer import write_frame
+    from datagen.render.blender import BlenderSession
+
+    cfg = load_config(REPO / "configs" / "default.yaml", [*base, *([f"cache_dir={cache}"] if cache else [])])
+    if scale != 1.0:
+        cfg.camera = cfg.camera.model_copy(update={"width": max(16, round(cfg.camera.width * scale)),
+                                                   "height": max(9, round(cfg.camera.height * scale))})
+    grid = grid or GRID
+    todo = _frames(cfg, fixtures, frames)
+    cores = len(os.sched_getaffinity(0))
+    ref_cache = cfg.resolved_cache_dir() / "quality-references"
+    session = BlenderSession(cfg.render.device, cfg.render.threads)
+    names = [n for n, _, _ in todo]
+    print(f"[quality] {len(todo)} frames ({', '.join(names)}) at {cfg.camera.width}x{cfg.camera.height}; "
+          f"references {reference_samples} samples (cached in {ref_cache})", flush=True)
+    t = time.perf_counter()
+    log = Path(tempfile.gettempdir()) / f"datagen-quality-{os.getpid()}.log"
+    refs = [_reference(session, spec, cam, reference_samples, ref_cache, log) for _, spec, cam in todo]
+    print(f"[quality] references ready in {time.perf_counter() - t:.0f} s", flush=True)
+    rows, images = [], {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for label, settings in grid:
+            p, s, tr, te, imgs = [], [], [], [], []
+            for k, (name, spec, cam) in enumerate(todo):
+                spec_k = _with_render(spec, **settings)
+                fr, build = _render(session, spec_k, cam, log)
+                t0 = time.perf_counter()
+                write_frame(Path(tmp) / f"{k}", spec_k, cam, fr.rgb, fr.depth, fr.part)
+                export = time.perf_counter() - t0
+                img = _srgb(fr.rgb)
+                imgs.append(img)
+                p.append(psnr(img, refs[k]))
+                s.append(ssim(img, refs[k]))
+                tr.append(fr.render_seconds)
+                te.append(fr.render_seconds + build / cfg.camera.per_scene + export)
+            images[label] = imgs
+            row = {"setting": label, "render": settings, "seconds_render": float(np.mean(tr)),
+                   "seconds_end_to_end": float(np.mean(te)), "psnr_mean": float(np.mean(p)), "psnr_worst": float(np.min(p)),
+                   "ssim_mean": float(np.mean(s)), "ssim_worst": float(np.min(s)), "psnr_frames": p}
+            rows.append(row)
+            print(f"[quality] {label:24s} {row['seconds_render']:6.2f} s Cycles, {row['seconds_end_to_end']:6.2f} s end to end; "
+                  f"PSNR {row['psnr_mean']:5.2f} mean, {row['psnr_worst']:5.2f} worst; SSIM {row['ssim_mean']:.4f} mean, "
+                  f"{row['ssim_worst']:.4f} worst", flush=True)
+    session.close()
+    log.unlink(missing_ok=True)
+    front = pareto(rows)
+    ok = [r for r in rows if r["psnr_worst"] >= min_psnr]
+    pick = min(ok, key=lambda r: r["seconds_end_to_end"]) if ok else None
+    print("[quality] Pareto front (end-to-end seconds vs worst-frame PSNR): " +
+          "; ".join(f"{r['setting']} {r['seconds_end_to_end']:.2f} s {r['psnr_worst']:.2f} dB"
+                    for r in sorted(front, key=lambda r: r["seconds_end_to_end"])))
+    if pick:
+        print(f"[quality] pick: {pick['setting']} (fastest with the worst frame >= {min_psnr} dB): {pick['render']}")
+    else:
+        print(f"[quality] no setting reaches {min_psnr} dB on every frame")
+    meta = {"frames": len(todo), "names": names, "width": cfg.camera.width, "height": cfg.camera.height,
+            "reference_samples": reference_samples, "cores": cores}
+    if table:
+        Path(table).write_text(markdown(rows, front, pick, meta))
+        print(f"[quality] wrote {table}")
+    if picture:
+        cheap = min(rows, key=lambda r: r["seconds_end_to_end"])
+        chosen = pick or max(rows, key=lambda r: r["psnr_worst"])
+        _crops(Path(picture), names, refs, images[chosen["setting"]], images[cheap["setting"]],
+               (f"reference, {reference_samples} spp", f"chosen: {chosen['setting']}", f"cheapest: {cheap['setting']}"))
+        print(f"[quality] wrote {picture}")
+    return {"meta": meta, "rows": rows, "front": [r["setting"] for r in front], "pick": pick and pick["setting"]}

@@ -1,0 +1,37 @@
+"""Every benchmark section runs once at tiny size, so an entry point cannot break unseen.
+The figures they print are not checked: speed is measured by `make bench`, not by tests."""
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+pytestmark = pytest.mark.heavy
+
+
+def _bench(*args):
+    return subprocess.run([sys.executable, "-m", "benchmarks", *map(str, args)], cwd=REPO, capture_output=True,
+                          text=True, timeout=1200)
+
+
+def test_every_generator_section_runs_at_tiny_size(cache_dir, tmp_path):
+    r = _bench("--tiny", "--cache", cache_dir, "--json", tmp_path / "figures.json")
+    assert r.returncode == 0, r.stderr[-3000:]
+    for section in ("[scene]", "[render]", "[memory]", "[shapes]", "[scale]"):
+        assert section in r.stdout, (section, r.stdout[-2000:])
+    assert "ray" in r.stdout.split("[scale] executor", 1)[1]
+    assert (tmp_path / "figures.json").stat().st_size > 0
+
+
+def test_the_model_section_runs_at_tiny_size(tiny_dataset):
+    r = _bench("model", "--configs", "cpu-tiny", "--batches", "1", "--steps", "1", "--data", tiny_dataset,
+               "--frames", "1")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "s/step" in r.stdout and "predict with QO + PF" in r.stdout and "eval:" in r.stdout
+
+
+def test_an_unknown_section_is_one_clear_error():
+    r = _bench("rendr")
+    assert r.returncode == 2 and "unknown section 'rendr'" in r.stderr
