@@ -1,5 +1,6 @@
 """Real PartNet-Mobility models load exactly as SAPIEN reads them."""
 import json
+import os
 import shutil
 
 import numpy as np
@@ -101,7 +102,8 @@ def _link_from_mesh(model, visual):
     for link in robot.links:
         if link.name == visual.link:
             for v in link.visuals:
-                if str((FIXTURES / model.model_id[3:] / v.geometry.mesh.filename).resolve()) == visual.mesh:
+                # abspath, not resolve: the loader keeps a symlinked ../shared as it is given
+                if os.path.abspath(FIXTURES / model.model_id[3:] / v.geometry.mesh.filename) == visual.mesh:
                     return np.asarray(v.origin)
     raise KeyError(visual.mesh)
 
