@@ -47,6 +47,10 @@ LOG_DIR = "logs"
 class DiskFull(OSError):
     """No space left on the device: the run stops (finished scenes are kept)."""
 
+    @classmethod
+    def of(cls, e: OSError) -> "DiskFull":
+        return cls(errno.ENOSPC, os.strerror(errno.ENOSPC), e.filename)
+
 
 @dataclass
 class SceneResult:
@@ -163,11 +167,9 @@ class SceneWorker:
         """``run``, with a crash in one scene turned into its error (a full disk stops all)."""
         try:
             return self.run(split, index)
-        except OSError as e:
-            if e.errno == errno.ENOSPC:
-                raise DiskFull(errno.ENOSPC, os.strerror(errno.ENOSPC), e.filename) from None
-            return SceneResult(split, index, error=f"{e.__class__.__name__}: {e}\n{traceback.format_exc(limit=4)}")
         except Exception as e:  # a crash in one scene must not take the run down
+            if isinstance(e, OSError) and e.errno == errno.ENOSPC:
+                raise DiskFull.of(e) from None
             return SceneResult(split, index, error=f"{e.__class__.__name__}: {e}\n{traceback.format_exc(limit=4)}")
 
     def close(self) -> None:
@@ -267,7 +269,7 @@ class RayExecutor:
             yield from pool.map_unordered(lambda a, job: a.run.remote(*job), jobs)
         except self.ray.exceptions.RayTaskError as e:
             if isinstance(e.cause, OSError) and e.cause.errno == errno.ENOSPC:
-                raise DiskFull(errno.ENOSPC, os.strerror(errno.ENOSPC), e.cause.filename) from None
+                raise DiskFull.of(e.cause) from None
             raise
 
     def pids(self) -> list[int]:

@@ -207,7 +207,6 @@ def _generate(cfg, out, splits, resume, progress, shapes, check, executor, addre
         for f in failures:
             log.warning("scene %s/%s skipped: %s", f["split"], f["scene"], f["error"].splitlines()[0])
             log.debug("%s", f["error"])
-        clean_leftovers(out)  # scenes that failed half-way, workers that died
         t_shapes = time.perf_counter()
         if shapes:
             from .shape.export import export_assets

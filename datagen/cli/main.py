@@ -50,7 +50,6 @@ def _shard(text: str | None):
 
 
 def cmd_generate(args) -> int:
-    from ..executors import DiskFull
     from ..pipeline import OutputExists, OutputLocked, generate
 
     cfg = _config(args)
@@ -68,7 +67,7 @@ def cmd_generate(args) -> int:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_CONFIG
     except OSError as e:
-        if not isinstance(e, DiskFull) and e.errno != errno.ENOSPC:
+        if e.errno != errno.ENOSPC:  # DiskFull from a worker, or the driver's own write
             raise
         print(f"error: no space left on the device ({e.filename or e.strerror}); the finished scenes are kept, "
               "free some space and run again with --resume", file=sys.stderr)
