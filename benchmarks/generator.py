@@ -392,7 +392,10 @@ def main(argv=None) -> int:
     p.add_argument("--min-psnr", type=float, default=37.0, help="quality: the worst frame's PSNR the pick must reach")
     p.add_argument("--quality-table", help="quality: write the table (Markdown) here")
     p.add_argument("--quality-image", help="quality: save reference / chosen / cheapest crops here")
+    p.add_argument("--quality-cameras", type=int, default=1,
+                   help="quality: cameras of each scene rendered for the seconds (camera 0 is scored)")
     p.add_argument("--quality-only", nargs="+", metavar="LABEL", help="quality: only these settings of the grid")
+    p.add_argument("--quality-skip", nargs="+", default=[], metavar="LABEL", help="quality: leave these settings out")
     p.add_argument("--tiny", action="store_true",
                    help="every section once at tiny size: a smoke run (make test), its figures mean nothing")
     p.add_argument("--cache", help="cache folder (default: the config's)")
@@ -425,13 +428,16 @@ def main(argv=None) -> int:
         elif s == "quality":
             from .quality import GRID, bench_quality
 
-            if args.quality_only:
-                grid = [g for g in GRID if g[0] in args.quality_only]
-                if len(grid) != len(args.quality_only):
-                    p.error(f"--quality-only: choose from {', '.join(g[0] for g in GRID)}")
+            labels = {g[0] for g in GRID}
+            for flag, chosen in (("--quality-only", args.quality_only or []), ("--quality-skip", args.quality_skip)):
+                if set(chosen) - labels:
+                    p.error(f"{flag}: choose from {', '.join(g[0] for g in GRID)}")
+            if args.quality_only or args.quality_skip:
+                grid = [g for g in GRID if g[0] in (args.quality_only or labels) and g[0] not in args.quality_skip]
 
             out[s] = bench_quality(args.cache, base, args.quality_frames, args.reference_samples, args.quality_scale,
-                                   args.min_psnr, grid, args.quality_image, args.quality_table)
+                                   args.min_psnr, grid, args.quality_image, args.quality_table,
+                                   cameras=args.quality_cameras)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
     return 0

@@ -3,13 +3,16 @@
     python -m benchmarks quality                       # the grid on 3 frames at half size, 1,024-sample references
     python -m benchmarks quality --quality-scale 1     # at the config's size (4x the time)
 
-For a fixed set of frames of the default config (procedural models of both splits, and a
-PartNet-Mobility fixture scene where ``../shared`` is there), a reference is rendered once
-with ``--reference-samples`` samples, no adaptive sampling and no denoiser, and cached under
-the cache folder. Every setting of the grid then renders the same frames (same scene, same
+For a fixed set of frames of the default config (procedural models of both splits, and
+PartNet-Mobility fixture scenes of one-part and several-joint models where ``../shared`` is
+there; frames in the order of ``picks`` below), a reference is rendered once with
+``--reference-samples`` samples, no adaptive sampling and no denoiser, and cached under the
+cache folder. Every setting of the grid then renders the same frames (same scene, same
 camera, same seed) and is scored on the 8-bit sRGB image that ``rgb.png`` stores: PSNR and
 SSIM against the reference, mean and worst frame, seconds per frame for Cycles alone and end
-to end (scene build shared over the config's frames per scene, plus export). Printed as a
+to end (scene build shared over the config's frames per scene, plus export; with
+``--quality-cameras N`` the scene's first N cameras are rendered and the seconds are their mean,
+so what later cameras reuse under persistent data counts as in a run). Printed as a
 table with the Pareto front (no other setting is both faster and better on the worst frame),
 and the pick: the fastest setting whose worst frame reaches ``--min-psnr`` dB.
 """
@@ -23,8 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
+from datagen.export.images import linear_to_srgb8
+
 REPO = Path(__file__).resolve().parents[1]
-FIXTURES = REPO.parent / "shared" / "fixtures" / "partnet_mobility"
+FIXTURES = {"partnet": REPO.parent / "shared" / "fixtures" / "partnet_mobility",  # one moving part each
+            "partnet-more": REPO.parent / "shared" / "fixtures" / "partnet_mobility_more"}  # several joints
 
 # (label, render overrides); the first group sweeps samples, the rest vary one thing at 4 or 8
 GRID = [
@@ -34,6 +40,7 @@ GRID = [
     ("8 spp", {"samples": 8}),
     ("16 spp", {"samples": 16}),
     ("32 spp", {"samples": 32}),
+    ("64 spp", {"samples": 64}),
     ("8 spp, no denoiser", {"samples": 8, "denoise": False}),
     ("64 spp, no denoiser", {"samples": 64, "denoise": False}),
     ("4 spp, no guides", {"samples": 4, "denoise_guides": False}),
@@ -49,9 +56,32 @@ GRID = [
     ("8 spp, adaptive 0.01", {"samples": 8, "adaptive_threshold": 0.01}),
     ("8 spp, adaptive 0.1", {"samples": 8, "adaptive_threshold": 0.1}),
     ("16 spp, adaptive 0.1", {"samples": 16, "adaptive_threshold": 0.1}),
+    ("8 spp, denoiser balanced", {"samples": 8, "denoise_quality": "balanced"}),
+    ("8 spp, denoiser fast", {"samples": 8, "denoise_quality": "fast"}),
+    ("4 spp, denoiser balanced", {"samples": 4, "denoise_quality": "balanced"}),
+    ("6 spp, denoiser balanced", {"samples": 6, "denoise_quality": "balanced"}),
+    ("16 spp, denoiser balanced", {"samples": 16, "denoise_quality": "balanced"}),
+    ("8 spp, denoiser balanced, prefilter fast", {"samples": 8, "denoise_quality": "balanced",
+                                                  "denoise_prefilter": "fast"}),
+    ("8 spp, prefilter fast", {"samples": 8, "denoise_prefilter": "fast"}),
+    ("6 spp", {"samples": 6}),
+    ("12 spp", {"samples": 12}),
+    ("12 spp, prefilter fast", {"samples": 12, "denoise_prefilter": "fast"}),
+    ("16 spp, prefilter fast", {"samples": 16, "denoise_prefilter": "fast"}),
+    ("8 spp, path guiding", {"samples": 8, "path_guiding": True}),
+    ("4 spp, path guiding", {"samples": 4, "path_guiding": True}),
+    ("8 spp, glossy 2", {"samples": 8, "glossy_bounces": 2}),
+    ("8 spp, transmission 4, transparent 4", {"samples": 8, "transmission_bounces": 4, "transparent_bounces": 4}),
+    ("8 spp, tile 256", {"samples": 8, "tile_size": 256}),
+    ("8 spp, BVH spatial splits", {"samples": 8, "bvh_spatial_splits": True}),
+    ("8 spp, textures 512", {"samples": 8, "texture_limit": 512}),
+    ("8 spp, textures 128", {"samples": 8, "texture_limit": 128}),
+    ("8 spp, world map 256", {"samples": 8, "world_map_resolution": 256}),
+    ("8 spp, world map automatic", {"samples": 8, "world_map_resolution": 0}),
+    ("8 spp, no persistent data", {"samples": 8, "persistent_data": False}),
     ("1024 spp, adaptive 0.01 (BlenderProc-like)", {"samples": 1024, "adaptive_threshold": 0.01}),
 ]
-TINY_GRID = [GRID[0], GRID[6]]
+TINY_GRID = [g for g in GRID if g[0] in ("1 spp", "8 spp, no denoiser")]
 
 
 def _frames(cfg, fixtures: bool, count: int):
@@ -61,12 +91,14 @@ def _frames(cfg, fixtures: bool, count: int):
     from datagen.scene.sample import SceneFailed, sample_scene
 
     sources = [("procedural", cfg)]
-    if fixtures and FIXTURES.is_dir():
-        real = cfg.model_copy(deep=True)
-        real.assets = real.assets.model_copy(update={"source": "partnet", "partnet_dir": str(FIXTURES)})
-        sources.append(("partnet", real))
+    for name, folder in FIXTURES.items():
+        if fixtures and folder.is_dir():
+            real = cfg.model_copy(deep=True)
+            real.assets = real.assets.model_copy(update={"source": "partnet", "partnet_dir": str(folder)})
+            sources.append((name, real))
     picks = [("procedural", "trainval", 0), ("procedural", "test", 0), ("partnet", "trainval", 0),
-             ("procedural", "trainval", 1), ("partnet", "test", 0), ("procedural", "test", 1)]
+             ("partnet", "test", 0), ("partnet", "trainval", 1), ("procedural", "trainval", 1),
+             ("partnet-more", "trainval", 0), ("partnet-more", "test", 0), ("procedural", "test", 1)]
     out = []
     for source, c in sources:
         man = resolve_manifest(c, progress=False)
@@ -93,8 +125,6 @@ def _with_render(spec, **settings):
 
 
 def _srgb(rgb) -> np.ndarray:
-    from datagen.export.images import linear_to_srgb8
-
     return linear_to_srgb8(rgb).astype(np.float64) / 255.0
 
 
@@ -109,13 +139,16 @@ def ssim(a: np.ndarray, b: np.ndarray) -> float:
     return float(structural_similarity(a, b, channel_axis=2, data_range=1.0))
 
 
-def _render(session, spec, cam, log: Path):
+def _render(session, spec, cam, log: Path, cameras: int = 1):
+    """Camera ``cam`` of ``spec`` and the Cycles seconds per camera over the scene's first ``cameras``
+    (so what the scene's later cameras reuse, with persistent data, is shared as in a run)."""
     from datagen.executors import native_output
 
     with native_output(log):  # Blender's chatter
         session.build(spec)
         fr = session.render(cam)
-    return fr, session.build_seconds
+        seconds = [fr.render_seconds] + [session.render(c).render_seconds for c in spec.cameras[1:cameras]]
+    return fr, session.build_seconds, float(np.mean(seconds))
 
 
 def _reference(session, spec, cam, samples: int, cache: Path, log: Path) -> np.ndarray:
@@ -125,7 +158,7 @@ def _reference(session, spec, cam, samples: int, cache: Path, log: Path) -> np.n
     if path.is_file():
         return np.load(path)
     ref = _with_render(spec, samples=samples, adaptive_threshold=0.0, denoise=False)
-    fr, _ = _render(session, ref, cam, log)
+    fr, _, _ = _render(session, ref, cam, log)
     img = _srgb(fr.rgb)
     cache.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npy")
@@ -170,7 +203,8 @@ def _crops(picture: Path, names, ref_imgs, chosen_imgs, cheap_imgs, labels) -> N
 
 def markdown(rows: list[dict], front: list[dict], pick: dict | None, meta: dict) -> str:
     lines = [f"Frames: {meta['frames']} ({', '.join(meta['names'])}) at {meta['width']}x{meta['height']}, "
-             f"reference {meta['reference_samples']} samples without denoiser; {meta['cores']} CPU cores, Cycles on CPU.",
+             f"reference {meta['reference_samples']} samples without denoiser; {meta['cores']} CPU cores, Cycles on "
+             f"{meta['device']}; seconds per camera over {meta['cameras']} camera(s) of each scene.",
              "", "| setting | Cycles s/frame | end to end s/frame | PSNR mean | PSNR worst | SSIM mean | SSIM worst | front |",
              "|---|---|---|---|---|---|---|---|"]
     for r in sorted(rows, key=lambda r: r["seconds_end_to_end"]):
@@ -182,7 +216,7 @@ def markdown(rows: list[dict], front: list[dict], pick: dict | None, meta: dict)
 
 def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024, scale: float = 1.0,
                   min_psnr: float = 37.0, grid=None, picture: str | None = None, table: str | None = None,
-                  fixtures: bool = True) -> dict:
+                  fixtures: bool = True, cameras: int = 1) -> dict:
     import os
 
     from datagen.config import load_config
@@ -194,6 +228,7 @@ def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024
         cfg.camera = cfg.camera.model_copy(update={"width": max(16, round(cfg.camera.width * scale)),
                                                    "height": max(9, round(cfg.camera.height * scale))})
     grid = grid or GRID
+    cameras = max(1, min(cameras, cfg.camera.per_scene))
     todo = _frames(cfg, fixtures, frames)
     cores = len(os.sched_getaffinity(0))
     ref_cache = cfg.resolved_cache_dir() / "quality-references"
@@ -205,30 +240,36 @@ def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024
     log = Path(tempfile.gettempdir()) / f"datagen-quality-{os.getpid()}.log"
     refs = [_reference(session, spec, cam, reference_samples, ref_cache, log) for _, spec, cam in todo]
     print(f"[quality] references ready in {time.perf_counter() - t:.0f} s", flush=True)
-    rows, images = [], {}
+    # settings run round-robin within each frame, so the machine's slow drift hits every setting alike
+    acc = {label: {"p": [], "s": [], "tr": [], "te": []} for label, _ in grid}
+    images = {label: [] for label, _ in grid}
     with tempfile.TemporaryDirectory() as tmp:
-        for label, settings in grid:
-            p, s, tr, te, imgs = [], [], [], [], []
-            for k, (name, spec, cam) in enumerate(todo):
+        for k, (name, spec, cam) in enumerate(todo):
+            for label, settings in grid:
                 spec_k = _with_render(spec, **settings)
-                fr, build = _render(session, spec_k, cam, log)
+                fr, build, seconds = _render(session, spec_k, cam, log, cameras)
                 t0 = time.perf_counter()
                 write_frame(Path(tmp) / f"{k}", spec_k, cam, fr.rgb, fr.depth, fr.part)
                 export = time.perf_counter() - t0
-                img = _srgb(fr.rgb)
-                imgs.append(img)
-                p.append(psnr(img, refs[k]))
-                s.append(ssim(img, refs[k]))
-                tr.append(fr.render_seconds)
-                te.append(fr.render_seconds + build / cfg.camera.per_scene + export)
-            images[label] = imgs
-            row = {"setting": label, "render": settings, "seconds_render": float(np.mean(tr)),
-                   "seconds_end_to_end": float(np.mean(te)), "psnr_mean": float(np.mean(p)), "psnr_worst": float(np.min(p)),
-                   "ssim_mean": float(np.mean(s)), "ssim_worst": float(np.min(s)), "psnr_frames": p}
-            rows.append(row)
-            print(f"[quality] {label:24s} {row['seconds_render']:6.2f} s Cycles, {row['seconds_end_to_end']:6.2f} s end to end; "
-                  f"PSNR {row['psnr_mean']:5.2f} mean, {row['psnr_worst']:5.2f} worst; SSIM {row['ssim_mean']:.4f} mean, "
-                  f"{row['ssim_worst']:.4f} worst", flush=True)
+                img8 = linear_to_srgb8(fr.rgb)  # kept as 8 bits: a grid of full-size frames fits in memory
+                images[label].append(img8)
+                a = acc[label]
+                a["p"].append(psnr(img8 / 255.0, refs[k]))
+                a["s"].append(ssim(img8 / 255.0, refs[k]))
+                a["tr"].append(seconds)
+                a["te"].append(seconds + build / cfg.camera.per_scene + export)
+            print(f"[quality] frame {k + 1}/{len(todo)} ({name}) done", flush=True)
+    rows = []
+    for label, settings in grid:
+        a = acc[label]
+        row = {"setting": label, "render": settings, "seconds_render": float(np.mean(a["tr"])),
+               "seconds_end_to_end": float(np.mean(a["te"])), "psnr_mean": float(np.mean(a["p"])),
+               "psnr_worst": float(np.min(a["p"])), "ssim_mean": float(np.mean(a["s"])),
+               "ssim_worst": float(np.min(a["s"])), "psnr_frames": a["p"]}
+        rows.append(row)
+        print(f"[quality] {label:24s} {row['seconds_render']:6.2f} s Cycles, {row['seconds_end_to_end']:6.2f} s end to end; "
+              f"PSNR {row['psnr_mean']:5.2f} mean, {row['psnr_worst']:5.2f} worst; SSIM {row['ssim_mean']:.4f} mean, "
+              f"{row['ssim_worst']:.4f} worst; PSNR per frame " + " ".join(f"{x:.2f}" for x in a["p"]), flush=True)
     session.close()
     log.unlink(missing_ok=True)
     front = pareto(rows)
@@ -242,14 +283,15 @@ def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024
     else:
         print(f"[quality] no setting reaches {min_psnr} dB on every frame")
     meta = {"frames": len(todo), "names": names, "width": cfg.camera.width, "height": cfg.camera.height,
-            "reference_samples": reference_samples, "cores": cores}
+            "reference_samples": reference_samples, "cores": cores, "cameras": cameras, "device": session.device}
     if table:
         Path(table).write_text(markdown(rows, front, pick, meta))
         print(f"[quality] wrote {table}")
     if picture:
         cheap = min(rows, key=lambda r: r["seconds_end_to_end"])
         chosen = pick or max(rows, key=lambda r: r["psnr_worst"])
-        _crops(Path(picture), names, refs, images[chosen["setting"]], images[cheap["setting"]],
+        _crops(Path(picture), names, refs, [i / 255.0 for i in images[chosen["setting"]]],
+               [i / 255.0 for i in images[cheap["setting"]]],
                (f"reference, {reference_samples} spp", f"chosen: {chosen['setting']}", f"cheapest: {cheap['setting']}"))
         print(f"[quality] wrote {picture}")
     return {"meta": meta, "rows": rows, "front": [r["setting"] for r in front], "pick": pick and pick["setting"]}

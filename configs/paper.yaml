@@ -45,9 +45,11 @@ visibility:
   max_truncation: 0.25         # ... or more than 25% truncated by the image border
   scale: 0.5
 render:
-  samples: 32
+  samples: 64                  # the render quality benchmark's pick for PartNet-Mobility frames (docs/RENDER.md)
   denoise: true
   device: auto                 # a GPU when Cycles finds one
+  # the other render keys (denoiser variants, bounces per ray type, world map, ...) keep the
+  # defaults the render quality benchmark measured (docs/RENDER.md)
 materials:
   randomize_splits: [trainval] # test keeps the models' original materials
   room_pool: {trainval: 353, test: 85}

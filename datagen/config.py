@@ -254,6 +254,19 @@ class RenderConfig(_Strict):
     light_tree: bool = Field(False, description="Cycles' light tree (one environment and at most one lamp here)")
     caustics: bool = True
     clamp_indirect: float = Field(10.0, ge=0.0, description="clamp of indirect samples (0 = off; Blender's default 10)")
+    denoise_quality: Literal["high", "balanced", "fast"] = Field("high", description="OpenImageDenoise's network")
+    diffuse_bounces: int = Field(4, ge=0, le=128)
+    glossy_bounces: int = Field(4, ge=0, le=128)
+    transmission_bounces: int = Field(12, ge=0, le=128)
+    transparent_bounces: int = Field(8, ge=0, le=128)
+    path_guiding: bool = Field(False, description="OpenPGL path guiding (CPU only)")
+    tile_size: int = Field(2048, ge=8, le=16384)
+    persistent_data: bool = Field(True, description="keep the scene's BVH and images between its cameras")
+    bvh_spatial_splits: bool = False
+    texture_limit: Literal[0, 128, 256, 512, 1024, 2048, 4096, 8192] = Field(
+        0, description="largest texture side Cycles keeps (0 = off)")
+    world_map_resolution: int = Field(1024, ge=0, le=8192, description=(
+        "world importance map width (0 = Cycles' automatic, 4,096 here: 0.8 s a scene on 2 cores, no better)"))
 
 
 class MaterialsConfig(_Strict):

@@ -22,5 +22,5 @@ start=$(date +%s.%N)
 echo "[gpu] first scene (3 frames, kernel JIT included): $(echo "$(date +%s.%N) - $start" | bc) s"
 $PY -m benchmarks scale --scale-executors local --scale-workers 1 2 4 --scale-scenes 4 \
     --set render.device=gpu --json "$OUT/scale.json"
-$PY -m benchmarks quality --set render.device=gpu --quality-frames 4 --json "$OUT/quality.json" \
-    --quality-table "$OUT/quality.md"
+$PY -m benchmarks quality --set render.device=gpu --quality-scale 1 --quality-frames 7 --quality-cameras 3 \
+    --json "$OUT/quality.json" --quality-table "$OUT/quality.md"

@@ -19,8 +19,9 @@ def _bench(*args):
 def test_every_generator_section_runs_at_tiny_size(cache_dir, tmp_path):
     r = _bench("--tiny", "--cache", cache_dir, "--json", tmp_path / "figures.json")
     assert r.returncode == 0, r.stderr[-3000:]
-    for section in ("[scene]", "[render]", "[memory]", "[shapes]", "[scale]"):
+    for section in ("[scene]", "[render]", "[memory]", "[shapes]", "[scale]", "[quality] frame 2/2"):
         assert section in r.stdout, (section, r.stdout[-2000:])
+    assert "PSNR per frame" in r.stdout
     assert "ray" in r.stdout.split("[scale] executor", 1)[1]
     assert (tmp_path / "figures.json").stat().st_size > 0
 

@@ -209,3 +209,32 @@ def test_placement_guard_fails_loudly(session, cache_dir, tmp_path, monkeypatch)
     monkeypatch.setattr(blender, "placed_meshes", full_matrix_on_the_object)
     with pytest.raises(RuntimeError, match="off its spec"):
         session.build(spec)
+
+
+def test_every_render_key_reaches_cycles_and_labels_stay_exact(session, cache_dir):
+    import bpy
+
+    model = load_model(FIXTURES / "7119")
+    spec = one_model_scene(model, cache_dir, samples=2)
+    spec.render = spec.render.model_copy(update=dict(
+        denoise=True, denoise_quality="fast", denoise_prefilter="fast", denoise_guides=False, path_guiding=True,
+        tile_size=64, persistent_data=False, bvh_spatial_splits=True, texture_limit=256, diffuse_bounces=3,
+        glossy_bounces=2, transmission_bounces=5, transparent_bounces=6, light_tree=True, caustics=False,
+        clamp_indirect=3.0))
+    session.build(spec)
+    c, scene = bpy.context.scene.cycles, bpy.context.scene
+    assert (c.denoising_quality, c.denoising_prefilter, c.denoising_input_passes) == ("FAST", "FAST", "RGB")
+    assert (c.use_guiding, c.tile_size, scene.render.use_persistent_data, c.debug_use_spatial_splits) == (True, 64, False, True)
+    assert (c.texture_limit_render, c.diffuse_bounces, c.glossy_bounces) == ("256", 3, 2)
+    assert (c.transmission_bounces, c.transparent_max_bounces, c.use_light_tree) == (5, 6, True)
+    assert not c.caustics_reflective and abs(c.sample_clamp_indirect - 3.0) < 1e-6
+    assert (scene.world.cycles.sampling_method, scene.world.cycles.sample_map_resolution) == ("MANUAL", 1024)
+    fr = session.render(spec.cameras[0])
+    geom = scene_geometry(spec)
+    cam = spec.cameras[0]
+    d, _, p = geom.cast(np.asarray(cam.world_from_camera), np.asarray(cam.K), cam.width, cam.height)
+    obj = (p > 0) | (fr.part > 0)
+    assert (p == fr.part)[obj].mean() >= 0.99 and np.median(np.abs(d - fr.depth)[obj]) < 1e-3
+    spec.render = spec.render.model_copy(update={"world_map_resolution": 0})
+    session.build(spec)
+    assert bpy.context.scene.world.cycles.sampling_method == "AUTOMATIC"

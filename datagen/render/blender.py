@@ -110,10 +110,19 @@ class BlenderSession:
         c.use_light_tree = bool(r.light_tree)
         c.caustics_reflective = c.caustics_refractive = bool(r.caustics)
         c.sample_clamp_indirect = float(r.clamp_indirect)
+        c.denoising_quality = r.denoise_quality.upper()
+        c.denoising_use_gpu = c.device == "GPU"  # OpenImageDenoise on the card that rendered
+        c.diffuse_bounces, c.glossy_bounces = int(r.diffuse_bounces), int(r.glossy_bounces)
+        c.transmission_bounces, c.transparent_max_bounces = int(r.transmission_bounces), int(r.transparent_bounces)
+        c.use_guiding = bool(r.path_guiding)
+        c.use_auto_tile = True
+        c.tile_size = int(r.tile_size)
+        c.debug_use_spatial_splits = bool(r.bvh_spatial_splits)
+        c.texture_limit_render = str(r.texture_limit) if r.texture_limit else "OFF"
         scene.render.threads_mode = "FIXED" if self.threads else "AUTO"
         if self.threads:
             scene.render.threads = self.threads
-        scene.render.use_persistent_data = True
+        scene.render.use_persistent_data = bool(r.persistent_data)
         scene.view_settings.view_transform = "Standard"
         scene.view_settings.look = "None"
         scene.view_settings.exposure = 0.0
@@ -140,6 +149,9 @@ class BlenderSession:
         if L.hdr is not None:
             env = nt.nodes.new("ShaderNodeTexEnvironment")
             env.image = bpy.data.images.load(L.hdr.path, check_existing=True)
+            if spec.render.world_map_resolution:
+                world.cycles.sampling_method = "MANUAL"
+                world.cycles.sample_map_resolution = spec.render.world_map_resolution
             tc = nt.nodes.new("ShaderNodeTexCoord")
             mp = nt.nodes.new("ShaderNodeMapping")
             mp.inputs["Rotation"].default_value = (0.0, 0.0, float(L.rotation))
