@@ -14,7 +14,7 @@ scene:
 camera:
   per_scene: 3
 render:
-  samples: 8
+  samples: 6                  # the render quality benchmark's pick for procedural frames (docs/RENDER.md)
   denoise: true
 lighting:
   pool: {trainval: 12, test: 4}

@@ -242,7 +242,7 @@ class VisibilityConfig(_Strict):
 
 
 class RenderConfig(_Strict):
-    samples: int = Field(8, ge=1, le=65536)
+    samples: int = Field(6, ge=1, le=65536)
     adaptive_threshold: float = Field(0.05, ge=0.0, le=1.0)
     denoise: bool = True
     device: Literal["auto", "cpu", "gpu"] = "auto"
