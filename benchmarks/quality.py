@@ -124,10 +124,6 @@ def _with_render(spec, **settings):
     return s
 
 
-def _srgb(rgb) -> np.ndarray:
-    return linear_to_srgb8(rgb).astype(np.float64) / 255.0
-
-
 def psnr(a: np.ndarray, b: np.ndarray) -> float:
     mse = float(np.mean((a - b) ** 2))
     return 99.0 if mse == 0 else 10.0 * np.log10(1.0 / mse)
@@ -159,7 +155,7 @@ def _reference(session, spec, cam, samples: int, cache: Path, log: Path) -> np.n
         return np.load(path)
     ref = _with_render(spec, samples=samples, adaptive_threshold=0.0, denoise=False)
     fr, _, _ = _render(session, ref, cam, log)
-    img = _srgb(fr.rgb)
+    img = linear_to_srgb8(fr.rgb) / 255.0
     cache.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npy")
     np.save(tmp, img)
@@ -253,9 +249,10 @@ def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024
                 export = time.perf_counter() - t0
                 img8 = linear_to_srgb8(fr.rgb)  # kept as 8 bits: a grid of full-size frames fits in memory
                 images[label].append(img8)
+                img = img8 / 255.0
                 a = acc[label]
-                a["p"].append(psnr(img8 / 255.0, refs[k]))
-                a["s"].append(ssim(img8 / 255.0, refs[k]))
+                a["p"].append(psnr(img, refs[k]))
+                a["s"].append(ssim(img, refs[k]))
                 a["tr"].append(seconds)
                 a["te"].append(seconds + build / cfg.camera.per_scene + export)
             print(f"[quality] frame {k + 1}/{len(todo)} ({name}) done", flush=True)

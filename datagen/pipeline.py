@@ -17,6 +17,7 @@ import os
 import shutil
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -235,16 +236,15 @@ def _run_summary(results: list[SceneResult], executor: str, workers: int, shard,
     keys = ("scene", "placement", "cameras", "build", "render", "export", "check")
     seconds = {k: sum(r.timings.get(k, 0.0) for r in results) for k in keys}
     seconds.update(scenes_wall=t_scenes, shapes=t_shapes)
-    rejections: dict = {}
+    rejections = Counter()
     for r in results:
-        for k, v in r.timings.get("camera_rejections", {}).items():
-            rejections[k] = rejections.get(k, 0) + v
+        rejections.update(r.timings.get("camera_rejections", {}))
     frames_done = sum(r.frames for r in results)
     return {"executor": executor, "workers": workers, "shard": list(shard) if shard else None,
             "workers_used": len({r.worker for r in results if r.worker}), "scenes": len(results),
             "frames": frames_done, "resumed_scenes": resumed, "failed_scenes": sum(1 for r in results if r.error),
             "wall_seconds": wall, "frames_per_second": frames_done / wall if wall > 0 else 0.0,
-            "camera_rejections": rejections, "seconds": seconds}
+            "camera_rejections": dict(rejections), "seconds": seconds}
 
 
 def count_dataset(out: Path) -> dict:
@@ -258,13 +258,12 @@ def count_dataset(out: Path) -> dict:
 
 def _scene_logs(out: Path) -> tuple[dict, dict]:
     """Models skipped while sampling, and camera rejections, over every finished scene."""
-    skipped, rejections = {}, {}
+    skipped, rejections = {}, Counter()
     for _, sc in iter_scenes(out):
         lg = read_json(sc / SCENE_FILE).get("log", {})
         skipped.update(lg.get("skipped_models", {}))
-        for k, v in lg.get("camera_rejections", {}).items():
-            rejections[k] = rejections.get(k, 0) + v
-    return skipped, rejections
+        rejections.update(lg.get("camera_rejections", {}))
+    return skipped, dict(rejections)
 
 
 def _shape_report(out: Path, roots) -> dict:
@@ -279,9 +278,11 @@ def _shape_report(out: Path, roots) -> dict:
 
 
 def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, missing: dict, pools: dict,
-                       run: dict | None = None, previous: list[dict] | None = None) -> dict:
+                       run: dict | None = None, previous: list[dict] | None = None,
+                       runs: list[dict] | None = None) -> dict:
     """dataset.json: no absolute path in it (roots.py); error texts name files by root. All but
-    ``runs`` follows from the config, the asset source and the files on disk."""
+    ``runs`` (the previous file's plus ``run``, or ``runs`` as given) follows from the config, the
+    asset source and the files on disk."""
     roots = asset_roots(cfg, man).with_dataset(out)
     prev = {}
     if (out / DATASET_FILE).exists():
@@ -311,7 +312,7 @@ def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, mi
         "skipped_scenes": skipped,
         "camera_rejections": dict(sorted(rejections.items())),
         "shapes": _shape_report(out, roots),
-        "runs": prev.get("runs", []) + ([run] if run else []),
+        "runs": runs if runs is not None else prev.get("runs", []) + ([run] if run else []),
     }
     write_frame_lists(cfg, out)
     checkpoint("dataset_json")
@@ -350,9 +351,8 @@ def merge(out: str | Path, shard_dirs: list[str | Path], cfg: Config | None = No
         splits = [s for s in SPLITS if s in cfg.splits]
         missing = {s: [c for c in cfg.assets.categories if c not in available_categories(cfg, man, s)] for s in splits}
         failures = [f for m in metas for f in m.get("skipped_scenes", [])]
-        data = write_dataset_json(cfg, out, man, [], missing, hdr_pools(cfg, splits), None, previous=failures)
-        data["runs"] = [r for m in metas for r in m.get("runs", [])]
-        write_json(out / DATASET_FILE, data)
+        data = write_dataset_json(cfg, out, man, [], missing, hdr_pools(cfg, splits), None, previous=failures,
+                                  runs=[r for m in metas for r in m.get("runs", [])])
     return data
 
 
@@ -375,6 +375,7 @@ def write_frame_lists(cfg: Config, out: Path) -> None:
     else:
         pick = np.random.default_rng(seed_sequence(cfg.seed, "train_list")).choice(len(keys), n, replace=False)
         train = [keys[k] for k in sorted(pick)]
-    val = sorted(set(keys) - set(train), key=keys.index)
+    chosen = set(train)
+    val = [k for k in keys if k not in chosen]  # keys.index in a sort was quadratic: hours at the paper's 188k
     write_text(out / TRAIN_LIST, "".join(k + "\n" for k in train))
     write_text(out / VAL_LIST, "".join(k + "\n" for k in val))
