@@ -32,6 +32,8 @@ import time
 import warnings
 from pathlib import Path
 
+from .quality import SOURCES as QUALITY_SOURCES
+
 REPO = Path(__file__).resolve().parents[1]
 REPO_CONFIG = REPO / "configs" / "default.yaml"
 
@@ -394,6 +396,8 @@ def main(argv=None) -> int:
     p.add_argument("--quality-image", help="quality: save reference / chosen / cheapest crops here")
     p.add_argument("--quality-cameras", type=int, default=1,
                    help="quality: cameras of each scene rendered for the seconds (camera 0 is scored)")
+    p.add_argument("--quality-sources", nargs="+", default=list(QUALITY_SOURCES), choices=QUALITY_SOURCES,
+                   help="quality: the models whose frames are scored (procedural, and the two fixture folders)")
     p.add_argument("--quality-only", nargs="+", metavar="LABEL", help="quality: only these settings of the grid")
     p.add_argument("--quality-skip", nargs="+", default=[], metavar="LABEL", help="quality: leave these settings out")
     p.add_argument("--tiny", action="store_true",
@@ -437,7 +441,7 @@ def main(argv=None) -> int:
 
             out[s] = bench_quality(args.cache, base, args.quality_frames, args.reference_samples, args.quality_scale,
                                    args.min_psnr, grid, args.quality_image, args.quality_table,
-                                   cameras=args.quality_cameras)
+                                   cameras=args.quality_cameras, sources=tuple(args.quality_sources))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
     return 0

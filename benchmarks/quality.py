@@ -79,28 +79,40 @@ GRID = [
     ("8 spp, world map 256", {"samples": 8, "world_map_resolution": 256}),
     ("8 spp, world map automatic", {"samples": 8, "world_map_resolution": 0}),
     ("8 spp, no persistent data", {"samples": 8, "persistent_data": False}),
+    ("5 spp", {"samples": 5}),
+    ("48 spp", {"samples": 48}),
+    ("6 spp, tabulated Sobol", {"samples": 6, "sampling_pattern": "tabulated_sobol"}),
+    ("8 spp, tabulated Sobol", {"samples": 8, "sampling_pattern": "tabulated_sobol"}),
+    ("32 spp, tabulated Sobol", {"samples": 32, "sampling_pattern": "tabulated_sobol"}),
+    ("6 spp, automatic pattern", {"samples": 6, "sampling_pattern": "automatic"}),
+    ("9 spp, denoiser balanced", {"samples": 9, "denoise_quality": "balanced"}),
     ("1024 spp, adaptive 0.01 (BlenderProc-like)", {"samples": 1024, "adaptive_threshold": 0.01}),
 ]
 TINY_GRID = [g for g in GRID if g[0] in ("1 spp", "8 spp, no denoiser")]
 
 
-def _frames(cfg, fixtures: bool, count: int):
-    """(name, scene spec, camera) of the benchmark's frames: camera 0 of the first scenes."""
+SOURCES = ("procedural", *FIXTURES)
+
+
+def _frames(cfg, fixtures: bool, count: int, sources=SOURCES):
+    """(name, scene spec, camera) of the benchmark's frames: camera 0 of the first scenes of ``sources``
+    (a config's pick is made on the frames of the models it renders)."""
     from datagen.assets.library import resolve_manifest
     from datagen.pipeline import hdr_pools
     from datagen.scene.sample import SceneFailed, sample_scene
 
-    sources = [("procedural", cfg)]
+    configs = [("procedural", cfg)] if "procedural" in sources else []
     for name, folder in FIXTURES.items():
-        if fixtures and folder.is_dir():
+        if fixtures and name in sources and folder.is_dir():
             real = cfg.model_copy(deep=True)
             real.assets = real.assets.model_copy(update={"source": "partnet", "partnet_dir": str(folder)})
-            sources.append((name, real))
+            configs.append((name, real))
     picks = [("procedural", "trainval", 0), ("procedural", "test", 0), ("partnet", "trainval", 0),
              ("partnet", "test", 0), ("partnet", "trainval", 1), ("procedural", "trainval", 1),
-             ("partnet-more", "trainval", 0), ("partnet-more", "test", 0), ("procedural", "test", 1)]
+             ("partnet-more", "trainval", 0), ("partnet-more", "test", 0), ("procedural", "test", 1),
+             ("procedural", "trainval", 2), ("partnet-more", "trainval", 1)]
     out = []
-    for source, c in sources:
+    for source, c in configs:
         man = resolve_manifest(c, progress=False)
         pools = hdr_pools(c, ["trainval", "test"])
         for src, split, index in picks:
@@ -212,7 +224,7 @@ def markdown(rows: list[dict], front: list[dict], pick: dict | None, meta: dict)
 
 def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024, scale: float = 1.0,
                   min_psnr: float = 37.0, grid=None, picture: str | None = None, table: str | None = None,
-                  fixtures: bool = True, cameras: int = 1) -> dict:
+                  fixtures: bool = True, cameras: int = 1, sources=SOURCES) -> dict:
     import os
 
     from datagen.config import load_config
@@ -225,7 +237,7 @@ def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024
                                                    "height": max(9, round(cfg.camera.height * scale))})
     grid = grid or GRID
     cameras = max(1, min(cameras, cfg.camera.per_scene))
-    todo = _frames(cfg, fixtures, frames)
+    todo = _frames(cfg, fixtures, frames, sources)
     cores = len(os.sched_getaffinity(0))
     ref_cache = cfg.resolved_cache_dir() / "quality-references"
     session = BlenderSession(cfg.render.device, cfg.render.threads)

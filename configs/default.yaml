@@ -14,7 +14,8 @@ scene:
 camera:
   per_scene: 3
 render:
-  samples: 6                  # the render quality benchmark's pick for procedural frames (docs/RENDER.md)
+  samples: 6                  # the render quality benchmark's pick for procedural frames (docs/RENDER.md),
+  sampling_pattern: blue_noise # with Cycles' blue-noise sequence (the render default)
   denoise: true
 lighting:
   pool: {trainval: 12, test: 4}

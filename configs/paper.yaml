@@ -45,7 +45,8 @@ visibility:
   max_truncation: 0.25         # ... or more than 25% truncated by the image border
   scale: 0.5
 render:
-  samples: 64                  # the render quality benchmark's pick for PartNet-Mobility frames (docs/RENDER.md)
+  samples: 32                  # the render quality benchmark's pick for PartNet-Mobility frames (docs/RENDER.md),
+  sampling_pattern: blue_noise # with Cycles' blue-noise sequence (the render default)
   denoise: true
   device: auto                 # a GPU when Cycles finds one
   # the other render keys (denoiser variants, bounces per ray type, world map, ...) keep the

@@ -26,6 +26,13 @@ def test_every_generator_section_runs_at_tiny_size(cache_dir, tmp_path):
     assert (tmp_path / "figures.json").stat().st_size > 0
 
 
+def test_the_quality_section_scores_only_the_frames_of_the_chosen_models(cache_dir):
+    r = _bench("quality", "--tiny", "--cache", cache_dir, "--quality-sources", "procedural")
+    assert r.returncode == 0, r.stderr[-3000:]
+    frames = next(line for line in r.stdout.splitlines() if line.startswith("[quality] 2 frames"))
+    assert "procedural trainval 0" in frames and "partnet" not in frames, frames
+
+
 def test_the_model_section_runs_at_tiny_size(tiny_dataset):
     r = _bench("model", "--configs", "cpu-tiny", "--batches", "1", "--steps", "1", "--data", tiny_dataset,
                "--frames", "1")

@@ -220,7 +220,7 @@ def test_every_render_key_reaches_cycles_and_labels_stay_exact(session, cache_di
         denoise=True, denoise_quality="fast", denoise_prefilter="fast", denoise_guides=False, path_guiding=True,
         tile_size=64, persistent_data=False, bvh_spatial_splits=True, texture_limit=256, diffuse_bounces=3,
         glossy_bounces=2, transmission_bounces=5, transparent_bounces=6, light_tree=True, caustics=False,
-        clamp_indirect=3.0))
+        clamp_indirect=3.0, sampling_pattern="automatic"))
     session.build(spec)
     c, scene = bpy.context.scene.cycles, bpy.context.scene
     assert (c.denoising_quality, c.denoising_prefilter, c.denoising_input_passes) == ("FAST", "FAST", "RGB")
@@ -228,6 +228,7 @@ def test_every_render_key_reaches_cycles_and_labels_stay_exact(session, cache_di
     assert (c.texture_limit_render, c.diffuse_bounces, c.glossy_bounces) == ("256", 3, 2)
     assert (c.transmission_bounces, c.transparent_max_bounces, c.use_light_tree) == (5, 6, True)
     assert not c.caustics_reflective and abs(c.sample_clamp_indirect - 3.0) < 1e-6
+    assert c.sampling_pattern == "AUTOMATIC"  # neither Cycles' default nor ours
     assert (scene.world.cycles.sampling_method, scene.world.cycles.sample_map_resolution) == ("MANUAL", 1024)
     fr = session.render(spec.cameras[0])
     geom = scene_geometry(spec)

@@ -128,6 +128,18 @@ def test_same_seed_same_scene_json(test_config, manifest, cache_dir):
     assert json.dumps(a, sort_keys=True) != json.dumps(c, sort_keys=True)
 
 
+def test_scene_json_round_trips_and_older_files_keep_the_render_they_had(test_config, manifest, cache_dir):
+    from datagen.scene.spec import SceneSpec
+
+    pool = hdr_pool("trainval", None, 2, cache_dir, (16, 32))
+    d = sample_scene(test_config, manifest, "trainval", 17, pool).to_json()
+    assert SceneSpec.from_json(d).to_json() == d
+    for key in ("world_map_resolution", "sampling_pattern"):  # written before these keys existed
+        del d["render"][key]
+    r = SceneSpec.from_json(d).render
+    assert (r.world_map_resolution, r.sampling_pattern) == (0, "tabulated_sobol")
+
+
 def _brute_force(geom, spec, cam, border=1.0):
     """Full-resolution count, written independently: one ray per pixel of the enlarged image."""
     T = np.asarray(cam.world_from_camera)

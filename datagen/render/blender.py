@@ -119,6 +119,7 @@ class BlenderSession:
         c.tile_size = int(r.tile_size)
         c.debug_use_spatial_splits = bool(r.bvh_spatial_splits)
         c.texture_limit_render = str(r.texture_limit) if r.texture_limit else "OFF"
+        c.sampling_pattern = r.sampling_pattern.upper()
         scene.render.threads_mode = "FIXED" if self.threads else "AUTO"
         if self.threads:
             scene.render.threads = self.threads

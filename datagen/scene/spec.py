@@ -21,6 +21,12 @@ SCENE_FORMAT = "datagen-scene/2"  # 2: files as root references (roots.py), Open
 READABLE_FORMATS = ("datagen-scene/1", SCENE_FORMAT)
 
 
+# A render key a scene.json lacks was written before the key existed: read it as what Cycles did
+# then (Cycles' automatic world map, its tabulated Sobol sequence), so the file re-renders the same
+# frames. Keys whose default is Blender's own need no entry.
+RENDER_BEFORE_KEYS = {"world_map_resolution": 0, "sampling_pattern": "tabulated_sobol"}
+
+
 @dataclass
 class CameraSpec:
     id: str
@@ -163,7 +169,8 @@ class SceneSpec:
         return cls(d["split"], d["index"], d["seed"], d["attempt"], RoomSpec.from_json(d["room"]),
                    [InstanceSpec.from_json(i) for i in d["instances"]], [CameraSpec.from_json(c) for c in d["cameras"]],
                    {k: PartMaterials.from_json(v) for k, v in d.get("part_materials", {}).items()},
-                   LightingSpec.from_json(d.get("lighting", {})), RenderConfig.model_validate(d.get("render", {})),
+                   LightingSpec.from_json(d.get("lighting", {})),
+                   RenderConfig.model_validate({**RENDER_BEFORE_KEYS, **d.get("render", {})}),
                    d.get("log", {}))
 
     def write(self, path: str | Path, roots: Roots) -> None:
