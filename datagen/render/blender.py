@@ -193,10 +193,12 @@ class BlenderSession:
 
         The mesh-to-model matrix is baked into the mesh data and the object gets the
         rest (a rigid motion times a diagonal scale), so the product is exact even when
-        it has shear (posed.py); ``_check_placement`` proves it for every object.
+        it has shear (posed.py); ``_check_placement`` proves it for every object. All
+        meshes are imported before any object is linked: every operator call updates the
+        view layer, so imports into a growing scene cost quadratic time (9 s of a 269-object
+        scene's build).
         """
         ids = spec.part_ids()
-        meshes: dict[tuple, bpy.types.Mesh] = {}
         built: dict[str, bpy.types.Material] = {}
 
         def mat_for(mspec: MaterialSpec):
@@ -204,32 +206,27 @@ class BlenderSession:
                 built[mspec.id] = build_material(mspec)
             return built[mspec.id]
 
-        for inst in spec.instances:
-            for pm in placed_meshes(inst):
-                key = (pm.mesh, np.round(pm.mesh_matrix, 12).tobytes())
-                if key in meshes:
-                    ob = bpy.data.objects.new(Path(pm.mesh).stem, meshes[key])
-                    bpy.context.scene.collection.objects.link(ob)
-                else:
-                    bpy.ops.wm.obj_import(filepath=pm.mesh, forward_axis="Y", up_axis="Z", use_split_objects=False,
-                                          use_split_groups=False, validate_meshes=False)
-                    ob = bpy.context.selected_objects[0]
-                    ob.data.transform(_mat(pm.mesh_matrix))
-                    if np.linalg.det(pm.mesh_matrix[:3, :3]) < 0:
-                        ob.data.flip_normals()  # Mesh.transform keeps the winding of a mirrored mesh
-                    meshes[key] = ob.data
-                ob.matrix_world = _mat(BLENDER_FROM_WORLD @ pm.object_matrix)
-                ob.pass_index = ids[(inst.id, pm.part)]
-                choice = spec.part_materials.get(f"{inst.id}/{pm.part}")
-                if choice:
-                    for slot in ob.material_slots:
-                        original = slot.material
-                        slot.link = "OBJECT"
-                        slot.material = mat_for(choice.glass if original is not None and is_glass(original)
-                                                else choice.surface)
-                    if not ob.material_slots:
-                        ob.data.materials.append(mat_for(choice.surface))
-                self.placed.append((ob, pm))
+        placed = [(inst, pm) for inst in spec.instances for pm in placed_meshes(inst)]
+        meshes: dict[tuple, bpy.types.Mesh] = {}
+        for _, pm in placed:
+            key = (pm.mesh, np.round(pm.mesh_matrix, 12).tobytes())
+            if key not in meshes:
+                meshes[key] = _import_mesh(pm.mesh, pm.mesh_matrix)
+        for inst, pm in placed:
+            ob = bpy.data.objects.new(Path(pm.mesh).stem, meshes[(pm.mesh, np.round(pm.mesh_matrix, 12).tobytes())])
+            bpy.context.scene.collection.objects.link(ob)
+            ob.matrix_world = _mat(BLENDER_FROM_WORLD @ pm.object_matrix)
+            ob.pass_index = ids[(inst.id, pm.part)]
+            choice = spec.part_materials.get(f"{inst.id}/{pm.part}")
+            if choice:
+                for slot in ob.material_slots:
+                    original = slot.material
+                    slot.link = "OBJECT"
+                    slot.material = mat_for(choice.glass if original is not None and is_glass(original)
+                                            else choice.surface)
+                if not ob.material_slots:
+                    ob.data.materials.append(mat_for(choice.surface))
+            self.placed.append((ob, pm))
 
     def _check_placement(self) -> None:
         """Fail loudly when Blender places any mesh other than where the spec puts it."""
@@ -287,6 +284,19 @@ class BlenderSession:
         import shutil
 
         shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+def _import_mesh(path: str, mesh_matrix: np.ndarray):
+    """One OBJ file as mesh data with ``mesh_matrix`` baked in; the importer's object is removed."""
+    bpy.ops.wm.obj_import(filepath=path, forward_axis="Y", up_axis="Z", use_split_objects=False,
+                          use_split_groups=False, validate_meshes=False)
+    ob = bpy.context.selected_objects[0]
+    mesh = ob.data
+    bpy.data.objects.remove(ob)
+    mesh.transform(_mat(mesh_matrix))
+    if np.linalg.det(mesh_matrix[:3, :3]) < 0:
+        mesh.flip_normals()  # Mesh.transform keeps the winding of a mirrored mesh
+    return mesh
 
 
 def read_multilayer(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
