@@ -94,7 +94,7 @@ TINY_GRID = [g for g in GRID if g[0] in ("1 spp", "8 spp, no denoiser")]
 SOURCES = ("procedural", *FIXTURES)
 
 
-def _frames(cfg, fixtures: bool, count: int, sources=SOURCES):
+def _frames(cfg, count: int, sources=SOURCES):
     """(name, scene spec, camera) of the benchmark's frames: camera 0 of the first scenes of ``sources``
     (a config's pick is made on the frames of the models it renders)."""
     from datagen.assets.library import resolve_manifest
@@ -103,7 +103,7 @@ def _frames(cfg, fixtures: bool, count: int, sources=SOURCES):
 
     configs = [("procedural", cfg)] if "procedural" in sources else []
     for name, folder in FIXTURES.items():
-        if fixtures and name in sources and folder.is_dir():
+        if name in sources and folder.is_dir():
             real = cfg.model_copy(deep=True)
             real.assets = real.assets.model_copy(update={"source": "partnet", "partnet_dir": str(folder)})
             configs.append((name, real))
@@ -224,7 +224,7 @@ def markdown(rows: list[dict], front: list[dict], pick: dict | None, meta: dict)
 
 def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024, scale: float = 1.0,
                   min_psnr: float = 37.0, grid=None, picture: str | None = None, table: str | None = None,
-                  fixtures: bool = True, cameras: int = 1, sources=SOURCES) -> dict:
+                  cameras: int = 1, sources=SOURCES) -> dict:
     import os
 
     from datagen.config import load_config
@@ -237,7 +237,7 @@ def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024
                                                    "height": max(9, round(cfg.camera.height * scale))})
     grid = grid or GRID
     cameras = max(1, min(cameras, cfg.camera.per_scene))
-    todo = _frames(cfg, fixtures, frames, sources)
+    todo = _frames(cfg, frames, sources)
     cores = len(os.sched_getaffinity(0))
     ref_cache = cfg.resolved_cache_dir() / "quality-references"
     session = BlenderSession(cfg.render.device, cfg.render.threads)

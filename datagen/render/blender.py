@@ -206,14 +206,14 @@ class BlenderSession:
                 built[mspec.id] = build_material(mspec)
             return built[mspec.id]
 
-        placed = [(inst, pm) for inst in spec.instances for pm in placed_meshes(inst)]
+        placed = [(inst, pm, (pm.mesh, np.round(pm.mesh_matrix, 12).tobytes()))
+                  for inst in spec.instances for pm in placed_meshes(inst)]
         meshes: dict[tuple, bpy.types.Mesh] = {}
-        for _, pm in placed:
-            key = (pm.mesh, np.round(pm.mesh_matrix, 12).tobytes())
+        for _, pm, key in placed:
             if key not in meshes:
                 meshes[key] = _import_mesh(pm.mesh, pm.mesh_matrix)
-        for inst, pm in placed:
-            ob = bpy.data.objects.new(Path(pm.mesh).stem, meshes[(pm.mesh, np.round(pm.mesh_matrix, 12).tobytes())])
+        for inst, pm, key in placed:
+            ob = bpy.data.objects.new(Path(pm.mesh).stem, meshes[key])
             bpy.context.scene.collection.objects.link(ob)
             ob.matrix_world = _mat(BLENDER_FROM_WORLD @ pm.object_matrix)
             ob.pass_index = ids[(inst.id, pm.part)]
