@@ -32,7 +32,8 @@ REPO = Path(__file__).resolve().parents[1]
 FIXTURES = {"partnet": REPO.parent / "shared" / "fixtures" / "partnet_mobility",  # one moving part each
             "partnet-more": REPO.parent / "shared" / "fixtures" / "partnet_mobility_more"}  # several joints
 
-# (label, render overrides); the first group sweeps samples, the rest vary one thing at 4 or 8
+# (label, render overrides); the first group sweeps samples, the rest vary one thing at 4 or 8;
+# "guides fast": the render stage denoises, with OpenImageDenoise's fast network on the guides
 GRID = [
     ("1 spp", {"samples": 1}),
     ("2 spp", {"samples": 2}),
@@ -86,8 +87,17 @@ GRID = [
     ("32 spp, tabulated Sobol", {"samples": 32, "sampling_pattern": "tabulated_sobol"}),
     ("6 spp, automatic pattern", {"samples": 6, "sampling_pattern": "automatic"}),
     ("9 spp, denoiser balanced", {"samples": 9, "denoise_quality": "balanced"}),
+    ("6 spp, own denoiser, guides high", {"samples": 6, "denoise_prefilter_quality": "high"}),
+    ("5 spp, guides fast", {"samples": 5, "denoise_prefilter_quality": "fast"}),
+    ("6 spp, guides fast", {"samples": 6, "denoise_prefilter_quality": "fast"}),
+    ("7 spp, guides fast", {"samples": 7, "denoise_prefilter_quality": "fast"}),
+    ("8 spp, guides fast", {"samples": 8, "denoise_prefilter_quality": "fast"}),
+    ("28 spp, guides fast", {"samples": 28, "denoise_prefilter_quality": "fast"}),
+    ("32 spp, guides fast", {"samples": 32, "denoise_prefilter_quality": "fast"}),
     ("1024 spp, adaptive 0.01 (BlenderProc-like)", {"samples": 1024, "adaptive_threshold": 0.01}),
 ]
+# The grid varies the render defaults, where Cycles denoises; default.yaml's guide network is a row of it.
+GRID_BASE = ("render.denoise_prefilter_quality=null",)
 TINY_GRID = [g for g in GRID if g[0] in ("1 spp", "8 spp, no denoiser")]
 
 
@@ -231,7 +241,7 @@ def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024
     from datagen.export.writer import write_frame
     from datagen.render.blender import BlenderSession
 
-    cfg = load_config(REPO / "configs" / "default.yaml", [*base, *([f"cache_dir={cache}"] if cache else [])])
+    cfg = load_config(REPO / "configs" / "default.yaml", [*GRID_BASE, *base, *([f"cache_dir={cache}"] if cache else [])])
     if scale != 1.0:
         cfg.camera = cfg.camera.model_copy(update={"width": max(16, round(cfg.camera.width * scale)),
                                                    "height": max(9, round(cfg.camera.height * scale))})

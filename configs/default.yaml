@@ -14,8 +14,10 @@ scene:
 camera:
   per_scene: 3
 render:
-  samples: 6                  # the render quality benchmark's pick for procedural frames (docs/RENDER.md),
+  samples: 7                  # the render quality benchmark's pick for procedural frames (docs/RENDER.md),
   sampling_pattern: blue_noise # with Cycles' blue-noise sequence (the render default)
   denoise: true
+  denoise_prefilter_quality: fast # the guides cleaned by OpenImageDenoise's fast network (the render stage
+                               # denoises; Cycles would use the high one): 7 samples this way beat 6 in less time
 lighting:
   pool: {trainval: 12, test: 4}

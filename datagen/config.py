@@ -255,6 +255,9 @@ class RenderConfig(_Strict):
     caustics: bool = True
     clamp_indirect: float = Field(10.0, ge=0.0, description="clamp of indirect samples (0 = off; Blender's default 10)")
     denoise_quality: Literal["high", "balanced", "fast"] = Field("high", description="OpenImageDenoise's network")
+    denoise_prefilter_quality: Optional[Literal["high", "balanced", "fast"]] = Field(None, description=(
+        "the network that cleans the guides under the accurate prefilter; unset: the denoiser's own, and "
+        "Cycles denoises; set: the render stage denoises the noisy image itself (datagen/render/denoise.py)"))
     diffuse_bounces: int = Field(4, ge=0, le=128)
     glossy_bounces: int = Field(4, ge=0, le=128)
     transmission_bounces: int = Field(12, ge=0, le=128)

@@ -239,3 +239,46 @@ def test_every_render_key_reaches_cycles_and_labels_stay_exact(session, cache_di
     spec.render = spec.render.model_copy(update={"world_map_resolution": 0})
     session.build(spec)
     assert bpy.context.scene.world.cycles.sampling_method == "AUTOMATIC"
+
+
+def test_own_denoiser_is_cycles_denoiser_and_fast_guides_stay_near(session, cache_dir):
+    """render.denoise_prefilter_quality: Cycles writes the noisy image and its guides, the render stage
+    denoises them with the library Cycles loads. On the colour's network that is Cycles' own denoiser
+    up to how Cycles hands it the passes (44.5 dB apart here); the fast guide network stays as near and
+    far from the noisy image; labels do not change."""
+    import bpy
+
+    from datagen.render.denoise import denoise
+
+    spec = one_model_scene(load_model(FIXTURES / "7119"), cache_dir, samples=4, width=320, height=180)
+
+    def render(**settings):
+        spec.render = spec.render.model_copy(update={"denoise": True, **settings})
+        session.build(spec)
+        fr = session.render(spec.cameras[0])
+        return fr, bool(bpy.context.scene.cycles.use_denoising), bool(
+            bpy.context.scene.view_layers[0].cycles.denoising_store_passes)
+
+    def psnr(a, b):
+        a, b = (linear_to_srgb8(x.rgb) / 255.0 for x in (a, b))
+        return 10 * np.log10(1.0 / np.mean((a - b) ** 2))
+
+    cycles, cycles_denoises, stored = render()
+    assert cycles_denoises and not stored
+    high, cycles_denoises, stored = render(denoise_prefilter_quality="high")
+    assert not cycles_denoises and stored
+    fast, _, _ = render(denoise_prefilter_quality="fast")
+    noisy, _, _ = render(denoise=False)
+    ignored, cycles_denoises, stored = render(denoise_prefilter_quality="fast", denoise_prefilter="fast")
+    assert cycles_denoises and not stored  # no accurate prefilter: no guides to clean, Cycles denoises
+    print(f"PSNR against Cycles' denoiser: ours high {psnr(high, cycles):.2f}, fast guides {psnr(fast, cycles):.2f}, "
+          f"noisy {psnr(noisy, cycles):.2f} dB")
+    assert psnr(high, cycles) > 42.0 and psnr(fast, cycles) > 42.0
+    assert psnr(noisy, cycles) < 25.0
+    assert not np.array_equal(high.rgb, fast.rgb)  # the guides' network reached OpenImageDenoise
+    for fr in (high, fast):
+        assert np.array_equal(fr.part, cycles.part) and np.array_equal(fr.depth, cycles.depth)
+    guides = (noisy.rgb, np.clip(cycles.rgb, 0, 1), 2 * np.clip(cycles.rgb, 0, 1) - 1)
+    assert np.array_equal(denoise(*guides, threads=1), denoise(*guides))  # the same pixels on any thread count
+    with pytest.raises(ValueError, match="HxWx3 alike"):
+        denoise(noisy.rgb, noisy.rgb[:-1], noisy.rgb)

@@ -28,6 +28,7 @@ from ..geometry import CV_FROM_GL
 from ..mesh import uv_mapped
 from ..scene.posed import placed_meshes, room_mesh
 from ..scene.spec import CameraSpec, SceneSpec
+from .denoise import denoise
 from .materials import build_material, is_glass
 from ..assets.textures import MaterialSpec
 
@@ -36,6 +37,8 @@ log = logging.getLogger("datagen.render")
 BLENDER_FROM_WORLD = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
 # Blender keeps object matrices in float32: 1e-6 relative is a few float32 steps.
 PLACEMENT_TOLERANCE = 1e-6
+COMBINED, DEPTH, INDEX = "ViewLayer.Combined", "ViewLayer.Depth.Z", "ViewLayer.Object Index.X"
+ALBEDO, NORMAL = "ViewLayer.Denoising Albedo", "ViewLayer.Denoising Normal."  # Cycles' guide passes
 
 
 @dataclass
@@ -102,7 +105,14 @@ class BlenderSession:
         c.samples = int(r.samples)
         c.use_adaptive_sampling = r.adaptive_threshold > 0
         c.adaptive_threshold = float(r.adaptive_threshold)
-        c.use_denoising = bool(r.denoise)
+        # Cycles cleans the guides with the colour's network; another one means denoising here
+        self.guide_quality = (r.denoise_prefilter_quality if r.denoise and r.denoise_guides
+                              and r.denoise_prefilter == "accurate" else None)
+        self.denoise_quality = r.denoise_quality
+        c.use_denoising = bool(r.denoise) and self.guide_quality is None
+        if first and self.guide_quality and self.device != "CPU":
+            log.warning("render.denoise_prefilter_quality denoises on the CPU while Cycles renders on %s; "
+                        "unset, Cycles would denoise on the card", self.device)
         c.max_bounces = int(r.max_bounces)
         c.use_animated_seed = False
         c.denoising_input_passes = "RGB_ALBEDO_NORMAL" if r.denoise_guides else "RGB"
@@ -132,6 +142,7 @@ class BlenderSession:
         vl.use_pass_z = True
         vl.use_pass_object_index = True
         vl.pass_alpha_threshold = 0.0
+        vl.cycles.denoising_store_passes = self.guide_quality is not None
         s = scene.render.image_settings
         s.media_type = "MULTI_LAYER_IMAGE"
         s.file_format = "OPEN_EXR_MULTILAYER"
@@ -274,8 +285,14 @@ class BlenderSession:
         t = time.perf_counter()
         bpy.ops.render.render(write_still=True)
         seconds = time.perf_counter() - t
-        rgb, depth, index = read_multilayer(out)
+        ch = read_exr(out)
         out.unlink()
+        rgb, depth, index = ch[COMBINED][..., :3].astype(np.float32), ch[DEPTH], ch[INDEX]
+        if self.guide_quality is not None:
+            t = time.perf_counter()
+            rgb = denoise(rgb, ch[ALBEDO], np.stack([ch[NORMAL + a] for a in "XYZ"], -1),
+                          self.denoise_quality, self.guide_quality, self.threads)
+            seconds += time.perf_counter() - t  # counted as Cycles' own denoiser is
         hit = depth < 1e9
         return RenderedFrame(cam.id, rgb, np.where(hit, depth, 0.0).astype(np.float32),
                              np.rint(index).astype(np.int32), seconds)
@@ -297,13 +314,6 @@ def _import_mesh(path: str, mesh_matrix: np.ndarray):
     if np.linalg.det(mesh_matrix[:3, :3]) < 0:
         mesh.flip_normals()  # Mesh.transform keeps the winding of a mirrored mesh
     return mesh
-
-
-def read_multilayer(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Combined RGB, Z and Object Index of Blender's multilayer EXR."""
-    ch = read_exr(path)
-    return (ch["ViewLayer.Combined"][..., :3].astype(np.float32), ch["ViewLayer.Depth.Z"].astype(np.float32),
-            ch["ViewLayer.Object Index.X"].astype(np.float32))
 
 
 def _mat(T: np.ndarray):
