@@ -3,7 +3,8 @@
 # after `make setup`): which device Cycles selects (OptiX, then CUDA), the first render's
 # kernel JIT cost, frames/s of the default config with 1, 2 and 4 workers on the GPU, and the
 # quality grid on the GPU against the CPU references (cached) where they are there.
-# Figures go to stdout and to $OUT (default /tmp/gpu-check).
+# Figures go to stdout and to $OUT (default /tmp/gpu-check). Cycles denoises on the card
+# (render.denoise_prefilter_quality unset: default.yaml's own denoiser runs on the CPU).
 set -euo pipefail
 OUT=${OUT:-/tmp/gpu-check}
 mkdir -p "$OUT"
@@ -18,9 +19,9 @@ print("[gpu] Cycles device:", select_device("gpu"), f"({time.perf_counter() - t:
 PY
 start=$(date +%s.%N)
 .venv/bin/datagen generate --config configs/default.yaml --out "$OUT/first" --scenes 1 --split trainval \
-    --no-progress render.device=gpu
+    --no-progress render.device=gpu render.denoise_prefilter_quality=null
 echo "[gpu] first scene (3 frames, kernel JIT included): $(echo "$(date +%s.%N) - $start" | bc) s"
 $PY -m benchmarks scale --scale-executors local --scale-workers 1 2 4 --scale-scenes 4 \
-    --set render.device=gpu --json "$OUT/scale.json"
+    --set render.device=gpu --set render.denoise_prefilter_quality=null --json "$OUT/scale.json"
 $PY -m benchmarks quality --set render.device=gpu --quality-scale 1 --quality-frames 7 --quality-cameras 3 \
     --json "$OUT/quality.json" --quality-table "$OUT/quality.md"
