@@ -147,7 +147,7 @@ class BlenderSession:
         s.media_type = "MULTI_LAYER_IMAGE"
         s.file_format = "OPEN_EXR_MULTILAYER"
         s.color_depth = "32"
-        s.exr_codec = "ZIP"
+        s.exr_codec = "NONE"  # a scratch file read back at once: ZIP cost 0.07 s a frame to write and read
 
     def _world(self, spec: SceneSpec) -> None:
         L = spec.lighting
