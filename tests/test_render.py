@@ -269,7 +269,7 @@ def test_own_denoiser_is_cycles_denoiser_and_fast_guides_stay_near(session, cach
     assert not cycles_denoises and stored
     fast, _, _ = render(denoise_prefilter_quality="fast")
     noisy, _, _ = render(denoise=False)
-    ignored, cycles_denoises, stored = render(denoise_prefilter_quality="fast", denoise_prefilter="fast")
+    _, cycles_denoises, stored = render(denoise_prefilter_quality="fast", denoise_prefilter="fast")
     assert cycles_denoises and not stored  # no accurate prefilter: no guides to clean, Cycles denoises
     print(f"PSNR against Cycles' denoiser: ours high {psnr(high, cycles):.2f}, fast guides {psnr(fast, cycles):.2f}, "
           f"noisy {psnr(noisy, cycles):.2f} dB")
