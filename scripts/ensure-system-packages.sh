@@ -2,6 +2,7 @@
 # Debian packages the tests use, installed once if missing: chromium renders the stats
 # report; libfreeimage3 lets imageio's FreeImage plugin read depth.exr as other users' tools do.
 set -u
+export PATH="$PATH:/usr/sbin:/sbin"  # ldconfig lives there; a bare shell (env -i) has no sbin on PATH
 missing=()
 command -v chromium >/dev/null 2>&1 || missing+=(chromium)
 ldconfig -p 2>/dev/null | grep -q libfreeimage || missing+=(libfreeimage3)
