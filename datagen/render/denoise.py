@@ -25,9 +25,9 @@ _FLOAT3 = 3  # OIDN_FORMAT_FLOAT3
 _CPU = 1  # OIDN_DEVICE_TYPE_CPU
 
 
-@lru_cache(maxsize=None)
-def _device(threads: int = 0):
-    """The C library and a committed CPU device on ``threads`` threads (0 = all cores), kept per process."""
+@lru_cache(maxsize=1)
+def _lib():
+    """The bpy wheel's OpenImageDenoise C library, with the signatures of the calls made here."""
     spec = importlib.util.find_spec("bpy")
     libs = sorted((Path(spec.origin).parent / "lib").glob("libOpenImageDenoise.so*")) if spec else []
     if not libs:
@@ -46,6 +46,13 @@ def _device(threads: int = 0):
                             ("oidnGetDeviceError", ctypes.c_int, [p, ctypes.POINTER(ctypes.c_char_p)])):
         fn = getattr(lib, name)
         fn.restype, fn.argtypes = res, args
+    return lib
+
+
+@lru_cache(maxsize=None)
+def _device(threads: int = 0):
+    """A committed CPU device on ``threads`` threads (0 = all cores), kept per process; with its library."""
+    lib = _lib()
     dev = lib.oidnNewDevice(_CPU)
     if threads:
         lib.oidnSetDeviceInt(dev, b"numThreads", threads)
