@@ -400,6 +400,9 @@ def main(argv=None) -> int:
                    help="quality: the models whose frames are scored (procedural, and the two fixture folders)")
     p.add_argument("--quality-only", nargs="+", metavar="LABEL", help="quality: only these settings of the grid")
     p.add_argument("--quality-skip", nargs="+", default=[], metavar="LABEL", help="quality: leave these settings out")
+    p.add_argument("--reference-noise", action="store_true",
+                   help="quality: a second reference of each frame, another seed: the references' own noise, and each "
+                        "setting's PSNR against the converged image")
     p.add_argument("--tiny", action="store_true",
                    help="every section once at tiny size: a smoke run (make test), its figures mean nothing")
     p.add_argument("--cache", help="cache folder (default: the config's)")
@@ -441,7 +444,8 @@ def main(argv=None) -> int:
 
             out[s] = bench_quality(args.cache, base, args.quality_frames, args.reference_samples, args.quality_scale,
                                    args.min_psnr, grid, args.quality_image, args.quality_table,
-                                   cameras=args.quality_cameras, sources=tuple(args.quality_sources))
+                                   cameras=args.quality_cameras, sources=tuple(args.quality_sources),
+                                   reference_noise=args.reference_noise)
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1))
     return 0

@@ -15,9 +15,16 @@ to end (scene build shared over the config's frames per scene, plus export; with
 so what later cameras reuse under persistent data counts as in a run). Printed as a
 table with the Pareto front (no other setting is both faster and better on the worst frame),
 and the pick: the fastest setting whose worst frame reaches ``--min-psnr`` dB.
+
+A 1,024-sample reference is not noise-free, and its noise counts against every setting. With
+``--reference-noise`` a second reference of each frame is rendered with another seed (cached
+too): their difference measures that noise, printed as the reference's own PSNR against the
+converged image, and each setting also gets its PSNR against the converged image estimated
+(``converged_psnr``). The pick stays on the PSNR against the reference.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import tempfile
@@ -94,6 +101,7 @@ GRID = [
     ("8 spp, guides fast", {"samples": 8, "denoise_prefilter_quality": "fast"}),
     ("28 spp, guides fast", {"samples": 28, "denoise_prefilter_quality": "fast"}),
     ("32 spp, guides fast", {"samples": 32, "denoise_prefilter_quality": "fast"}),
+    ("7 spp, guides fast, diffuse 3", {"samples": 7, "denoise_prefilter_quality": "fast", "diffuse_bounces": 3}),
     ("1024 spp, adaptive 0.01 (BlenderProc-like)", {"samples": 1024, "adaptive_threshold": 0.01}),
 ]
 # The grid varies the render defaults, where Cycles denoises; default.yaml's guide network is a row of it.
@@ -151,6 +159,21 @@ def psnr(a: np.ndarray, b: np.ndarray) -> float:
     return 99.0 if mse == 0 else 10.0 * np.log10(1.0 / mse)
 
 
+def converged_psnr(img: np.ndarray, ref_a: np.ndarray, ref_b: np.ndarray) -> float:
+    """PSNR of ``img`` against the converged image, estimated from two references of independent noise.
+
+    Scored against their mean, whose noise (variance a quarter of ``mean((ref_a - ref_b) ** 2)``)
+    adds to the squared error and is taken off again; inf where what is left cannot be told from 0.
+    """
+    mse = float(np.mean((img - (ref_a + ref_b) / 2) ** 2)) - reference_mse(ref_a, ref_b) / 2
+    return float("inf") if mse <= 0 else 10.0 * np.log10(1.0 / mse)
+
+
+def reference_mse(ref_a: np.ndarray, ref_b: np.ndarray) -> float:
+    """The squared error of one reference against the converged image: half that between two."""
+    return float(np.mean((ref_a - ref_b) ** 2)) / 2
+
+
 def ssim(a: np.ndarray, b: np.ndarray) -> float:
     from skimage.metrics import structural_similarity
 
@@ -169,14 +192,18 @@ def _render(session, spec, cam, log: Path, cameras: int = 1):
     return fr, session.build_seconds, float(np.mean(seconds))
 
 
-def _reference(session, spec, cam, samples: int, cache: Path, log: Path) -> np.ndarray:
+SECOND_SEED = 7919  # added to the camera's seed for the second reference of --reference-noise
+
+
+def _reference(session, spec, cam, samples: int, cache: Path, log: Path, seed_offset: int = 0) -> np.ndarray:
     scene = {k: v for k, v in spec.to_json().items() if k != "render"}  # the reference ignores the grid's defaults
-    key = hashlib.sha256(json.dumps([scene, cam.id, samples], sort_keys=True, default=str).encode()).hexdigest()[:16]
+    ident = [scene, cam.id, samples] + ([seed_offset] if seed_offset else [])
+    key = hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()[:16]
     path = cache / f"{key}.npy"
     if path.is_file():
         return np.load(path)
     ref = _with_render(spec, samples=samples, adaptive_threshold=0.0, denoise=False)
-    fr, _, _ = _render(session, ref, cam, log)
+    fr, _, _ = _render(session, ref, dataclasses.replace(cam, seed=cam.seed + seed_offset), log)
     img = linear_to_srgb8(fr.rgb) / 255.0
     cache.mkdir(parents=True, exist_ok=True)
     tmp = path.with_suffix(".tmp.npy")
@@ -220,21 +247,26 @@ def _crops(picture: Path, names, ref_imgs, chosen_imgs, cheap_imgs, labels) -> N
 
 
 def markdown(rows: list[dict], front: list[dict], pick: dict | None, meta: dict) -> str:
+    noise = meta.get("reference_psnr")
     lines = [f"Frames: {meta['frames']} ({', '.join(meta['names'])}) at {meta['width']}x{meta['height']}, "
              f"reference {meta['reference_samples']} samples without denoiser; {meta['cores']} CPU cores, Cycles on "
-             f"{meta['device']}; seconds per camera over {meta['cameras']} camera(s) of each scene.",
-             "", "| setting | Cycles s/frame | end to end s/frame | PSNR mean | PSNR worst | SSIM mean | SSIM worst | front |",
-             "|---|---|---|---|---|---|---|---|"]
+             f"{meta['device']}; seconds per camera over {meta['cameras']} camera(s) of each scene."
+             + (" The references' own PSNR against the converged image: " + " ".join(f"{x:.2f}" for x in noise)
+                + " dB." if noise else ""),
+             "", "| setting | Cycles s/frame | end to end s/frame | PSNR mean | PSNR worst | SSIM mean | SSIM worst | "
+             + ("PSNR worst vs converged | " if noise else "") + "front |",
+             "|---|---|---|---|---|---|---|---|" + ("---|" if noise else "")]
     for r in sorted(rows, key=lambda r: r["seconds_end_to_end"]):
         mark = "pick" if pick is r else ("yes" if r in front else "")
         lines.append(f"| {r['setting']} | {r['seconds_render']:.2f} | {r['seconds_end_to_end']:.2f} | {r['psnr_mean']:.2f} | "
-                     f"{r['psnr_worst']:.2f} | {r['ssim_mean']:.4f} | {r['ssim_worst']:.4f} | {mark} |")
+                     f"{r['psnr_worst']:.2f} | {r['ssim_mean']:.4f} | {r['ssim_worst']:.4f} | "
+                     + (f"{r['psnr_converged_worst']:.2f} | " if noise else "") + f"{mark} |")
     return "\n".join(lines) + "\n"
 
 
 def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024, scale: float = 1.0,
                   min_psnr: float = 37.0, grid=None, picture: str | None = None, table: str | None = None,
-                  cameras: int = 1, sources=SOURCES) -> dict:
+                  cameras: int = 1, sources=SOURCES, reference_noise: bool = False) -> dict:
     import os
 
     from datagen.config import load_config
@@ -257,9 +289,15 @@ def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024
     t = time.perf_counter()
     log = Path(tempfile.gettempdir()) / f"datagen-quality-{os.getpid()}.log"
     refs = [_reference(session, spec, cam, reference_samples, ref_cache, log) for _, spec, cam in todo]
+    refs_b = ref_psnr = None
+    if reference_noise:
+        refs_b = [_reference(session, spec, cam, reference_samples, ref_cache, log, SECOND_SEED) for _, spec, cam in todo]
+        ref_psnr = [10.0 * np.log10(1.0 / max(reference_mse(a, b), 1e-12)) for a, b in zip(refs, refs_b)]
+        print("[quality] the references' own PSNR against the converged image (from a second reference of another "
+              "seed): " + " ".join(f"{x:.2f}" for x in ref_psnr), flush=True)
     print(f"[quality] references ready in {time.perf_counter() - t:.0f} s", flush=True)
     # settings run round-robin within each frame, so the machine's slow drift hits every setting alike
-    acc = {label: {"p": [], "s": [], "tr": [], "te": []} for label, _ in grid}
+    acc = {label: {"p": [], "s": [], "tr": [], "te": [], "c": []} for label, _ in grid}
     images = {label: [] for label, _ in grid}
     with tempfile.TemporaryDirectory() as tmp:
         for k, (name, spec, cam) in enumerate(todo):
@@ -275,6 +313,8 @@ def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024
                 a = acc[label]
                 a["p"].append(psnr(img, refs[k]))
                 a["s"].append(ssim(img, refs[k]))
+                if refs_b:
+                    a["c"].append(converged_psnr(img, refs[k], refs_b[k]))
                 a["tr"].append(seconds)
                 a["te"].append(seconds + build / cfg.camera.per_scene + export)
             print(f"[quality] frame {k + 1}/{len(todo)} ({name}) done", flush=True)
@@ -285,10 +325,13 @@ def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024
                "seconds_end_to_end": float(np.mean(a["te"])), "psnr_mean": float(np.mean(a["p"])),
                "psnr_worst": float(np.min(a["p"])), "ssim_mean": float(np.mean(a["s"])),
                "ssim_worst": float(np.min(a["s"])), "psnr_frames": a["p"]}
+        if a["c"]:
+            row.update(psnr_converged_worst=float(np.min(a["c"])), psnr_converged_frames=a["c"])
         rows.append(row)
         print(f"[quality] {label:24s} {row['seconds_render']:6.2f} s Cycles, {row['seconds_end_to_end']:6.2f} s end to end; "
               f"PSNR {row['psnr_mean']:5.2f} mean, {row['psnr_worst']:5.2f} worst; SSIM {row['ssim_mean']:.4f} mean, "
-              f"{row['ssim_worst']:.4f} worst; PSNR per frame " + " ".join(f"{x:.2f}" for x in a["p"]), flush=True)
+              f"{row['ssim_worst']:.4f} worst; PSNR per frame " + " ".join(f"{x:.2f}" for x in a["p"])
+              + ("; against the converged image " + " ".join(f"{x:.2f}" for x in a["c"]) if a["c"] else ""), flush=True)
     session.close()
     log.unlink(missing_ok=True)
     front = pareto(rows)
@@ -302,7 +345,8 @@ def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024
     else:
         print(f"[quality] no setting reaches {min_psnr} dB on every frame")
     meta = {"frames": len(todo), "names": names, "width": cfg.camera.width, "height": cfg.camera.height,
-            "reference_samples": reference_samples, "cores": cores, "cameras": cameras, "device": session.device}
+            "reference_samples": reference_samples, "cores": cores, "cameras": cameras, "device": session.device,
+            "reference_psnr": ref_psnr}
     if table:
         Path(table).write_text(markdown(rows, front, pick, meta))
         print(f"[quality] wrote {table}")

@@ -2,7 +2,8 @@
 # The GPU check, as one short script for a machine with an NVIDIA GPU (run from the repo root
 # after `make setup`): which device Cycles selects (OptiX, then CUDA), the first render's
 # kernel JIT cost, frames/s of the default config with 1, 2 and 4 workers on the GPU, and the
-# quality grid on the GPU against the CPU references (cached) where they are there.
+# quality grid on the GPU against the CPU references (cached) where they are there, each frame
+# with a second reference of another seed (the references' own noise).
 # Figures go to stdout and to $OUT (default /tmp/gpu-check). Cycles denoises on the card
 # (render.denoise_prefilter_quality unset: default.yaml's own denoiser runs on the CPU).
 set -euo pipefail
@@ -23,5 +24,5 @@ start=$(date +%s.%N)
 echo "[gpu] first scene (3 frames, kernel JIT included): $(echo "$(date +%s.%N) - $start" | bc) s"
 $PY -m benchmarks scale --scale-executors local --scale-workers 1 2 4 --scale-scenes 4 \
     --set render.device=gpu --set render.denoise_prefilter_quality=null --json "$OUT/scale.json"
-$PY -m benchmarks quality --set render.device=gpu --quality-scale 1 --quality-frames 7 --quality-cameras 3 \
+$PY -m benchmarks quality --set render.device=gpu --quality-scale 1 --quality-frames 7 --quality-cameras 3 --reference-noise \
     --json "$OUT/quality.json" --quality-table "$OUT/quality.md"

@@ -26,11 +26,15 @@ def test_every_generator_section_runs_at_tiny_size(cache_dir, tmp_path):
     assert (tmp_path / "figures.json").stat().st_size > 0
 
 
-def test_the_quality_section_scores_only_the_frames_of_the_chosen_models(cache_dir):
-    r = _bench("quality", "--tiny", "--cache", cache_dir, "--quality-sources", "procedural")
+def test_the_quality_section_scores_only_the_frames_of_the_chosen_models(cache_dir, tmp_path):
+    r = _bench("quality", "--tiny", "--cache", cache_dir, "--quality-sources", "procedural", "--reference-noise",
+               "--quality-table", tmp_path / "table.md")
     assert r.returncode == 0, r.stderr[-3000:]
     frames = next(line for line in r.stdout.splitlines() if line.startswith("[quality] 2 frames"))
     assert "procedural trainval 0" in frames and "partnet" not in frames, frames
+    assert "the references' own PSNR against the converged image" in r.stdout
+    assert r.stdout.count("; against the converged image ") == 2  # both settings of the tiny grid
+    assert "PSNR worst vs converged" in (tmp_path / "table.md").read_text()
 
 
 def test_the_model_section_runs_at_tiny_size(tiny_dataset):
