@@ -165,13 +165,17 @@ def converged_psnr(img: np.ndarray, ref_a: np.ndarray, ref_b: np.ndarray) -> flo
     Scored against their mean, whose noise (variance a quarter of ``mean((ref_a - ref_b) ** 2)``)
     adds to the squared error and is taken off again; inf where what is left cannot be told from 0.
     """
-    mse = float(np.mean((img - (ref_a + ref_b) / 2) ** 2)) - reference_mse(ref_a, ref_b) / 2
-    return float("inf") if mse <= 0 else 10.0 * np.log10(1.0 / mse)
+    return _db(float(np.mean((img - (ref_a + ref_b) / 2) ** 2)) - reference_mse(ref_a, ref_b) / 2)
 
 
 def reference_mse(ref_a: np.ndarray, ref_b: np.ndarray) -> float:
     """The squared error of one reference against the converged image: half that between two."""
     return float(np.mean((ref_a - ref_b) ** 2)) / 2
+
+
+def _db(mse: float) -> float:
+    """A mean squared error on [0, 1] images as PSNR; inf where it is not above 0."""
+    return float("inf") if mse <= 0 else 10.0 * np.log10(1.0 / mse)
 
 
 def ssim(a: np.ndarray, b: np.ndarray) -> float:
@@ -292,7 +296,7 @@ def bench_quality(cache, base=(), frames: int = 4, reference_samples: int = 1024
     refs_b = ref_psnr = None
     if reference_noise:
         refs_b = [_reference(session, spec, cam, reference_samples, ref_cache, log, SECOND_SEED) for _, spec, cam in todo]
-        ref_psnr = [10.0 * np.log10(1.0 / max(reference_mse(a, b), 1e-12)) for a, b in zip(refs, refs_b)]
+        ref_psnr = [_db(reference_mse(a, b)) for a, b in zip(refs, refs_b)]
         print("[quality] the references' own PSNR against the converged image (from a second reference of another "
               "seed): " + " ".join(f"{x:.2f}" for x in ref_psnr), flush=True)
     print(f"[quality] references ready in {time.perf_counter() - t:.0f} s", flush=True)
