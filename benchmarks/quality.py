@@ -102,10 +102,20 @@ GRID = [
     ("28 spp, guides fast", {"samples": 28, "denoise_prefilter_quality": "fast"}),
     ("32 spp, guides fast", {"samples": 32, "denoise_prefilter_quality": "fast"}),
     ("7 spp, guides fast, diffuse 3", {"samples": 7, "denoise_prefilter_quality": "fast", "diffuse_bounces": 3}),
+    ("7 spp, guides fast, camera detail", {"samples": 7, "denoise_prefilter_quality": "fast",
+                                              "indirect_detail": False}),
+    ("6 spp, guides fast, camera detail", {"samples": 6, "denoise_prefilter_quality": "fast",
+                                              "indirect_detail": False}),
+    ("5 spp, guides fast, camera detail", {"samples": 5, "denoise_prefilter_quality": "fast",
+                                              "indirect_detail": False}),
+    ("32 spp, camera detail", {"samples": 32, "indirect_detail": False}),
+    ("40 spp, camera detail", {"samples": 40, "indirect_detail": False}),
+    ("48 spp, camera detail", {"samples": 48, "indirect_detail": False}),
     ("1024 spp, adaptive 0.01 (BlenderProc-like)", {"samples": 1024, "adaptive_threshold": 0.01}),
 ]
-# The grid varies the render defaults, where Cycles denoises; default.yaml's guide network is a row of it.
-GRID_BASE = ("render.denoise_prefilter_quality=null",)
+# The grid varies the render defaults, where Cycles denoises and bounce rays see every detail;
+# default.yaml's guide network and the configs' indirect_detail are rows of it.
+GRID_BASE = ("render.denoise_prefilter_quality=null", "render.indirect_detail=true")
 TINY_GRID = [g for g in GRID if g[0] in ("1 spp", "8 spp, no denoiser")]
 
 
@@ -206,7 +216,7 @@ def _reference(session, spec, cam, samples: int, cache: Path, log: Path, seed_of
     path = cache / f"{key}.npy"
     if path.is_file():
         return np.load(path)
-    ref = _with_render(spec, samples=samples, adaptive_threshold=0.0, denoise=False)
+    ref = _with_render(spec, samples=samples, adaptive_threshold=0.0, denoise=False, indirect_detail=True)
     fr, _, _ = _render(session, ref, dataclasses.replace(cam, seed=cam.seed + seed_offset), log)
     img = linear_to_srgb8(fr.rgb) / 255.0
     cache.mkdir(parents=True, exist_ok=True)

@@ -19,5 +19,6 @@ render:
   denoise: true
   denoise_prefilter_quality: fast # the guides cleaned by OpenImageDenoise's fast network (the render stage
                                # denoises; Cycles would use the high one): 7 samples this way beat 6 in less time
+  indirect_detail: false       # bump and fine noise octaves for camera rays only: the same quality, 6-14% less time
 lighting:
   pool: {trainval: 12, test: 4}

@@ -270,6 +270,9 @@ class RenderConfig(_Strict):
         0, description="largest texture side Cycles keeps (0 = off)")
     world_map_resolution: int = Field(1024, ge=0, le=8192, description=(
         "world importance map width (0 = Cycles' automatic, 4,096 here: 0.8 s a scene on 2 cores, no better)"))
+    indirect_detail: bool = Field(True, description=(
+        "procedural bump and fine noise octaves also where bounce rays land; off: only camera rays and those "
+        "through glass see them: the same quality in less time (docs/RENDER.md)"))
     sampling_pattern: Literal["blue_noise", "tabulated_sobol", "automatic"] = Field(
         "blue_noise", description=("Cycles' sample sequence; blue noise spreads the error over neighbouring pixels, "
                                    "which the denoiser removes better (docs/RENDER.md)"))

@@ -282,3 +282,23 @@ def test_own_denoiser_is_cycles_denoiser_and_fast_guides_stay_near(session, cach
     assert np.array_equal(denoise(*guides, threads=1), denoise(*guides))  # the same pixels on any thread count
     with pytest.raises(ValueError, match="HxWx3 alike"):
         denoise(noisy.rgb, noisy.rgb[:-1], noisy.rgb)
+
+
+def test_indirect_detail_off_changes_only_what_bounce_rays_see(session, cache_dir):
+    """render.indirect_detail=False: the procedural bump and fine octaves are left out where bounce rays land.
+    Without bounces the image is the same pixels (camera rays see every detail); with them it differs a
+    little (the light the room's bumped floor and walls pass on), and the labels do not change."""
+    spec = one_model_scene(load_model(FIXTURES / "7119"), cache_dir, samples=4)
+
+    def render(bounces, detail):
+        spec.render = spec.render.model_copy(update={"max_bounces": bounces, "indirect_detail": detail})
+        session.build(spec)
+        return session.render(spec.cameras[0])
+
+    assert np.array_equal(render(0, True).rgb, render(0, False).rgb)
+    full, cheap = render(2, True), render(2, False)
+    a, b = (linear_to_srgb8(x.rgb) / 255.0 for x in (full, cheap))
+    psnr = 10 * np.log10(1.0 / np.mean((a - b) ** 2))
+    print(f"indirect detail off against on, 2 bounces, same seed: {psnr:.2f} dB")
+    assert not np.array_equal(full.rgb, cheap.rgb) and psnr > 35.0
+    assert np.array_equal(full.part, cheap.part) and np.array_equal(full.depth, cheap.depth)

@@ -187,8 +187,9 @@ class BlenderSession:
         mesh.from_pydata((v @ BLENDER_FROM_WORLD[:3, :3].T).tolist(), [], f.tolist())
         layer = mesh.uv_layers.new(name="UVMap")
         layer.data.foreach_set("uv", uv.astype(np.float32).ravel())
-        floor_mat = build_material(spec.room.floor_material or MaterialSpec(family="concrete"), "floor")
-        wall_mat = build_material(spec.room.wall_material or MaterialSpec(family="paint"), "wall")
+        detail = spec.render.indirect_detail
+        floor_mat = build_material(spec.room.floor_material or MaterialSpec(family="concrete"), "floor", detail)
+        wall_mat = build_material(spec.room.wall_material or MaterialSpec(family="paint"), "wall", detail)
         mesh.materials.append(floor_mat)
         mesh.materials.append(wall_mat)
         n_floor = 12  # the first box of room_mesh is the floor slab
@@ -214,7 +215,7 @@ class BlenderSession:
 
         def mat_for(mspec: MaterialSpec):
             if mspec.id not in built:
-                built[mspec.id] = build_material(mspec)
+                built[mspec.id] = build_material(mspec, None, spec.render.indirect_detail)
             return built[mspec.id]
 
         placed = [(inst, pm, (pm.mesh, np.round(pm.mesh_matrix, 12).tobytes()))

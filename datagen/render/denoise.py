@@ -67,21 +67,32 @@ def _check(lib, dev, what: str) -> None:
         raise RuntimeError(f"OpenImageDenoise {what}: {(msg.value or b'').decode(errors='replace')}")
 
 
+_filters: dict[tuple, int] = {}  # committed filters of this process, for one image size at a time
+
+
 def _filter(images: dict[str, np.ndarray], quality: str, threads: int = 0, **flags: bool) -> None:
-    """One RT filter run; ``images`` name OIDN's slots (color, albedo, normal, output)."""
+    """One RT filter run; ``images`` name OIDN's slots (color, albedo, normal, output).
+
+    A filter is kept for the next frame of its size: its first run sets up the network (0.04–0.06 s
+    a filter at 640×360 on 2 cores), and new images of the same size leave that set-up standing.
+    """
     lib, dev = _device(threads)
-    f = lib.oidnNewFilter(dev, b"RT")
-    try:
-        for slot, a in images.items():
-            lib.oidnSetSharedFilterImage(f, slot.encode(), a.ctypes.data, _FLOAT3, a.shape[1], a.shape[0], 0, 0, 0)
-        for key, value in flags.items():
-            lib.oidnSetFilterBool(f, key.encode(), value)
+    h, w = next(iter(images.values())).shape[:2]
+    key = (threads, tuple(images), quality, tuple(sorted(flags.items())), w, h)
+    f = _filters.get(key)
+    if f is None:
+        for old in [k for k in _filters if k[-2:] != (w, h)]:
+            lib.oidnReleaseFilter(_filters.pop(old))
+        f = lib.oidnNewFilter(dev, b"RT")
+        for name, value in flags.items():
+            lib.oidnSetFilterBool(f, name.encode(), value)
         lib.oidnSetFilterInt(f, b"quality", QUALITY[quality])
-        lib.oidnCommitFilter(f)
-        lib.oidnExecuteFilter(f)
-        _check(lib, dev, f"filter ({', '.join(images)}; quality {quality})")
-    finally:
-        lib.oidnReleaseFilter(f)
+        _filters[key] = f
+    for slot, a in images.items():
+        lib.oidnSetSharedFilterImage(f, slot.encode(), a.ctypes.data, _FLOAT3, a.shape[1], a.shape[0], 0, 0, 0)
+    lib.oidnCommitFilter(f)
+    lib.oidnExecuteFilter(f)
+    _check(lib, dev, f"filter ({', '.join(images)}; quality {quality})")
 
 
 def denoise(color: np.ndarray, albedo: np.ndarray, normal: np.ndarray, quality: str = "high",

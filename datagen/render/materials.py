@@ -33,8 +33,64 @@ def _bump(nt, height, strength: float, bsdf):
     nt.links.new(b.outputs["Normal"], bsdf.inputs["Normal"])
 
 
-def build_material(spec: MaterialSpec, name: str | None = None) -> bpy.types.Material:
-    """A Principled-BSDF node tree for a material spec (family and parameters)."""
+def build_material(spec: MaterialSpec, name: str | None = None, indirect_detail: bool = True) -> bpy.types.Material:
+    """A Principled-BSDF node tree for a material spec (family and parameters).
+
+    ``indirect_detail=False``: only camera rays (and those through glass) see the bump and the
+    fine octaves of procedural textures (``_detail_for_camera``).
+    """
+    mat = _build(spec, name)
+    if not indirect_detail:
+        _detail_for_camera(mat.node_tree)
+    return mat
+
+
+def _detail_for_camera(nt) -> None:
+    """Leave the bump (or normal map) and all but one octave of noise out where a bounce ray lands.
+
+    A bump evaluates its height texture twice more (at offsets) and each octave of noise is
+    another evaluation; on the procedural frames they are a fifth of the sampling time, and
+    where a bounce lands their detail averages out of the light it carries. Camera rays and
+    transmission rays (what glass shows) keep both. Cycles skips the branch of a Mix Shader
+    whose weight is 0, so the other rays never evaluate the bump.
+    """
+    textures = [n for n in nt.nodes if n.bl_idname in ("ShaderNodeTexNoise", "ShaderNodeTexWave")]
+    bsdf = nt.nodes.get("Principled BSDF")
+    bumped = bsdf is not None and bsdf.inputs["Normal"].is_linked
+    if not (textures or bumped):
+        return
+    path = nt.nodes.new("ShaderNodeLightPath")
+    seen = nt.nodes.new("ShaderNodeMath")
+    seen.operation = "MAXIMUM"
+    nt.links.new(path.outputs["Is Camera Ray"], seen.inputs[0])
+    nt.links.new(path.outputs["Is Transmission Ray"], seen.inputs[1])
+    for tex in textures:
+        detail = nt.nodes.new("ShaderNodeMath")
+        detail.operation = "MULTIPLY_ADD"  # 1 octave, or all of them where seen
+        nt.links.new(seen.outputs["Value"], detail.inputs[0])
+        detail.inputs[1].default_value = tex.inputs["Detail"].default_value - 1.0
+        detail.inputs[2].default_value = 1.0
+        nt.links.new(detail.outputs["Value"], tex.inputs["Detail"])
+    if not bumped:
+        return
+    plain = nt.nodes.new("ShaderNodeBsdfPrincipled")
+    for prop in ("distribution", "subsurface_method"):
+        setattr(plain, prop, getattr(bsdf, prop))
+    for src, dst in zip(bsdf.inputs, plain.inputs):
+        if src.name == "Normal":
+            continue
+        if src.is_linked:
+            nt.links.new(src.links[0].from_socket, dst)
+        elif hasattr(src, "default_value"):
+            dst.default_value = src.default_value
+    mix = nt.nodes.new("ShaderNodeMixShader")
+    nt.links.new(seen.outputs["Value"], mix.inputs["Fac"])
+    nt.links.new(plain.outputs["BSDF"], mix.inputs[1])
+    nt.links.new(bsdf.outputs["BSDF"], mix.inputs[2])
+    nt.links.new(mix.outputs["Shader"], nt.nodes.get("Material Output").inputs["Surface"])
+
+
+def _build(spec: MaterialSpec, name: str | None) -> bpy.types.Material:
     mat = bpy.data.materials.new(name or spec.id or "material")
     mat.use_nodes = True
     nt = mat.node_tree
