@@ -214,11 +214,12 @@ def _shape_parts():
 
     shared = REPO.parent / "shared" / "fixtures" / "partnet_mobility"
     out = []
-    tmp = Path(tempfile.mkdtemp(prefix="datagen-bench-"))
-    for c in CATEGORIES:  # the base and the first articulated part of one model per category
-        m = load_model(build_model(c, 0, tmp), source="procedural")
-        out += [("procedural", f"{m.model_id}/{p.index}", [to_normalized(x, p.box_center, p.box_size) for x in part_pieces(p)])
-                for p in asset_parts(m, False)[:2]]
+    with tempfile.TemporaryDirectory(prefix="datagen-bench-") as tmp:  # the parts are read into memory
+        for c in CATEGORIES:  # the base and the first articulated part of one model per category
+            m = load_model(build_model(c, 0, Path(tmp)), source="procedural")
+            out += [("procedural", f"{m.model_id}/{p.index}",
+                     [to_normalized(x, p.box_center, p.box_size) for x in part_pieces(p)])
+                    for p in asset_parts(m, False)[:2]]
     if shared.is_dir():
         fixture = []
         for d in sorted(shared.iterdir()):

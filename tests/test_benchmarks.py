@@ -1,5 +1,6 @@
 """Every benchmark section runs once at tiny size, so an entry point cannot break unseen.
 The figures they print are not checked: speed is measured by `make bench`, not by tests."""
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -11,14 +12,17 @@ REPO = Path(__file__).resolve().parents[1]
 pytestmark = pytest.mark.heavy
 
 
-def _bench(*args):
+def _bench(*args, env=None):
     return subprocess.run([sys.executable, "-m", "benchmarks", *map(str, args)], cwd=REPO, capture_output=True,
-                          text=True, timeout=1200)
+                          text=True, timeout=1200, env=env)
 
 
 def test_every_generator_section_runs_at_tiny_size(cache_dir, tmp_path):
-    r = _bench("--tiny", "--cache", cache_dir, "--json", tmp_path / "figures.json")
+    tmp = tmp_path / "tmp"  # the benchmarks' system temp folder, empty again at the end
+    tmp.mkdir()
+    r = _bench("--tiny", "--cache", cache_dir, "--json", tmp_path / "figures.json", env={**os.environ, "TMPDIR": str(tmp)})
     assert r.returncode == 0, r.stderr[-3000:]
+    assert not list(tmp.iterdir()), sorted(p.name for p in tmp.iterdir())
     for section in ("[scene]", "[render]", "[memory]", "[shapes]", "[scale]", "[quality] frame 2/2"):
         assert section in r.stdout, (section, r.stdout[-2000:])
     assert "PSNR per frame" in r.stdout
