@@ -25,7 +25,7 @@ OUT=${OUT:-/tmp/gpu-check}
 DEVICE=${DEVICE:-gpu}
 TINY=${TINY:-0}
 PY=${PY:-.venv/bin/python}
-SCRATCH=${SCRATCH:-$(mktemp -d /tmp/gpu-check-scratch.XXXXXX)}   # datasets written on the way
+SCRATCH=$(mktemp -d -t gpu-check-scratch.XXXXXX)   # datasets written on the way, removed at the end
 mkdir -p "$OUT" "$SCRATCH"
 : >"$OUT/summary.txt"
 : >"$OUT/log.txt"

@@ -20,7 +20,8 @@ def _bench(*args, env=None):
 def test_every_generator_section_runs_at_tiny_size(cache_dir, tmp_path):
     tmp = tmp_path / "tmp"  # the benchmarks' system temp folder, empty again at the end
     tmp.mkdir()
-    r = _bench("--tiny", "--cache", cache_dir, "--json", tmp_path / "figures.json", env={**os.environ, "TMPDIR": str(tmp)})
+    r = _bench("--tiny", "--cache", cache_dir, "--json", tmp_path / "figures.json",
+               env={**os.environ, "TMPDIR": str(tmp)})
     assert r.returncode == 0, r.stderr[-3000:]
     assert not list(tmp.iterdir()), sorted(p.name for p in tmp.iterdir())
     for section in ("[scene]", "[render]", "[memory]", "[shapes]", "[scale]", "[quality] frame 2/2"):

@@ -14,8 +14,9 @@ pytestmark = pytest.mark.heavy
 
 
 def _check(out: Path, cache: Path, **env):
+    (out.parent / "tmp").mkdir()
     env = {**os.environ, "OUT": str(out), "DEVICE": "cpu", "TINY": "1", "PY": sys.executable, "CACHE": str(cache),
-           **env}
+           "TMPDIR": str(out.parent / "tmp"), **env}
     r = subprocess.run(["bash", "scripts/gpu_check.sh"], cwd=REPO, env=env, capture_output=True, text=True,
                        timeout=900)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
@@ -33,6 +34,7 @@ def test_every_stage_runs_on_the_cpu_at_tiny_size(cache_dir, tmp_path):
         assert (tmp_path / "out" / name).stat().st_size > 0, name
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == sorted(
         ["log.txt", "summary.txt", "scale.json", "quality.json", "quality.md"])  # what a lent machine sends back
+    assert not list((tmp_path / "tmp").iterdir())  # the scratch datasets and every temp folder removed
 
 
 def test_a_stage_over_its_limit_is_reported_and_the_rest_run(cache_dir, tmp_path):
@@ -41,3 +43,4 @@ def test_a_stage_over_its_limit_is_reported_and_the_rest_run(cache_dir, tmp_path
     assert "[gpu-check] scale: exit 124 (time limit 1 s)" in summary, summary
     for stage in ("device", "second", "quality"):
         assert f"[gpu-check] {stage}: exit 0," in summary, summary
+    assert not list((tmp_path / "tmp").iterdir())  # a stage stopped at its limit leaves nothing behind either
