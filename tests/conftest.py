@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -16,6 +17,17 @@ FIXTURE_IDS = sorted(p.name for p in FIXTURES.iterdir()) if FIXTURES.is_dir() el
 
 needs_fixtures = pytest.mark.skipif(
     not FIXTURES.is_dir(), reason=f"PartNet-Mobility fixtures not found at {FIXTURES} (../shared is absent)")
+
+
+@pytest.fixture(scope="session", autouse=True)
+def no_temp_folder_left():
+    """The test process itself leaves no temp folder of ours behind (Blender's session folder goes at exit)."""
+    yield
+    from datagen.fileio import TMP_PREFIX
+
+    left = [p.name for p in Path(tempfile.gettempdir()).glob(f"{TMP_PREFIX}*-{os.getpid()}-*")
+            if not p.name.startswith(f"{TMP_PREFIX}blender-")]
+    assert not left, f"temp folders the tests left in {tempfile.gettempdir()}: {left}"
 
 
 @pytest.fixture(scope="session")

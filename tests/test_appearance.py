@@ -88,8 +88,11 @@ def test_library_textures_show_on_randomized_parts(tmp_path, cache_dir):
     mat = MaterialSpec("tex-Red001", "texture", scale=1.0, rotation=0.0, maps={"color": str(lib / "Red001_Color.png")})
     spec.part_materials = {f"1/{p.index}": PartMaterials(mat, mat) for p in spec.instances[0].parts}
     session = BlenderSession("cpu")
-    session.build(spec)
-    fr = session.render(spec.cameras[0])
+    try:
+        session.build(spec)
+        fr = session.render(spec.cameras[0])
+    finally:
+        session.close()
     rgb = linear_to_srgb8(fr.rgb).astype(float)[fr.part > 0]
     assert len(rgb) > 300
     r, g, b = np.median(rgb, axis=0)

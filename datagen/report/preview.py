@@ -76,19 +76,21 @@ def contact_sheet(cfg, out: str | Path, size: int = 256, samples: int = 16, per_
     session = BlenderSession(cfg.render.device, cfg.render.threads)
     sheet = Image.new("RGB", (2 * size, len(rows) * (size + 18)), "white")
     draw = ImageDraw.Draw(sheet)
-    for r, (cat, mid) in enumerate(rows):
-        model = load_entry(man, mid, cfg)
-        for c, frac in enumerate((0.0, 0.7)):
-            spec = _spec(model, frac, size, samples, cfg.resolved_cache_dir())
-            session.build(spec)
-            fr = session.render(spec.cameras[0])
-            sheet.paste(Image.fromarray(linear_to_srgb8(fr.rgb)), (c * size, r * (size + 18) + 18))
-            _front_arrow(draw, spec, model, c * size, r * (size + 18) + 18)
-        e = man.get(mid)
-        status = e.front.get("status", "-") if e.front else "-"
-        draw.text((4, r * (size + 18) + 3), f"{cat}  {mid}  ({len(model.articulated)} parts, yaw {e.yaw_deg:+.0f}, "
-                                            f"front {status})  closed | opened 70%", fill="black")
-    session.close()
+    try:
+        for r, (cat, mid) in enumerate(rows):
+            model = load_entry(man, mid, cfg)
+            for c, frac in enumerate((0.0, 0.7)):
+                spec = _spec(model, frac, size, samples, cfg.resolved_cache_dir())
+                session.build(spec)
+                fr = session.render(spec.cameras[0])
+                sheet.paste(Image.fromarray(linear_to_srgb8(fr.rgb)), (c * size, r * (size + 18) + 18))
+                _front_arrow(draw, spec, model, c * size, r * (size + 18) + 18)
+            e = man.get(mid)
+            status = e.front.get("status", "-") if e.front else "-"
+            draw.text((4, r * (size + 18) + 3), f"{cat}  {mid}  ({len(model.articulated)} parts, yaw {e.yaw_deg:+.0f}, "
+                                                f"front {status})  closed | opened 70%", fill="black")
+    finally:
+        session.close()
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     sheet.save(out)
