@@ -16,6 +16,7 @@ import logging
 import os
 import shutil
 import sys
+import tempfile
 import time
 from collections import Counter
 from pathlib import Path
@@ -165,9 +166,11 @@ def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resu
         raise OutputExists(f"{out} already holds scenes; pass --resume to continue it or choose a new --out")
     out.mkdir(parents=True, exist_ok=True)
     with OutputLock(out):
-        n = clean_leftovers(out) + clean_dead_tmp()
+        n, dead = clean_leftovers(out), clean_dead_tmp()
         if n:
             log.info("removed %d unfinished files and folders from an interrupted run in %s", n, out)
+        if dead:
+            log.info("removed %d temp folders of processes that are gone from %s", dead, tempfile.gettempdir())
         try:
             return _generate(cfg, out, splits, resume, progress, shapes, check, executor, address, shard, verbose,
                              workers or cfg.workers)

@@ -160,8 +160,15 @@ def test_a_full_disk_stops_the_run_with_one_line_and_keeps_finished_scenes(tiny_
     assert len(lines) == 1 and "no space left on the device" in lines[0] and "--resume" in lines[0], lines
     finished = [d.name for d in (out / "trainval").iterdir()]
     assert finished == ["000000"]
-    r = generate(out, cache_dir, "--resume")
+    tmpdir = tmp_path / "tmp"  # and a temp folder a killed worker left, which the next run removes
+    gone = subprocess.Popen(["true"])
+    gone.wait()
+    (tmpdir / f"datagen-render-{gone.pid}-x").mkdir(parents=True)
+    r = generate(out, cache_dir, "--resume", tmpdir=tmpdir)
     assert r.returncode == 0, r.stderr[-3000:]
+    assert f"removed 1 temp folders of processes that are gone from {tmpdir}" in r.stderr, r.stderr[-2000:]
+    assert "unfinished files" not in r.stderr  # the full disk's run left nothing half-written in OUT
+    no_leftovers(out, tmpdir)
     assert_same_dataset(tiny_dataset, out)
 
 
