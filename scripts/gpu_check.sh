@@ -9,7 +9,7 @@
 #             caches the result, about 20 MB, in CUDA_CACHE_PATH)
 #   second    another scene, the kernels cached: what every later worker start costs
 #   scale     frames/s with 1, 2 and 4 render processes (python -m benchmarks scale)
-#   quality   the render-speed table at full size: the 8-sample setting, the configs' picks, a
+#   quality   the render-speed table at full size: the 8-sample setting, paper.yaml's pick, a
 #             samples ladder and the BlenderProc-like setting against 1,024-sample references
 #             rendered there, each twice (the references' own noise)
 # Cycles denoises on the card (render.denoise_prefilter_quality unset: default.yaml's own denoiser
@@ -30,7 +30,7 @@ mkdir -p "$OUT" "$SCRATCH"
 : >"$OUT/summary.txt"
 : >"$OUT/log.txt"
 export PYTHONUNBUFFERED=1
-# the JIT-compiled kernels outlive the run on a persistent disk (not under $OUT: thousands of files)
+# the JIT-compiled kernels outlive the run on a persistent disk (not under $OUT, which holds the results alone)
 export CUDA_CACHE_PATH=${CUDA_CACHE_PATH:-$HOME/.cache/datagen/cuda-kernels}
 
 cache=()
