@@ -278,6 +278,12 @@ class RenderConfig(_Strict):
                                    "which the denoiser removes better (docs/RENDER.md)"))
 
 
+    def output_json(self) -> dict:
+        """The settings a frame's files depend on (scene.json's ``render``): all but how the
+        worker runs (``RUNTIME_KEYS``' render keys, device and threads)."""
+        return self.model_dump(exclude=set(RENDER_RUNTIME_KEYS))
+
+
 class MaterialsConfig(_Strict):
     library: Optional[str] = None
     randomize_splits: list[str] = Field(default_factory=lambda: ["trainval"])
@@ -309,6 +315,11 @@ class ShapeConfig(_Strict):
     alpha: float = Field(2.0, gt=0.0, le=50.0, description="alpha wrap: largest sealed gap, % of the box diagonal")
     offset: float = Field(0.1, gt=0.0, le=10.0, description="alpha wrap: distance off the surface, % of the diagonal")
 
+
+# Keys that change how a run runs, never a file it writes (docs/FORMAT.md): a resumed run or a
+# merged shard may differ in them from the rest of its dataset.
+RUNTIME_KEYS = ("workers", "cache_dir", "render.device", "render.threads")
+RENDER_RUNTIME_KEYS = tuple(k.split(".", 1)[1] for k in RUNTIME_KEYS if k.startswith("render."))
 
 PATH_KEYS = ("cache_dir", "assets.partnet_dir", "assets.manifest", "assets.reference", "materials.library",
              "lighting.hdr_dir")
@@ -366,6 +377,40 @@ class Config(_Strict):
             if node[last] and os.path.isabs(os.path.expanduser(node[last])):
                 node[last] = None
         return d
+
+    def identity_json(self) -> dict:
+        """What a dataset's files depend on: the portable config without ``RUNTIME_KEYS``."""
+        return without_runtime_keys(self.portable_json())
+
+    def identity_hash(self) -> str:
+        """A short hash of ``identity_json`` (dataset.json's ``config_hash``)."""
+        import hashlib
+
+        return hashlib.sha256(json.dumps(self.identity_json(), sort_keys=True).encode()).hexdigest()[:16]
+
+
+def without_runtime_keys(d: dict) -> dict:
+    d = json.loads(json.dumps(d))
+    for dotted in RUNTIME_KEYS:
+        *head, last = dotted.split(".")
+        node = d
+        for k in head:
+            node = node.get(k, {})
+        node.pop(last, None)
+    return d
+
+
+def first_difference(a, b, prefix: str = "") -> tuple[str, object, object] | None:
+    """The first dotted key (in ``a``'s order, then ``b``'s) whose values differ, with both values."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in list(a) + [k for k in b if k not in a]:
+            if k not in a or k not in b:
+                return f"{prefix}{k}", a.get(k, "<unset>"), b.get(k, "<unset>")
+            d = first_difference(a[k], b[k], f"{prefix}{k}.")
+            if d is not None:
+                return d
+        return None
+    return None if a == b else (prefix.rstrip("."), a, b)
 
 
 def _format_error(err: ValidationError) -> str:

@@ -39,6 +39,7 @@ from .layout import CHECK_FILE, SCENE_FILE, scene_tmp_dir
 from .roots import Roots
 from .scene.sample import SceneFailed, sample_scene
 from .scene.spec import SceneSpec
+from .stopping import as_worker, reclaim_signals, release, watch_folder
 
 log = logging.getLogger("datagen")
 LOG_DIR = "logs"
@@ -185,6 +186,7 @@ def _init_pool_worker(cfg_json: str, man_json: str, pools: dict, out: str, check
     global _WORKER
     from .native import drop_inherited_blender_paths
 
+    as_worker()
     drop_inherited_blender_paths()
     logging.getLogger("bpy").setLevel(logging.WARNING)
     import atexit
@@ -203,31 +205,45 @@ def _worker_args(cfg, man, pools, out, check, verbose):
 
 
 class LocalExecutor:
+    """Scenes in this process (one worker) or in a pool of spawned processes that die with it."""
+
     name = "local"
 
     def __init__(self, cfg: Config, man: Manifest, pools: dict, out: Path, check: bool, verbose: bool, workers: int):
         self.args = (cfg, man, pools, out, check, verbose)
         self.workers = workers
+        self.pool = None
+        self.worker = None
 
     def run(self, jobs: list) -> Iterator[SceneResult]:
         if self.workers <= 1 or len(jobs) <= 1:
-            worker = SceneWorker(*self.args)
-            try:
-                for job in jobs:
-                    yield worker.safe_run(*job)
-            finally:
-                worker.close()
+            self.worker = SceneWorker(*self.args)
+            for job in jobs:
+                yield self.worker.safe_run(*job)
+            self.worker.close()
+            self.worker = None
             return
         ctx = mp.get_context("spawn")
-        with ctx.Pool(min(self.workers, len(jobs)), initializer=_init_pool_worker,
-                      initargs=_worker_args(*self.args)) as pool:
-            yield from pool.imap_unordered(_pool_job, jobs)
+        self.pool = ctx.Pool(min(self.workers, len(jobs)), initializer=_init_pool_worker,
+                             initargs=_worker_args(*self.args))
+        yield from self.pool.imap_unordered(_pool_job, jobs)
+        self.pool.close()
+        self.pool.join()
+        self.pool = None
 
     def map_tasks(self, fn, items: Iterable) -> list:
         return [fn(x) for x in items]
 
-    def close(self) -> None:
-        pass
+    def close(self, graceful: bool = True) -> None:
+        """End the workers: stopped or failed runs terminate the pool (its scenes in flight are
+        lost, their temp folders removed by the caller) instead of waiting for it."""
+        if self.pool is not None:
+            self.pool.terminate()
+            self.pool.join()
+            self.pool = None
+        if self.worker is not None:
+            self.worker.close()
+            self.worker = None
 
 
 class RayExecutor:
@@ -240,15 +256,17 @@ class RayExecutor:
         import ray
 
         self.ray = ray
-        self.tmp = None
+        self.tmp = self.watcher = None
         if not ray.is_initialized():
             kw = {"address": address, "include_dashboard": False, "log_to_driver": verbose,
                   "logging_level": logging.WARNING}
             if address is None:  # a private local cluster: its session files go to a temp folder we remove
                 # Ray's socket paths must stay under 107 characters: a long TMPDIR falls back to /tmp
                 self.tmp = private_tmpdir("ray", None if len(tempfile.gettempdir()) < 48 else "/tmp")
+                self.watcher = watch_folder(self.tmp)  # the cluster goes with this process, however it ends
                 kw.update(num_cpus=workers, _temp_dir=self.tmp)
             ray.init(**kw)
+            reclaim_signals()  # Ray's core worker installs its own SIGTERM handler in this process
         self.workers = workers if address is None else max(1, int(ray.cluster_resources().get("CPU", workers)))
         self.args = _worker_args(cfg, man, pools, out, check, verbose)
         self.actors = []
@@ -282,21 +300,25 @@ class RayExecutor:
         task = self.ray.remote(num_cpus=1, max_retries=-1)(fn)
         return self.ray.get([task.remote(x) for x in items])
 
-    def _close_actors(self) -> None:
+    def _close_actors(self, graceful: bool = True) -> None:
+        """Close each actor's Blender session, then kill it; not graceful: kill at once (a close
+        would wait behind the scene the actor is rendering)."""
         for a in self.actors:
-            try:
-                self.ray.get(a.close.remote(), timeout=30)
-            except Exception:  # an actor that is gone has nothing to close
-                pass
+            if graceful:
+                try:
+                    self.ray.get(a.close.remote(), timeout=30)
+                except Exception:  # an actor that is gone has nothing to close
+                    pass
             self.ray.kill(a)
         self.actors = []
 
-    def close(self) -> None:
-        self._close_actors()
+    def close(self, graceful: bool = True) -> None:
+        self._close_actors(graceful)
         if self.tmp is not None:
             import shutil
 
             self.ray.shutdown()
+            release(self.watcher)
             shutil.rmtree(self.tmp, ignore_errors=True)
 
 

@@ -100,12 +100,16 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def clean_dead_tmp(root: str | Path | None = None) -> int:
-    """Remove the ``private_tmpdir`` folders of processes that are gone (killed workers)."""
+def clean_dead_tmp(root: str | Path | None = None, stop=None) -> int:
+    """Remove the ``private_tmpdir`` folders of processes that are gone (killed workers).
+    ``stop(folder)``, where given, first ends processes that still hold files in such a folder
+    (a killed driver's Ray cluster, stopping.kill_holders)."""
     n = 0
     for d in Path(root or tempfile.gettempdir()).glob(f"{TMP_PREFIX}*-*-*"):
         pid = d.name[len(TMP_PREFIX):].split("-")[1]
         if d.is_dir() and pid.isdigit() and not _alive(int(pid)):
+            if stop is not None:
+                stop(d)
             shutil.rmtree(d, ignore_errors=True)
             n += 1
     return n

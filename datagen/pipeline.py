@@ -29,8 +29,9 @@ from .assets.lighting import hdr_pool
 from .assets.manifest import Manifest
 from .config import Config
 from .executors import SceneResult, SceneWorker, make_executor
-from .faults import checkpoint
+from .faults import checkpoint, mark_driver
 from .fileio import TMP_MARK, clean_dead_tmp, read_json, write_json, write_text
+from .stopping import kill_holders, stop_on_signals
 from .layout import (DATASET_FILE, FRAME_FILES, SCENE_FILE, SPLITS, TRAIN_LIST, VAL_LIST, clean_stale_tmp, frames,
                      iter_scenes, scene_dir, scenes)
 from .scene.sample import SceneFailed, available_categories
@@ -150,33 +151,78 @@ def clean_leftovers(out: Path) -> int:
     return n
 
 
+class ConfigMismatch(ValueError):
+    """``--resume`` or ``merge`` with a config, seed or shard other than the dataset's own."""
+
+
+def recorded_config(out: Path) -> dict | None:
+    """The config a dataset folder was made with (dataset.json), or None where it has none."""
+    return _read_dataset_json(Path(out)).get("config")
+
+
+def recorded_shard(out: Path) -> tuple[int, int] | None:
+    """The shard i/N a dataset folder holds (dataset.json), or None."""
+    return _shard_of(_read_dataset_json(Path(out)))
+
+
+def check_same_config(cfg: Config, out: Path, shard: tuple[int, int] | None) -> None:
+    """Refuse to resume ``out`` with another config, seed or shard than it was made with (runtime
+    keys, config.RUNTIME_KEYS, may differ); one line naming the first difference."""
+    from .config import first_difference, load_config, without_runtime_keys
+
+    f = Path(out) / DATASET_FILE
+    if not f.is_file():
+        if existing_scenes(out):
+            log.warning("%s has scenes but no dataset.json: its config cannot be checked; resuming with the one given",
+                        out)
+        return
+    meta = read_json(f)
+    recorded = without_runtime_keys(load_config(data=meta["config"]).portable_json())
+    diff = first_difference(recorded, cfg.identity_json())
+    if diff is None and tuple(meta.get("shard") or ()) != tuple(shard or ()):
+        diff = ("--shard", _shard_text(meta.get("shard")), _shard_text(shard))
+    if diff is not None:
+        key, was, given = diff
+        raise ConfigMismatch(f"{key}: {json.dumps(was)} in {out}, {json.dumps(given)} given; resume with the "
+                             "dataset's own config (leave out --config to reuse it) or choose a new --out")
+
+
+def _shard_text(shard) -> str:
+    return f"{shard[0]}/{shard[1]}" if shard else "none"
+
+
 def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resume: bool = False,
              progress: bool = True, shapes: bool = True, check: bool = False, executor: str = "local",
              address: str | None = None, shard: tuple[int, int] | None = None, verbose: bool = True,
              workers: int | None = None) -> dict:
     """Generate the configured scenes into ``out``; ``check`` runs ``validate --deep`` on each
     scene as it is finished (``check.json`` beside its ``scene.json``). ``executor`` local or ray
-    (``address`` of a Ray cluster), ``shard`` (i, N) for batch schedulers (``merge`` after)."""
+    (``address`` of a Ray cluster), ``shard`` (i, N) for batch schedulers (``merge`` after).
+    A stop signal raises ``stopping.Stopped`` once the workers are stopped and OUT is resumable."""
     out = Path(out)
     splits = splits or [s for s in SPLITS if s in cfg.splits]
     for s in splits:
         if s not in cfg.splits:
             raise ValueError(f"split {s!r} is not in the config's splits {sorted(cfg.splits)}")
-    if not resume and existing_scenes(out):
+    if resume:
+        check_same_config(cfg, out, shard)
+    elif existing_scenes(out):
         raise OutputExists(f"{out} already holds scenes; pass --resume to continue it or choose a new --out")
     out.mkdir(parents=True, exist_ok=True)
-    with OutputLock(out):
-        n, dead = clean_leftovers(out), clean_dead_tmp()
+    mark_driver()
+    with stop_on_signals(), OutputLock(out):
+        n, dead = clean_leftovers(out), clean_dead_tmp(stop=kill_holders)
         if n:
             log.info("removed %d unfinished files and folders from an interrupted run in %s", n, out)
         if dead:
             log.info("removed %d temp folders of processes that are gone from %s", dead, tempfile.gettempdir())
+        write_started(cfg, out, shard, resume)
         try:
             return _generate(cfg, out, splits, resume, progress, shapes, check, executor, address, shard, verbose,
                              workers or cfg.workers)
-        finally:  # a run stopped by an error (a full disk) leaves no half-written scene either
+        finally:  # a run stopped by an error (a full disk) or a signal leaves no half-written scene either
             clean_leftovers(out)
-            clean_dead_tmp()  # the temp folders of pool workers, which end without atexit
+            clean_dead_tmp(stop=kill_holders)  # the temp folders of pool workers, which end without atexit
 
 
 def _generate(cfg, out, splits, resume, progress, shapes, check, executor, address, shard, verbose, workers) -> dict:
@@ -196,6 +242,7 @@ def _generate(cfg, out, splits, resume, progress, shapes, check, executor, addre
         bar = tqdm(total=len(jobs), desc="scenes", unit="scene", file=sys.stderr)
     ex = make_executor(executor, cfg, man, pools, out, check, verbose, workers, address)
     t_scenes = time.perf_counter()
+    finished = False
     try:
         for r in ex.run(jobs):
             results.append(r)
@@ -207,6 +254,7 @@ def _generate(cfg, out, splits, resume, progress, shapes, check, executor, addre
         t_scenes = time.perf_counter() - t_scenes
         if bar:
             bar.close()
+            bar = None
         failures = [{"split": r.split, "scene": f"{r.index:06d}", "error": r.error} for r in results if r.error]
         for f in failures:
             log.warning("scene %s/%s skipped: %s", f["split"], f["scene"], f["error"].splitlines()[0])
@@ -217,10 +265,16 @@ def _generate(cfg, out, splits, resume, progress, shapes, check, executor, addre
 
             export_assets(cfg, man, out, progress=progress, executor=ex)
         t_shapes = time.perf_counter() - t_shapes
+        finished = True
     finally:
-        ex.close()
+        if bar:
+            bar.close()  # before a stop's own line
+        ex.close(graceful=finished)  # stopped or failed: the workers are terminated, not waited for
     run = _run_summary(results, executor, workers, shard, done, time.perf_counter() - t_start, t_scenes, t_shapes)
-    summary = write_dataset_json(cfg, out, man, failures, missing, pools, run)
+    left, _ = plan_jobs(cfg, out, [s for s in SPLITS if s in cfg.splits], True, shard)
+    failed = {(f["split"], int(f["scene"])) for f in failures}
+    summary = write_dataset_json(cfg, out, man, failures, missing, pools, run,
+                                 complete=shapes and all(j in failed for j in left), shard=shard)
     summary["wall_seconds"] = run["wall_seconds"]
     summary["timings"] = {"frames": run["frames"], "scenes": run["scenes"],
                           **{f"{k}_seconds": v for k, v in run["seconds"].items()}}
@@ -243,11 +297,29 @@ def _run_summary(results: list[SceneResult], executor: str, workers: int, shard,
     for r in results:
         rejections.update(r.timings.get("camera_rejections", {}))
     frames_done = sum(r.frames for r in results)
-    return {"executor": executor, "workers": workers, "shard": list(shard) if shard else None,
+    return {"code": code_version(), "executor": executor, "workers": workers, "shard": list(shard) if shard else None,
             "workers_used": len({r.worker for r in results if r.worker}), "scenes": len(results),
             "frames": frames_done, "resumed_scenes": resumed, "failed_scenes": sum(1 for r in results if r.error),
             "wall_seconds": wall, "frames_per_second": frames_done / wall if wall > 0 else 0.0,
             "camera_rejections": dict(rejections), "seconds": seconds}
+
+
+def code_version() -> str:
+    """The generator's version, and its git commit where it runs from a checkout (``+g<sha>``,
+    ``.dirty`` with uncommitted changes): each run in dataset.json says which code wrote it."""
+    import subprocess
+
+    repo = Path(__file__).resolve().parents[1]
+    if not (repo / ".git").exists():
+        return __version__
+    try:
+        sha = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=repo, capture_output=True, text=True,
+                             timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo, capture_output=True,
+                               text=True, timeout=10).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return __version__
+    return f"{__version__}+g{sha}{'.dirty' if dirty else ''}" if sha else __version__
 
 
 def count_dataset(out: Path) -> dict:
@@ -280,19 +352,41 @@ def _shape_report(out: Path, roots) -> dict:
     return {"assets": len(assets), "errors": errors}
 
 
+def dataset_identity(cfg: Config, shard: tuple[int, int] | None = None, prev: dict | None = None) -> dict:
+    """What says which run a dataset belongs to: its config (and hash), seed, shard and code. The
+    config is the first run's (``prev``, with its runtime keys): the runs that resume it have the
+    same ``identity_json`` and may differ only in keys that change no file."""
+    return {"format": DATASET_FORMAT, "name": cfg.name, "generator": {"name": "datagen", "version": __version__},
+            "seed": cfg.seed, "config": (prev or {}).get("config") or cfg.portable_json(),
+            "config_hash": cfg.identity_hash(), "shard": list(shard) if shard else None}
+
+
+def write_started(cfg: Config, out: Path, shard: tuple[int, int] | None, resume: bool) -> None:
+    """dataset.json at the start of a run, before any scene: the config is on disk from the first
+    moment, so a stopped or killed run is resumed (or refused) against it; ``complete`` false."""
+    prev = _read_dataset_json(out) if resume else {}
+    data = {**{"splits": count_dataset(out), "runs": []}, **prev, **dataset_identity(cfg, shard, prev),
+            "complete": False}
+    write_json(out / DATASET_FILE, data)
+
+
+def _read_dataset_json(out: Path) -> dict:
+    try:
+        return read_json(out / DATASET_FILE) if (out / DATASET_FILE).exists() else {}
+    except json.JSONDecodeError:
+        return {}
+
+
 def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, missing: dict, pools: dict,
                        run: dict | None = None, previous: list[dict] | None = None,
-                       runs: list[dict] | None = None) -> dict:
+                       runs: list[dict] | None = None, complete: bool = True,
+                       shard: tuple[int, int] | None = None, extra: dict | None = None) -> dict:
     """dataset.json: no absolute path in it (roots.py); error texts name files by root. All but
     ``runs`` (the previous file's plus ``run``, or ``runs`` as given) follows from the config, the
-    asset source and the files on disk."""
+    asset source and the files on disk; ``complete``: every scene of the config (of ``shard``)
+    is done or skipped, and the assets are exported."""
     roots = asset_roots(cfg, man).with_dataset(out)
-    prev = {}
-    if (out / DATASET_FILE).exists():
-        try:
-            prev = read_json(out / DATASET_FILE)
-        except json.JSONDecodeError:
-            prev = {}
+    prev = _read_dataset_json(out)
     old_fail = {(f["split"], f["scene"]): f for f in (previous if previous is not None else prev.get("skipped_scenes", []))}
     for f in failures:
         old_fail[(f["split"], f["scene"])] = {**f, "error": roots.redact(f["error"].splitlines()[0])}
@@ -300,11 +394,8 @@ def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, mi
     skipped = [f for k, f in sorted(old_fail.items()) if k not in done]
     skipped_models, rejections = _scene_logs(out)
     data = {
-        "format": DATASET_FORMAT,
-        "name": cfg.name,
-        "generator": {"name": "datagen", "version": __version__},
-        "seed": cfg.seed,
-        "config": cfg.portable_json(),
+        **dataset_identity(cfg, shard, prev),
+        "complete": complete,
         "assets": {"source": man.source, "root": roots.ref(man.root), "models": len(man.models),
                    "skipped_models": [{**m, "reason": roots.redact(m["reason"])} for m in man.skipped]
                    + [{"model": k, "reason": roots.redact(v)} for k, v in sorted(skipped_models.items())],
@@ -315,6 +406,7 @@ def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, mi
         "skipped_scenes": skipped,
         "camera_rejections": dict(sorted(rejections.items())),
         "shapes": _shape_report(out, roots),
+        **(extra or {}),
         "runs": runs if runs is not None else prev.get("runs", []) + ([run] if run else []),
     }
     write_frame_lists(cfg, out)
@@ -323,9 +415,11 @@ def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, mi
     return data
 
 
-def merge(out: str | Path, shard_dirs: list[str | Path], cfg: Config | None = None) -> dict:
+def merge(out: str | Path, shard_dirs: list[str | Path], cfg: Config | None = None, partial: bool = False) -> dict:
     """Copy the scenes and assets of shard outputs into ``out`` (hard links on one filesystem) and
-    write its dataset.json as one run would have (``runs`` gathers the shards')."""
+    write its dataset.json as one run would have (``runs`` gathers the shards'). The shards must be
+    one run's: one config, each i/N exactly once and finished (``partial``: what is there, the
+    missing and unfinished shards recorded in dataset.json)."""
     from .config import load_config
 
     out = Path(out)
@@ -335,9 +429,8 @@ def merge(out: str | Path, shard_dirs: list[str | Path], cfg: Config | None = No
         if not (d / DATASET_FILE).is_file():
             raise FileNotFoundError(f"{d}: not a dataset folder (dataset.json is missing)")
         metas.append(read_json(d / DATASET_FILE))
-    configs = {json.dumps(m["config"], sort_keys=True) for m in metas}
-    if len(configs) != 1:
-        raise ValueError("the shards were made with different configs; merge only shards of one run")
+    _same_configs(shard_dirs, metas)
+    shards = check_shard_set(shard_dirs, metas, partial)
     cfg = cfg or load_config(data=metas[0]["config"])
     out.mkdir(parents=True, exist_ok=True)
     with OutputLock(out):
@@ -354,9 +447,63 @@ def merge(out: str | Path, shard_dirs: list[str | Path], cfg: Config | None = No
         splits = [s for s in SPLITS if s in cfg.splits]
         missing = {s: [c for c in cfg.assets.categories if c not in available_categories(cfg, man, s)] for s in splits}
         failures = [f for m in metas for f in m.get("skipped_scenes", [])]
+        whole = not shards["missing"] and not shards["unfinished"]
         data = write_dataset_json(cfg, out, man, [], missing, hdr_pools(cfg, splits), None, previous=failures,
-                                  runs=[r for m in metas for r in m.get("runs", [])])
+                                  runs=[r for m in metas for r in m.get("runs", [])], complete=whole,
+                                  extra=None if whole else {"partial_merge": shards})
     return data
+
+
+def _same_configs(dirs: list[Path], metas: list[dict]) -> None:
+    from .config import first_difference, load_config
+
+    ids = [load_config(data=m["config"]).identity_json() for m in metas]
+    for d, ident in zip(dirs[1:], ids[1:]):
+        diff = first_difference(ids[0], ident)
+        if diff is not None:
+            key, a, b = diff
+            raise ConfigMismatch(f"the shards were made with different configs ({key}: {json.dumps(a)} in {dirs[0]}, "
+                                 f"{json.dumps(b)} in {d}); merge only shards of one run")
+
+
+def _shard_of(meta: dict) -> tuple[int, int] | None:
+    """A shard folder's i/N: dataset.json's ``shard`` (older files: the one its runs name)."""
+    if meta.get("shard"):
+        return tuple(meta["shard"])
+    named = {tuple(r["shard"]) for r in meta.get("runs", []) if r.get("shard")}
+    return named.pop() if len(named) == 1 else None
+
+
+def check_shard_set(dirs: list[Path], metas: list[dict], partial: bool) -> dict:
+    """Each i/N exactly once, all of one N, each finished; else one line naming the shards
+    (``partial`` lets missing and unfinished ones pass). Returns N, the shards merged, the
+    missing ones and the unfinished folders."""
+    given: dict[tuple[int, int], list[Path]] = {}
+    for d, m in zip(dirs, metas):
+        sh = _shard_of(m)
+        if sh is None:
+            raise ConfigMismatch(f"{d}: not a shard (made without --shard i/N); merge takes generate --shard outputs")
+        given.setdefault(sh, []).append(d)
+    ns = sorted({n for _, n in given})
+    if len(ns) > 1:
+        raise ConfigMismatch("shards of different N: " + ", ".join(f"{i}/{n} ({', '.join(map(str, ds))})"
+                                                                   for (i, n), ds in sorted(given.items())))
+    n = ns[0]
+    for (i, _), ds in sorted(given.items()):
+        if len(ds) > 1:
+            raise ConfigMismatch(f"shard {i}/{n} given {len(ds)} times ({', '.join(map(str, ds))}); each shard once")
+    missing = [i for i in range(n) if (i, n) not in given]
+    unfinished = [(d, _shard_of(m)[0]) for d, m in zip(dirs, metas) if m.get("complete") is False]
+    if missing and not partial:
+        raise ConfigMismatch(f"shard{'s' if len(missing) > 1 else ''} {', '.join(f'{i}/{n}' for i in missing)} "
+                             f"missing (given: {', '.join(f'{i}/{n}' for i, _ in sorted(given))}); "
+                             "pass --partial to merge what is there")
+    if unfinished and not partial:
+        d, i = unfinished[0]
+        raise ConfigMismatch(f"{d}: shard {i}/{n} did not finish; resume it (datagen generate --out {d} --resume) "
+                             "or pass --partial")
+    return {"shards": n, "merged": sorted(i for i, _ in given), "missing": missing,
+            "unfinished": sorted(i for _, i in unfinished)}
 
 
 def _same_fs(a: Path, b: Path) -> bool:

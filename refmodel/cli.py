@@ -15,10 +15,15 @@ def _overrides(args) -> list[str]:
 
 def cmd_train(args) -> int:
     from .config import load_config
-    from .train import train
+    from .train import TrainingStopped, train
 
     cfg = load_config(args.config, _overrides(args))
-    res = train(cfg, args.data, args.out, resume=args.resume, progress=not args.no_progress)
+    try:
+        res = train(cfg, args.data, args.out, resume=args.resume, progress=not args.no_progress)
+    except TrainingStopped as e:
+        print(f"{e}: checkpoint {e.checkpoint} written; resume with: refmodel train --config {args.config} "
+              f"--data {args.data} --out {args.out} --resume", file=sys.stderr)
+        return e.exit_code
     print(f"trained {res['steps']} steps; loss {res['last'].get('total', float('nan')):.4f}; "
           f"checkpoint {res['checkpoint']}; log {Path(args.out) / 'log.jsonl'}")
     return 0

@@ -12,8 +12,10 @@ from __future__ import annotations
 import json
 import math
 import os
+import signal
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import torch
@@ -37,6 +39,48 @@ def lr_at(step: int, total: int, warmup: int, base: float, low: float) -> float:
         return low + (base - low) * step / max(1, warmup)
     t = (step - warmup) / max(1, total - warmup)
     return low + 0.5 * (base - low) * (1 + math.cos(math.pi * min(1.0, t)))
+
+
+STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+
+
+class TrainingStopped(Exception):
+    """A stop signal ended training after the step in flight; its checkpoint is on disk."""
+
+    def __init__(self, signum: int, step: int, checkpoint: Path):
+        self.signum, self.step, self.checkpoint = signum, step, checkpoint
+        super().__init__(f"stopped by {signal.Signals(signum).name} at step {step}")
+
+    @property
+    def exit_code(self) -> int:
+        return 128 + self.signum
+
+
+@contextmanager
+def stop_requests():
+    """A list that a stop signal appends to, for the loop to end after its step; a second signal
+    exits at once (the last checkpoint, written atomically, stays whole)."""
+    asked: list[int] = []
+
+    def handler(signum, frame):
+        if asked:
+            os._exit(128 + signum)
+        asked.append(signum)
+
+    previous = {s: signal.getsignal(s) for s in STOP_SIGNALS}
+    for s in STOP_SIGNALS:
+        signal.signal(s, handler)
+    try:
+        yield asked
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+def _leave_signals_to_parent(_worker_id: int) -> None:
+    """A loader worker ignores the terminal's SIGINT and SIGHUP: the trainer stops it in order."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
 
 
 def save_checkpoint(path: Path, **state) -> None:
@@ -87,48 +131,53 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = False, 
         bar = tqdm(total=total, initial=step, desc="train", unit="step", file=sys.stderr)
     model.train()
     t_last, s_last, last, acc = time.perf_counter(), step, {}, {}
-    while step < total:
-        epoch = step // spe
-        ds.epoch = epoch
-        loader = torch.utils.data.DataLoader(ds, batch_size=tc.batch, shuffle=True, collate_fn=collate,
-                                             num_workers=cfg.data.workers, drop_last=drop_last,
-                                             generator=torch.Generator().manual_seed(cfg.seed * 100003 + epoch))
-        for k, batch in enumerate(loader):
-            if k < step - epoch * spe:  # resumed in the middle of an epoch: skip what was done
-                continue
-            if step >= total:
-                break
-            lr = lr_at(step, total, warmup, tc.lr, tc.min_lr)
-            for g in opt.param_groups:
-                g["lr"] = lr
-            batch = to_device(batch, device)
-            with torch.autocast(device.type, dtype=dtype, enabled=amp):
-                outputs = model(batch["xyz"], batch["features"], refine_all=True)
-            loss, terms = criterion(model, outputs, batch)
-            opt.zero_grad(set_to_none=True)
-            scaler.scale(loss).backward()
-            scaler.unscale_(opt)
-            torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
-            scaler.step(opt)
-            scaler.update()
-            step += 1
-            last = terms
-            for name, v in terms.items():
-                acc[name] = acc.get(name, 0.0) + v
-            if step % tc.log_every == 0 or step == total:
-                now = time.perf_counter()
-                n = step - s_last
-                mean = {name: v / n for name, v in acc.items()}
-                log.write(json.dumps({"step": step, "epoch": epoch, "lr": lr, "steps_per_s": n / max(now - t_last, 1e-9),
-                                      **mean}) + "\n")
-                log.flush()
-                t_last, s_last, acc = now, step, {}
-            if bar:
-                bar.set_postfix(loss=f"{terms['total']:.3f}", refresh=False)
-                bar.update(1)
-            if step % tc.checkpoint_every == 0 or step == total:
-                save_checkpoint(ckpt, model=model.state_dict(), optimizer=opt.state_dict(), step=step,
-                                config=json.loads(cfg.model_dump_json()), rng=torch.get_rng_state())
+    with stop_requests() as asked:
+        while step < total:
+            epoch = step // spe
+            ds.epoch = epoch
+            loader = torch.utils.data.DataLoader(ds, batch_size=tc.batch, shuffle=True, collate_fn=collate,
+                                                 num_workers=cfg.data.workers, drop_last=drop_last,
+                                                 worker_init_fn=_leave_signals_to_parent,
+                                                 generator=torch.Generator().manual_seed(cfg.seed * 100003 + epoch))
+            for k, batch in enumerate(loader):
+                if k < step - epoch * spe:  # resumed in the middle of an epoch: skip what was done
+                    continue
+                if step >= total:
+                    break
+                lr = lr_at(step, total, warmup, tc.lr, tc.min_lr)
+                for g in opt.param_groups:
+                    g["lr"] = lr
+                batch = to_device(batch, device)
+                with torch.autocast(device.type, dtype=dtype, enabled=amp):
+                    outputs = model(batch["xyz"], batch["features"], refine_all=True)
+                loss, terms = criterion(model, outputs, batch)
+                opt.zero_grad(set_to_none=True)
+                scaler.scale(loss).backward()
+                scaler.unscale_(opt)
+                torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+                scaler.step(opt)
+                scaler.update()
+                step += 1
+                last = terms
+                for name, v in terms.items():
+                    acc[name] = acc.get(name, 0.0) + v
+                if step % tc.log_every == 0 or step == total:
+                    now = time.perf_counter()
+                    n = step - s_last
+                    mean = {name: v / n for name, v in acc.items()}
+                    log.write(json.dumps({"step": step, "epoch": epoch, "lr": lr, "steps_per_s": n / max(now - t_last, 1e-9),
+                                          **mean}) + "\n")
+                    log.flush()
+                    t_last, s_last, acc = now, step, {}
+                if bar:
+                    bar.set_postfix(loss=f"{terms['total']:.3f}", refresh=False)
+                    bar.update(1)
+                if step % tc.checkpoint_every == 0 or step == total or asked:
+                    save_checkpoint(ckpt, model=model.state_dict(), optimizer=opt.state_dict(), step=step,
+                                    config=json.loads(cfg.model_dump_json()), rng=torch.get_rng_state())
+                if asked:
+                    log.close()
+                    raise TrainingStopped(asked[0], step, ckpt)
     if bar:
         bar.close()
     log.close()

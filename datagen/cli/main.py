@@ -18,11 +18,19 @@ class UsageError(ValueError):
 
 
 def _quiet() -> None:
+    import os
+
     warnings.filterwarnings("ignore", message=".*libvulkan.*")
+    os.environ.setdefault("PYTHONWARNINGS", "ignore:Failed to find system libvulkan")  # spawned workers import SAPIEN
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
 
 
-def _config(args, extra_overrides=()):
+DEFAULT_CONFIG = "configs/default.yaml"
+
+
+def _config(args, extra_overrides=(), recorded: dict | None = None):
+    """The config of a command: its --config file (or ``recorded``, a dataset's own, where no file
+    is given), then the overrides, --seed, --cache-dir and --scenes."""
     from ..config import load_config
 
     overrides = list(extra_overrides) + list(getattr(args, "overrides", []) or [])
@@ -30,7 +38,10 @@ def _config(args, extra_overrides=()):
         overrides.append(f"seed={args.seed}")
     if getattr(args, "cache_dir", None):
         overrides.append(f"cache_dir={args.cache_dir}")
-    cfg = load_config(args.config, overrides)
+    if args.config is None and recorded is not None:
+        cfg = load_config(None, overrides, data=recorded)
+    else:
+        cfg = load_config(args.config or DEFAULT_CONFIG, overrides)
     if getattr(args, "scenes", None) is not None:
         for split in cfg.splits:
             cfg.splits[split].scenes = args.scenes
@@ -50,9 +61,11 @@ def _shard(text: str | None):
 
 
 def cmd_generate(args) -> int:
-    from ..pipeline import OutputExists, OutputLocked, generate
+    from ..pipeline import ConfigMismatch, OutputExists, OutputLocked, generate, recorded_config, recorded_shard
+    from ..stopping import Stopped
 
-    cfg = _config(args)
+    cfg = _config(args, recorded=recorded_config(Path(args.out)) if args.resume else None)
+    shard = _shard(args.shard) or (recorded_shard(Path(args.out)) if args.resume else None)
     splits = args.split or None
     if splits:
         bad = [s for s in splits if s not in cfg.splits]
@@ -61,11 +74,18 @@ def cmd_generate(args) -> int:
             return EXIT_CONFIG
     try:
         summary = generate(cfg, args.out, splits, resume=args.resume, progress=not args.no_progress, check=args.check,
-                           executor=args.executor, address=args.address, shard=_shard(args.shard),
+                           executor=args.executor, address=args.address, shard=shard,
                            verbose=args.verbose, workers=args.workers)
-    except (OutputExists, OutputLocked) as e:
+    except (OutputExists, OutputLocked, ConfigMismatch) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_CONFIG
+    except Stopped as e:
+        from ..pipeline import count_dataset
+
+        kept = sum(v["scenes"] for v in count_dataset(Path(args.out)).values())
+        print(f"stopped by {e.name}: {kept} finished scenes kept in {args.out}, nothing partial; resume with: "
+              f"datagen generate --out {args.out} --resume", file=sys.stderr)
+        return e.exit_code
     except OSError as e:
         if e.errno != errno.ENOSPC:  # DiskFull from a worker, or the driver's own write
             raise
@@ -106,12 +126,17 @@ def cmd_merge(args) -> int:
     from ..pipeline import OutputLocked, merge
 
     try:
-        data = merge(args.out, args.shards)
+        data = merge(args.out, args.shards, partial=args.partial)
     except (OutputLocked, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_CONFIG
     print(f"merged {len(args.shards)} shards into {args.out}: " + ", ".join(
         f"{s} {v['scenes']} scenes / {v['frames']} frames" for s, v in data["splits"].items()))
+    part = data.get("partial_merge")
+    if part:
+        n = part["shards"]
+        print(f"partial: shards missing {[f'{i}/{n}' for i in part['missing']]}, unfinished "
+              f"{[f'{i}/{n}' for i in part['unfinished']]} (recorded in dataset.json as partial_merge)")
     return 0
 
 
@@ -174,7 +199,15 @@ def cmd_assets_shapes(args) -> int:
     if args.limit:
         todo = todo[: args.limit]
     t = time.perf_counter()
-    res = fill_cache(cfg, man, todo, progress=True, workers=args.workers or cfg.workers)
+    from ..stopping import Stopped, stop_on_signals
+
+    try:
+        with stop_on_signals():
+            res = fill_cache(cfg, man, todo, progress=True, workers=args.workers or cfg.workers)
+    except Stopped as e:
+        print(f"stopped by {e.name}: the shapes built so far are kept in {cfg.resolved_cache_dir() / 'shapes'}; "
+              "run the command again to build the rest", file=sys.stderr)
+        return e.exit_code
     errors = {k: v[1] for k, v in res.items() if v[1]}
     print(f"shapes for {len(res)} assets in {time.perf_counter() - t:.1f} s; cache {cfg.resolved_cache_dir() / 'shapes'}")
     for (m, f), e in errors.items():
@@ -224,8 +257,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="datagen", description="Synthetic RGBD datasets of articulated objects.")
     sub = p.add_subparsers(dest="command", required=True)
 
-    def cfg_args(sp, default="configs/default.yaml"):
-        sp.add_argument("--config", default=default, help="YAML config (default: %(default)s)")
+    def cfg_args(sp, default=DEFAULT_CONFIG):
+        sp.add_argument("--config", default=default, help=f"YAML config (default: {DEFAULT_CONFIG}"
+                        + ("; with --resume, the one the dataset was made with)" if default is None else ")"))
         sp.add_argument("--seed", type=int, help="global seed (overrides the config)")
         sp.add_argument("--cache-dir", help="the asset and shape cache (overrides cache_dir; on a cluster, a folder "
                                             "every node sees)")
@@ -233,7 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
         sp.set_defaults(takes_overrides=True)
 
     g = sub.add_parser("generate", help="generate a dataset")
-    cfg_args(g)
+    cfg_args(g, default=None)
     g.add_argument("--out", required=True, help="output folder")
     g.add_argument("--scenes", type=int, help="scenes per split (overrides the config)")
     g.add_argument("--split", action="append", choices=["trainval", "test"], help="only this split (repeatable)")
@@ -251,6 +285,8 @@ def build_parser() -> argparse.ArgumentParser:
     mg = sub.add_parser("merge", help="merge shard outputs (generate --shard i/N) into one dataset")
     mg.add_argument("out")
     mg.add_argument("shards", nargs="+")
+    mg.add_argument("--partial", action="store_true",
+                    help="merge the shards given though some are missing or unfinished (recorded in dataset.json)")
     mg.set_defaults(fn=cmd_merge)
 
     v = sub.add_parser("validate", help="check a dataset against its contract")

@@ -158,7 +158,7 @@ class SceneSpec:
             "part_materials": {k: v.to_json() for k, v in self.part_materials.items()},
             "lighting": self.lighting.to_json(),
             "cameras": [c.to_json() for c in self.cameras],
-            "render": self.render.model_dump(),
+            "render": self.render.output_json(),
             "log": self.log,
         }
 

@@ -8,8 +8,9 @@ folder and renamed).
 """
 from __future__ import annotations
 
-import hashlib
+import contextlib
 import errno
+import hashlib
 import json
 import logging
 import multiprocessing as mp
@@ -29,6 +30,7 @@ from ..config import Config, ShapeConfig
 from ..faults import checkpoint
 from ..fileio import atomic_dir, read_json, tree_checksums, write_json
 from ..seeding import rng as make_rng
+from ..stopping import as_worker
 from .occupancy import OccupancySampler, decimate, write_occupancy
 from .watertight import ShapeError, is_closed_volume, make_watertight
 
@@ -175,27 +177,22 @@ def fill_cache(cfg: Config, man: Manifest, assets: list[tuple[str, bool]], progr
     jobs = [(cfg.model_dump_json(), json.dumps(man.to_json()), m, f) for m, f in assets]
     if executor is not None and getattr(executor, "name", "local") != "local" and jobs:
         return {(m, f): (path, err) for m, f, path, err in executor.map_tasks(_job, jobs)}
-    bar = None
-    if progress and jobs:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(jobs), desc="shapes", unit="asset", file=sys.stderr)
     results = {}
-    if workers <= 1 or len(jobs) <= 1:
-        it = map(_job, jobs)
-        pool = None
-    else:
-        pool = mp.get_context("spawn").Pool(min(workers, len(jobs)))
-        it = pool.imap_unordered(_job, jobs)
-    for model_id, flip, path, err in it:
-        results[(model_id, flip)] = (path, err)
-        if bar:
-            bar.update(1)
-    if pool:
-        pool.close()
-        pool.join()
-    if bar:
-        bar.close()
+    with contextlib.ExitStack() as stack:
+        bar = None
+        if progress and jobs:
+            from tqdm import tqdm
+
+            bar = stack.enter_context(tqdm(total=len(jobs), desc="shapes", unit="asset", file=sys.stderr))
+        if workers <= 1 or len(jobs) <= 1:
+            it = map(_job, jobs)
+        else:  # the pool is terminated when the block is left early (an error, a stop signal)
+            pool = stack.enter_context(mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=as_worker))
+            it = pool.imap_unordered(_job, jobs)
+        for model_id, flip, path, err in it:
+            results[(model_id, flip)] = (path, err)
+            if bar:
+                bar.update(1)
     return results
 
 

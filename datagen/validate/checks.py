@@ -33,6 +33,7 @@ class Report:
     scenes: int = 0
     assets: int = 0
     errors: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
     deep: dict = field(default_factory=lambda: {"depth_median_mm": [], "part_agreement": [], "in_box": [],
                                                 "frames": 0, "frame_keys": []})
 
@@ -50,6 +51,9 @@ class Report:
             lines.append(f"deep checks on {d['frames']} frames: depth median error max {max(d['depth_median_mm']):.4f} mm, "
                          f"part-id agreement min {min(d['part_agreement']) * 100:.2f}%, "
                          f"pixels inside their box min {min(d['in_box']) * 100 if d['in_box'] else 100:.2f}%")
+        lines += [f"warning: {w}" for w in self.warnings[:20]]
+        if len(self.warnings) > 20:
+            lines.append(f"warning: ... and {len(self.warnings) - 20} more")
         lines.append("OK" if self.ok else f"FAILED: {len(self.errors)} problems")
         lines += [f"  {e}" for e in self.errors[:50]]
         if len(self.errors) > 50:
@@ -271,8 +275,56 @@ def check_lists(root: Path, rep: Report) -> None:
                        f"on disk, not listed: {miss})")
 
 
+@dataclass
+class Expected:
+    """What every scene of a dataset must carry: the recorded seed and render settings
+    (``strict`` False for datasets written before dataset.json had a config hash: warnings)."""
+
+    seed: int
+    render: dict
+    strict: bool = True
+
+    @classmethod
+    def of(cls, ds: dict, rep: Report, where) -> "Expected | None":
+        from ..config import ConfigError, load_config
+
+        try:
+            cfg = load_config(data=ds["config"])
+        except ConfigError as e:
+            rep.warnings.append(f"{where}: its config does not load here ({e}); scenes not checked against it")
+            return None
+        strict = "config_hash" in ds
+        if not strict:
+            rep.warnings.append(f"{where}: written before datasets recorded their config hash; scenes whose seed "
+                                "or render settings differ from its config are reported as warnings")
+        return cls(cfg.seed, cfg.render.output_json(), strict)
+
+
+def check_scene_identity(sc: Path, spec: dict, exp: Expected, rep: Report) -> None:
+    """The scene was made with the dataset's seed and render settings (not a resumed run's others)."""
+    from ..config import RenderConfig
+    from ..scene.spec import RENDER_BEFORE_KEYS
+    from ..seeding import frame_seed
+
+    note = rep.fail if exp.strict else (lambda where, msg: rep.warnings.append(f"{where}: {msg}"))
+    if spec.get("seed") != exp.seed:
+        note(sc, f"scene seed {spec.get('seed')} differs from the dataset's seed {exp.seed}")
+    else:
+        for c in spec.get("cameras", []):
+            want = frame_seed(exp.seed, spec["split"], spec["index"], int(c["id"]))
+            if c.get("seed") != want:
+                note(sc, f"camera {c['id']}: seed {c.get('seed')} is not derived from the dataset's seed ({want})")
+                break
+    render = RenderConfig.model_validate({**RENDER_BEFORE_KEYS, **spec.get("render", {})}).output_json()
+    differ = [k for k in exp.render if render.get(k) != exp.render[k]]
+    if differ:
+        k = differ[0]
+        note(sc, f"render.{k} is {json.dumps(render.get(k))}, the dataset's config says {json.dumps(exp.render[k])}"
+                 + (f" (and {len(differ) - 1} more keys)" if len(differ) > 1 else ""))
+
+
 def check_scene(sc: Path, rep: Report, assets_dir: Path | None, deep: bool, hfov_deg: float | None,
-                roots: Roots | None = None) -> None:
+                roots: Roots | None = None, expected: Expected | None = None) -> None:
     """One scene folder's frames (and, with ``deep``, its labels against the ray cast).
 
     ``assets_dir`` None leaves out the check that every part's asset exists, for a scene
@@ -287,6 +339,8 @@ def check_scene(sc: Path, rep: Report, assets_dir: Path | None, deep: bool, hfov
     except json.JSONDecodeError as e:
         rep.fail(sc, f"scene.json is not valid JSON ({e.msg})")
         return
+    if expected is not None:
+        check_scene_identity(sc, spec, expected, rep)
     listed = {c["id"] for c in spec.get("cameras", [])}
     present = {f.name for f in sc.iterdir() if f.is_dir()}
     if listed != present:
@@ -308,7 +362,7 @@ def validate(root: str | Path, deep: bool = False, progress: bool = False, roots
     roots = (roots or Roots.from_env()).with_dataset(root)
     rep = Report()
     ds_file = root / DATASET_FILE
-    hfov = None
+    hfov = expected = None
     if not ds_file.exists():
         rep.fail(root, "dataset.json is missing")
     else:
@@ -318,6 +372,11 @@ def validate(root: str | Path, deep: bool = False, progress: bool = False, roots
                 if k not in ds:
                     rep.fail(ds_file, f"missing key '{k}'")
             hfov = ds.get("config", {}).get("camera", {}).get("hfov_deg")
+            if "config" in ds:
+                expected = Expected.of(ds, rep, ds_file)
+            if ds.get("complete") is False:
+                rep.warnings.append(f"{ds_file}: the run that wrote it did not finish (complete: false); "
+                                    "resume it to complete the dataset")
         except json.JSONDecodeError as e:
             rep.fail(ds_file, f"not valid JSON ({e.msg})")
     assets_dir = root / "assets"
@@ -328,7 +387,7 @@ def validate(root: str | Path, deep: bool = False, progress: bool = False, roots
 
         it = tqdm(scenes, desc="validate", unit="scene")
     for sc in it:
-        check_scene(sc, rep, assets_dir, deep, hfov, roots)
+        check_scene(sc, rep, assets_dir, deep, hfov, roots, expected)
     check_lists(root, rep)
     if assets_dir.is_dir():
         for d in sorted(assets_dir.iterdir()):

@@ -1,0 +1,213 @@
+"""Stopping a run: signals at random moments, a SIGKILLed driver, resumes with other configs, shard sets.
+
+Every run goes through tests/launch.py, a child subreaper: whatever process a run leaves
+behind (pool worker, Blender session, Ray raylet, actor or agent) becomes the launcher's
+child, so "nothing left" is checked by pid, independently of how the product finds its workers.
+"""
+import json
+import shutil
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import REPO
+from test_scale import CONFIG, assert_same_dataset, datagen, no_leftovers
+
+pytestmark = pytest.mark.heavy
+LAUNCH = str(REPO / "tests" / "launch.py")
+
+
+@pytest.fixture
+def short_tmp():
+    """A short TMPDIR of its own (Ray keeps its sockets there only below 48 characters)."""
+    d = Path(tempfile.mkdtemp(prefix="dg-", dir="/tmp"))
+    yield d
+    shutil.rmtree(d, ignore_errors=True)
+
+
+def launched(report_dir: Path, args, env=None, signal_after=None, grace=15.0, command=("datagen", "generate")):
+    """``datagen generate`` (or ``command``) under the launcher; returns the completed process and
+    the launcher's report."""
+    report = report_dir / f"report-{len(list(report_dir.glob('report-*')))}.json"
+    timer = ["--signal", signal_after[0], "--after", str(signal_after[1])] if signal_after else []
+    tail = ["--config", CONFIG, "--no-progress"] if command == ("datagen", "generate") else []
+    cmd = [sys.executable, LAUNCH, str(report), str(grace), *timer, "--", sys.executable, "-m", *command, *tail,
+           *map(str, args)]
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    return r, json.loads(report.read_text())
+
+
+def run_env(tmpdir: Path, **extra) -> dict:
+    import os
+
+    return {**os.environ, "TMPDIR": str(tmpdir), **{k: str(v) for k, v in extra.items()}}
+
+
+def assert_stopped_cleanly(r, rep, out, tmpdir):
+    assert rep["rc"] in (129, 130, 143), (rep, r.stderr[-2000:])
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("stopped by SIG") and "--resume" in last, r.stderr[-2000:]
+    assert not rep["killed"], rep  # every process of the run ended by itself
+    no_leftovers(out, tmpdir)  # finished scenes only, no temp folder in OUT or TMPDIR
+
+
+def interrupt_then_resume(reference, cache_dir, tmp_path, tmpdir, extra, stop):
+    """One trial: a run stopped by ``stop`` (a checkpoint-exact signal or one after some seconds),
+    then ``--resume`` to the end: the dataset is the uninterrupted one and nothing is left."""
+    out = tmp_path / "out"
+    shutil.rmtree(out, ignore_errors=True)
+    kind, sig, where = stop
+    env = run_env(tmpdir)
+    if kind == "checkpoint":
+        marker = tmp_path / "signalled"
+        marker.unlink(missing_ok=True)
+        env.update(DATAGEN_SIGNAL_AT=f"{sig}:{where}", DATAGEN_KILL_ONCE=str(marker))
+    r, rep = launched(tmp_path, ["--out", out, "--cache-dir", cache_dir, *extra], env=env,
+                      signal_after=(sig, where) if kind == "time" else None)
+    if rep["rc"] != 0:  # a timed signal can come after the run's end
+        assert_stopped_cleanly(r, rep, out, tmpdir)
+    r, rep = launched(tmp_path, ["--out", out, "--cache-dir", cache_dir, "--resume", *extra], env=run_env(tmpdir))
+    assert rep["rc"] == 0, r.stderr[-3000:]
+    assert not rep["killed"], rep
+    assert_same_dataset(reference, out)
+    no_leftovers(out, tmpdir)
+
+
+def test_signals_at_random_moments_of_a_two_worker_run_resume_to_the_uninterrupted_dataset(
+        tiny_dataset, cache_dir, tmp_path, short_tmp):
+    rng = np.random.default_rng(30)
+    # a 2-worker run on a warm cache passes 22 checkpoints in its busier worker (2 scenes x 11)
+    for stop in [("checkpoint", "TERM", int(rng.integers(1, 23))), ("checkpoint", "INT", int(rng.integers(1, 23))),
+                 ("checkpoint", "TERM", "dataset_json:1"), ("time", "HUP", round(float(rng.uniform(1, 12)), 2))]:
+        interrupt_then_resume(tiny_dataset, cache_dir, tmp_path, short_tmp, ["--workers", "2"], stop)
+
+
+def test_signals_at_random_moments_of_a_ray_run_resume_to_the_uninterrupted_dataset(
+        tiny_dataset, cache_dir, tmp_path, short_tmp):
+    rng = np.random.default_rng(31)
+    for stop in [("checkpoint", "TERM", int(rng.integers(1, 12))), ("time", "INT", round(float(rng.uniform(4, 20)), 2))]:
+        interrupt_then_resume(tiny_dataset, cache_dir, tmp_path, short_tmp, ["--executor", "ray", "--workers", "2"],
+                              stop)
+
+
+@pytest.mark.parametrize("executor", ["local", "ray"])
+def test_a_sigkilled_driver_leaves_no_worker_and_resumes_to_the_same_dataset(tiny_dataset, cache_dir, tmp_path,
+                                                                             short_tmp, executor):
+    out = tmp_path / "out"
+    args = ["--out", out, "--cache-dir", cache_dir, "--executor", executor, "--workers", "2"]
+    # SIGKILL once the first scene is in place: the workers are busy with the other two
+    r, rep = launched(tmp_path, args, env=run_env(short_tmp), signal_after=("KILL", out / "trainval" / "000000"),
+                      grace=20)
+    assert rep["rc"] == -9, (rep, r.stderr[-2000:])
+    assert rep["seen"], rep  # it had workers, and they outlived it for a moment ...
+    assert not rep["killed"] and rep["gone_after_s"] < 1.0, rep  # ... and went at once, not after their scene
+    r, rep = launched(tmp_path, [*args, "--resume"], env=run_env(short_tmp))
+    assert rep["rc"] == 0 and not rep["killed"], (rep, r.stderr[-2000:])
+    assert_same_dataset(tiny_dataset, out)
+    no_leftovers(out, short_tmp)
+
+
+def test_resume_refuses_another_seed_samples_or_config_and_reuses_its_own(tiny_dataset, cache_dir, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(tiny_dataset, out)
+    shutil.rmtree(out / "test")  # one scene left to do
+    before = {p: p.stat().st_mtime_ns for p in out.rglob("*")}
+    for args, line in [(["--config", CONFIG, "--seed", "2"], "seed: 0 in"),
+                       (["--config", CONFIG, "render.samples=5"], "render.samples: 2 in"),
+                       (["--config", REPO / "configs" / "default.yaml"], "name: \"test\" in")]:
+        r = datagen("generate", "--out", out, "--resume", "--no-progress", "--cache-dir", cache_dir, *args)
+        assert r.returncode == 2, r.stderr[-2000:]
+        lines = r.stderr.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith(f"error: {line}"), lines
+        assert {p: p.stat().st_mtime_ns for p in out.rglob("*")} == before  # nothing written
+    # keys that change no file may differ; no --config reuses the recorded one
+    r = datagen("generate", "--out", out, "--resume", "--no-progress", "--cache-dir", cache_dir, "render.threads=1",
+                "--workers", "1")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert_same_dataset(tiny_dataset, out)
+
+
+def test_validate_flags_a_hand_mixed_dataset(tiny_dataset, tmp_path):
+    out = tmp_path / "mixed"
+    shutil.copytree(tiny_dataset, out)
+    r = datagen("validate", out, "--no-progress")
+    assert r.returncode == 0 and "OK" in r.stdout, r.stdout[-2000:]
+    scene = out / "test" / "000000" / "scene.json"
+    spec = json.loads(scene.read_text())
+    spec["render"]["samples"] = 5  # as a resume with render.samples=5 would have written it
+    scene.write_text(json.dumps(spec))
+    other = out / "trainval" / "000001" / "scene.json"
+    spec = json.loads(other.read_text())
+    spec["seed"], spec["cameras"][0]["seed"] = 2, 12345  # and a scene of another --seed
+    other.write_text(json.dumps(spec))
+    r = datagen("validate", out, "--no-progress")
+    assert r.returncode == 1, r.stdout[-2000:]
+    assert "render.samples is 5, the dataset's config says 2" in r.stdout, r.stdout[-2000:]
+    assert "scene seed 2 differs from the dataset's seed 0" in r.stdout, r.stdout[-2000:]
+    # a dataset written before dataset.json had a config hash: the same findings, as warnings
+    meta = json.loads((out / "dataset.json").read_text())
+    del meta["config_hash"]
+    (out / "dataset.json").write_text(json.dumps(meta))
+    r = datagen("validate", out, "--no-progress")
+    assert r.returncode == 0 and "warning:" in r.stdout and "render.samples is 5" in r.stdout, r.stdout[-2000:]
+
+
+def test_merge_refuses_a_duplicate_or_missing_shard_and_partial_records_it(cache_dir, tmp_path):
+    shards = [tmp_path / f"s{i}" for i in range(2)]
+    r = datagen("generate", "--config", CONFIG, "--out", shards[0], "--no-progress", "--cache-dir", cache_dir,
+                "--shard", "0/2")
+    assert r.returncode == 0, r.stderr[-3000:]
+    dup = tmp_path / "s0-copy"
+    shutil.copytree(shards[0], dup)
+    r = datagen("merge", tmp_path / "m1", shards[0], dup)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        f"error: shard 0/2 given 2 times ({shards[0]}, {dup}); each shard once"], r.stderr
+    r = datagen("merge", tmp_path / "m2", shards[0], shards[0])
+    assert r.returncode == 2 and "shard 0/2 given 2 times" in r.stderr, r.stderr
+    r = datagen("merge", tmp_path / "m3", shards[0])
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        "error: shard 1/2 missing (given: 0/2); pass --partial to merge what is there"], r.stderr
+    assert not (tmp_path / "m1").exists() and not (tmp_path / "m3").exists()
+    r = datagen("merge", tmp_path / "m4", shards[0], "--partial")
+    assert r.returncode == 0, r.stderr[-2000:]
+    meta = json.loads((tmp_path / "m4" / "dataset.json").read_text())
+    assert meta["complete"] is False and meta["partial_merge"] == {"shards": 2, "merged": [0], "missing": [1],
+                                                                  "unfinished": []}
+    r = datagen("validate", tmp_path / "m4", "--no-progress")
+    assert "did not finish (complete: false)" in r.stdout, r.stdout[-2000:]
+
+
+def test_build_shapes_stops_its_pool_on_sigterm(tmp_path, short_tmp):
+    cache = tmp_path / "cache"
+    args = ["--config", CONFIG, "--workers", "2", "--limit", "6", "--cache-dir", cache]
+    # once the first shape entry is in the cache, the two workers are busy with the next ones
+    r, rep = launched(tmp_path, args, env=run_env(short_tmp), command=("datagen", "assets", "build-shapes"),
+                      signal_after=("TERM", str(cache / "shapes" / "*" / "*" / "info.json")))
+    assert rep["rc"] == 143 and not rep["killed"], (rep, r.stderr[-2000:])
+    assert r.stderr.strip().splitlines()[-1].startswith("stopped by SIGTERM: the shapes built so far are kept")
+    assert not list(short_tmp.iterdir()), list(short_tmp.iterdir())
+    r, rep = launched(tmp_path, args, env=run_env(short_tmp), command=("datagen", "assets", "build-shapes"))
+    assert rep["rc"] == 0 and "shapes for 6 assets" in r.stdout, r.stderr[-2000:]
+
+
+def test_refmodel_train_writes_its_checkpoint_on_sigterm_and_resumes(tiny_dataset, tmp_path, short_tmp):
+    import torch
+
+    run = tmp_path / "run"
+    args = ["train", "--config", REPO / "configs" / "model" / "cpu-tiny.yaml", "--data", tiny_dataset, "--out", run,
+            "--no-progress", "train.max_steps=4", "train.checkpoint_every=100", "data.workers=1"]
+    r, rep = launched(tmp_path, args, env=run_env(short_tmp), command=("refmodel",),
+                      signal_after=("TERM", str(run / "log.jsonl")))
+    assert rep["rc"] == 143 and not rep["killed"], (rep, r.stderr[-2000:])
+    last = r.stderr.strip().splitlines()[-1]
+    assert last.startswith("stopped by SIGTERM at step ") and "--resume" in last, last
+    step = torch.load(run / "checkpoint.pt", weights_only=True)["step"]
+    assert 1 <= step < 4
+    r, rep = launched(tmp_path, [*args, "--resume"], env=run_env(short_tmp), command=("refmodel",))
+    assert rep["rc"] == 0, r.stderr[-2000:]
+    assert torch.load(run / "checkpoint.pt", weights_only=True)["step"] == 4
