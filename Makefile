@@ -42,12 +42,19 @@ preview: $(STAMP)
 check-fixtures: $(STAMP)
 	$(BIN)/python scripts/check_fixtures.py
 
+# the detector and the foreground segmentation model (the config's segment section)
 train: $(STAMP)
 	$(BIN)/refmodel train --config configs/model/cpu-tiny.yaml --data $(OUT) --out $(RUN) $(TRAIN_ARGS)
+	$(BIN)/refmodel train-seg --config configs/model/cpu-tiny.yaml --data $(OUT) --out $(RUN)/seg $(TRAIN_ARGS)
 
+# the test split with each mask source: predicted ('Ours'), none ('Ours-BG'), gt (the upper bound)
 eval: $(STAMP)
-	$(BIN)/refmodel predict --checkpoint $(RUN)/checkpoint.pt --data $(OUT) --split test --out $(RUN)/pred
-	$(BIN)/refmodel eval --data $(OUT) --pred $(RUN)/pred --split test --out $(RUN)/eval --name cpu-tiny
+	for m in predicted none gt; do \
+	  $(BIN)/refmodel predict --checkpoint $(RUN)/checkpoint.pt --data $(OUT) --split test --mask $$m \
+	    --out $(RUN)/pred-$$m $(EVAL_ARGS) && \
+	  $(BIN)/refmodel eval --data $(OUT) --pred $(RUN)/pred-$$m --split test --out $(RUN)/eval-$$m \
+	    --name "cpu-tiny, $$m" || exit 1; \
+	done
 
 clean:
 	rm -rf $(VENV) data debug preview.png runs

@@ -73,7 +73,8 @@ def step_cost(name: str, batch: int, steps: int, parts: int = 6) -> dict:
 
 def predict_cost(data: Path, frames: int) -> dict:
     from refmodel.config import load_config
-    from refmodel.evaluate import evaluate, predict
+    from refmodel.evaluate import evaluate
+    from refmodel.predict import PredictOptions, predict
     from refmodel.train import build, save_checkpoint
 
     cfg = load_config(REPO / "configs" / "model" / "cpu-tiny.yaml")
@@ -88,7 +89,8 @@ def predict_cost(data: Path, frames: int) -> dict:
         save_checkpoint(ckpt, model=model.state_dict(), optimizer=opt.state_dict(), step=0,
                         config=json.loads(cfg.model_dump_json()), rng=torch.get_rng_state())
         for label, fusion in (("with QO + PF (N_Q = %d)" % cfg.infer.runs, None), ("without (one run, box NMS)", False)):
-            r = predict(data, Path(tmp) / label[:4], "test", ckpt, fusion=fusion, frames=frames, progress=False)
+            r = predict(data, Path(tmp) / label[:4], PredictOptions(checkpoint=ckpt, fusion=fusion, frames=frames,
+                                                                    progress=False, mask="gt"))
             out[label] = r["seconds_per_frame"]
         t = time.perf_counter()
         r = evaluate(data, Path(tmp) / "with", "test", frames=frames, progress=False)

@@ -82,12 +82,6 @@ def is_rotation(R: np.ndarray, tol: float = 1e-4) -> bool:
     return R.shape == (3, 3) and np.allclose(R.T @ R, np.eye(3), atol=tol) and abs(np.linalg.det(R) - 1) < tol
 
 
-def box_corners(center, rotation, size) -> np.ndarray:
-    """The eight corners (8x3) of a box ``(c, R, s)``; corner order is binary xyz."""
-    signs = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=np.float64) - 0.5
-    return np.asarray(center) + (signs * np.asarray(size)) @ np.asarray(rotation).T
-
-
 def points_in_box(points, center, rotation, size, tol: float = 0.0) -> np.ndarray:
     local = (np.asarray(points) - np.asarray(center)) @ np.asarray(rotation)
     return np.all(np.abs(local) <= np.asarray(size) / 2 + tol, axis=-1)

@@ -5,7 +5,9 @@
         f = ds.load(ref)          # Frame: rgb, depth, instance, part, K, parts, instances
         pts = f.points()          # camera-frame point cloud of valid depth pixels
 
-The format is docs/FORMAT.md; where the files lie is ``datagen.layout``.
+The format is docs/FORMAT.md; where the files lie is ``datagen.layout``. The box contract
+(``BOX_CORNER_SIGNS``, ``box_corners``, ``BOX_EDGES``) is defined here, once, for the generator
+and every reader.
 """
 from __future__ import annotations
 
@@ -19,6 +21,17 @@ from . import layout
 from .fileio import read_depth_exr, read_json, read_png
 from .layout import DATASET_FILE, SPLITS
 from .geometry import backproject
+
+# A box (c, R, s): corner k is c + R diag(s) BOX_CORNER_SIGNS[k], the signs in binary xyz order
+# (corner k has x, y, z = bits 2, 1, 0 of k); BOX_EDGES joins the corners one axis apart.
+BOX_CORNER_SIGNS = np.array([[(k >> 2) & 1, (k >> 1) & 1, k & 1] for k in range(8)], dtype=np.float64) - 0.5
+BOX_EDGES = tuple((a, b) for a in range(8) for b in range(a + 1, 8) if bin(a ^ b).count("1") == 1)
+
+
+def box_corners(center, rotation, size) -> np.ndarray:
+    """Corners (..., 8, 3) of boxes with centres (..., 3), rotations (..., 3, 3) and sizes (..., 3)."""
+    c, R, s = np.asarray(center, float), np.asarray(rotation, float), np.asarray(size, float)
+    return c[..., None, :] + (BOX_CORNER_SIGNS * s[..., None, :]) @ np.swapaxes(R, -1, -2)
 
 
 @dataclass

@@ -1,14 +1,17 @@
 """Boxes and rotations in torch: 6D rotations (RoMa), box corners, points in boxes.
 
 A box is (centre c, rotation R, size s) as in the dataset's frame.json: corners are
-c + R diag(s) (±0.5, ±0.5, ±0.5), in the binary xyz order of datagen.geometry.box_corners.
+c + R diag(s) (±0.5, ±0.5, ±0.5), on the corner table of the dataset contract
+(``datagen.io.BOX_CORNER_SIGNS``): ``corners`` is ``datagen.io.box_corners`` in torch.
 """
 from __future__ import annotations
 
 import roma
 import torch
 
-SIGNS = torch.tensor([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=torch.float32) - 0.5
+from datagen.io import BOX_CORNER_SIGNS
+
+SIGNS = torch.as_tensor(BOX_CORNER_SIGNS, dtype=torch.float32)
 
 
 def rotation_from_6d(x: torch.Tensor) -> torch.Tensor:

@@ -15,15 +15,18 @@ def _overrides(args) -> list[str]:
 
 def cmd_train(args) -> int:
     from .config import load_config
-    from .train import TrainingStopped, train
+    from .train import TrainingStopped, train, train_segmentation
 
     cfg = load_config(args.config, _overrides(args))
+    fn = train_segmentation if args.command == "train-seg" else train
     try:
-        res = train(cfg, args.data, args.out, resume=args.resume, progress=not args.no_progress)
+        res = fn(cfg, args.data, args.out, resume=args.resume, progress=not args.no_progress)
     except TrainingStopped as e:
-        print(f"{e}: checkpoint {e.checkpoint} written; resume with: refmodel train --config {args.config} "
+        print(f"{e}: checkpoint {e.checkpoint} written; resume with: refmodel {args.command} --config {args.config} "
               f"--data {args.data} --out {args.out} --resume", file=sys.stderr)
         return e.exit_code
+    if not res["main"]:  # torchrun: the first process speaks for all
+        return 0
     print(f"trained {res['steps']} steps; loss {res['last'].get('total', float('nan')):.4f}; "
           f"checkpoint {res['checkpoint']}; log {Path(args.out) / 'log.jsonl'}")
     return 0
@@ -32,29 +35,75 @@ def cmd_train(args) -> int:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="refmodel", description="The paper's reference model on datagen datasets.")
     sub = p.add_subparsers(dest="command", required=True)
-    t = sub.add_parser("train", help="train on a dataset", epilog="Overrides key.sub=value may stand anywhere.")
-    t.add_argument("--config", required=True, help="configs/model/<name>.yaml")
-    t.add_argument("--data", required=True, help="a dataset folder (datagen generate --out)")
-    t.add_argument("--out", required=True, help="run folder: checkpoint.pt, log.jsonl, config.yaml")
-    t.add_argument("--resume", action="store_true", help="continue from the run folder's checkpoint")
-    t.add_argument("--no-progress", action="store_true")
-    t.set_defaults(fn=cmd_train)
-    add_inference_commands(sub)
+    for name, what in (("train", "train the detector on a dataset"),
+                       ("train-seg", "train the foreground segmentation model (the config's segment section)")):
+        t = sub.add_parser(name, help=what, epilog="Overrides key.sub=value may stand anywhere. Under torchrun, one "
+                                                   "process per GPU (docs/REFMODEL.md).")
+        t.add_argument("--config", required=True, help="configs/model/<name>.yaml")
+        t.add_argument("--data", required=True, help="a dataset folder (datagen generate --out)")
+        t.add_argument("--out", required=True, help="run folder: checkpoint.pt, log.jsonl, config.yaml")
+        t.add_argument("--resume", action="store_true", help="continue from the run folder's checkpoint")
+        t.add_argument("--no-progress", action="store_true")
+        t.set_defaults(fn=cmd_train)
+    pr = sub.add_parser("predict", help="predict parts for every frame of a split")
+    pr.add_argument("--checkpoint", help="a run's checkpoint.pt (not needed with --oracle)")
+    pr.add_argument("--data", required=True)
+    pr.add_argument("--split", default="test")
+    pr.add_argument("--out", required=True)
+    pr.add_argument("--mask", choices=["predicted", "none", "gt"],
+                    help="the cloud's foreground (default: the config's data.mask): the segmentation model's, none "
+                         "(Ours-BG), or the ground truth's (an upper bound)")
+    pr.add_argument("--seg-checkpoint", help="with --mask predicted: a train-seg checkpoint (default: the "
+                                             "checkpoint's folder/seg/checkpoint.pt)")
+    pr.add_argument("--oracle", action="store_true", help="write the ground truth as predictions (self-check)")
+    pr.add_argument("--no-fusion", action="store_true",
+                    help="the paper's 'w/o QO, PF, kIoU': one run of the training N_q queries, box NMS")
+    pr.add_argument("--vis", action="store_true", help="a picture and a GLB per frame")
+    pr.add_argument("--frames", type=int, help="only the first N frames")
+    pr.add_argument("--no-progress", action="store_true")
+    pr.set_defaults(fn=cmd_predict)
+    e = sub.add_parser("eval", help="score predictions as the paper's tables")
+    e.add_argument("--data", required=True)
+    e.add_argument("--pred", required=True)
+    e.add_argument("--split", default="test")
+    e.add_argument("--out", required=True)
+    e.add_argument("--frames", type=int)
+    e.add_argument("--name", default="model", help="row label in the tables")
+    e.set_defaults(fn=cmd_eval)
     return p
 
 
-def add_inference_commands(sub) -> None:
-    """predict and eval (inference.py, metrics.py), registered here so the parser stays one."""
-    from . import evaluate
+def cmd_predict(args) -> int:
+    from .predict import PredictOptions, predict
 
-    evaluate.add_commands(sub)
+    opts = PredictOptions(split=args.split, checkpoint=args.checkpoint, oracle=args.oracle, vis=args.vis,
+                          fusion=False if args.no_fusion else None, frames=args.frames, progress=not args.no_progress,
+                          overrides=tuple(args.overrides), mask=args.mask, seg_checkpoint=args.seg_checkpoint)
+    res = predict(args.data, args.out, opts)
+    print(f"predicted {res['frames']} frames into {args.out} ({res['seconds_per_frame']:.2f} s/frame; "
+          f"mask {res['mask']})")
+    return 0
+
+
+def cmd_eval(args) -> int:
+    import time
+
+    from .evaluate import evaluate, write_report
+
+    t = time.perf_counter()
+    r = evaluate(args.data, args.pred, args.split, frames=args.frames)
+    r["seconds_per_frame"] = (time.perf_counter() - t) / max(r["frames"], 1)
+    print(write_report(r, Path(args.out), args.name))
+    print(f"wrote {Path(args.out) / 'metrics.json'} and {Path(args.out) / 'metrics.md'}")
+    return 0
 
 
 def main(argv=None) -> int:
     warnings.filterwarnings("ignore", message=".*libvulkan.*")
     from .config import ConfigError
     from .data import DataError
-    from .evaluate import PredictionError
+    from .predictions import PredictionError
+    from .train import CheckpointError
 
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
@@ -64,7 +113,7 @@ def main(argv=None) -> int:
         parser.error(f"unrecognized arguments: {' '.join(rest)}")
     try:
         return args.fn(args)
-    except (ConfigError, DataError, PredictionError, FileNotFoundError) as e:
+    except (ConfigError, DataError, PredictionError, CheckpointError, FileNotFoundError) as e:
         print(f"error: {e}" if not str(e).startswith("config error") else str(e), file=sys.stderr)
         return EXIT_INPUT
 

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Literal, Optional
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 CATEGORIES = ("dishwasher", "trashcan", "safe", "oven", "storage", "table", "microwave", "refrigerator",
               "washing_machine", "box")
@@ -36,13 +36,30 @@ class AugmentConfig(_Strict):
     mask_noise: bool = True
 
 
+MASK_SOURCES = {"predicted": "predicted mask (segmentation model, the paper's 'Ours')",
+                "none": "no mask (the paper's 'Ours-BG')",
+                "gt": "upper bound (GT mask)"}
+
+
 class DataConfig(_Strict):
     points: int = Field(32768, ge=64, description="N_P: points lifted from the RGBD frame")
-    foreground_mask: bool = Field(True, description="lift only pixels of non-ignored instances (the paper's 'Ours')")
+    mask: Literal["predicted", "none", "gt"] = Field("predicted", description=(
+        "the test cloud's foreground: the segmentation model's mask ('Ours'), every valid depth pixel ('Ours-BG'), "
+        "or the ground-truth mask of the non-ignored instances (an upper bound, never the paper's row); training "
+        "lifts the noised ground-truth mask for predicted and gt, the whole frame for none"))
     occupancy_points: int = Field(128, ge=4, description="occupancy samples per part, drawn on the fly")
     shape_points: int = Field(512, ge=8, description="input points per part for the shape decoder")
     workers: int = Field(0, ge=0, le=64)
     augment: AugmentConfig = AugmentConfig()
+
+    @model_validator(mode="before")
+    @classmethod
+    def _foreground_mask(cls, d):
+        """Configs (and checkpoints) from before ``mask``: foreground_mask true was the GT mask."""
+        if isinstance(d, dict) and "foreground_mask" in d:
+            d = dict(d)
+            d.setdefault("mask", "gt" if d.pop("foreground_mask") else "none")
+        return d
 
 
 class ModelConfig(_Strict):
@@ -102,6 +119,8 @@ class TrainConfig(_Strict):
     log_every: int = Field(10, ge=1, description="steps")
     frames: Optional[int] = Field(None, ge=1, description="train on the first N frames only (overfit checks)")
     split: str = Field("train", description="frames to train on: train (train.txt), trainval, val, test")
+    accumulate: int = Field(1, ge=1, le=1024, description=(
+        "micro-batches per optimizer step: a step sees batch x processes (torchrun) x accumulate frames"))
 
 
 class InferConfig(_Strict):
@@ -120,6 +139,22 @@ class InferConfig(_Strict):
     fusion: bool = Field(True, description="query oversampling + kIoU NMS + part fusion (KPF); off: one run, box NMS")
 
 
+class SegmentConfig(_Strict):
+    """The foreground segmentation model (refmodel/segment.py): DeepLabV3+ on RGB + depth."""
+
+    encoder: Literal["resnext50_32x4d", "resnet18"] = "resnext50_32x4d"
+    width: int = Field(64, ge=4, description="the encoder's stem width (64 in ResNeXt50 and ResNet-18)")
+    decoder_channels: int = Field(256, ge=4)
+    highres_channels: int = Field(48, ge=1, description="channels the stride-4 features are reduced to")
+    atrous_rates: tuple[int, int, int] = (12, 24, 36)
+    aspp_dropout: float = Field(0.5, ge=0, lt=1)
+    depth_max: float = Field(10.0, gt=0, description="metres: the depth channel is depth / depth_max, clipped to 1")
+    image_scale: float = Field(1.0, gt=0, le=1, description="the frame is resized by this before the network")
+    threshold: float = Field(0.5, gt=0, lt=1, description="foreground probability")
+    flip: bool = Field(True, description="random horizontal flips in training")
+    train: TrainConfig = TrainConfig(grad_clip=1.0, warmup_epochs=1.0, weight_decay=1e-4)
+
+
 class Config(_Strict):
     name: str = "model"
     seed: int = Field(0, ge=0)
@@ -128,6 +163,7 @@ class Config(_Strict):
     loss: LossConfig = LossConfig()
     train: TrainConfig = TrainConfig()
     infer: InferConfig = InferConfig()
+    segment: SegmentConfig = SegmentConfig()
 
 
 def _format(err: ValidationError) -> str:
@@ -163,6 +199,11 @@ def _validate(data: dict) -> Config:
         return Config.model_validate(data)
     except ValidationError as e:
         raise ConfigError(_format(e)) from None
+
+
+def validate_config(data: dict) -> Config:
+    """A config from a plain dict (a checkpoint's), or ConfigError with one line."""
+    return _validate(data)
 
 
 def load_config(path: str | Path | None, overrides=()) -> Config:

@@ -18,6 +18,11 @@ with, over the N matched, non-ignored parts (1/N each):
 L'_part leaves out occupancy, joint type and category. The refiner runs on every layer's
 features in training (the paper's "for each layer independently"). All weights are 1.
 The shape decoder sees each part in its ground-truth box, as in the paper.
+
+Every term is a sum divided by a count that follows from the targets alone (``counts``:
+non-ignored parts, the type loss's weight, frames with two parts or more, occupancy samples),
+so the counts of a whole optimizer step (all micro-batches of all processes) can divide each
+micro-batch's sums, and accumulated or data-parallel gradients equal one large batch's.
 """
 from __future__ import annotations
 
@@ -64,7 +69,8 @@ def part_terms(pred: dict, qb, qi, t: dict, full: bool) -> dict[str, torch.Tenso
 
 
 def instance_loss(z: torch.Tensor, instance: torch.Tensor, frame: torch.Tensor, margin: float, intra_weight: float):
-    """The embedding loss over the matched parts of each frame, averaged over frames."""
+    """The embedding loss over the matched parts of each frame, summed over frames (those with
+    two parts or more: ``counts``' ``frames`` divides it)."""
     losses = []
     for b in frame.unique():
         m = frame == b
@@ -87,16 +93,40 @@ def instance_loss(z: torch.Tensor, instance: torch.Tensor, frame: torch.Tensor, 
             lower = -torch.logsumexp((-eta).masked_fill(~inter, -big), 1)
             loss = loss + F.relu(upper - lower + 3 * margin)[both].sum() / len(zb)
         losses.append(loss)
-    return torch.stack(losses).mean() if losses else z.sum() * 0
+    return torch.stack(losses).sum() if losses else z.sum() * 0
+
+
+COUNTS = ("parts", "type_weight", "frames", "occupancy")
 
 
 class Criterion:
     def __init__(self, cfg: Config):
         self.cfg = cfg
 
-    def __call__(self, model, out: dict, batch: dict) -> tuple[torch.Tensor, dict[str, float]]:
-        """Total loss and every term (summed over layers; ``layer{k}/...`` per layer too)."""
+    def counts(self, targets: list[dict], queries: int) -> torch.Tensor:
+        """What each term's sum is divided by (``COUNTS``), from a batch's targets: non-ignored
+        parts; the type loss's weight (each non-ignored part 1, each query left to "not a part"
+        ``background_weight``); frames with two non-ignored parts or more; occupancy samples."""
+        bg = self.cfg.loss.background_weight
+        parts = type_weight = frames = occupancy = 0.0
+        for t in targets:
+            ok = ~t["ignore"]
+            n = float(ok.sum())
+            parts += n
+            type_weight += n + bg * max(queries - len(t["type"]), 0)
+            frames += n >= 2
+            if "occ" in t:
+                occupancy += float((ok & t["has_occ"]).sum()) * t["occ"].shape[-1]
+        return torch.tensor([parts, type_weight, frames, occupancy])
+
+    def __call__(self, model, out: dict, batch: dict, norm: torch.Tensor | None = None) -> tuple[torch.Tensor, dict]:
+        """Total loss and every term (summed over layers; ``layer{k}/...`` per layer too); each
+        term's sum over this batch divided by ``norm`` (``counts`` of the whole step; default:
+        this batch's own)."""
         lc, targets = self.cfg.loss, batch["targets"]
+        queries = out["layers"][0]["parts"]["center"].shape[1]
+        norm = (self.counts(targets, queries) if norm is None else norm).clamp_min(1e-6)
+        n_parts, n_type, n_frames, n_occ = (norm[i] for i in range(len(COUNTS)))
         flat = {k: torch.cat([t[k] for t in targets]) for k in targets[0]}
         offsets = torch.tensor([0] + [len(t["type"]) for t in targets]).cumsum(0)
         keep = ~flat["ignore"]
@@ -116,23 +146,26 @@ class Criterion:
             gi = torch.cat([torch.as_tensor(g, dtype=torch.long) + offsets[b] for b, (_, g) in enumerate(matches)])
             t = {key: v[gi] for key, v in flat.items()}
             ok = ~t["ignore"]
-            n = ok.sum().clamp_min(1)
             layer_terms = {}
             for tag, p, full in (("", judge, True), ("unrefined_", parts, False)):
                 if tag and refined is None:
                     continue
                 for name, v in part_terms(p, qb[ok], qi[ok], {key: val[ok] for key, val in t.items()}, full).items():
-                    layer_terms[tag + name] = v.sum() / n
-            layer_terms["type"] = self._type_loss(judge, qb, qi, t["type"], t["ignore"])
+                    layer_terms[tag + name] = v.sum() / n_parts
+            layer_terms["type"] = self._type_loss(judge, qb, qi, t["type"], t["ignore"]) / n_type
             layer_terms["instance"] = instance_loss(judge["embed"][qb[ok], qi[ok]], t["instance"][ok], qb[ok],
-                                                    lc.embed_margin, lc.intra_weight)
-            if planes is not None and ok.any():
+                                                    lc.embed_margin, lc.intra_weight) / n_frames
+            shaped = ok & t["has_occ"] if "has_occ" in t else ok
+            if planes is not None and shaped.any():
                 # each kept target's position among the kept ones, to pick its planes
                 pos = torch.cumsum(keep.long(), 0) - 1
-                sel = pos[gi[ok]]
-                logits = model.shape.decode({kk: v[sel] for kk, v in planes.items()}, t["occ_points"][ok],
-                                            judge["shape"][qb[ok], qi[ok]])
-                layer_terms["occupancy"] = F.binary_cross_entropy_with_logits(logits, t["occ"][ok])
+                sel = pos[gi[shaped]]
+                logits = model.shape.decode({kk: v[sel] for kk, v in planes.items()}, t["occ_points"][shaped],
+                                            judge["shape"][qb[shaped], qi[shaped]])
+                layer_terms["occupancy"] = F.binary_cross_entropy_with_logits(
+                    logits, t["occ"][shaped], reduction="sum") / n_occ
+            else:  # every step logs the same terms (processes add them up key by key)
+                layer_terms["occupancy"] = judge["shape"].sum() * 0
             layer_sum = sum(layer_terms.values())
             total = total + layer_sum
             for name, v in layer_terms.items():
@@ -142,15 +175,15 @@ class Criterion:
         return total, terms
 
     def _type_loss(self, pred, qb, qi, types, ignore):
-        """Joint type incl. "not a part" over all queries; queries on ignored parts count not."""
+        """Joint type incl. "not a part" over all queries, summed (``counts``' type weight divides
+        it); queries on ignored parts count not."""
         logits = pred["type_logits"]  # (B, Q, 4)
         B, Q, C = logits.shape
         target = torch.full((B, Q), BACKGROUND, dtype=torch.long, device=logits.device)
         target[qb, qi] = types
-        weight = torch.ones(B, Q, device=logits.device)
+        weight = torch.ones(B, Q, device=logits.device, dtype=logits.dtype)
         weight[qb[ignore], qi[ignore]] = 0.0
-        class_weight = torch.ones(C, device=logits.device)
+        class_weight = torch.ones(C, device=logits.device, dtype=logits.dtype)
         class_weight[BACKGROUND] = self.cfg.loss.background_weight
         ce = F.cross_entropy(logits.reshape(-1, C), target.reshape(-1), weight=class_weight, reduction="none")
-        w = weight.reshape(-1) * class_weight[target.reshape(-1)]
-        return (ce * weight.reshape(-1)).sum() / w.sum().clamp_min(1e-6)
+        return (ce * weight.reshape(-1)).sum()

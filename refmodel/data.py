@@ -1,7 +1,7 @@
 """Training samples from a generated dataset, read through ``datagen.io`` only.
 
 A sample is one frame: its depth lifted with K to a camera-frame point cloud of N_P points
-with colour (only the pixels of non-ignored instances with ``foreground_mask``), zero-centred,
+with colour (only the pixels of the frame's foreground mask, ``data.mask``), zero-centred,
 and every part of the frame as a target: box (centre, rotation, size, 8 corners), joint
 (type, axis, revolute origin, state, state_max), category, instance, occupancy samples
 drawn from the part's ``occupancy.npz`` (half uniform, a quarter from each near-surface
@@ -17,12 +17,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from datagen.io import Dataset, Frame, FrameRef
+from datagen.io import Dataset, Frame, FrameRef, box_corners
 
 from .augment import color_jitter, dexnet_depth_noise, noisy_mask, rigid_scale
 from .config import CATEGORIES, JOINT_TYPES, Config
 
-SIGNS = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=np.float64) - 0.5
 
 
 class DataError(ValueError):
@@ -69,10 +68,6 @@ def frame_targets(frame: Frame) -> dict[str, np.ndarray]:
     return out
 
 
-def box_corners(center, rotation, size) -> np.ndarray:
-    return center[:, None, :] + (SIGNS[None] * size[:, None, :]) @ np.transpose(rotation, (0, 2, 1))
-
-
 def transform(points: np.ndarray, t: dict, R: np.ndarray, k: float, pivot: np.ndarray) -> tuple[np.ndarray, dict]:
     """Points and targets under x -> k R (x - pivot): boxes, axes and origins follow; prismatic
     states scale with k, revolute ones do not."""
@@ -89,19 +84,33 @@ def transform(points: np.ndarray, t: dict, R: np.ndarray, k: float, pivot: np.nd
     return points, t
 
 
+def open_split(root: str | Path, split: str, frames: int | None = None) -> tuple[Dataset, list[FrameRef]]:
+    """A dataset folder and the frames of one of its splits (the first ``frames``), or one line why not."""
+    root = Path(root)
+    if not (root / "dataset.json").is_file():
+        raise DataError(f"{root}: not a dataset (dataset.json is missing)")
+    try:
+        ds = Dataset(root)
+        refs = ds.frames(split)
+    except (OSError, ValueError, KeyError) as e:
+        raise DataError(f"{root}: cannot be read ({e.__class__.__name__}: {e})") from None
+    refs = refs[:frames] if frames is not None else refs
+    if not refs:
+        raise DataError(f"{root}: split {split!r} has no frames")
+    return ds, refs
+
+
 class FrameDataset(torch.utils.data.Dataset):
+    """``masks``: frame -> foreground (H, W) bool, the segmentation model's, for ``data.mask``
+    predicted at test time (training lifts the noised ground-truth mask instead)."""
+
     def __init__(self, root: str | Path, split: str, cfg: Config, train: bool = True, frames: int | None = None,
-                 refs: list[FrameRef] | None = None):
-        root = Path(root)
-        if not (root / "dataset.json").is_file():
-            raise DataError(f"{root}: not a dataset (dataset.json is missing)")
-        self.ds = Dataset(root)
-        self.refs = refs if refs is not None else self.ds.frames(split)
-        if frames is not None:
-            self.refs = self.refs[:frames]
-        if not self.refs:
-            raise DataError(f"{root}: split {split!r} has no frames")
-        self.cfg, self.train, self.epoch = cfg, train, 0
+                 refs: list[FrameRef] | None = None, masks=None):
+        self.ds, self.refs = open_split(root, split, frames) if refs is None else (Dataset(root), refs)
+        self.cfg, self.train, self.epoch, self.masks = cfg, train, 0, masks
+        if train and not any(Path(root).glob("assets/*/parts/*/occupancy.npz")):
+            raise DataError(f"{root}: no occupancy samples (assets/*/parts/*/occupancy.npz); the shape decoder "
+                            "trains on them: generate the dataset with its shapes")
 
     def __len__(self) -> int:
         return len(self.refs)
@@ -119,12 +128,7 @@ class FrameDataset(torch.utils.data.Dataset):
         depth = frame.depth
         if self.train and aug.depth_noise:
             depth = dexnet_depth_noise(depth, rng, aug.gamma_shape, aug.gp_sigma, aug.gp_rescale)
-        mask = None
-        if d.foreground_mask:
-            keep = [inst.id for inst in frame.instances if not inst.ignored]
-            mask = np.isin(frame.instance, keep)
-            if self.train and aug.mask_noise:
-                mask = noisy_mask(mask, rng)
+        mask = self.foreground(frame, i, rng)
         pts, pix = frame.lift(depth, mask)
         if len(pts) == 0:
             pts, pix = frame.lift(depth)  # nothing inside the mask: the whole frame
@@ -144,14 +148,47 @@ class FrameDataset(torch.utils.data.Dataset):
         n_occ = d.occupancy_points
         occ_pts = np.zeros((len(t["type"]), n_occ, 3), np.float32)
         occ = np.zeros((len(t["type"]), n_occ), np.float32)
+        has_occ = np.zeros(len(t["type"]), bool)
         for j, p in enumerate(frame.parts):
             path = self.ds.part_shape_path(p)
-            if not t["ignore"][j] and path.exists():
+            if not t["ignore"][j] and path.exists():  # a part whose shape failed has none: no occupancy loss
                 occ_pts[j], occ[j] = sample_occupancy(path, n_occ, rng)
-        t["occ_points"], t["occ"] = occ_pts, occ
+                has_occ[j] = True
+        t["occ_points"], t["occ"], t["has_occ"] = occ_pts, occ, has_occ
         return {"xyz": pts.astype(np.float32), "features": (rgb - 0.5).astype(np.float32), "targets": t,
                 "offset": pivot.astype(np.float32), "scale": np.float32(k), "rotation": R.astype(np.float32),
                 "index": i, "pixels": pix}
+
+
+    def foreground(self, frame: Frame, i: int, rng: np.random.Generator) -> np.ndarray | None:
+        """The pixels to lift (None: every valid depth pixel). Training: the ground-truth mask of
+        the non-ignored instances with the paper's mask noise (``none``: the whole frame); test:
+        ``test_mask``."""
+        source = self.cfg.data.mask
+        if source == "none":
+            return None
+        if self.train:
+            mask = ground_truth_mask(frame)
+            return noisy_mask(mask, rng) if self.cfg.data.augment.mask_noise else mask
+        if source == "predicted" and self.masks is None:
+            raise DataError("data.mask is predicted but no segmentation model was given (--seg-checkpoint)")
+        return test_mask(frame, source, self.masks(frame, self.refs[i]) if source == "predicted" else None)
+
+
+def ground_truth_mask(frame: Frame) -> np.ndarray:
+    """The pixels of the frame's non-ignored instances."""
+    return np.isin(frame.instance, [inst.id for inst in frame.instances if not inst.ignored])
+
+
+def test_mask(frame: Frame, source: str, predicted: np.ndarray | None = None) -> np.ndarray:
+    """The foreground a test cloud is lifted from: ``none`` every valid depth pixel, ``gt`` the
+    non-ignored instances' pixels (an upper bound: it also tells which instances are ignored),
+    ``predicted`` the segmentation model's mask."""
+    if source == "none":
+        return frame.depth > 0
+    if source == "predicted":
+        return predicted
+    return ground_truth_mask(frame)
 
 
 def collate(samples: list[dict]) -> dict:
@@ -162,7 +199,7 @@ def collate(samples: list[dict]) -> dict:
            "scale": torch.tensor([float(s["scale"]) for s in samples]),
            "rotation": torch.from_numpy(np.stack([s["rotation"] for s in samples])),
            "index": torch.tensor([s["index"] for s in samples])}
-    long_keys, bool_keys = ("type", "category", "instance"), ("ignore",)
+    long_keys, bool_keys = ("type", "category", "instance"), ("ignore", "has_occ")
     out["targets"] = [{k: torch.as_tensor(v, dtype=torch.long if k in long_keys else torch.bool if k in bool_keys
                                           else torch.float32) for k, v in s["targets"].items()} for s in samples]
     return out
@@ -170,5 +207,43 @@ def collate(samples: list[dict]) -> dict:
 
 def to_device(batch: dict, device) -> dict:
     out = {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items() if k != "targets"}
-    out["targets"] = [{k: v.to(device) for k, v in t.items()} for t in batch["targets"]]
+    if "targets" in batch:
+        out["targets"] = [{k: v.to(device) for k, v in t.items()} for t in batch["targets"]]
     return out
+
+
+class SegmentDataset(torch.utils.data.Dataset):
+    """Frames for the segmentation model: the network input (RGB + depth with the paper's depth
+    noise in training, random horizontal flips) and its target, the foreground -- every object
+    pixel, ignored instances included -- as the fraction of each input pixel it covers."""
+
+    def __init__(self, root: str | Path, split: str, cfg: Config, train: bool = True, frames: int | None = None):
+        self.ds, self.refs = open_split(root, split, frames)
+        self.cfg, self.train, self.epoch = cfg, train, 0
+
+    def __len__(self) -> int:
+        return len(self.refs)
+
+    def __getitem__(self, i: int) -> dict:
+        from .segment import network_input
+
+        sc, aug = self.cfg.segment, self.cfg.data.augment
+        rng = np.random.default_rng([self.cfg.seed, 1, self.epoch if self.train else 0, i])
+        try:
+            frame = self.ds.load(self.refs[i])
+        except (OSError, KeyError, ValueError) as e:
+            raise DataError(f"{self.refs[i].path}: frame cannot be read ({e.__class__.__name__}: {e})") from None
+        depth, rgb, fg = frame.depth, frame.rgb, (frame.instance > 0).astype(np.float32)
+        if self.train and aug.depth_noise:
+            depth = dexnet_depth_noise(depth, rng, aug.gamma_shape, aug.gp_sigma, aug.gp_rescale)
+        if self.train and sc.flip and rng.random() < 0.5:
+            depth, rgb, fg = depth[:, ::-1], rgb[:, ::-1], fg[:, ::-1]
+        x = network_input(np.ascontiguousarray(rgb), np.ascontiguousarray(depth), sc)
+        target = torch.nn.functional.interpolate(torch.from_numpy(np.ascontiguousarray(fg))[None, None],
+                                                 size=x.shape[1:], mode="area")[0]
+        return {"image": torch.from_numpy(x), "target": target, "index": i}
+
+
+def collate_images(samples: list[dict]) -> dict:
+    return {"image": torch.stack([s["image"] for s in samples]), "target": torch.stack([s["target"] for s in samples]),
+            "index": torch.tensor([s["index"] for s in samples])}

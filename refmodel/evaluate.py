@@ -1,143 +1,39 @@
-"""``refmodel predict`` and ``refmodel eval``: prediction files any method can write, scored as
-the paper's Tables 1 and 2 (docs/PREDICTIONS.md).
+"""``refmodel eval``: prediction files (predictions.py) scored as the paper's Tables 1-3.
 
-predict writes, per frame, ``PRED/<split>/<scene>/<frame>/prediction.json`` and the part
-meshes it names (normalized part box space, like the dataset's watertight.ply); ``--oracle``
-writes the ground truth itself (score 1, the dataset's own meshes): the self-check of the
-whole evaluation path. eval reads a dataset and a prediction folder and writes
-``metrics.json`` and ``metrics.md``.
+In: a dataset, a prediction folder of one of its splits. Out: ``metrics.json`` and
+``metrics.md``: shape mAP (Table 1), part mAP with the precision of Table 3, the kinematic
+errors of parts matched at 70% (Table 2, OPD's rule), and the foreground mask the clouds were
+lifted from (its source, and its IoU, precision and recall against the ground-truth
+foreground, every object pixel). Every prediction file is read and checked before anything
+is written (predictions.py): a bad one stops the run with one line.
 """
 from __future__ import annotations
 
 import json
-import shutil
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
-from .config import CATEGORIES, JOINT_TYPES
+from datagen.io import box_corners
+
+from .config import CATEGORIES, JOINT_TYPES, MASK_SOURCES
 from .metrics import (FSCORE_DISTANCE, PART_THRESHOLDS, SHAPE_THRESHOLDS, chamfer_fscore, kinematic_errors,
                       mean_corner_distance, per_category_ap)
+from .predictions import MASK_FILE, PREDICTION_FILE, PredictionError, frame_key, read_prediction
 
-PRED_FORMAT = "refmodel-prediction/1"
-SIGNS = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=np.float64) - 0.5
+PART_RULE = ("mAP@t: a predicted part matches a ground-truth part when the mean distance of their 8 corresponding "
+             "corners is at most t x the ground-truth part's diameter (its box diagonal); docs/REFMODEL.md")
 
-
-class PredictionError(ValueError):
-    pass
-
-
-def _corners(c, R, s):
-    return np.asarray(c) + (SIGNS * np.asarray(s)) @ np.asarray(R).T
-
-
-def _frame_key(ref) -> str:
-    return f"{ref.split}/{ref.scene}/{ref.frame}"
-
-
-def _write(path: Path, data: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    tmp.replace(path)
-
-
-def part_record(p: dict, mesh_name: str | None) -> dict:
-    return {"score": float(p["score"]), "category": p["category"], "instance": int(p["instance"]),
-            "box": {"center": np.asarray(p["center"]).tolist(), "rotation": np.asarray(p["rotation"]).tolist(),
-                    "size": np.asarray(p["size"]).tolist()},
-            "joint": {"type": JOINT_TYPES[int(p["type"])], "axis": np.asarray(p["axis"]).tolist(),
-                      "origin": np.asarray(p["origin"]).tolist(), "state": float(p["state"]),
-                      "state_max": float(p["state_max"])},
-            "mesh": mesh_name}
-
-
-def oracle_parts(ds, frame) -> list[tuple[dict, Path | None]]:
-    inst = {i.id: i for i in frame.instances}
-    out = []
-    for p in frame.parts:
-        j = p.joint
-        d = {"score": 1.0, "category": inst[p.instance].category, "instance": p.instance, "center": p.box.center,
-             "rotation": p.box.rotation, "size": p.box.size, "type": JOINT_TYPES.index(j.type), "axis": j.axis,
-             "origin": j.origin, "state": j.state, "state_max": j.state_max}
-        mesh = ds.part_shape_path(p, "watertight.ply")
-        out.append((d, mesh if mesh.exists() else None))
-    return out
-
-
-def predict(data: str | Path, out: str | Path, split: str = "test", checkpoint: str | Path | None = None,
-            oracle: bool = False, vis: bool = False, fusion: bool | None = None, frames: int | None = None,
-            progress: bool = True, overrides=()) -> dict:
-    from .data import FrameDataset, collate
-
-    out = Path(out)
-    if oracle:
-        from .config import Config
-
-        cfg, model = Config(), None
-    else:
-        if checkpoint is None or not Path(checkpoint).is_file():
-            raise PredictionError(f"checkpoint {checkpoint} does not exist")
-        from .train import load_model
-
-        from .config import with_overrides
-
-        model, cfg = load_model(checkpoint)
-        cfg = with_overrides(cfg, overrides)
-    ds = FrameDataset(data, split, cfg, train=False, frames=frames)
-    import torch
-
-    gen = torch.Generator().manual_seed(cfg.seed)
-    times = []
-    it = range(len(ds))
-    if progress:
-        from tqdm import tqdm
-
-        it = tqdm(it, desc="predict", unit="frame", file=sys.stderr)
-    for i in it:
-        ref = ds.refs[i]
-        fdir = out / ref.split / ref.scene / ref.frame
-        fdir.mkdir(parents=True, exist_ok=True)
-        t = time.perf_counter()
-        if oracle:
-            frame = ds.load(ref)
-            records = []
-            for k, (p, mesh) in enumerate(oracle_parts(ds.ds, frame)):
-                name = None
-                if mesh is not None:
-                    name = f"part_{k:02d}.ply"
-                    shutil.copyfile(mesh, fdir / name)
-                records.append(part_record(p, name))
-        else:
-            from .inference import detect, part_meshes, to_camera
-
-            batch = collate([ds[i]])
-            parts = detect(model, batch, cfg, gen, fusion)
-            part_meshes(model, batch, parts, cfg, gen)
-            parts = to_camera(parts, batch["offset"][0].numpy())
-            records = []
-            for k, p in enumerate(parts):
-                name = None
-                if p.get("mesh") is not None:
-                    name = f"part_{k:02d}.ply"
-                    p["mesh"].export(fdir / name)
-                records.append(part_record(p, name))
-        times.append(time.perf_counter() - t)
-        _write(fdir / "prediction.json", {"format": PRED_FORMAT, "frame": _frame_key(ref), "parts": records})
-        if vis:
-            from .visualize import draw_prediction
-
-            draw_prediction(ds.load(ref), records, fdir)
-    return {"frames": len(ds), "seconds_per_frame": float(np.mean(times)) if times else 0.0}
-
-
-# --- evaluation ---------------------------------------------------------------------------------
 
 def _placed(mesh_path: Path, c, R, s):
     import trimesh
 
-    m = trimesh.load(mesh_path, process=False, force="mesh")
+    try:
+        m = trimesh.load(mesh_path, process=False, force="mesh")
+    except Exception as e:  # trimesh raises many kinds on a damaged file
+        raise PredictionError(f"{mesh_path}: not a readable mesh ({e.__class__.__name__})") from None
+    if len(m.faces) == 0:
+        raise PredictionError(f"{mesh_path}: a mesh without faces")
     T = np.eye(4)
     T[:3, :3] = np.asarray(R) @ np.diag(s)
     T[:3, 3] = c
@@ -182,7 +78,7 @@ def load_ground_truth(ds, refs) -> tuple[dict, dict]:
     parts, instances = {}, {}
     for ref in refs:
         f = ds.load(ref)
-        key = _frame_key(ref)
+        key = frame_key(ref)
         inst = {i.id: i for i in f.instances}
         ps = []
         for p in f.parts:
@@ -190,7 +86,7 @@ def load_ground_truth(ds, refs) -> tuple[dict, dict]:
             ps.append({"frame": key, "category": inst[p.instance].category, "instance": p.instance,
                        "ignore": inst[p.instance].ignored, "type": JOINT_TYPES.index(p.joint.type),
                        "center": p.box.center, "rotation": p.box.rotation, "size": p.box.size,
-                       "corners": _corners(p.box.center, p.box.rotation, p.box.size), "axis": p.joint.axis,
+                       "corners": box_corners(p.box.center, p.box.rotation, p.box.size), "axis": p.joint.axis,
                        "origin": p.joint.origin, "state": p.joint.state, "state_max": p.joint.state_max,
                        "mesh_path": mesh if mesh.exists() else None})
         parts[key] = ps
@@ -199,43 +95,56 @@ def load_ground_truth(ds, refs) -> tuple[dict, dict]:
     return parts, instances
 
 
-def load_predictions(pred_root: Path, refs) -> tuple[dict, dict]:
-    parts, instances = {}, {}
+def load_predictions(pred_root: Path, refs) -> tuple[dict, dict, str]:
+    """frame -> predicted parts and frame -> predicted instances (camera frame), and the one mask
+    source the frames were predicted with."""
+    parts, instances, sources = {}, {}, set()
     for ref in refs:
-        key = _frame_key(ref)
-        f = pred_root / key / "prediction.json"
-        if not f.is_file():
-            raise PredictionError(f"{f} is missing (predict every frame of the split)")
-        d = json.loads(f.read_text())
-        ps = []
-        for r in d["parts"]:
-            b, j = r["box"], r["joint"]
-            if r.get("category") not in CATEGORIES or j.get("type") not in JOINT_TYPES:
-                raise PredictionError(f"{f}: part with category {r.get('category')!r} / joint type {j.get('type')!r}")
-            ps.append({"frame": key, "score": float(r["score"]), "category": r["category"], "instance": r["instance"],
-                       "type": JOINT_TYPES.index(j["type"]), "center": np.asarray(b["center"], float),
-                       "rotation": np.asarray(b["rotation"], float), "size": np.asarray(b["size"], float),
-                       "corners": _corners(b["center"], b["rotation"], b["size"]), "axis": np.asarray(j["axis"], float),
-                       "origin": np.asarray(j["origin"], float), "state": float(j["state"]),
-                       "state_max": float(j["state_max"]), "mesh_path": f.parent / r["mesh"] if r.get("mesh") else None})
+        key = frame_key(ref)
+        ps, source = read_prediction(pred_root / key / PREDICTION_FILE)
+        sources.add(source)
+        for p in ps:
+            p["frame"] = key
         parts[key] = ps
         ids = sorted({p["instance"] for p in ps})
         instances[key] = [{"frame": key, "id": i, "category": next(p["category"] for p in ps if p["instance"] == i),
                            "score": float(np.mean([p["score"] for p in ps if p["instance"] == i])),
                            "parts": [p for p in ps if p["instance"] == i]} for i in ids]
-    return parts, instances
+    if len(sources) > 1:
+        raise PredictionError(f"{pred_root}: frames predicted with different masks {sorted(sources)}; predict the "
+                              "split with one --mask")
+    return parts, instances, sources.pop()
+
+
+def mask_scores(ds, refs, pred_root: Path) -> dict | None:
+    """IoU, precision and recall of the frames' mask.png against the ground-truth foreground
+    (every object pixel), pooled over the split's pixels; None where predict wrote no masks."""
+    from datagen.fileio import read_png
+
+    tp = fp = fn = 0
+    for ref in refs:
+        f = pred_root / frame_key(ref) / MASK_FILE
+        if not f.is_file():
+            return None
+        try:
+            pred = read_png(f) > 0
+        except (OSError, ValueError) as e:
+            raise PredictionError(f"{f}: not a readable PNG ({e.__class__.__name__})") from None
+        gt = ds.load(ref).instance > 0
+        if pred.shape != gt.shape:
+            raise PredictionError(f"{f}: mask is {pred.shape[1]}x{pred.shape[0]}, the frame {gt.shape[1]}x{gt.shape[0]}")
+        tp, fp, fn = tp + int((pred & gt).sum()), fp + int((pred & ~gt).sum()), fn + int((~pred & gt).sum())
+    return {"iou": tp / max(tp + fp + fn, 1), "precision": tp / max(tp + fp, 1), "recall": tp / max(tp + fn, 1)}
 
 
 def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: int | None = None,
              n_surface: int = 10000, n_volume: int = 100000, faces: int = 10000, progress: bool = True) -> dict:
-    from datagen.io import Dataset
+    from .data import open_split
 
-    ds = Dataset(data)
-    refs = ds.frames(split)[:frames] if frames else ds.frames(split)
-    if not refs:
-        raise PredictionError(f"{data}: split {split!r} has no frames")
+    ds, refs = open_split(data, split, frames)
     gt_parts, gt_inst = load_ground_truth(ds, refs)
-    pr_parts, pr_inst = load_predictions(Path(pred), refs)
+    pr_parts, pr_inst, source = load_predictions(Path(pred), refs)
+    masks = mask_scores(ds, refs, Path(pred))
     rng = np.random.default_rng(0)
     for table in (gt_parts, pr_parts):
         for ps in table.values():
@@ -263,15 +172,18 @@ def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: in
         return value
 
     preds_i = [i for v in pr_inst.values() for i in v]
-    results = {"frames": len(refs), "shape_map": {}, "shape_ap": {}, "part_map": {}, "part_ap": {}}
+    results = {"frames": len(refs),
+               "mask": {"source": source, "label": MASK_SOURCES.get(source, "not recorded by the prediction files"),
+                        **(masks or {})},
+               "shape_map": {}, "shape_ap": {}, "part_map": {}, "part_ap": {}, "part_precision": {}}
     for name, (kind, thr) in SHAPE_THRESHOLDS.items():
-        aps, mean, _ = per_category_ap(preds_i, gt_inst, CATEGORIES, shape_value(kind), thr, kind != "cd")
+        aps, mean, _, _ = per_category_ap(preds_i, gt_inst, CATEGORIES, shape_value(kind), thr, kind != "cd")
         results["shape_map"][name], results["shape_ap"][name] = mean, aps
     preds_p = [p for v in pr_parts.values() for p in v]
     pairs70 = []
     for name, thr in PART_THRESHOLDS.items():
-        aps, mean, pairs = per_category_ap(preds_p, gt_parts, CATEGORIES, mean_corner_distance, thr, False)
-        results["part_map"][name], results["part_ap"][name] = mean, aps
+        aps, mean, pairs, precision = per_category_ap(preds_p, gt_parts, CATEGORIES, mean_corner_distance, thr, False)
+        results["part_map"][name], results["part_ap"][name], results["part_precision"][name] = mean, aps, precision
         if name == "@70":
             pairs70 = pairs
     results["kinematics"] = kinematic_errors(pairs70)
@@ -286,72 +198,46 @@ def _pct(v) -> str:
 
 
 def markdown(r: dict, name: str = "model") -> str:
-    s = r["shape_map"]
-    lines = ["## Shape mAP (paper Table 1)", "",
+    s, p, k, m = r["shape_map"], r["part_map"], r["kinematics"], r["mask"]
+    mask_line = f"Input mask: **{m['source']}**, {m['label']}"
+    if "iou" in m:
+        mask_line += (f"; against the ground-truth foreground: IoU {_pct(m['iou'])}, precision {_pct(m['precision'])}, "
+                      f"recall {_pct(m['recall'])}")
+    lines = [mask_line + ".", "", "## Shape mAP (paper Table 1)", "",
              "| | F-Score@80% | F-Score@90% | CD@5% | CD@1% | IoU@25% | IoU@50% |", "|---|---|---|---|---|---|---|",
-             f"| {name} | " + " | ".join(_pct(s[k]) for k in SHAPE_THRESHOLDS) + " |", "",
+             f"| {name} | " + " | ".join(_pct(s[x]) for x in SHAPE_THRESHOLDS) + " |", "",
              "### Per category (F-Score@80% / CD@5% / IoU@25%)", "", "| category | " + " | ".join(SHAPE_THRESHOLDS) + " |",
              "|---|" + "---|" * len(SHAPE_THRESHOLDS)]
     for c in CATEGORIES:
-        if any(c in r["shape_ap"][k] for k in SHAPE_THRESHOLDS):
-            lines.append(f"| {c} | " + " | ".join(_pct(r["shape_ap"][k].get(c)) for k in SHAPE_THRESHOLDS) + " |")
-    p = r["part_map"]
-    lines += ["", "## Part detection mAP (mean corner distance over the part's diameter)", "",
-              "| | " + " | ".join(f"mAP{k}" for k in PART_THRESHOLDS) + " |", "|---|" + "---|" * len(PART_THRESHOLDS),
-              f"| {name} | " + " | ".join(_pct(p[k]) for k in PART_THRESHOLDS) + " |"]
-    k = r["kinematics"]
+        if any(c in r["shape_ap"][x] for x in SHAPE_THRESHOLDS):
+            lines.append(f"| {c} | " + " | ".join(_pct(r["shape_ap"][x].get(c)) for x in SHAPE_THRESHOLDS) + " |")
+    lines += ["", "## Part detection mAP and precision", "", PART_RULE + ".", "",
+              "| | " + " | ".join(f"mAP{x}" for x in PART_THRESHOLDS) + " |", "|---|" + "---|" * len(PART_THRESHOLDS),
+              f"| {name} | " + " | ".join(_pct(p[x]) for x in PART_THRESHOLDS) + " |",
+              f"| precision | " + " | ".join(_pct(r["part_precision"][x]) for x in PART_THRESHOLDS) + " |", "",
+              "Paper Table 3 (its columns): | mAP@90 | Precision | F-Score@90% |", "|---|---|---|---|",
+              f"| {name} | {_pct(p['@90'])} | {_pct(r['part_precision']['@90'])} | {_pct(s['fscore@90'])} |"]
 
     def f(v, unit):
         return "–" if np.isnan(v) else f"{v:.2f}{unit}"
 
-    lines += ["", "## Joint parameters of parts matched at 70% (paper Table 2)", "",
-              "| | State ↓ | OE ↓ | MD ↓ | parts |", "|---|---|---|---|---|",
+    lines += ["", "## Joint parameters of parts matched at 70% (paper Table 2, OPD's rule)", "",
+              "State, OE and MD over matched articulated parts whose predicted joint type is the ground truth's "
+              "(MD: revolute only); type accuracy over every matched part.", "",
+              "| | State ↓ | OE ↓ | MD ↓ | type accuracy | articulated parts (right type) |", "|---|---|---|---|---|---|",
               f"| {name} | {f(k['state_revolute_deg'], '°')}/{f(k['state_prismatic_cm'], ' cm')} | {f(k['oe_deg'], '°')} | "
-              f"{f(k['md_cm'], ' cm')} | {k['parts']} |", "",
+              f"{f(k['md_cm'], ' cm')} | {_pct(k['type_accuracy'])} | {k['parts']} ({k['scored']}) |", "",
               f"{r['frames']} frames; ground truth {r['counts']['gt_instances']} instances / {r['counts']['gt_parts']} parts "
               f"(not ignored); predicted {r['counts']['pred_instances']} instances / {r['counts']['pred_parts']} parts."]
     return "\n".join(lines) + "\n"
 
 
-def cmd_predict(args) -> int:
-    res = predict(args.data, args.out, args.split, args.checkpoint, oracle=args.oracle, vis=args.vis,
-                  fusion=False if args.no_fusion else None, frames=args.frames, progress=not args.no_progress,
-                  overrides=args.overrides)
-    print(f"predicted {res['frames']} frames into {args.out} ({res['seconds_per_frame']:.2f} s/frame)")
-    return 0
-
-
-def cmd_eval(args) -> int:
-    t = time.perf_counter()
-    r = evaluate(args.data, args.pred, args.split, frames=args.frames)
-    out = Path(args.out)
+def write_report(r: dict, out: Path, name: str) -> str:
+    """metrics.json and metrics.md in ``out`` (after every prediction file was read)."""
     out.mkdir(parents=True, exist_ok=True)
-    r["seconds_per_frame"] = (time.perf_counter() - t) / max(r["frames"], 1)
-    _write(out / "metrics.json", r)
-    text = markdown(r, args.name)
+    tmp = out / ".metrics.json.tmp"
+    tmp.write_text(json.dumps(r, indent=1))
+    tmp.replace(out / "metrics.json")
+    text = markdown(r, name)
     (out / "metrics.md").write_text(text)
-    print(text)
-    print(f"wrote {out / 'metrics.json'} and {out / 'metrics.md'}")
-    return 0
-
-
-def add_commands(sub) -> None:
-    p = sub.add_parser("predict", help="predict parts for every frame of a split")
-    p.add_argument("--checkpoint", help="a run's checkpoint.pt (not needed with --oracle)")
-    p.add_argument("--data", required=True)
-    p.add_argument("--split", default="test")
-    p.add_argument("--out", required=True)
-    p.add_argument("--oracle", action="store_true", help="write the ground truth as predictions (self-check)")
-    p.add_argument("--no-fusion", action="store_true", help="one run, box NMS (w/o QO, PF, kIoU)")
-    p.add_argument("--vis", action="store_true", help="a picture and a GLB per frame")
-    p.add_argument("--frames", type=int, help="only the first N frames")
-    p.add_argument("--no-progress", action="store_true")
-    p.set_defaults(fn=cmd_predict)
-    e = sub.add_parser("eval", help="score predictions as the paper's tables")
-    e.add_argument("--data", required=True)
-    e.add_argument("--pred", required=True)
-    e.add_argument("--split", default="test")
-    e.add_argument("--out", required=True)
-    e.add_argument("--frames", type=int)
-    e.add_argument("--name", default="model", help="row label in the tables")
-    e.set_defaults(fn=cmd_eval)
+    return text

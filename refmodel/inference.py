@@ -7,7 +7,8 @@ parts in the frame's camera frame (dicts as kpf.py's proposals, plus ``instance`
 With ``infer.fusion`` (the paper's full method) the decoder runs N_Q times on queries placed
 by furthest point sampling from random starts (the encoder once), each run is reduced by box
 NMS, the objectness threshold and kIoU NMS, and the union goes through PF-kIoU. Without it,
-one run of N_q queries and box NMS ("w/o QO, PF, kIoU" of the paper's ablation).
+one run of the training N_q (128) queries and box NMS ("w/o QO, PF, kIoU" of the paper's
+ablation, Table 3).
 """
 from __future__ import annotations
 
@@ -46,8 +47,9 @@ def detect(model, batch: dict, cfg: Config, generator: torch.Generator | None = 
     fusion = ic.fusion if fusion is None else fusion
     enc = model.encode(batch["xyz"], batch["features"])
     M = enc["xyz"].shape[1]
-    if not fusion:
-        props = [p for p in proposals(model.decode(enc, ic.queries)["parts"], 0) if p["score"] > ic.objectness_threshold]
+    if not fusion:  # the paper's baseline "w/o QO, PF, kIoU": one run of the training N_q
+        queries = cfg.model.queries
+        props = [p for p in proposals(model.decode(enc, queries)["parts"], 0) if p["score"] > ic.objectness_threshold]
         props = nms(props, box_iou, ic.iou_threshold)  # the same as thresholding after NMS
     else:
         runs = []

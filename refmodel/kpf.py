@@ -23,13 +23,14 @@ from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 from scipy.spatial.transform import Rotation
 
-SIGNS = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=np.float64) - 0.5
+from datagen.io import box_corners
+
 AVERAGED = ("center", "size", "axis", "origin", "state", "state_max", "type_prob", "category_prob", "shape", "embed",
             "score")
 
 
-def box_corners(p: dict) -> np.ndarray:
-    return p["center"] + (SIGNS * p["size"]) @ np.asarray(p["rotation"]).T
+def part_corners(p: dict) -> np.ndarray:
+    return box_corners(p["center"], p["rotation"], p["size"])
 
 
 def moved(points: np.ndarray, p: dict, d: float) -> np.ndarray:
@@ -44,7 +45,7 @@ def moved(points: np.ndarray, p: dict, d: float) -> np.ndarray:
 
 def trajectory_corners(p: dict) -> np.ndarray:
     """The 24 corners of the box at the closed, current and fully opened states."""
-    c = box_corners(p)
+    c = part_corners(p)
     return np.concatenate([moved(c, p, -p["state"]), c, moved(c, p, p["state_max"] - p["state"])])
 
 
@@ -106,7 +107,7 @@ def _cached(p: dict, kind: str):
     cache lives in the dict under a private key; ``fuse`` drops it with the geometry)."""
     key = f"_{kind}"
     if key not in p:
-        pts = box_corners(p) if kind == "box" else trajectory_corners(p)
+        pts = part_corners(p) if kind == "box" else trajectory_corners(p)
         p[key] = (pts, hull(pts))
     return p[key]
 

@@ -18,7 +18,10 @@
   truth part's diameter (box diagonal) <= 10 / 25 / 50 / 70 / 90 % (as ADD).
 - Kinematics of parts matched at 70%, as OPD: joint state error (degrees revolute,
   centimetres prismatic), axis orientation error OE (degrees between the axis lines, 0-90),
-  minimum distance MD between the revolute axis lines (cm).
+  minimum distance MD between the revolute axis lines (cm), each only over matched parts
+  whose predicted joint type is the ground truth's; the type accuracy of the matched parts
+  beside them.
+- Precision (the paper's Table 3): true positives over all predictions, per threshold.
 - Ignored ground truth (parts of occluded or truncated instances): a prediction whose best
   match is ignored is neither a true nor a false positive; ignored ground truth is no miss.
 """
@@ -102,29 +105,38 @@ def line_distance(o1, a1, o2, a2) -> float:
     return float(abs(np.dot(o2 - o1, n)) / np.linalg.norm(n))
 
 
+def axis_angle_deg(a, b) -> float:
+    """Angle between two axis lines (0-90 degrees)."""
+    cos = abs(float(np.dot(a, b))) / max(float(np.linalg.norm(a) * np.linalg.norm(b)), 1e-12)
+    return float(np.degrees(np.arccos(np.clip(cos, 0, 1))))
+
+
 def kinematic_errors(pairs) -> dict[str, float]:
-    rev_state, pris_state, oe, md = [], [], [], []
-    for p, g in pairs:
-        if g["type"] == 0:
-            continue
-        cos = abs(float(np.dot(p["axis"], g["axis"])) / max(np.linalg.norm(p["axis"]) * np.linalg.norm(g["axis"]), 1e-12))
-        oe.append(np.degrees(np.arccos(np.clip(cos, 0, 1))))
-        if g["type"] == 1:
-            rev_state.append(np.degrees(abs(p["state"] - g["state"])))
-            md.append(100 * line_distance(p["origin"], p["axis"], g["origin"], g["axis"]))
-        else:
-            pris_state.append(100 * abs(p["state"] - g["state"]))
+    """OPD's rule over matched (prediction, ground truth) pairs: the joint type accuracy over
+    every matched part; state, OE and MD only where the ground truth is articulated and the
+    predicted type equals its type (MD for revolute parts), so a revolute state is never
+    compared with a prismatic one."""
+    articulated = [(p, g) for p, g in pairs if g["type"] != 0]
+    scored = [(p, g) for p, g in articulated if p["type"] == g["type"]]
+    rev = [(p, g) for p, g in scored if g["type"] == 1]
+    pris = [(p, g) for p, g in scored if g["type"] == 2]
 
     def mean(v):
         return float(np.mean(v)) if v else float("nan")
 
-    return {"state_revolute_deg": mean(rev_state), "state_prismatic_cm": mean(pris_state), "oe_deg": mean(oe),
-            "md_cm": mean(md), "parts": len([1 for _, g in pairs if g["type"] != 0])}
+    return {"state_revolute_deg": mean([np.degrees(abs(p["state"] - g["state"])) for p, g in rev]),
+            "state_prismatic_cm": mean([100 * abs(p["state"] - g["state"]) for p, g in pris]),
+            "oe_deg": mean([axis_angle_deg(p["axis"], g["axis"]) for p, g in scored]),
+            "md_cm": mean([100 * line_distance(p["origin"], p["axis"], g["origin"], g["axis"]) for p, g in rev]),
+            "type_accuracy": mean([float(p["type"] == g["type"]) for p, g in pairs]),
+            "matched": len(pairs), "parts": len(articulated), "scored": len(scored)}
 
 
 def per_category_ap(preds: list[dict], gts: dict, categories, value, threshold: float, higher: bool):
-    """AP per category (predictions and ground truth of that category only) and their mean."""
-    aps, pairs = {}, []
+    """AP per category (predictions and ground truth of that category only), their mean, the
+    true-positive pairs, and the precision over all predictions (the paper's Table 3: true
+    positives over every prediction that is not matched to an ignored ground truth)."""
+    aps, pairs, tps, fps = {}, [], 0.0, 0.0
     for c in categories:
         pc = [p for p in preds if p["category"] == c]
         gc = {f: [g for g in v if g["category"] == c] for f, v in gts.items()}
@@ -132,5 +144,7 @@ def per_category_ap(preds: list[dict], gts: dict, categories, value, threshold: 
         if n_gt:
             aps[c] = voc_ap(tp, fp, n_gt)
         pairs += pr
+        tps, fps = tps + tp.sum(), fps + fp.sum()
     valid = [v for v in aps.values() if not np.isnan(v)]
-    return aps, (float(np.mean(valid)) if valid else float("nan")), pairs
+    precision = tps / (tps + fps) if tps + fps else float("nan")
+    return aps, (float(np.mean(valid)) if valid else float("nan")), pairs, float(precision)

@@ -6,8 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-EDGES = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)]
-SIGNS = np.array([[(i >> 2) & 1, (i >> 1) & 1, i & 1] for i in range(8)], dtype=np.float64) - 0.5
+from datagen.io import BOX_EDGES, box_corners
 
 
 def _colour(k: int) -> tuple[int, int, int]:
@@ -27,10 +26,10 @@ def _draw(img, K, boxes, scale: int):
 
     draw = ImageDraw.Draw(img)
     for c, R, s, group, axis_from, axis in boxes:
-        corners = np.asarray(c) + (SIGNS * np.asarray(s)) @ np.asarray(R).T
+        corners = box_corners(c, R, s)
         uv, front = _project(K, corners)
         col = _colour(group)
-        for a, b in EDGES:
+        for a, b in BOX_EDGES:
             if front[a] and front[b]:
                 draw.line([tuple((uv[a] + 0.5) * scale), tuple((uv[b] + 0.5) * scale)], fill=col, width=2)
         if axis is not None:

@@ -86,7 +86,7 @@ def test_a_duplicate_is_one_true_and_one_false_positive():
 
 
 def test_boxes_moved_by_a_fraction_of_their_diameter_drop_part_map_at_that_threshold():
-    from refmodel.evaluate import _corners
+    from datagen.io import box_corners
     from refmodel.metrics import PART_THRESHOLDS, mean_corner_distance, per_category_ap
 
     rng = np.random.default_rng(0)
@@ -95,9 +95,9 @@ def test_boxes_moved_by_a_fraction_of_their_diameter_drop_part_map_at_that_thres
         c, s = rng.normal(size=3), rng.uniform(0.1, 1.0, 3)
         R = kpf.Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
         cat = ["box", "safe"][f % 2]
-        gts[f] = [{"frame": f, "category": cat, "ignore": False, "size": s, "corners": _corners(c, R, s)}]
+        gts[f] = [{"frame": f, "category": cat, "ignore": False, "size": s, "corners": box_corners(c, R, s)}]
         moved = c + 0.3 * np.linalg.norm(s) * kpf.Rotation.random(random_state=f).apply([1.0, 0, 0])
-        preds.append({"frame": f, "category": cat, "score": rng.random(), "corners": _corners(moved, R, s)})
+        preds.append({"frame": f, "category": cat, "score": rng.random(), "corners": box_corners(moved, R, s)})
     got = {k: per_category_ap(preds, gts, ["box", "safe"], mean_corner_distance, t, False)[1]
            for k, t in PART_THRESHOLDS.items()}
     assert got == {"@10": 0.0, "@25": 0.0, "@50": 1.0, "@70": 1.0, "@90": 1.0}

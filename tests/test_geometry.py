@@ -4,6 +4,7 @@ import pytest
 
 from datagen import geometry as g
 from datagen import seeding
+from datagen.io import box_corners
 
 
 def test_rotations_are_right_handed_and_proper():
@@ -47,7 +48,7 @@ def test_rigid_transforms_and_joint_motion():
 
 def test_boxes_lines_and_cameras():
     R, c, s = g.rot_y(0.3), np.array([1.0, 0.5, -2.0]), np.array([0.4, 1.0, 0.2])
-    corners = g.box_corners(c, R, s)
+    corners = box_corners(c, R, s)
     assert corners.shape == (8, 3) and np.allclose(corners.mean(0), c)
     assert np.allclose((corners[7] - corners[0]) @ R, s)  # corner order is binary xyz: 0 is (-,-,-), 7 (+,+,+)
     assert g.points_in_box(corners * 0.999 + c * 0.001, c, R, s).all()

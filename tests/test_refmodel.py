@@ -103,9 +103,10 @@ def _inside(points, t, j, tol):
 
 @pytest.mark.heavy
 def test_lifted_points_lie_in_their_part_boxes(tiny_dataset, tiny_cfg):
+    from refmodel.config import with_overrides
     from refmodel.data import FrameDataset
 
-    ds = FrameDataset(tiny_dataset, "trainval", tiny_cfg, train=False)
+    ds = FrameDataset(tiny_dataset, "trainval", with_overrides(tiny_cfg, ["data.mask=gt"]), train=False)
     checked = 0
     for i in range(len(ds)):
         s, frame = ds[i], ds.load(ds.refs[i])
@@ -129,7 +130,7 @@ def test_augmented_samples_keep_points_and_targets_together(tiny_dataset, tiny_c
     from refmodel.config import with_overrides
     from refmodel.data import FrameDataset
 
-    cfg = with_overrides(tiny_cfg, ["data.augment.depth_noise=false", "data.augment.mask_noise=false"])
+    cfg = with_overrides(tiny_cfg, ["data.augment.depth_noise=false", "data.augment.mask_noise=false", "data.mask=gt"])
     plain = FrameDataset(tiny_dataset, "trainval", cfg, train=False)
     aug = FrameDataset(tiny_dataset, "trainval", cfg, train=True)
     moved = 0
@@ -195,17 +196,18 @@ def test_the_overfit_model_beats_an_untrained_one_on_its_frames(overfit_run, tin
     for name, run in (("overfit", overfit_run), ("untrained", untrained)):
         pred = tmp_path / f"pred-{name}"
         r = _refmodel("predict", "--checkpoint", str(run / "checkpoint.pt"), "--data", str(tiny_dataset), "--split",
-                      "trainval", "--frames", "4", "--out", str(pred), "--no-progress", "--vis", "infer.runs=3")
+                      "trainval", "--frames", "4", "--out", str(pred), "--no-progress", "--vis", "infer.runs=3",
+                      "--mask", "gt")
         assert r.returncode == 0, r.stderr[-3000:]
         r = _refmodel("eval", "--data", str(tiny_dataset), "--pred", str(pred), "--split", "trainval", "--frames", "4",
                       "--out", str(tmp_path / f"eval-{name}"), "--name", name)
         assert r.returncode == 0, r.stderr[-3000:]
         scores[name] = json.loads((tmp_path / f"eval-{name}" / "metrics.json").read_text())
     assert scores["overfit"]["part_map"]["@70"] > scores["untrained"]["part_map"]["@70"] + 0.1, scores
-    frame = next((tmp_path / "pred-overfit").rglob("prediction.json")).parent
-    assert (frame / "prediction.png").exists()
-    d = json.loads((frame / "prediction.json").read_text())
-    assert d["parts"] and {"score", "category", "instance", "box", "joint", "mesh"} <= set(d["parts"][0])
+    files = sorted((tmp_path / "pred-overfit").rglob("prediction.json"))
+    assert len(files) == 4 and all((f.parent / "prediction.png").exists() for f in files)
+    parts = [p for f in files for p in json.loads(f.read_text())["parts"]]
+    assert parts and all({"score", "category", "instance", "box", "joint", "mesh"} <= set(p) for p in parts)
 
 
 @pytest.mark.heavy

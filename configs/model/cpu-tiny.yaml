@@ -4,7 +4,7 @@ name: cpu-tiny
 seed: 0
 data:
   points: 4096
-  foreground_mask: true
+  mask: predicted   # the segmentation model below (refmodel train-seg); none: Ours-BG; gt: the upper bound
   occupancy_points: 128
   shape_points: 256
   workers: 0
@@ -43,3 +43,20 @@ infer:
   queries: 64
   runs: 3
   mesh_resolution: 32
+segment:                # DeepLabV3+ on a narrow ResNet-18 at half resolution: trains on 2 cores in minutes
+  encoder: resnet18
+  width: 8
+  decoder_channels: 32
+  highres_channels: 16
+  atrous_rates: [3, 6, 9]
+  image_scale: 0.5
+  train:
+    batch: 4
+    epochs: 100
+    max_steps: 300
+    lr: 2.0e-3
+    warmup_epochs: 1
+    weight_decay: 1.0e-4
+    grad_clip: 1.0
+    checkpoint_every: 100
+    log_every: 10

@@ -4,7 +4,7 @@ name: paper
 seed: 0
 data:
   points: 32768            # N_P
-  foreground_mask: true    # 'Ours'; false gives 'Ours-BG'
+  mask: predicted          # 'Ours': the segmentation model's mask; none: 'Ours-BG'; gt: an upper bound
   occupancy_points: 128    # per part: half uniform, a quarter per near-surface sigma
   shape_points: 512
   workers: 8
@@ -44,7 +44,7 @@ loss:
   match_weights: [8.0, 10.0, 1.0, 5.0]
   intra_weight: 0.1
 train:
-  batch: 26                # per GPU; the paper used two A100 40 GB
+  batch: 26                # per GPU; the paper used two A100 40 GB: torchrun --nproc-per-node 2 (52 a step)
   epochs: 500
   lr: 9.0e-4
   min_lr: 1.0e-6
@@ -62,3 +62,21 @@ infer:
   fusion_rounds: 3
   mesh_resolution: 64
   iso_level: 0.3775
+segment:                   # the foreground model: DeepLabV3+ with a ResNeXt50-32x4d encoder, RGB + depth
+  encoder: resnext50_32x4d
+  width: 64
+  decoder_channels: 256
+  highres_channels: 48
+  atrous_rates: [12, 24, 36]
+  aspp_dropout: 0.5
+  depth_max: 10.0
+  image_scale: 1.0
+  train:                   # AdamW + cosine as the detector (paper: 2 GPUs x 26, 500 epochs, about a day)
+    batch: 26
+    epochs: 500
+    lr: 9.0e-4
+    min_lr: 1.0e-6
+    warmup_epochs: 9
+    weight_decay: 1.0e-4
+    grad_clip: 1.0
+    amp: auto

@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 
 from ..fileio import private_tmp
-from ..geometry import box_corners, project
+from ..geometry import project
+from ..io import BOX_EDGES, box_corners
 from ..io import Frame, load_frame
 from ..roots import Roots
 
-EDGES = [(0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7)]
 
 
 def palette(n: int) -> np.ndarray:
@@ -35,7 +35,7 @@ def palette(n: int) -> np.ndarray:
 def box_segments(K: np.ndarray, box) -> list[np.ndarray]:
     corners = box_corners(box.center, box.rotation, box.size)
     uv, front = project(K, corners)
-    return [uv[[a, b]] for a, b in EDGES if front[a] and front[b]]
+    return [uv[[a, b]] for a, b in BOX_EDGES if front[a] and front[b]]
 
 
 def part_label(frame: Frame, part) -> str:
@@ -193,7 +193,7 @@ def scene_glb(scene_dir: Path, path: Path, roots: Roots | None = None) -> Path:
             scene.add_geometry(m, node_name=f"instance{inst.id}_part{pid}_{p.name}")
             c, R, s = part_box_world(inst, p)
             corners = box_corners(c, R, s)
-            scene.add_geometry(trimesh.load_path(corners[np.array(EDGES)]), node_name=f"box{pid}")
+            scene.add_geometry(trimesh.load_path(corners[np.array(BOX_EDGES)]), node_name=f"box{pid}")
             if p.joint_type != "fixed":
                 W = inst.world_from_object() @ p.motion()
                 start = W[:3, :3] @ np.asarray(p.origin if p.joint_type == "revolute" else p.box_center) + W[:3, 3]

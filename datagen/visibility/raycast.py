@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 import trimesh
 
-from ..geometry import box_corners, project
+from ..geometry import project
+from ..io import box_corners
 from ..mesh import ray_intersector
 
 

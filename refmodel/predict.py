@@ -1,0 +1,158 @@
+"""``refmodel predict``: prediction files (predictions.py) for every frame of a split.
+
+The cloud of each frame is lifted from the foreground of ``data.mask``: the segmentation
+model's mask (``predicted``, the paper's "Ours"), every valid depth pixel (``none``,
+"Ours-BG") or the ground-truth mask of the non-ignored instances (``gt``, an upper bound).
+Each frame folder gets ``prediction.json`` (which names the source), the part meshes and
+``mask.png``, the mask used, which ``refmodel eval`` scores against the ground truth.
+``oracle`` writes the ground truth itself (score 1, the dataset's own meshes): the self-check
+of the evaluation path.
+"""
+from __future__ import annotations
+
+import shutil
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .config import JOINT_TYPES, Config, with_overrides
+from .predictions import MASK_FILE, PredictionError, frame_key, part_record, write_prediction
+
+
+@dataclass(frozen=True)
+class PredictOptions:
+    split: str = "test"
+    checkpoint: str | Path | None = None
+    oracle: bool = False
+    vis: bool = False
+    fusion: bool | None = None  # None: the config's infer.fusion
+    frames: int | None = None
+    progress: bool = True
+    overrides: tuple[str, ...] = ()
+    mask: str | None = None  # None: the config's data.mask
+    seg_checkpoint: str | Path | None = None  # default: <checkpoint folder>/seg/checkpoint.pt
+
+
+def oracle_parts(ds, frame) -> list[tuple[dict, Path | None]]:
+    inst = {i.id: i for i in frame.instances}
+    out = []
+    for p in frame.parts:
+        j = p.joint
+        d = {"score": 1.0, "category": inst[p.instance].category, "instance": p.instance, "center": p.box.center,
+             "rotation": p.box.rotation, "size": p.box.size, "type": JOINT_TYPES.index(j.type), "axis": j.axis,
+             "origin": j.origin, "state": j.state, "state_max": j.state_max}
+        mesh = ds.part_shape_path(p, "watertight.ply")
+        out.append((d, mesh if mesh.exists() else None))
+    return out
+
+
+def _models(opts: PredictOptions):
+    """The detector and its config (the oracle: none, the default config), the mask source,
+    and the segmentation model where the source is ``predicted``."""
+    from .train import load_model, load_segmenter
+
+    overrides = list(opts.overrides) + ([f"data.mask={opts.mask}"] if opts.mask else [])
+    if opts.oracle:
+        model, cfg = None, with_overrides(Config(), overrides if opts.mask else ["data.mask=gt"])
+    else:
+        if opts.checkpoint is None:
+            raise PredictionError("predict needs --checkpoint (or --oracle)")
+        model, cfg = load_model(opts.checkpoint)
+        cfg = with_overrides(cfg, overrides)
+        if cfg.model != model.cfg:
+            raise PredictionError(f"overrides {list(opts.overrides)} change the model; only data.* and infer.* may "
+                                  "differ from the checkpoint's config")
+    seg = None
+    if cfg.data.mask == "predicted":
+        seg_ckpt = opts.seg_checkpoint or (Path(opts.checkpoint).parent / "seg" / "checkpoint.pt"
+                                           if opts.checkpoint else None)
+        if seg_ckpt is None or not Path(seg_ckpt).is_file():
+            raise PredictionError(f"data.mask is predicted: pass --seg-checkpoint (refmodel train-seg; looked for "
+                                  f"{seg_ckpt}), or --mask none / --mask gt")
+        seg = load_segmenter(seg_ckpt)
+    return model, cfg, seg
+
+
+def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOptions()) -> dict:
+    import torch
+
+    from .data import FrameDataset, collate, test_mask
+    from .segment import predict_mask
+
+    out = Path(out)
+    model, cfg, seg = _models(opts)
+    source = cfg.data.mask
+    used: dict[str, np.ndarray] = {}
+
+    def predicted(frame, ref):
+        used[frame_key(ref)] = predict_mask(seg, frame.rgb, frame.depth)
+        return used[frame_key(ref)]
+
+    ds = FrameDataset(data, opts.split, cfg, train=False, frames=opts.frames, masks=predicted if seg else None)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    times = []
+    it = range(len(ds))
+    if opts.progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc="predict", unit="frame", file=sys.stderr)
+    for i in it:
+        ref = ds.refs[i]
+        fdir = out / ref.split / ref.scene / ref.frame
+        fdir.mkdir(parents=True, exist_ok=True)
+        t = time.perf_counter()
+        if model is None:
+            frame = ds.load(ref)
+            records = _oracle_records(ds, frame, fdir)
+            mask = test_mask(frame, source, predicted(frame, ref) if seg else None)
+        else:
+            sample = ds[i]
+            records = _model_records(model, collate([sample]), cfg, gen, opts.fusion, fdir)
+            frame = ds.load(ref)
+            mask = test_mask(frame, source, used.pop(frame_key(ref), None))
+        times.append(time.perf_counter() - t)
+        _write_mask(fdir / MASK_FILE, mask)
+        write_prediction(fdir, frame_key(ref), records, source)
+        if opts.vis:
+            from .visualize import draw_prediction
+
+            draw_prediction(frame, records, fdir)
+    return {"frames": len(ds), "seconds_per_frame": float(np.mean(times)) if times else 0.0, "mask": source}
+
+
+def _oracle_records(ds, frame, fdir: Path) -> list[dict]:
+    records = []
+    for k, (p, mesh) in enumerate(oracle_parts(ds.ds, frame)):
+        name = None
+        if mesh is not None:
+            name = f"part_{k:02d}.ply"
+            shutil.copyfile(mesh, fdir / name)
+        records.append(part_record(p, name))
+    return records
+
+
+def _model_records(model, batch: dict, cfg: Config, gen, fusion: bool | None, fdir: Path) -> list[dict]:
+    from .inference import detect, part_meshes, to_camera
+
+    parts = detect(model, batch, cfg, gen, fusion)
+    part_meshes(model, batch, parts, cfg, gen)
+    parts = to_camera(parts, batch["offset"][0].numpy())
+    records = []
+    for k, p in enumerate(parts):
+        name = None
+        if p.get("mesh") is not None:
+            name = f"part_{k:02d}.ply"
+            p["mesh"].export(fdir / name)
+        records.append(part_record(p, name))
+    return records
+
+
+def _write_mask(path: Path, mask: np.ndarray) -> None:
+    from PIL import Image
+
+    tmp = path.with_name(f".{path.name}.tmp")
+    Image.fromarray(mask.astype(np.uint8) * 255).save(tmp, format="PNG")
+    tmp.replace(path)

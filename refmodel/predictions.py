@@ -1,0 +1,147 @@
+"""Prediction files (docs/PREDICTIONS.md): written by ``refmodel predict`` or any other method,
+read back -- and checked, since they may come from anywhere -- by ``refmodel eval``.
+
+``read_prediction`` refuses a file that is not valid JSON, has another format version, or
+holds a part with a missing key, a non-finite number, a score outside [0, 1], a size that is
+not positive, a joint axis of zero length, a box rotation that is not a proper rotation, an
+unknown category or joint type, or a mesh file that is not there: one line naming the file,
+the part and the key (``PredictionError``).
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from datagen.io import box_corners
+
+from .config import CATEGORIES, JOINT_TYPES, MASK_SOURCES
+
+PRED_FORMAT = "refmodel-prediction/1"
+PREDICTION_FILE = "prediction.json"
+MASK_FILE = "mask.png"  # the foreground the cloud was lifted from (predict writes it)
+
+
+class PredictionError(ValueError):
+    """A prediction folder or file that cannot be scored; the message names the file, part and key."""
+
+
+def frame_key(ref) -> str:
+    return f"{ref.split}/{ref.scene}/{ref.frame}"
+
+
+def part_record(p: dict, mesh_name: str | None) -> dict:
+    """One part of prediction.json from a part dict (camera frame)."""
+    return {"score": float(p["score"]), "category": p["category"], "instance": int(p["instance"]),
+            "box": {"center": np.asarray(p["center"]).tolist(), "rotation": np.asarray(p["rotation"]).tolist(),
+                    "size": np.asarray(p["size"]).tolist()},
+            "joint": {"type": JOINT_TYPES[int(p["type"])], "axis": np.asarray(p["axis"]).tolist(),
+                      "origin": np.asarray(p["origin"]).tolist(), "state": float(p["state"]),
+                      "state_max": float(p["state_max"])},
+            "mesh": mesh_name}
+
+
+def write_prediction(folder: Path, key: str, records: list[dict], mask_source: str) -> None:
+    """prediction.json, written to a temporary name and renamed (never half a file)."""
+    data = {"format": PRED_FORMAT, "frame": key, "mask": mask_source, "parts": records}
+    tmp = folder / f".{PREDICTION_FILE}.tmp"
+    tmp.write_text(json.dumps(data, indent=1))
+    tmp.replace(folder / PREDICTION_FILE)
+
+
+class _Part:
+    """Reads one part record, failing with the file, the part index and the key."""
+
+    def __init__(self, path: Path, index: int, record):
+        self.path, self.index, self.record = path, index, record
+        if not isinstance(record, dict):
+            self.fail("", f"is a {type(record).__name__}, not an object")
+
+    def fail(self, key: str, problem: str):
+        raise PredictionError(f"{self.path}: part {self.index}" + (f": {key}" if key else "") + f" {problem}")
+
+    def get(self, dotted: str):
+        node = self.record
+        for k in dotted.split("."):
+            if not isinstance(node, dict) or k not in node:
+                self.fail(dotted, "is missing")
+            node = node[k]
+        return node
+
+    def number(self, dotted: str) -> float:
+        v = self.get(dotted)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            self.fail(dotted, f"is {json.dumps(v)}, not a finite number")
+        return float(v)
+
+    def array(self, dotted: str, shape: tuple) -> np.ndarray:
+        v = self.get(dotted)
+        try:
+            a = np.asarray(v, dtype=np.float64)
+        except (TypeError, ValueError):
+            self.fail(dotted, f"is not an array of numbers ({json.dumps(v)[:60]})")
+        if a.shape != shape:
+            self.fail(dotted, f"has shape {list(a.shape)}, expected {list(shape)}")
+        if not np.isfinite(a).all():
+            self.fail(dotted, "holds a non-finite number")
+        return a
+
+    def choice(self, dotted: str, allowed) -> str:
+        v = self.get(dotted)
+        if v not in allowed:
+            self.fail(dotted, f"is {json.dumps(v)}, expected one of {list(allowed)}")
+        return v
+
+
+def _read_part(path: Path, k: int, record) -> dict:
+    r = _Part(path, k, record)
+    score = r.number("score")
+    if not 0 <= score <= 1:
+        r.fail("score", f"is {score}, outside [0, 1]")
+    category = r.choice("category", CATEGORIES)
+    instance = r.get("instance")
+    if isinstance(instance, bool) or not isinstance(instance, int):
+        r.fail("instance", f"is {json.dumps(instance)}, not an integer")
+    c, R, s = r.array("box.center", (3,)), r.array("box.rotation", (3, 3)), r.array("box.size", (3,))
+    if (s <= 0).any():
+        r.fail("box.size", f"is {s.tolist()}: every side must be positive")
+    if not (np.allclose(R.T @ R, np.eye(3), atol=1e-3) and abs(np.linalg.det(R) - 1) < 1e-3):
+        r.fail("box.rotation", "is not a proper rotation (R^T R = I, det R = 1, within 1e-3)")
+    jtype = r.choice("joint.type", JOINT_TYPES)
+    axis, origin = r.array("joint.axis", (3,)), r.array("joint.origin", (3,))
+    if jtype != "fixed" and np.linalg.norm(axis) < 1e-6:
+        r.fail("joint.axis", f"is {axis.tolist()}: a {jtype} joint needs an axis of non-zero length")
+    mesh = r.record.get("mesh")
+    if mesh is not None:
+        if not isinstance(mesh, str) or "/" in mesh or mesh.startswith("."):
+            r.fail("mesh", f"is {json.dumps(mesh)}: a file name in the frame's folder or null")
+        if not (path.parent / mesh).is_file():
+            r.fail("mesh", f"names {mesh}, which is missing")
+    return {"score": score, "category": category, "instance": instance, "type": JOINT_TYPES.index(jtype),
+            "center": c, "rotation": R, "size": s, "corners": box_corners(c, R, s), "axis": axis, "origin": origin,
+            "state": r.number("joint.state"), "state_max": r.number("joint.state_max"),
+            "mesh_path": path.parent / mesh if mesh else None}
+
+
+def read_prediction(path: Path) -> tuple[list[dict], str]:
+    """One frame's predicted parts (camera frame) and the mask source it records."""
+    if not path.is_file():
+        raise PredictionError(f"{path} is missing (predict every frame of the split)")
+    try:
+        d = json.loads(path.read_text())
+    except UnicodeDecodeError:
+        raise PredictionError(f"{path}: not a text file") from None
+    except json.JSONDecodeError as e:
+        raise PredictionError(f"{path}: not valid JSON (line {e.lineno} column {e.colno}: {e.msg}; truncated?)") from None
+    if not isinstance(d, dict):
+        raise PredictionError(f"{path}: expected an object with 'format' and 'parts'")
+    if d.get("format") != PRED_FORMAT:
+        raise PredictionError(f"{path}: format is {json.dumps(d.get('format'))}, expected {json.dumps(PRED_FORMAT)}")
+    if not isinstance(d.get("parts"), list):
+        raise PredictionError(f"{path}: parts is missing or not a list")
+    mask = d.get("mask", "unrecorded")
+    if mask not in (*MASK_SOURCES, "unrecorded"):
+        raise PredictionError(f"{path}: mask is {json.dumps(mask)}, expected one of {list(MASK_SOURCES)}")
+    return [_read_part(path, k, r) for k, r in enumerate(d["parts"])], mask
