@@ -119,7 +119,7 @@ def load_predictions(pred_root: Path, refs) -> tuple[dict, dict, str]:
 def mask_scores(ds, refs, pred_root: Path) -> dict | None:
     """IoU, precision and recall of the frames' mask.png against the ground-truth foreground
     (every object pixel), pooled over the split's pixels; None where predict wrote no masks."""
-    from datagen.fileio import read_png
+    from PIL import Image
 
     tp = fp = fn = 0
     for ref in refs:
@@ -127,7 +127,8 @@ def mask_scores(ds, refs, pred_root: Path) -> dict | None:
         if not f.is_file():
             return None
         try:
-            pred = read_png(f) > 0
+            with Image.open(f) as im:
+                pred = np.asarray(im) > 0
         except (OSError, ValueError) as e:
             raise PredictionError(f"{f}: not a readable PNG ({e.__class__.__name__})") from None
         gt = ds.load(ref).instance > 0
