@@ -7,7 +7,7 @@ OUT ?= data/default
 CONFIG ?= configs/default.yaml
 RUN ?= runs/cpu-tiny
 
-.PHONY: setup dataset validate test bench debug-scene stats preview check-fixtures train eval clean
+.PHONY: setup dataset validate test test-fast bench debug-scene stats preview check-fixtures train eval fitness clean
 
 setup: $(STAMP)
 
@@ -55,6 +55,11 @@ eval: $(STAMP)
 	  $(BIN)/refmodel eval --data $(OUT) --pred $(RUN)/pred-$$m --split test --out $(RUN)/eval-$$m \
 	    --name "cpu-tiny, $$m" || exit 1; \
 	done
+
+# consumer fitness (docs/FITNESS.md): generate configs/fitness.yaml, train cpu-small on 30 / 120 / 480 frames
+# (and a second seed), score every model on unseen test models; about 2.5 hours on 2 cores, resumable
+fitness: $(STAMP)
+	$(BIN)/python scripts/fitness.py --work $(or $(FITNESS_WORK),runs/fitness) --report $(or $(FITNESS_REPORT),docs)
 
 clean:
 	rm -rf $(VENV) data debug preview.png runs

@@ -35,7 +35,7 @@ def _targets(batch: int, parts: int, occ: int, rng):
                     "category": torch.randint(0, 10, (parts,), generator=rng),
                     "instance": torch.randint(1, 3, (parts,), generator=rng), "ignore": torch.zeros(parts, dtype=torch.bool),
                     "occ_points": torch.rand(parts, occ, 3, generator=rng) - 0.5,
-                    "occ": (torch.rand(parts, occ, generator=rng) > 0.5).float()})
+                    "occ": (torch.rand(parts, occ, generator=rng) > 0.5).float(), "has_occ": torch.ones(parts, dtype=torch.bool)})
     return out
 
 

@@ -81,6 +81,9 @@ class ModelConfig(_Strict):
     dec_layers: int = Field(6, ge=1, description="N_D")
     refiner_layers: int = Field(2, ge=0, description="N_R")
     dec_dropout: float = Field(0.1, ge=0, lt=1)
+    attention_dropout: Optional[float] = Field(None, ge=0, lt=1, description=(
+        "dropout of the attention weights in encoder and decoder; unset: each layer's own dropout, as 3DETR. On a "
+        "CPU the random mask over every (query, key) pair costs more than the attention itself"))
     queries: int = Field(128, ge=1, description="N_q in training")
     mlp_dropout: float = Field(0.3, ge=0, lt=1)
     fourier_scale: float = Field(1.0, gt=0)

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import torch
 from torch.nn import functional as F
+from torch.profiler import record_function
 
 from .boxes import corners
 from .config import Config
@@ -135,12 +136,14 @@ class Criterion:
             frames = torch.cat([torch.full((len(t["type"]),), b) for b, t in enumerate(targets)]).to(flat["center"].device)
             pts, valid = model.part_points(batch["xyz"], frames[keep], flat["center"][keep], flat["rotation"][keep],
                                            flat["size"][keep], self.cfg.data.shape_points, batch.get("generator"))
-            planes = model.shape.encode(pts, valid)
+            with record_function("shape decoder"):
+                planes = model.shape.encode(pts, valid)
         total, terms = 0.0, {}
         for k, layer in enumerate(out["layers"]):
             parts, refined = layer["parts"], layer.get("refined")
             judge = refined if refined is not None else parts
-            matches = hungarian_match(judge, targets, lc.match_weights)
+            with record_function("matcher"):
+                matches = hungarian_match(judge, targets, lc.match_weights)
             qb = torch.cat([torch.full((len(q),), b, dtype=torch.long) for b, (q, _) in enumerate(matches)])
             qi = torch.cat([torch.as_tensor(q, dtype=torch.long) for q, _ in matches])
             gi = torch.cat([torch.as_tensor(g, dtype=torch.long) + offsets[b] for b, (_, g) in enumerate(matches)])
@@ -160,8 +163,9 @@ class Criterion:
                 # each kept target's position among the kept ones, to pick its planes
                 pos = torch.cumsum(keep.long(), 0) - 1
                 sel = pos[gi[shaped]]
-                logits = model.shape.decode({kk: v[sel] for kk, v in planes.items()}, t["occ_points"][shaped],
-                                            judge["shape"][qb[shaped], qi[shaped]])
+                with record_function("shape decoder"):
+                    logits = model.shape.decode({kk: v[sel] for kk, v in planes.items()}, t["occ_points"][shaped],
+                                                judge["shape"][qb[shaped], qi[shaped]])
                 layer_terms["occupancy"] = F.binary_cross_entropy_with_logits(
                     logits, t["occ"][shaped], reduction="sum") / n_occ
             else:  # every step logs the same terms (processes add them up key by key)

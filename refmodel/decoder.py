@@ -48,10 +48,11 @@ class DecoderLayer(nn.Module):
     """Pre-norm: self-attention among queries, cross-attention to the encoder, feed-forward;
     positions are added to queries and keys in every layer."""
 
-    def __init__(self, dim: int, heads: int, ffn: int, dropout: float):
+    def __init__(self, dim: int, heads: int, ffn: int, dropout: float, attention_dropout: float | None = None):
         super().__init__()
-        self.self_attn = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
-        self.cross_attn = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
+        attn_p = dropout if attention_dropout is None else min(attention_dropout, dropout)
+        self.self_attn = nn.MultiheadAttention(dim, heads, dropout=attn_p, batch_first=True)
+        self.cross_attn = nn.MultiheadAttention(dim, heads, dropout=attn_p, batch_first=True)
         self.ff = nn.Sequential(nn.Linear(dim, ffn), nn.ReLU(inplace=True), nn.Dropout(dropout), nn.Linear(ffn, dim))
         self.n1, self.n2, self.n3 = nn.LayerNorm(dim), nn.LayerNorm(dim), nn.LayerNorm(dim)
         self.d1, self.d2, self.d3 = nn.Dropout(dropout), nn.Dropout(dropout), nn.Dropout(dropout)
@@ -68,7 +69,8 @@ class DecoderLayer(nn.Module):
 class Decoder(nn.Module):
     def __init__(self, cfg: ModelConfig, layers: int, dropout: float):
         super().__init__()
-        self.layers = nn.ModuleList(DecoderLayer(cfg.dec_dim, cfg.dec_heads, cfg.dec_ffn, dropout) for _ in range(layers))
+        self.layers = nn.ModuleList(DecoderLayer(cfg.dec_dim, cfg.dec_heads, cfg.dec_ffn, dropout, cfg.attention_dropout)
+                                    for _ in range(layers))
         self.norm = nn.LayerNorm(cfg.dec_dim)
 
     def forward(self, tgt, memory, query_pos, memory_pos) -> list[torch.Tensor]:

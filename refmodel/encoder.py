@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.profiler import record_function
 
 from .config import ModelConfig
 from .ops import ball_query, furthest_point_sample, gather
@@ -42,9 +43,10 @@ class SetAbstraction(nn.Module):
 class EncoderLayer(nn.Module):
     """Pre-norm transformer encoder layer (3DETR's ``normalize_before``)."""
 
-    def __init__(self, dim: int, heads: int, ffn: int, dropout: float):
+    def __init__(self, dim: int, heads: int, ffn: int, dropout: float, attention_dropout: float | None = None):
         super().__init__()
-        self.attn = nn.MultiheadAttention(dim, heads, dropout=dropout, batch_first=True)
+        attn_p = dropout if attention_dropout is None else attention_dropout
+        self.attn = nn.MultiheadAttention(dim, heads, dropout=attn_p, batch_first=True)
         self.ff = nn.Sequential(nn.Linear(dim, ffn), nn.ReLU(inplace=True), nn.Dropout(dropout), nn.Linear(ffn, dim))
         self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
         self.drop1, self.drop2 = nn.Dropout(dropout), nn.Dropout(dropout)
@@ -68,7 +70,7 @@ class MaskedEncoder(nn.Module):
         self.cfg = cfg
         self.preenc = SetAbstraction(cfg.preenc_points, cfg.preenc_radius, cfg.preenc_nsample,
                                      [3 + in_features, 64, 128, d])
-        self.layers = nn.ModuleList(EncoderLayer(d, cfg.enc_heads, cfg.enc_ffn, cfg.enc_dropout)
+        self.layers = nn.ModuleList(EncoderLayer(d, cfg.enc_heads, cfg.enc_ffn, cfg.enc_dropout, cfg.attention_dropout)
                                     for _ in range(cfg.enc_layers))
         self.interim = SetAbstraction(cfg.interim_points, cfg.interim_radius, cfg.interim_nsample, [3 + d, d, d, d])
         self.norm = nn.LayerNorm(d)
@@ -78,7 +80,8 @@ class MaskedEncoder(nn.Module):
         xyz, x, _ = self.preenc(xyz, features)
         for k, layer in enumerate(self.layers):
             r = self.cfg.mask_radius[min(k, len(self.cfg.mask_radius) - 1)]
-            x = layer(x, radius_mask(xyz, r, self.cfg.enc_heads))
+            with record_function("encoder attention"):
+                x = layer(x, radius_mask(xyz, r, self.cfg.enc_heads))
             if k == 0:
                 xyz, x, _ = self.interim(xyz, x)
         return xyz, self.project(self.norm(x))

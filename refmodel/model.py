@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.profiler import record_function
 
 from .boxes import to_box_frame
 from .config import ModelConfig
@@ -46,14 +47,17 @@ class PartDetector(nn.Module):
         q_idx = furthest_point_sample(enc["xyz"], queries, start)
         q_xyz = gather(enc["xyz"], q_idx)
         q_pos = self.query_proj(self.embed(q_xyz, enc["lo"], enc["hi"]))
-        feats = self.decoder(torch.zeros_like(q_pos), enc["features"], q_pos, enc["pos"])
+        with record_function("decoder layers"):
+            feats = self.decoder(torch.zeros_like(q_pos), enc["features"], q_pos, enc["pos"])
         layers = []
         for k, f in enumerate(feats):
-            raw = self.heads(f)
-            layer = {"parts": decode_parts(raw, q_xyz)}
+            with record_function("heads"):
+                raw = self.heads(f)
+                layer = {"parts": decode_parts(raw, q_xyz)}
             if self.refiner is not None and (refine_all or k == len(feats) - 1):
-                refined = self.refiner(f, raw, q_xyz, enc["features"], enc["pos"], enc["lo"], enc["hi"])
-                layer["refined"] = decode_parts(refined, q_xyz)
+                with record_function("refiner"):
+                    refined = self.refiner(f, raw, q_xyz, enc["features"], enc["pos"], enc["lo"], enc["hi"])
+                    layer["refined"] = decode_parts(refined, q_xyz)
             layers.append(layer)
         last = layers[-1]
         return {"query_xyz": q_xyz, "layers": layers, "parts": last.get("refined", last["parts"])}

@@ -12,7 +12,7 @@ torch = pytest.importorskip("torch")
 from refmodel.boxes import corners, rotation_from_6d, rotation_to_6d  # noqa: E402
 from refmodel.config import ConfigError, load_config  # noqa: E402
 from refmodel.matcher import hungarian_match, match_cost  # noqa: E402
-from refmodel.ops import ball_query, furthest_point_sample  # noqa: E402
+from refmodel.ops import ball_query, furthest_point_sample, furthest_point_sample_plain  # noqa: E402
 
 from conftest import REPO  # noqa: E402
 
@@ -30,6 +30,7 @@ def brute_fps(x: np.ndarray, n: int) -> list[int]:
 def test_furthest_point_sampling_matches_brute_force():
     x = torch.rand(3, 500, 3, generator=torch.Generator().manual_seed(0))
     got = furthest_point_sample(x, 40)
+    assert torch.equal(got, furthest_point_sample_plain(x, 40))  # the in-place loop and the plain one
     for b in range(3):
         assert got[b].tolist() == brute_fps(x[b].numpy().astype(np.float64), 40)
 

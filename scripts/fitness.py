@@ -1,0 +1,297 @@
+"""Consumer fitness: does a model trained on generated frames work on unseen models, and do more frames help?
+
+    .venv/bin/python scripts/fitness.py [--work runs/fitness] [--report docs]     # make fitness
+    .venv/bin/python scripts/fitness.py --tiny --work /tmp/fit --report /tmp/fit/report   # the smoke run
+
+With the project's own commands, called in this process (their ``main``, as the command line
+does, without a Python start per step), each step's output in WORK/logs/:
+1. ``datagen generate --config configs/fitness.yaml``: trainval frames and a test split of
+   models, textures and HDR maps trainval never uses;
+2. for each training size (the 1x / 4x / 16x prefixes of trainval: 30 / 120 / 480 frames),
+   ``refmodel train-seg`` and ``refmodel train`` with configs/model/cpu-small.yaml and the same
+   step budget, plus a second seed for the largest; an untrained model beside them;
+3. ``refmodel predict`` + ``refmodel eval`` of every model on the test split with the
+   predicted mask ("Ours") and with none ("Ours-BG"), and on 60 of its own training frames;
+4. WORK/fitness.json, REPORT/FITNESS.md's tables, REPORT/images/fitness.png (test part
+   mAP@50 and shape mAP against the number of training frames) and the predictions of four
+   test frames of the largest run (REPORT/images/fitness-predictions.jpg).
+
+Every step writes its outputs atomically or is resumable, and is skipped when they are there:
+stop it at any moment and run it again to go on. One progress bar over all steps.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+MODEL = REPO / "configs" / "model" / "cpu-small.yaml"
+DATA = REPO / "configs" / "fitness.yaml"
+# the paper's Table 1 (SAPIEN models, 20,000 training frames, two A100s for days): a reference row, not this data
+PAPER_TABLE1 = {"Ours": {"fscore@80": 0.7477, "cd@5": 0.7739, "iou@25": 0.4135},
+                "Ours-BG": {"fscore@80": 0.7422, "cd@5": 0.7571, "iou@25": 0.4006}}
+
+
+@dataclass
+class Plan:
+    """Sizes, budgets and overrides of a run (full, or --tiny for the test suite)."""
+
+    sizes: list[int]
+    train_frames: int = 60  # own training frames scored
+    data_overrides: list[str] = field(default_factory=list)
+    model_overrides: list[str] = field(default_factory=list)
+    predict_overrides: list[str] = field(default_factory=list)
+    vis_frames: int = 4
+
+    @classmethod
+    def full(cls) -> "Plan":
+        return cls([30, 120, 480])
+
+    @classmethod
+    def tiny(cls) -> "Plan":
+        return cls([2, 4], train_frames=2, vis_frames=1,
+                   data_overrides=["splits.trainval.scenes=2", "splits.test.scenes=1", "camera.per_scene=2",
+                                   "camera.width=96", "camera.height=54", "render.samples=1", "render.denoise=false",
+                                   "assets.procedural.per_category=3", "shape.resolution=32",
+                                   "shape.occupancy_points=2000", "lighting.pool.trainval=2", "lighting.pool.test=2",
+                                   "lighting.resolution=[16,32]", "visibility.min_pixels=4"],
+                   model_overrides=["train.max_steps=3", "train.log_every=1", "segment.train.max_steps=3",
+                                    "segment.train.log_every=1", "data.points=256", "data.workers=0"],
+                   predict_overrides=["infer.runs=1", "infer.mesh_resolution=8", "data.points=256"])
+
+
+class Steps:
+    """Runs each step's commands once, into its log, unless its output is already there."""
+
+    def __init__(self, work: Path, total: int, progress: bool):
+        self.work, self.logs = work, work / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.bar = None
+        if progress:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc="fitness", unit="step", file=sys.stderr)
+
+    def run(self, name: str, commands: list[list], done: Path | None = None) -> None:
+        """``commands``: argument lists whose first item is ``datagen`` or ``refmodel``."""
+        import contextlib
+
+        from datagen.cli import main as datagen_main
+        from refmodel.cli import main as refmodel_main
+
+        mains = {"datagen": datagen_main, "refmodel": refmodel_main}
+        if self.bar:
+            self.bar.set_postfix_str(name, refresh=True)
+        if done is None or not done.exists():
+            log = self.logs / f"{name}.log"
+            for cmd in commands:
+                with open(log, "a") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+                    print("$", " ".join(map(str, cmd)), flush=True)
+                    rc = mains[cmd[0]]([str(c) for c in cmd[1:]])
+                if rc != 0:
+                    tail = log.read_text().strip().splitlines()[-1:]
+                    raise SystemExit(f"fitness: step {name} failed (exit {rc}): {tail}; see {log}")
+        if self.bar:
+            self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar:
+            self.bar.close()
+
+
+def finished(run: Path, steps: int) -> bool:
+    import torch
+
+    ckpt = run / "checkpoint.pt"
+    return ckpt.exists() and torch.load(ckpt, map_location="cpu", weights_only=True)["step"] >= steps
+
+
+def train_seconds(run: Path) -> float:
+    """Training wall time from log.jsonl (steps between lines over their rate; resumes add up)."""
+    rows = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
+    t, prev = 0.0, 0
+    for r in rows:
+        t += (r["step"] - prev) / r["steps_per_s"]
+        prev = r["step"]
+    return t
+
+
+def data_share(run: Path) -> dict:
+    rows = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()][1:] or [{}]
+    mean = lambda k: sum(r.get(k, 0.0) for r in rows) / len(rows)  # noqa: E731
+    return {"data_s": mean("data_s"), "model_s": mean("model_s"), "data_share": mean("data_share")}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--work", default=str(REPO / "runs" / "fitness"))
+    p.add_argument("--report", default=str(REPO / "docs"), help="FITNESS.md and images/ go here")
+    p.add_argument("--tiny", action="store_true", help="a few frames and steps: the test suite's smoke run")
+    p.add_argument("--no-progress", action="store_true")
+    a = p.parse_args(argv)
+    plan = Plan.tiny() if a.tiny else Plan.full()
+    work, report = Path(a.work), Path(a.report)
+    data = work / "data"
+    runs = [(f"n{n}", n, 0) for n in plan.sizes] + [(f"n{plan.sizes[-1]}-seed1", plan.sizes[-1], 1)]
+    steps = Steps(work, 1 + 2 * len(runs) + 1 + 3 * (len(runs) + 1) + 1, not a.no_progress)
+    from refmodel.config import load_config
+
+    cfg = load_config(MODEL, plan.model_overrides)
+    steps.run("generate", [["datagen", "generate", "--config", DATA, "--out", data, "--resume", "--no-progress",
+                            *plan.data_overrides]], data / "dataset.json" if _complete(data) else None)
+    largest = work / "runs" / f"n{plan.sizes[-1]}"
+    for name, n, seed in runs:
+        run = work / "runs" / name
+        common = ["--config", MODEL, "--data", data, "--no-progress", f"seed={seed}", *plan.model_overrides]
+        steps.run(f"train-seg-{name}", [["refmodel", "train-seg", *common, "--out", run / "seg", "--resume",
+                                         f"segment.train.frames={n}"]],
+                  run / "seg" / "checkpoint.pt" if finished(run / "seg", cfg.segment.train.max_steps) else None)
+        steps.run(f"train-{name}", [["refmodel", "train", *common, "--out", run, "--resume", f"train.frames={n}"]],
+                  run / "checkpoint.pt" if finished(run, cfg.train.max_steps) else None)
+    untrained = work / "runs" / "untrained"
+    steps.run("untrained", [["refmodel", "train", "--config", MODEL, "--data", data, "--out", untrained,
+                             "--no-progress", *plan.model_overrides, "train.max_steps=1", "train.lr=1e-12",
+                             "train.min_lr=1e-12"]], untrained / "checkpoint.pt")
+    table = {}
+    for name, n in [("untrained", 0)] + [(r[0], r[1]) for r in runs]:
+        run = work / "runs" / name
+        seg = (run if name != "untrained" else largest) / "seg" / "checkpoint.pt"
+        table[name] = {"frames": n}
+        own = min(plan.train_frames, n) if n else plan.train_frames
+        for label, split, mask, frames in (("test", "test", "predicted", None), ("test_bg", "test", "none", None),
+                                           ("train", "train", "predicted", own)):
+            ev = work / "eval" / f"{name}-{label}"
+            steps.run(f"eval-{name}-{label}", _predict_and_eval(run, seg, data, split, mask, frames, work, name, label,
+                                                                plan), ev / "metrics.json")
+            table[name][label] = json.loads((ev / "metrics.json").read_text())
+        if name != "untrained":
+            table[name]["train_seconds"] = train_seconds(run)
+            table[name]["loader"] = data_share(run)
+    vis = work / "pred" / "vis"
+    steps.run("vis", [["refmodel", "predict", "--checkpoint", largest / "checkpoint.pt", "--seg-checkpoint",
+                       largest / "seg" / "checkpoint.pt", "--data", data, "--split", "test", "--frames",
+                       plan.vis_frames, "--vis", "--out", vis, "--no-progress", *plan.predict_overrides]],
+              vis / "done")
+    (vis / "done").touch()
+    steps.close()
+    (work / "fitness.json").write_text(json.dumps(table, indent=1))
+    written = write_report(table, work, report, plan)
+    for f in written:
+        print(f"wrote {f}")
+    return 0
+
+
+def _predict_and_eval(run, seg, data, split, mask, frames, work, name, label, plan) -> list[list]:
+    """Predict the split (its first ``frames``) with a mask source, then eval."""
+    pred, ev = work / "pred" / f"{name}-{label}", work / "eval" / f"{name}-{label}"
+    some = ["--frames", frames] if frames else []
+    return [["refmodel", "predict", "--checkpoint", run / "checkpoint.pt", "--seg-checkpoint", seg, "--mask", mask,
+             "--data", data, "--split", split, "--out", pred, "--no-progress", *some, *plan.predict_overrides],
+            ["refmodel", "eval", "--data", data, "--pred", pred, "--split", split, "--out", ev, "--name",
+             f"{name} {label}", *some]]
+
+
+def _complete(data: Path) -> bool:
+    f = data / "dataset.json"
+    return f.exists() and json.loads(f.read_text()).get("complete") is True
+
+
+def write_report(table: dict, work: Path, report: Path, plan: Plan) -> list[Path]:
+    (report / "images").mkdir(parents=True, exist_ok=True)
+    md = report / "FITNESS.md"
+    plot = report / "images" / "fitness.png"
+    sheet = report / "images" / "fitness-predictions.jpg"
+    _plot(table, plot)
+    _sheet(work / "pred" / "vis", sheet)
+    _tables(table, md, plot, sheet)
+    return [md, plot, sheet]
+
+
+def _pct(v) -> str:
+    return "–" if v is None or v != v else f"{100 * v:.1f}"
+
+
+def _row(name: str, r: dict) -> str:
+    t, bg, tr = r["test"], r["test_bg"], r["train"]
+    k = t["kinematics"]
+    deg = lambda v, u: "–" if v != v else f"{v:.1f}{u}"  # noqa: E731
+    wall = f"{r['train_seconds'] / 60:.1f} min" if "train_seconds" in r else "–"
+    return (f"| {name} | {r['frames']} | " + " | ".join(_pct(t["part_map"][x]) for x in ("@10", "@25", "@50", "@70", "@90"))
+            + f" | {_pct(t['shape_map']['fscore@80'])} | {_pct(t['shape_map']['cd@5'])} | {_pct(t['shape_map']['iou@25'])}"
+            + f" | {deg(k['state_revolute_deg'], '°')} / {deg(k['state_prismatic_cm'], ' cm')} | {deg(k['oe_deg'], '°')}"
+            + f" | {deg(k['md_cm'], ' cm')} | {_pct(k['type_accuracy'])} | {_pct(bg['part_map']['@50'])}"
+            + f" | {_pct(tr['part_map']['@50'])} | {_pct(t['mask'].get('iou'))} | {wall} |")
+
+
+def _tables(table: dict, md: Path, plot: Path, sheet: Path) -> None:
+    head = ("| model | training frames | test part mAP@10 | @25 | @50 | @70 | @90 | shape F@80% | CD@5% | IoU@25% "
+            "| State | OE | MD | type accuracy | test mAP@50, no mask (Ours-BG) | own training frames mAP@50 "
+            "| mask IoU | training wall time |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    lines += [_row(name, r) for name, r in table.items()]
+    for name, ref in PAPER_TABLE1.items():
+        lines.append(f"| paper Table 1, {name} (reference only) | 20,000 | – | – | – | – | – | {_pct(ref['fscore@80'])} "
+                     f"| {_pct(ref['cd@5'])} | {_pct(ref['iou@25'])} | – | – | – | – | – | – | – | – |")
+    body = "\n".join(lines)
+    text = md.read_text() if md.exists() else ""
+    start, end = "<!-- fitness table -->", "<!-- /fitness table -->"
+    block = f"{start}\n{body}\n{end}"
+    if start in text and end in text:
+        text = text[: text.index(start)] + block + text[text.index(end) + len(end):]
+    else:
+        text = (f"# Consumer fitness\n\n{block}\n\n![test mAP against training frames](images/{plot.name})"
+                f"\n\n![predictions](images/{sheet.name})\n")
+    md.write_text(text)
+
+
+def _plot(table: dict, out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sized = [(r["frames"], r) for name, r in table.items() if name != "untrained" and "seed1" not in name]
+    seeds = [(r["frames"], r) for name, r in table.items() if "seed1" in name]
+    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
+    for key, label, get in (("part", "test part mAP@50", lambda r: r["test"]["part_map"]["@50"]),
+                            ("shape", "test shape mAP CD@5%", lambda r: r["test"]["shape_map"]["cd@5"]),
+                            ("bg", "test part mAP@50, no mask", lambda r: r["test_bg"]["part_map"]["@50"])):
+        xs, ys = [n for n, _ in sized], [100 * get(r) for _, r in sized]
+        line, = ax.plot(xs, ys, "o-", label=label)
+        ax.plot([n for n, _ in seeds], [100 * get(r) for _, r in seeds], "x", color=line.get_color(), ms=9)
+        ax.axhline(100 * get(table["untrained"]), color=line.get_color(), ls=":", lw=1)
+    ax.set_xscale("log")
+    ax.set_xlabel("training frames (x: second seed; dotted: untrained)")
+    ax.set_ylabel("%")
+    ax.set_title("cpu-small on unseen test models")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    tmp = out.with_name(f".{out.name}.tmp.png")
+    fig.savefig(tmp)
+    plt.close(fig)
+    tmp.replace(out)
+
+
+def _sheet(pred: Path, out: Path) -> None:
+    from PIL import Image
+
+    pics = sorted(pred.rglob("prediction.png"))
+    if not pics:
+        raise SystemExit(f"fitness: no --vis pictures under {pred}")
+    tiles = [Image.open(p).convert("RGB") for p in pics]
+    w = max(t.width for t in tiles)
+    sheet = Image.new("RGB", (w, sum(t.height for t in tiles)), "white")
+    y = 0
+    for t in tiles:
+        sheet.paste(t, (0, y))
+        y += t.height
+    tmp = out.with_name(f".{out.name}.tmp.jpg")
+    sheet.save(tmp, quality=85)
+    tmp.replace(out)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

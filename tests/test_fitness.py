@@ -1,0 +1,42 @@
+"""make fitness at tiny size: every file it writes, its table, and a second run that only reads them."""
+import json
+import subprocess
+import sys
+
+import pytest
+from PIL import Image
+
+from conftest import REPO
+
+pytestmark = pytest.mark.heavy
+
+
+def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_path, cache_dir):
+    work, report = tmp_path / "work", tmp_path / "report"
+    cmd = [sys.executable, str(REPO / "scripts" / "fitness.py"), "--tiny", "--work", str(work), "--report", str(report),
+           "--no-progress"]
+    env = {**__import__("os").environ, "DATAGEN_CACHE": str(cache_dir)}
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    table = json.loads((work / "fitness.json").read_text())
+    assert list(table) == ["untrained", "n2", "n4", "n4-seed1"]
+    for name, row in table.items():
+        for label in ("test", "test_bg", "train"):
+            assert {"part_map", "shape_map", "kinematics", "mask"} <= set(row[label]), (name, label)
+        assert row["test"]["mask"]["source"] == "predicted" and row["test_bg"]["mask"]["source"] == "none"
+        if name != "untrained":
+            assert row["train_seconds"] > 0 and 0 <= row["loader"]["data_share"] <= 1
+    md = (report / "FITNESS.md").read_text()
+    assert md.count("\n| n") == 3 and "| untrained | 0 |" in md and "paper Table 1, Ours (reference only)" in md
+    for pic in ("fitness.png", "fitness-predictions.jpg"):
+        with Image.open(report / "images" / pic) as im:
+            assert im.width > 100 and im.height > 100
+    assert len(list((work / "logs").glob("*.log"))) == 21
+    # the text around the table is kept; a second run skips every step and writes the same table
+    (report / "FITNESS.md").write_text("# My notes\n\n" + md + "\nmore notes\n")
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    again = (report / "FITNESS.md").read_text()
+    assert again.startswith("# My notes") and again.endswith("more notes\n") and md.split("<!-- fitness table -->")[1] \
+        .split("<!-- /fitness table -->")[0] in again
+    assert json.loads((work / "fitness.json").read_text()) == table
