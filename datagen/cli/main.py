@@ -253,6 +253,24 @@ def cmd_stats(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    d = Path(args.data)
+    if not (d / "dataset.json").is_file():
+        raise UsageError(f"{d}: not a dataset folder (dataset.json is missing)")
+    if args.format == "coco":
+        from ..formats.coco import export_coco
+
+        levels = ("instance", "part") if args.level == "both" else (args.level,)
+        written = export_coco(d, args.out, args.split or ("train", "val", "test"), levels, args.ignored)
+    else:
+        from ..formats.opd import export_opd
+
+        written = export_opd(d, args.out)
+    for p in written:
+        print(f"wrote {p}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="datagen", description="Synthetic RGBD datasets of articulated objects.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -336,6 +354,22 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--index", type=int, default=0, help="scene index for a fresh scene")
     d.add_argument("--out", required=True)
     d.set_defaults(fn=cmd_debug_scene)
+
+    ex = sub.add_parser("export", help="the dataset for other trainers: COCO masks, OPD's layout (docs/EXPORT.md)")
+    exsub = ex.add_subparsers(dest="format", required=True)
+    co = exsub.add_parser("coco", help="instances_<split>.json / parts_<split>.json (COCO, compressed RLE masks)")
+    co.add_argument("data")
+    co.add_argument("--out", required=True)
+    co.add_argument("--split", action="append", choices=["train", "val", "trainval", "test"],
+                    help="repeatable (default: train, val, test)")
+    co.add_argument("--level", default="both", choices=["instance", "part", "both"])
+    co.add_argument("--ignored", default="crowd", choices=["crowd", "omit"],
+                    help="instances the generator ignored: iscrowd 1 (default) or left out")
+    co.set_defaults(fn=cmd_export)
+    op = exsub.add_parser("opd", help="OPD's MotionNet layout: annotations, RGB and depth h5 stores, model attributes")
+    op.add_argument("data")
+    op.add_argument("--out", required=True)
+    op.set_defaults(fn=cmd_export)
 
     st = sub.add_parser("stats", help="dataset stats report (stats.json and HTML)")
     st.add_argument("dir")
