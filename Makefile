@@ -27,6 +27,10 @@ test: $(STAMP)
 	bash scripts/ensure-system-packages.sh
 	$(BIN)/python -m pytest -q tests
 
+# the edit loop: every test but the heavy end-to-end ones (make test runs all)
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q -m "not heavy" tests
+
 bench: $(STAMP)
 	$(BIN)/python -m benchmarks
 

@@ -95,7 +95,7 @@ class one_core:
 def bench_scene(n: int, cache, base=()) -> dict:
     from datagen.assets.library import resolve_manifest
     from datagen.assets.lighting import hdr_pool
-    from datagen.scene.sample import sample_scene
+    from datagen.scene.sample import SamplingSeconds, sample_scene
 
     cfg = _cfg(["scene.instances=[4,4]"], cache, base)
     man = resolve_manifest(cfg, progress=False)
@@ -107,13 +107,13 @@ def bench_scene(n: int, cache, base=()) -> dict:
     with one_core() as pin:
         t = time.perf_counter()
         for i in range(n):
-            tm: dict = {}
+            tm = SamplingSeconds()
             s = sample_scene(cfg, man, "trainval", i, pool, tm)
-            for k in tot:
-                tot[k] += tm[k]
-            sampled += s.log["cameras_sampled"]
+            tot["placement"] += tm.placement
+            tot["cameras"] += tm.cameras
+            sampled += s.log.cameras_sampled
             accepted += len(s.cameras)
-            for k, v in s.log["camera_rejections"].items():
+            for k, v in s.log.camera_rejections.items():
                 reasons[k] = reasons.get(k, 0) + v
         wall = time.perf_counter() - t
     pinned = pin.pinned
@@ -128,29 +128,27 @@ def bench_scene(n: int, cache, base=()) -> dict:
 
 
 def bench_render(scenes: int, cache, base=()) -> dict:
-    from datagen.pipeline import generate
+    from datagen.pipeline import RunOptions, generate
 
     cfg = _cfg([], cache, base)
     cfg.splits = {"trainval": cfg.splits["trainval"].model_copy(update={"scenes": scenes})}
     with tempfile.TemporaryDirectory() as tmp:
         warm = cfg.model_copy(deep=True)
         warm.splits = {"trainval": warm.splits["trainval"].model_copy(update={"scenes": 1})}
-        generate(warm, Path(tmp) / "warm", progress=False)  # procedural library, HDR maps, shapes
+        generate(warm, Path(tmp) / "warm", RunOptions(progress=False))  # procedural library, HDR maps, shapes
         t = time.perf_counter()
-        summary = generate(cfg, Path(tmp) / "run", progress=False)
+        run = generate(cfg, Path(tmp) / "run", RunOptions(progress=False)).run
         wall = time.perf_counter() - t
-    tm = summary["timings"]
-    frames = max(tm["frames"], 1)
-    scene_only = tm["scene_seconds"]
-    out = {"frames": tm["frames"], "wall_seconds": wall, "device": "see scene.json log",
-           "per_frame": {"scene_sampling": (scene_only - tm.get("cameras_seconds", 0)) / frames,
-                         "visibility": tm.get("cameras_seconds", 0) / frames,
-                         "blender_build": tm["build_seconds"] / frames, "cycles_render": tm["render_seconds"] / frames,
-                         "export": tm["export_seconds"] / frames, "end_to_end": wall / frames},
-           "overhead_ratio": wall / max(tm["render_seconds"], 1e-9)}
+    tm = run.seconds
+    frames = max(run.frames, 1)
+    out = {"frames": run.frames, "wall_seconds": wall, "device": "see scene.json log",
+           "per_frame": {"scene_sampling": (tm["scene"] - tm["cameras"]) / frames, "visibility": tm["cameras"] / frames,
+                         "blender_build": tm["build"] / frames, "cycles_render": tm["render"] / frames,
+                         "export": tm["export"] / frames, "end_to_end": wall / frames},
+           "overhead_ratio": wall / max(tm["render"], 1e-9)}
     out["blender_startup_seconds"] = _blender_startup()
     pf = out["per_frame"]
-    print(f"[render] default config, warm caches, {tm['frames']} frames at {cfg.camera.width}x{cfg.camera.height}, "
+    print(f"[render] default config, warm caches, {run.frames} frames at {cfg.camera.width}x{cfg.camera.height}, "
           f"{cfg.render.samples} samples: {pf['end_to_end']:.2f} s/frame end to end")
     print("[render] per frame: " + ", ".join(f"{k} {v:.3f} s" for k, v in pf.items() if k != "end_to_end"))
     print(f"[render] overhead ratio (wall / Cycles) {out['overhead_ratio']:.3f} (target <= 1.1); Blender start-up "
@@ -338,14 +336,14 @@ def bench_scale(scenes: int, cache, config: str | None = None, base=(), workers=
     with tempfile.TemporaryDirectory() as tmp:
         warm = cfg.model_copy(deep=True)
         warm.splits = {"trainval": warm.splits["trainval"].model_copy(update={"scenes": 1})}
-        generate(warm, Path(tmp) / "warm", progress=False, verbose=False)  # library, HDR maps, shapes
+        generate(warm, Path(tmp) / "warm", RunOptions(progress=False, verbose=False))  # library, HDR maps, shapes
         for executor in executors:
             for n in workers:
                 out = Path(tmp) / f"{executor}-{n}"
                 t = time.perf_counter()
-                summary = generate(cfg, out, progress=False, verbose=False, executor=executor, workers=n)
+                frames = generate(cfg, out, RunOptions(progress=False, verbose=False, executor=executor,
+                                                       workers=n)).run.frames
                 wall = time.perf_counter() - t
-                frames = summary["timings"]["frames"]
                 rows.append({"executor": executor, "workers": n, "frames": frames, "wall_seconds": wall,
                              "frames_per_second": frames / wall, "frames_per_second_per_core": frames / wall / cores})
     by = {(r["executor"], r["workers"]): r for r in rows}

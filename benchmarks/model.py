@@ -42,11 +42,11 @@ def _targets(batch: int, parts: int, occ: int, rng):
 def step_cost(name: str, batch: int, steps: int, parts: int = 6) -> dict:
     import torch
 
-    from refmodel.config import load_config
+    from refmodel.config import load_ref_config
     from refmodel.criterion import Criterion
     from refmodel.model import PartDetector, parameter_counts
 
-    cfg = load_config(REPO / "configs" / "model" / f"{name}.yaml")
+    cfg = load_ref_config(REPO / "configs" / "model" / f"{name}.yaml")
     torch.manual_seed(0)
     model = PartDetector(cfg.model)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
@@ -72,12 +72,12 @@ def step_cost(name: str, batch: int, steps: int, parts: int = 6) -> dict:
 
 
 def predict_cost(data: Path, frames: int) -> dict:
-    from refmodel.config import load_config
+    from refmodel.config import load_ref_config
     from refmodel.evaluate import evaluate
     from refmodel.predict import PredictOptions, predict
     from refmodel.train import build, save_checkpoint
 
-    cfg = load_config(REPO / "configs" / "model" / "cpu-tiny.yaml")
+    cfg = load_ref_config(REPO / "configs" / "model" / "cpu-tiny.yaml")
     out = {}
     with tempfile.TemporaryDirectory() as tmp:
         model, opt = build(cfg, "cpu")

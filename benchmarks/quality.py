@@ -197,7 +197,7 @@ def ssim(a: np.ndarray, b: np.ndarray) -> float:
 def _render(session, spec, cam, log: Path, cameras: int = 1):
     """Camera ``cam`` of ``spec`` and the Cycles seconds per camera over the scene's first ``cameras``
     (so what the scene's later cameras reuse, with persistent data, is shared as in a run)."""
-    from datagen.executors import native_output
+    from datagen.native import native_output
 
     with native_output(log):  # Blender's chatter
         session.build(spec)

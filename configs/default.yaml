@@ -1,5 +1,5 @@
 # The default dataset: embedded procedural assets of all ten categories, paper camera
-# (640x360, 86.64 deg), a few scenes per split. About four minutes on 2 cores.
+# (640x360, 86.64 deg), a few scenes per split. 4 to 12 minutes on 2 cores (README).
 name: default
 seed: 0
 splits:

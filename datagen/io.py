@@ -46,7 +46,7 @@ class Box:
 
 
 @dataclass
-class Joint:
+class FrameJoint:
     type: str
     axis: np.ndarray
     origin: np.ndarray
@@ -54,31 +54,31 @@ class Joint:
     state_max: float
 
     @classmethod
-    def from_json(cls, d: dict) -> "Joint":
+    def from_json(cls, d: dict) -> "FrameJoint":
         return cls(d["type"], np.asarray(d["axis"], float), np.asarray(d["origin"], float), float(d["state"]),
                    float(d["state_max"]))
 
 
 @dataclass
-class Part:
+class FramePart:
     id: int
     instance: int
     name: str
     box: Box
     box_closed: Box
-    joint: Joint
+    joint: FrameJoint
     asset: str
     pixels: int
     raw: dict = field(repr=False, default_factory=dict)
 
     @classmethod
-    def from_json(cls, d: dict) -> "Part":
+    def from_json(cls, d: dict) -> "FramePart":
         return cls(d["id"], d["instance"], d["name"], Box.from_json(d["box"]), Box.from_json(d["box_closed"]),
-                   Joint.from_json(d["joint"]), d["asset"], int(d.get("pixels", 0)), d)
+                   FrameJoint.from_json(d["joint"]), d["asset"], int(d.get("pixels", 0)), d)
 
 
 @dataclass
-class Instance:
+class FrameInstance:
     id: int
     category: str
     asset: str
@@ -91,7 +91,7 @@ class Instance:
     raw: dict = field(repr=False, default_factory=dict)
 
     @classmethod
-    def from_json(cls, d: dict) -> "Instance":
+    def from_json(cls, d: dict) -> "FrameInstance":
         return cls(d["id"], d["category"], d["asset"], bool(d["flip"]), np.asarray(d["scale"], float),
                    float(d["visible_fraction"]), float(d["truncated_fraction"]), bool(d["ignored"]), list(d["parts"]), d)
 
@@ -113,8 +113,8 @@ class Frame:
     part: np.ndarray  # HxW uint16
     K: np.ndarray
     world_from_camera: np.ndarray
-    instances: list[Instance]
-    parts: list[Part]
+    instances: list[FrameInstance]
+    parts: list[FramePart]
     meta: dict
 
     def points(self, mask: np.ndarray | None = None) -> np.ndarray:
@@ -136,7 +136,7 @@ class Frame:
         """The floor normal (world +y) in the camera frame."""
         return self.world_from_camera[1, :3].copy()
 
-    def part_by_id(self, pid: int) -> Part:
+    def part_by_id(self, pid: int) -> FramePart:
         for p in self.parts:
             if p.id == pid:
                 return p
@@ -179,7 +179,7 @@ class Dataset:
     def asset(self, asset_id: str) -> dict:
         return read_json(layout.asset_dir(self.root, asset_id) / "asset.json")
 
-    def part_shape_path(self, part: Part, name: str = "occupancy.npz") -> Path:
+    def part_shape_path(self, part: FramePart, name: str = "occupancy.npz") -> Path:
         """A part's shape file: ``part.asset`` is ``<asset_id>/parts/<index>``."""
         asset_id, _, index = part.asset.split("/")
         return layout.asset_part_dir(self.root, asset_id, int(index)) / name
@@ -211,7 +211,7 @@ def load_frame(path: str | Path, ref: FrameRef | None = None) -> Frame:
         read_png(path / "part.png").astype(np.uint16),
         camera_K(meta),
         np.asarray(cam["world_from_camera"], float),
-        [Instance.from_json(i) for i in meta["instances"]],
-        [Part.from_json(p) for p in meta["parts"]],
+        [FrameInstance.from_json(i) for i in meta["instances"]],
+        [FramePart.from_json(p) for p in meta["parts"]],
         meta,
     )

@@ -1,9 +1,11 @@
-"""Keep two native stacks from tripping over each other in one process.
+"""Native libraries in a Python process: their libraries and their output.
 
-SAPIEN loads its own OpenImageDenoise 2.0 when imported; Blender's bpy needs the 2.3
-library of the same soname. Whichever loads first wins, and bpy then fails to import
-("undefined symbol: oidnIsCUDADeviceSupported"). Loading bpy's copy first, before
-SAPIEN is imported, lets both work in the same process.
+- SAPIEN loads its own OpenImageDenoise 2.0 when imported; Blender's bpy needs the 2.3
+  library of the same soname. Whichever loads first wins, and bpy then fails to import
+  ("undefined symbol: oidnIsCUDADeviceSupported"). Loading bpy's copy first, before SAPIEN
+  is imported, lets both work in the same process (``prefer_blender_oidn``).
+- C libraries (Blender) print to file descriptors 1 and 2, past ``sys.stdout``:
+  ``native_output`` sends them to a log file.
 """
 from __future__ import annotations
 
@@ -11,6 +13,8 @@ import ctypes
 import importlib.util
 import os
 import sys
+from contextlib import contextmanager
+from pathlib import Path
 
 _done = False
 
@@ -42,3 +46,27 @@ def drop_inherited_blender_paths() -> None:
     """
     marker = os.sep + "bpy" + os.sep
     sys.path[:] = [p for p in sys.path if marker not in p]
+
+
+@contextmanager
+def native_output(path: Path | None):
+    """Send everything written to file descriptors 1 and 2 (C libraries: Blender) to ``path``."""
+    if path is None:
+        yield
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(1), os.dup(2)]
+    with open(path, "ab") as f:
+        os.dup2(f.fileno(), 1)
+        os.dup2(f.fileno(), 2)
+        try:
+            yield
+        finally:
+            sys.stdout.flush()
+            sys.stderr.flush()
+            os.dup2(saved[0], 1)
+            os.dup2(saved[1], 2)
+            for fd in saved:
+                os.close(fd)

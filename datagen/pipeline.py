@@ -19,6 +19,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +29,8 @@ from .assets.library import asset_roots, resolve_manifest
 from .assets.lighting import hdr_pool
 from .assets.manifest import Manifest
 from .config import Config
-from .executors import SceneResult, SceneWorker, make_executor
+from .executors import make_executor
+from .job import SceneCheck, SceneResult, SceneWorker, StageSeconds, WorkerSetup
 from .faults import checkpoint, mark_driver
 from .fileio import TMP_MARK, clean_dead_tmp, read_json, write_json, write_text
 from .stopping import kill_holders, stop_on_signals
@@ -107,7 +109,7 @@ def generate_scene(cfg: Config, split: str, index: int, out: Path) -> Path:
     """Sample, render and write one scene of the config into ``out`` (no shapes, no
     dataset.json); returns its folder. For looking at one scene (``debug-scene``)."""
     man = resolve_manifest(cfg, progress=False)
-    worker = SceneWorker(cfg, man, hdr_pools(cfg, [split]), Path(out))
+    worker = SceneWorker(WorkerSetup(cfg, man, hdr_pools(cfg, [split]), Path(out)))
     try:
         res = worker.run(split, index)
     finally:
@@ -191,21 +193,93 @@ def _shard_text(shard) -> str:
     return f"{shard[0]}/{shard[1]}" if shard else "none"
 
 
-def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resume: bool = False,
-             progress: bool = True, shapes: bool = True, check: bool = False, executor: str = "local",
-             address: str | None = None, shard: tuple[int, int] | None = None, verbose: bool = True,
-             workers: int | None = None) -> dict:
-    """Generate the configured scenes into ``out``; ``check`` runs ``validate --deep`` on each
-    scene as it is finished (``check.json`` beside its ``scene.json``). ``executor`` local or ray
-    (``address`` of a Ray cluster), ``shard`` (i, N) for batch schedulers (``merge`` after).
-    A stop signal raises ``stopping.Stopped`` once the workers are stopped and OUT is resumable."""
+@dataclass(frozen=True)
+class RunOptions:
+    """How one ``generate`` runs. Only ``splits`` and ``shard`` choose what it writes (which
+    scenes); the rest never changes a file."""
+
+    splits: tuple[str, ...] | None = None  # default: every split of the config
+    resume: bool = False
+    progress: bool = True
+    shapes: bool = True
+    check: bool = False  # validate --deep each scene as it is finished (check.json)
+    executor: str = "local"  # or "ray"
+    address: str | None = None  # a Ray cluster to join
+    shard: tuple[int, int] | None = None  # (i, N) for batch schedulers (merge after)
+    verbose: bool = True
+    workers: int | None = None  # default: the config's
+
+
+@dataclass
+class RunSummary:
+    """One ``generate`` invocation: the ``runs`` entry of dataset.json."""
+
+    code: str
+    executor: str
+    workers: int
+    shard: list[int] | None
+    workers_used: int
+    scenes: int
+    frames: int
+    resumed_scenes: int
+    failed_scenes: int
+    wall_seconds: float
+    frames_per_second: float
+    camera_rejections: dict[str, int]
+    seconds: dict[str, float]  # StageSeconds summed, plus scenes_wall and shapes
+
+    @classmethod
+    def of(cls, results: list[SceneResult], opts: RunOptions, *, workers: int, resumed: int, wall: float,
+           scenes_wall: float, shapes: float) -> "RunSummary":
+        seconds = {k: sum(getattr(r.seconds, k) for r in results) for k in StageSeconds.__dataclass_fields__}
+        seconds.update(scenes_wall=scenes_wall, shapes=shapes)
+        rejections = Counter()
+        for r in results:
+            rejections.update(r.camera_rejections)
+        frames_done = sum(r.frames for r in results)
+        return cls(code_version(), opts.executor, workers, list(opts.shard) if opts.shard else None,
+                   len({r.worker for r in results if r.worker}), len(results), frames_done, resumed,
+                   sum(1 for r in results if r.error), wall, frames_done / wall if wall > 0 else 0.0,
+                   dict(rejections), seconds)
+
+    def to_json(self) -> dict:
+        return asdict(self)
+
+
+@dataclass
+class CheckSummary:
+    """``generate --check``: the deep validation of the scenes this run wrote."""
+
+    scenes: int
+    frames: int
+    failed_frames: int
+    errors: list[str]
+
+    @classmethod
+    def of(cls, checks: list[SceneCheck]) -> "CheckSummary":
+        return cls(len(checks), sum(len(c.frames) for c in checks), sum(c.failed_frames for c in checks),
+                   [e for c in checks for e in c.errors])
+
+
+@dataclass
+class GenerateResult:
+    """What ``generate`` did: dataset.json as written, this run, and its checks."""
+
+    dataset: dict
+    run: RunSummary
+    check: CheckSummary | None = None
+
+
+def generate(cfg: Config, out: str | Path, opts: RunOptions = RunOptions()) -> GenerateResult:
+    """Generate the configured scenes into ``out``. A stop signal raises ``stopping.Stopped`` once
+    the workers are stopped and ``out`` is resumable."""
     out = Path(out)
-    splits = splits or [s for s in SPLITS if s in cfg.splits]
+    splits = list(opts.splits or [s for s in SPLITS if s in cfg.splits])
     for s in splits:
         if s not in cfg.splits:
             raise ValueError(f"split {s!r} is not in the config's splits {sorted(cfg.splits)}")
-    if resume:
-        check_same_config(cfg, out, shard)
+    if opts.resume:
+        check_same_config(cfg, out, opts.shard)
     elif existing_scenes(out):
         raise OutputExists(f"{out} already holds scenes; pass --resume to continue it or choose a new --out")
     out.mkdir(parents=True, exist_ok=True)
@@ -216,92 +290,79 @@ def generate(cfg: Config, out: str | Path, splits: list[str] | None = None, resu
             log.info("removed %d unfinished files and folders from an interrupted run in %s", n, out)
         if dead:
             log.info("removed %d temp folders of processes that are gone from %s", dead, tempfile.gettempdir())
-        write_started(cfg, out, shard, resume)
+        write_started(cfg, out, opts.shard, opts.resume)
         try:
-            return _generate(cfg, out, splits, resume, progress, shapes, check, executor, address, shard, verbose,
-                             workers or cfg.workers)
+            return _generate(cfg, out, splits, opts)
         finally:  # a run stopped by an error (a full disk) or a signal leaves no half-written scene either
             clean_leftovers(out)
             clean_dead_tmp(stop=kill_holders)  # the temp folders of pool workers, which end without atexit
 
 
-def _generate(cfg, out, splits, resume, progress, shapes, check, executor, address, shard, verbose, workers) -> dict:
+def _generate(cfg: Config, out: Path, splits: list[str], opts: RunOptions) -> GenerateResult:
     t_start = time.perf_counter()
-    man = resolve_manifest(cfg, progress=progress)
+    workers = opts.workers or cfg.workers
+    man = resolve_manifest(cfg, progress=opts.progress)
     pools = hdr_pools(cfg, splits)
-    missing = {s: [c for c in cfg.assets.categories if c not in available_categories(cfg, man, s)] for s in splits}
-    for s, cats in missing.items():
-        if cats:
-            log.warning("split %s: no %s models in the %s source; left out of sampling", s, ", ".join(cats), man.source)
-    jobs, done = plan_jobs(cfg, out, splits, resume, shard)
-    results: list[SceneResult] = []
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(jobs), desc="scenes", unit="scene", file=sys.stderr)
-    ex = make_executor(executor, cfg, man, pools, out, check, verbose, workers, address)
-    t_scenes = time.perf_counter()
+    missing = missing_categories(cfg, man, splits)
+    jobs, done = plan_jobs(cfg, out, splits, opts.resume, opts.shard)
+    ex = make_executor(opts.executor, WorkerSetup(cfg, man, pools, out, opts.check, opts.verbose), workers,
+                       opts.address)
     finished = False
     try:
-        for r in ex.run(jobs):
-            results.append(r)
-            if bar:
-                frames_done = sum(x.frames for x in results)
-                bar.set_postfix(frames=frames_done, fps=f"{frames_done / max(time.perf_counter() - t_scenes, 1e-9):.2f}",
-                                refresh=False)
-                bar.update(1)
-        t_scenes = time.perf_counter() - t_scenes
-        if bar:
-            bar.close()
-            bar = None
+        results, t_scenes = _run_scenes(ex, jobs, opts.progress)
         failures = [{"split": r.split, "scene": f"{r.index:06d}", "error": r.error} for r in results if r.error]
         for f in failures:
             log.warning("scene %s/%s skipped: %s", f["split"], f["scene"], f["error"].splitlines()[0])
             log.debug("%s", f["error"])
         t_shapes = time.perf_counter()
-        if shapes:
+        if opts.shapes:
             from .shape.export import export_assets
 
-            export_assets(cfg, man, out, progress=progress, executor=ex)
+            export_assets(cfg, man, out, progress=opts.progress, executor=ex)
         t_shapes = time.perf_counter() - t_shapes
         finished = True
     finally:
+        ex.close(graceful=finished)  # stopped or failed: the workers are terminated, not waited for
+    run = RunSummary.of(results, opts, workers=workers, resumed=done, wall=time.perf_counter() - t_start,
+                        scenes_wall=t_scenes, shapes=t_shapes)
+    left, _ = plan_jobs(cfg, out, [s for s in SPLITS if s in cfg.splits], True, opts.shard)
+    failed = {(f["split"], int(f["scene"])) for f in failures}
+    data = write_dataset_json(cfg, out, man, pools, failures=failures, missing=missing, run=run.to_json(),
+                              complete=opts.shapes and all(j in failed for j in left), shard=opts.shard)
+    checks = [r.check for r in results if r.check is not None]
+    return GenerateResult(data, run, CheckSummary.of(checks) if opts.check else None)
+
+
+def missing_categories(cfg: Config, man: Manifest, splits: list[str]) -> dict[str, list[str]]:
+    """Per split, the configured categories the asset source has no model of (warned about)."""
+    missing = {s: [c for c in cfg.assets.categories if c not in available_categories(cfg, man, s)] for s in splits}
+    for s, cats in missing.items():
+        if cats:
+            log.warning("split %s: no %s models in the %s source; left out of sampling", s, ", ".join(cats), man.source)
+    return missing
+
+
+def _run_scenes(ex, jobs: list, progress: bool) -> tuple[list[SceneResult], float]:
+    """Every job through the executor, with a progress bar; the results and the seconds taken."""
+    results: list[SceneResult] = []
+    t0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(jobs), desc="scenes", unit="scene", file=sys.stderr)
+    try:
+        for r in ex.run(jobs):
+            results.append(r)
+            if bar:
+                frames_done = sum(x.frames for x in results)
+                bar.set_postfix(frames=frames_done, fps=f"{frames_done / max(time.perf_counter() - t0, 1e-9):.2f}",
+                                refresh=False)
+                bar.update(1)
+    finally:
         if bar:
             bar.close()  # before a stop's own line
-        ex.close(graceful=finished)  # stopped or failed: the workers are terminated, not waited for
-    run = _run_summary(results, executor, workers, shard, done, time.perf_counter() - t_start, t_scenes, t_shapes)
-    left, _ = plan_jobs(cfg, out, [s for s in SPLITS if s in cfg.splits], True, shard)
-    failed = {(f["split"], int(f["scene"])) for f in failures}
-    summary = write_dataset_json(cfg, out, man, failures, missing, pools, run,
-                                 complete=shapes and all(j in failed for j in left), shard=shard)
-    summary["wall_seconds"] = run["wall_seconds"]
-    summary["timings"] = {"frames": run["frames"], "scenes": run["scenes"],
-                          **{f"{k}_seconds": v for k, v in run["seconds"].items()}}
-    summary["run"] = run
-    summary["resumed_scenes"] = done
-    checked = [r.check for r in results if r.check is not None]
-    if check:
-        summary["check"] = {"scenes": len(checked), "frames": sum(len(c["frames"]) for c in checked),
-                            "failed_frames": sum(not f["ok"] for c in checked for f in c["frames"].values()),
-                            "errors": [e for c in checked for e in c["errors"]]}
-    return summary
-
-
-def _run_summary(results: list[SceneResult], executor: str, workers: int, shard, resumed: int, wall: float,
-                 t_scenes: float, t_shapes: float) -> dict:
-    keys = ("scene", "placement", "cameras", "build", "render", "export", "check")
-    seconds = {k: sum(r.timings.get(k, 0.0) for r in results) for k in keys}
-    seconds.update(scenes_wall=t_scenes, shapes=t_shapes)
-    rejections = Counter()
-    for r in results:
-        rejections.update(r.timings.get("camera_rejections", {}))
-    frames_done = sum(r.frames for r in results)
-    return {"code": code_version(), "executor": executor, "workers": workers, "shard": list(shard) if shard else None,
-            "workers_used": len({r.worker for r in results if r.worker}), "scenes": len(results),
-            "frames": frames_done, "resumed_scenes": resumed, "failed_scenes": sum(1 for r in results if r.error),
-            "wall_seconds": wall, "frames_per_second": frames_done / wall if wall > 0 else 0.0,
-            "camera_rejections": dict(rejections), "seconds": seconds}
+    return results, time.perf_counter() - t0
 
 
 def code_version() -> str:
@@ -377,7 +438,7 @@ def _read_dataset_json(out: Path) -> dict:
         return {}
 
 
-def write_dataset_json(cfg: Config, out: Path, man: Manifest, failures: list, missing: dict, pools: dict,
+def write_dataset_json(cfg: Config, out: Path, man: Manifest, pools: dict, *, failures: list, missing: dict,
                        run: dict | None = None, previous: list[dict] | None = None,
                        runs: list[dict] | None = None, complete: bool = True,
                        shard: tuple[int, int] | None = None, extra: dict | None = None) -> dict:
@@ -445,10 +506,10 @@ def merge(out: str | Path, shard_dirs: list[str | Path], cfg: Config | None = No
                     shutil.copytree(a, out / "assets" / a.name)
         man = resolve_manifest(cfg, progress=False)
         splits = [s for s in SPLITS if s in cfg.splits]
-        missing = {s: [c for c in cfg.assets.categories if c not in available_categories(cfg, man, s)] for s in splits}
         failures = [f for m in metas for f in m.get("skipped_scenes", [])]
         whole = not shards["missing"] and not shards["unfinished"]
-        data = write_dataset_json(cfg, out, man, [], missing, hdr_pools(cfg, splits), None, previous=failures,
+        data = write_dataset_json(cfg, out, man, hdr_pools(cfg, splits), failures=[],
+                                  missing=missing_categories(cfg, man, splits), previous=failures,
                                   runs=[r for m in metas for r in m.get("runs", [])], complete=whole,
                                   extra=None if whole else {"partial_merge": shards})
     return data

@@ -14,10 +14,10 @@ def _overrides(args) -> list[str]:
 
 
 def cmd_train(args) -> int:
-    from .config import load_config
+    from .config import load_ref_config
     from .train import TrainingStopped, train, train_segmentation
 
-    cfg = load_config(args.config, _overrides(args))
+    cfg = load_ref_config(args.config, _overrides(args))
     fn = train_segmentation if args.command == "train-seg" else train
     try:
         res = fn(cfg, args.data, args.out, resume=args.resume, progress=not args.no_progress)

@@ -158,7 +158,7 @@ class SegmentConfig(_Strict):
     train: TrainConfig = TrainConfig(grad_clip=1.0, warmup_epochs=1.0, weight_decay=1e-4)
 
 
-class Config(_Strict):
+class RefConfig(_Strict):
     name: str = "model"
     seed: int = Field(0, ge=0)
     data: DataConfig = DataConfig()
@@ -177,7 +177,7 @@ def _format(err: ValidationError) -> str:
     return f"config error: {key} = {json.dumps(e.get('input'), default=str)}: {e['msg'].removeprefix('Value error, ')}"
 
 
-def with_overrides(cfg: Config, overrides=()) -> Config:
+def with_overrides(cfg: RefConfig, overrides=()) -> RefConfig:
     """A copy of ``cfg`` with ``key.sub=value`` overrides applied (e.g. ``infer.runs=1``)."""
     return _validate(_apply(json.loads(cfg.model_dump_json()), overrides))
 
@@ -197,19 +197,19 @@ def _apply(data: dict, overrides) -> dict:
     return data
 
 
-def _validate(data: dict) -> Config:
+def _validate(data: dict) -> RefConfig:
     try:
-        return Config.model_validate(data)
+        return RefConfig.model_validate(data)
     except ValidationError as e:
         raise ConfigError(_format(e)) from None
 
 
-def validate_config(data: dict) -> Config:
+def validate_config(data: dict) -> RefConfig:
     """A config from a plain dict (a checkpoint's), or ConfigError with one line."""
     return _validate(data)
 
 
-def load_config(path: str | Path | None, overrides=()) -> Config:
+def load_ref_config(path: str | Path | None, overrides=()) -> RefConfig:
     data = {}
     if path is not None:
         p = Path(path)

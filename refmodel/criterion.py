@@ -31,7 +31,7 @@ from torch.nn import functional as F
 from torch.profiler import record_function
 
 from .boxes import corners
-from .config import Config
+from .config import RefConfig
 from .matcher import hungarian_match
 
 BACKGROUND = 3
@@ -101,7 +101,7 @@ COUNTS = ("parts", "type_weight", "frames", "occupancy")
 
 
 class Criterion:
-    def __init__(self, cfg: Config):
+    def __init__(self, cfg: RefConfig):
         self.cfg = cfg
 
     def counts(self, targets: list[dict], queries: int) -> torch.Tensor:

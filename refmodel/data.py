@@ -20,7 +20,7 @@ import torch
 from datagen.io import Dataset, Frame, FrameRef, box_corners
 
 from .augment import color_jitter, dexnet_depth_noise, noisy_mask, rigid_scale
-from .config import CATEGORIES, JOINT_TYPES, Config
+from .config import CATEGORIES, JOINT_TYPES, RefConfig
 
 
 
@@ -104,7 +104,7 @@ class FrameDataset(torch.utils.data.Dataset):
     """``masks``: frame -> foreground (H, W) bool, the segmentation model's, for ``data.mask``
     predicted at test time (training lifts the noised ground-truth mask instead)."""
 
-    def __init__(self, root: str | Path, split: str, cfg: Config, train: bool = True, frames: int | None = None,
+    def __init__(self, root: str | Path, split: str, cfg: RefConfig, train: bool = True, frames: int | None = None,
                  refs: list[FrameRef] | None = None, masks=None):
         self.ds, self.refs = open_split(root, split, frames) if refs is None else (Dataset(root), refs)
         self.cfg, self.train, self.epoch, self.masks = cfg, train, 0, masks
@@ -217,7 +217,7 @@ class SegmentDataset(torch.utils.data.Dataset):
     noise in training, random horizontal flips) and its target, the foreground -- every object
     pixel, ignored instances included -- as the fraction of each input pixel it covers."""
 
-    def __init__(self, root: str | Path, split: str, cfg: Config, train: bool = True, frames: int | None = None):
+    def __init__(self, root: str | Path, split: str, cfg: RefConfig, train: bool = True, frames: int | None = None):
         self.ds, self.refs = open_split(root, split, frames)
         self.cfg, self.train, self.epoch = cfg, train, 0
 

@@ -13,14 +13,18 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from .boxes import corners, rotation_from_6d
+from .boxes import corners, rotation_from_6d, rotation_to_6d
 from .config import ModelConfig
 
 # name -> output channels of the part heads (Delta c, R_6D, s, revolute and prismatic current and
 # max states, axis, Delta v, joint type incl. "not a part", category, shape feature, embedding)
 HEADS = {"center": 3, "rot6d": 6, "size": 3, "rev_state": 1, "pris_state": 1, "rev_max": 1, "pris_max": 1,
          "axis": 3, "origin": 3, "joint": 4, "category": 10}
-RESIDUALS = ("center", "rot6d", "size", "rev_state", "pris_state", "rev_max", "pris_max", "axis6d", "origin")
+# name -> output channels of the refiner's residual heads: rotation and axis are multiplied by a
+# predicted 6D rotation, the rest (ADDITIVE) added
+RESIDUALS = {"center": 3, "rot6d": 6, "size": 3, "rev_state": 1, "pris_state": 1, "rev_max": 1, "pris_max": 1,
+             "axis6d": 6, "origin": 3}
+ADDITIVE = tuple(k for k in RESIDUALS if k not in ("rot6d", "axis6d"))
 
 
 class FourierEmbedding(nn.Module):
@@ -119,9 +123,7 @@ class Refiner(nn.Module):
         self.project = nn.Sequential(nn.Linear(cfg.dec_dim, cfg.dec_dim), nn.ReLU(inplace=True),
                                      nn.Linear(cfg.dec_dim, cfg.dec_dim))
         self.decoder = Decoder(cfg, cfg.refiner_layers, 0.0)
-        sizes = {"center": 3, "rot6d": 6, "size": 3, "rev_state": 1, "pris_state": 1, "rev_max": 1, "pris_max": 1,
-                 "axis6d": 6, "origin": 3}
-        self.heads = nn.ModuleDict({k: head(cfg.dec_dim, n, 0.0) for k, n in sizes.items()})
+        self.heads = nn.ModuleDict({k: head(cfg.dec_dim, n, 0.0) for k, n in RESIDUALS.items()})
         for h in self.heads.values():  # start as the identity update
             nn.init.zeros_(h[-1].weight)
             nn.init.zeros_(h[-1].bias)
@@ -137,8 +139,8 @@ class Refiner(nn.Module):
         R = dR @ rotation_from_6d(raw["rot6d"])
         axis = (dA @ F.normalize(raw["axis"], dim=-1)[..., None])[..., 0]
         refined = dict(raw)
-        refined["rot6d"] = R[..., :, :2].transpose(-1, -2).reshape(*R.shape[:-2], 6)
+        refined["rot6d"] = rotation_to_6d(R)
         refined["axis"] = axis
-        for k in ("center", "size", "rev_state", "pris_state", "rev_max", "pris_max", "origin"):
+        for k in ADDITIVE:
             refined[k] = raw[k] + d[k]
         return refined

@@ -138,7 +138,7 @@ def mask_scores(ds, refs, pred_root: Path) -> dict | None:
     return {"iou": tp / max(tp + fp + fn, 1), "precision": tp / max(tp + fp, 1), "recall": tp / max(tp + fn, 1)}
 
 
-def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: int | None = None,
+def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: int | None = None, *,
              n_surface: int = 10000, n_volume: int = 100000, faces: int = 10000, progress: bool = True) -> dict:
     from .data import open_split
 

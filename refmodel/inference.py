@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from .config import CATEGORIES, Config
+from .config import CATEGORIES, RefConfig
 from .kpf import box_iou, group_instances, kinematics_aware_fusion, nms
 
 LOGIT_OF = lambda p: float(np.log(p / (1 - p)))  # noqa: E731
@@ -41,7 +41,7 @@ def proposals(parts: dict, b: int) -> list[dict]:
 
 
 @torch.no_grad()
-def detect(model, batch: dict, cfg: Config, generator: torch.Generator | None = None, fusion: bool | None = None):
+def detect(model, batch: dict, cfg: RefConfig, generator: torch.Generator | None = None, fusion: bool | None = None):
     """Fused parts of the single frame in ``batch`` (its centred frame)."""
     ic = cfg.infer
     fusion = ic.fusion if fusion is None else fusion
@@ -69,7 +69,7 @@ def detect(model, batch: dict, cfg: Config, generator: torch.Generator | None = 
 
 
 @torch.no_grad()
-def part_meshes(model, batch: dict, parts: list[dict], cfg: Config, generator=None) -> None:
+def part_meshes(model, batch: dict, parts: list[dict], cfg: RefConfig, generator=None) -> None:
     """Each part's mesh (normalized box space): the occupancy decoder on a grid, marching cubes
     at the iso level (0.3775 = sigmoid(-0.5)), quadric decimation to ``part_faces``."""
     import trimesh

@@ -3,8 +3,8 @@ refiner, and the part shape decoder.
 
 In: a batch of camera-frame point clouds (B, N, 3) with colour features (B, N, 3). Out
 (``forward``): per decoder layer, the decoded parts of every query (``decoder.decode_parts``);
-the refined parts of the last layer; the query positions. ``occupancy`` evaluates the shape
-decoder for chosen parts, each in its own normalized box.
+the refined parts of the last layer; the query positions. ``part_points`` gives the shape
+decoder its input: each part's points in its own normalized box.
 """
 from __future__ import annotations
 
@@ -75,13 +75,6 @@ class PartDetector(nn.Module):
         idx = key.topk(min(count, key.shape[1]), dim=1, largest=False).indices
         pts = torch.gather(local, 1, idx[..., None].expand(-1, -1, 3))
         return pts, torch.gather(inside, 1, idx)
-
-    def occupancy(self, xyz, batch, center, rotation, size, shape_feature, query, count: int,
-                  generator: torch.Generator | None = None) -> torch.Tensor:
-        """Occupancy logits (P, T) at query points (P, T, 3) of normalized part space, for parts
-        in frames ``batch`` (P,) with boxes (P, 3), (P, 3, 3), (P, 3) and shape features (P, D_h)."""
-        pts, valid = self.part_points(xyz, batch, center, rotation, size, count, generator)
-        return self.shape(pts, valid, query, shape_feature)
 
 
 def parameter_counts(model: PartDetector) -> dict[str, int]:

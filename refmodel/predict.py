@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import JOINT_TYPES, Config, with_overrides
+from .config import JOINT_TYPES, RefConfig, with_overrides
 from .predictions import MASK_FILE, PredictionError, frame_key, part_record, write_prediction
 
 
@@ -52,15 +52,15 @@ def oracle_parts(ds, frame) -> list[tuple[dict, Path | None]]:
 def _models(opts: PredictOptions):
     """The detector and its config (the oracle: none, the default config), the mask source,
     and the segmentation model where the source is ``predicted``."""
-    from .train import load_model, load_segmenter
+    from .train import load_detector, load_segmenter
 
     overrides = list(opts.overrides) + ([f"data.mask={opts.mask}"] if opts.mask else [])
     if opts.oracle:
-        model, cfg = None, with_overrides(Config(), overrides if opts.mask else ["data.mask=gt"])
+        model, cfg = None, with_overrides(RefConfig(), overrides if opts.mask else ["data.mask=gt"])
     else:
         if opts.checkpoint is None:
             raise PredictionError("predict needs --checkpoint (or --oracle)")
-        model, cfg = load_model(opts.checkpoint)
+        model, cfg = load_detector(opts.checkpoint)
         cfg = with_overrides(cfg, overrides)
         if cfg.model != model.cfg:
             raise PredictionError(f"overrides {list(opts.overrides)} change the model; only data.* and infer.* may "
@@ -134,7 +134,7 @@ def _oracle_records(ds, frame, fdir: Path) -> list[dict]:
     return records
 
 
-def _model_records(model, batch: dict, cfg: Config, gen, fusion: bool | None, fdir: Path) -> list[dict]:
+def _model_records(model, batch: dict, cfg: RefConfig, gen, fusion: bool | None, fdir: Path) -> list[dict]:
     from .inference import detect, part_meshes, to_camera
 
     parts = detect(model, batch, cfg, gen, fusion)

@@ -35,9 +35,9 @@ import torch
 import yaml
 from torch import nn
 
-from .config import Config, TrainConfig
+from .config import RefConfig, TrainConfig
 from .criterion import Criterion
-from .data import FrameDataset, SegmentDataset, collate, collate_images, to_device
+from .data import DataError, FrameDataset, SegmentDataset, collate, collate_images, to_device
 from .distributed import Processes
 from .model import PartDetector
 from .segment import DeepLabV3Plus, SegmentStep
@@ -131,7 +131,7 @@ def read_checkpoint(path: str | Path, device="cpu") -> dict:
     return state
 
 
-def checkpoint_config(state: dict, path: Path) -> Config:
+def checkpoint_config(state: dict, path: Path) -> RefConfig:
     from .config import ConfigError, validate_config
 
     try:
@@ -163,7 +163,7 @@ def build_optimizer(model: nn.Module, tc: TrainConfig) -> torch.optim.Optimizer:
                               {"params": rest, "weight_decay": 0.0}], lr=tc.lr)
 
 
-def build(cfg: Config, device) -> tuple[PartDetector, torch.optim.Optimizer]:
+def build(cfg: RefConfig, device) -> tuple[PartDetector, torch.optim.Optimizer]:
     torch.manual_seed(cfg.seed)
     model = PartDetector(cfg.model).to(device)
     return model, build_optimizer(model, cfg.train)
@@ -195,7 +195,7 @@ class DetectorStep(nn.Module):
         return self.criterion(self.model, out, batch, norm)
 
 
-def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = False, progress: bool = True) -> dict:
+def train(cfg: RefConfig, data: str | Path, out: str | Path, resume: bool = False, progress: bool = True) -> dict:
     """The detector on a dataset's ``train.split`` frames."""
     ds = FrameDataset(data, cfg.train.split, cfg, train=True, frames=cfg.train.frames)
     torch.manual_seed(cfg.seed)
@@ -206,7 +206,7 @@ def train(cfg: Config, data: str | Path, out: str | Path, resume: bool = False, 
     return fit(task, cfg, Path(out), "checkpoint.pt", resume, progress)
 
 
-def train_segmentation(cfg: Config, data: str | Path, out: str | Path, resume: bool = False,
+def train_segmentation(cfg: RefConfig, data: str | Path, out: str | Path, resume: bool = False,
                        progress: bool = True) -> dict:
     """The foreground segmentation model (``segment``) on the same frames."""
     tc = cfg.segment.train
@@ -227,94 +227,156 @@ def epoch_share(n: int, per_step: int, steps: int, seed: int, epoch: int, procs:
     return order[procs.rank::procs.world]
 
 
-def fit(task: Task, cfg: Config, out: Path, name: str, resume: bool, progress: bool) -> dict:
+@dataclass
+class Stepper:
+    """The optimizer's side of a step: the (data-parallel) step module, optimizer, gradient scaler,
+    the processes, mixed precision."""
+
+    module: nn.Module
+    opt: torch.optim.Optimizer
+    scaler: torch.amp.GradScaler
+    procs: Processes
+    amp: bool
+    dtype: torch.dtype
+
+    @classmethod
+    def build(cls, task: Task, opt, procs: Processes) -> "Stepper":
+        device, tc = procs.device, task.train
+        amp = tc.amp == "on" or (tc.amp == "auto" and device.type == "cuda")
+        dtype = torch.bfloat16 if device.type == "cuda" and torch.cuda.is_bf16_supported() else torch.float16
+        scaler = torch.amp.GradScaler("cuda", enabled=amp and dtype == torch.float16 and device.type == "cuda")
+        return cls(procs.wrap(task.step.to(device)), opt, scaler, procs, amp, dtype)
+
+
+@dataclass
+class Schedule:
+    """Steps of a run: per epoch (whole steps of batch x processes x accumulate frames), in all,
+    of warm-up."""
+
+    per_step: int
+    per_epoch: int
+    total: int
+    warmup: int
+
+    @classmethod
+    def of(cls, frames: int, tc: TrainConfig, world: int) -> "Schedule":
+        per_step = tc.batch * world * tc.accumulate
+        per_epoch = max(1, frames // per_step)
+        total = tc.max_steps or tc.epochs * per_epoch
+        return cls(per_step, per_epoch, total, min(int(tc.warmup_epochs * per_epoch), total // 2))
+
+
+def _resume(task: Task, opt, ckpt: Path, given: dict, device) -> int:
+    """The checkpoint's model and optimizer (its model must be the config's); returns its step."""
+    state = read_checkpoint(ckpt, device)
+    same_architecture(state["config"].get(task.config_section, {}), given[task.config_section], ckpt,
+                      task.config_section)
+    restore(task.model, state["model"], ckpt)
+    opt.load_state_dict(state["optimizer"])
+    return state["step"]
+
+
+def fit(task: Task, cfg: RefConfig, out: Path, name: str, resume: bool, progress: bool) -> dict:
     tc = task.train
     out.mkdir(parents=True, exist_ok=True)
     procs = Processes.from_env(pick_device(tc.device))
-    device = procs.device
-    n = len(task.dataset)
-    per_step = tc.batch * procs.world * tc.accumulate
-    spe = max(1, n // per_step)  # optimizer steps per epoch
-    total = tc.max_steps or tc.epochs * spe
-    warmup = min(int(tc.warmup_epochs * spe), total // 2)
-    model = task.model.to(device)
-    opt = build_optimizer(model, tc)
-    step, ckpt = 0, out / name
-    given = json.loads(cfg.model_dump_json())
-    if resume and ckpt.exists():
-        state = read_checkpoint(ckpt, device)
-        same_architecture(state["config"].get(task.config_section, {}), given[task.config_section], ckpt,
-                          task.config_section)
-        restore(model, state["model"], ckpt)
-        opt.load_state_dict(state["optimizer"])
-        step = state["step"]
+    sched = Schedule.of(len(task.dataset), tc, procs.world)
+    opt = build_optimizer(task.model.to(procs.device), tc)
+    ckpt, given = out / name, json.loads(cfg.model_dump_json())
+    step = _resume(task, opt, ckpt, given, procs.device) if resume and ckpt.exists() else 0
     torch.manual_seed(cfg.seed * 1000 + procs.rank + 7919 * step)  # dropout differs by process and resume
-    step_module = procs.wrap(task.step.to(device))
+    stepper = Stepper.build(task, opt, procs)
     if procs.main:
         (out / "config.yaml").write_text(yaml.safe_dump(given, sort_keys=False))
-    amp = tc.amp == "on" or (tc.amp == "auto" and device.type == "cuda")
-    dtype = torch.bfloat16 if device.type == "cuda" and torch.cuda.is_bf16_supported() else torch.float16
-    scaler = torch.amp.GradScaler("cuda", enabled=amp and dtype == torch.float16 and device.type == "cuda")
-    log = open(out / "log.jsonl", "a") if procs.main else None
-    bar = None
-    if progress and procs.main:
-        from tqdm import tqdm
-
-        bar = tqdm(total=total, initial=step, desc=f"train {task.config_section}", unit="step", file=sys.stderr)
-    model.train()
-    meter = Meter(step)
+    run = _RunLog(out, sched.total, step, f"train {task.config_section}", progress=progress and procs.main,
+                  main=procs.main)
+    task.model.train()
     last: dict = {}
-
-    def save():
-        if procs.main:
-            save_checkpoint(ckpt, model=model.state_dict(), optimizer=opt.state_dict(), step=step, config=given,
-                            rng=torch.get_rng_state())
-
     try:
         with stop_requests() as asked:
-            while step < total:
-                epoch = step // spe
-                task.dataset.epoch = epoch
-                share = epoch_share(n, per_step, spe, cfg.seed, epoch, procs)
-                done = (step - epoch * spe) * tc.batch * tc.accumulate  # resumed in the middle of an epoch
-                loader = torch.utils.data.DataLoader(task.dataset, batch_size=tc.batch, sampler=share[done:],
-                                                     collate_fn=task.collate, num_workers=cfg.data.workers,
-                                                     worker_init_fn=_leave_signals_to_parent)
-                batches = iter(loader)
-                while step < total and step < (epoch + 1) * spe:
-                    t0 = time.perf_counter()
-                    micro = [b for b in (next(batches, None) for _ in range(tc.accumulate)) if b is not None]
-                    if not micro:
-                        break
+            while step < sched.total:
+                epoch, before = step // sched.per_epoch, step
+                for micro in _epoch_batches(task, cfg, sched, epoch, step, procs):
+                    lr = lr_at(step, sched.total, sched.warmup, tc.lr, tc.min_lr)
                     t1 = time.perf_counter()
-                    lr = lr_at(step, total, warmup, tc.lr, tc.min_lr)
-                    last = one_step(task, step_module, opt, scaler, micro, procs, tc, lr, amp, dtype)
+                    last = one_step(task, stepper, micro.batches, lr)
                     step += 1
-                    meter.add(last, t1 - t0, time.perf_counter() - t1)
-                    stop = bool(procs.sum(torch.tensor([float(len(asked))], device=device)).item())
-                    if log is not None and (step % tc.log_every == 0 or step == total or stop):
-                        log.write(json.dumps({"step": step, "epoch": epoch, "lr": lr, **meter.flush(step)}) + "\n")
-                        log.flush()
-                    if bar:
-                        bar.set_postfix(loss=f"{last['total']:.3f}", refresh=False)
-                        bar.update(1)
-                    if step % tc.checkpoint_every == 0 or step == total or stop:
-                        save()
+                    stop = bool(procs.sum(torch.tensor([float(len(asked))], device=procs.device)).item())
+                    run.step(step, epoch, lr, last, data_s=micro.seconds, model_s=time.perf_counter() - t1,
+                             last=stop or step == sched.total, every=tc.log_every)
+                    if procs.main and (step % tc.checkpoint_every == 0 or step == sched.total or stop):
+                        save_checkpoint(ckpt, model=task.model.state_dict(), optimizer=opt.state_dict(), step=step,
+                                        config=given, rng=torch.get_rng_state())
                     if stop:
                         raise TrainingStopped(asked[0] if asked else signal.SIGTERM, step, ckpt)
+                    if step >= sched.total:
+                        break
+                if step == before:
+                    raise DataError(f"epoch {epoch} gave no batch ({len(task.dataset)} frames)")
     finally:
-        if bar:
-            bar.close()
-        if log is not None:
-            log.close()
+        run.close()
         procs.close()
     return {"steps": step, "last": last, "checkpoint": str(ckpt), "main": procs.main}
 
 
-def one_step(task: Task, step_module: nn.Module, opt, scaler, micro: list[dict], procs: Processes, tc: TrainConfig,
-             lr: float, amp: bool, dtype) -> dict[str, float]:
+@dataclass
+class _Micro:
+    batches: list[dict]
+    seconds: float  # waiting for them
+
+
+def _epoch_batches(task: Task, cfg: RefConfig, sched: Schedule, epoch: int, step: int, procs: Processes):
+    """This process's micro-batches of the epoch's remaining steps (an epoch resumed in the middle
+    starts where it stopped), each step's together with the seconds spent waiting for them."""
+    tc = task.train
+    task.dataset.epoch = epoch
+    share = epoch_share(len(task.dataset), sched.per_step, sched.per_epoch, cfg.seed, epoch, procs)
+    done = (step - epoch * sched.per_epoch) * tc.batch * tc.accumulate
+    loader = torch.utils.data.DataLoader(task.dataset, batch_size=tc.batch, sampler=share[done:],
+                                         collate_fn=task.collate, num_workers=cfg.data.workers,
+                                         worker_init_fn=_leave_signals_to_parent)
+    batches = iter(loader)
+    for _ in range(sched.per_epoch - (step - epoch * sched.per_epoch)):
+        t0 = time.perf_counter()
+        micro = [b for b in (next(batches, None) for _ in range(tc.accumulate)) if b is not None]
+        if not micro:
+            return
+        yield _Micro(micro, time.perf_counter() - t0)
+
+
+class _RunLog:
+    """The first process's log.jsonl and progress bar."""
+
+    def __init__(self, out: Path, total: int, step: int, desc: str, *, progress: bool, main: bool):
+        self.meter = Meter(step)
+        self.log = open(out / "log.jsonl", "a") if main else None
+        self.bar = None
+        if progress:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, initial=step, desc=desc, unit="step", file=sys.stderr)
+
+    def step(self, step: int, epoch: int, lr: float, terms: dict, *, data_s: float, model_s: float, last: bool,
+             every: int) -> None:
+        self.meter.add(terms, data_s, model_s)
+        if self.log is not None and (step % every == 0 or last):
+            self.log.write(json.dumps({"step": step, "epoch": epoch, "lr": lr, **self.meter.flush(step)}) + "\n")
+            self.log.flush()
+        if self.bar:
+            self.bar.set_postfix(loss=f"{terms['total']:.3f}", refresh=False)
+            self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar:
+            self.bar.close()
+        if self.log is not None:
+            self.log.close()
+
+
+def one_step(task: Task, stepper: Stepper, micro: list[dict], lr: float) -> dict[str, float]:
     """One optimizer step over the micro-batches (each process its own); returns the step's loss
     terms (of the whole step: summed over micro-batches and processes)."""
+    procs, opt, scaler = stepper.procs, stepper.opt, stepper.scaler
     device = procs.device
     norm = procs.sum(sum(task.counts(b) for b in micro).to(device)) / procs.world
     for g in opt.param_groups:
@@ -323,14 +385,14 @@ def one_step(task: Task, step_module: nn.Module, opt, scaler, micro: list[dict],
     terms: dict[str, float] = {}
     for j, batch in enumerate(micro):
         sync = j == len(micro) - 1 or procs.world == 1
-        with (nullcontext() if sync else step_module.no_sync()):
-            with torch.autocast(device.type, dtype=dtype, enabled=amp):
-                loss, t = step_module(to_device(batch, device), norm)
+        with (nullcontext() if sync else stepper.module.no_sync()):
+            with torch.autocast(device.type, dtype=stepper.dtype, enabled=stepper.amp):
+                loss, t = stepper.module(to_device(batch, device), norm)
             scaler.scale(loss).backward()
         for k, v in t.items():
             terms[k] = terms.get(k, 0.0) + v
     scaler.unscale_(opt)
-    torch.nn.utils.clip_grad_norm_(task.model.parameters(), tc.grad_clip)
+    torch.nn.utils.clip_grad_norm_(task.model.parameters(), task.train.grad_clip)
     scaler.step(opt)
     scaler.update()
     keys = sorted(terms)
@@ -359,7 +421,7 @@ class Meter:
         return row
 
 
-def load_model(checkpoint: str | Path, device=None) -> tuple[PartDetector, Config]:
+def load_detector(checkpoint: str | Path, device=None) -> tuple[PartDetector, RefConfig]:
     """The detector of a checkpoint, in eval mode, with its config."""
     path = Path(checkpoint)
     state = read_checkpoint(path, device or "cpu")

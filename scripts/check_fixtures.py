@@ -38,7 +38,7 @@ def link_fixtures(dst: Path) -> list[str]:
 def run(out: Path, frames: int, size: tuple[int, int], overrides: list[str], progress: bool = True) -> int:
     from datagen.assets.library import asset_roots, resolve_manifest
     from datagen.config import load_config
-    from datagen.pipeline import generate
+    from datagen.pipeline import RunOptions, generate
     from datagen.validate.checks import validate
 
     link_fixtures(out / "models")
@@ -51,18 +51,17 @@ def run(out: Path, frames: int, size: tuple[int, int], overrides: list[str], pro
     for split in ("trainval", "test"):
         cfg.splits[split].scenes = sum(m.split == split for m in man.models)
     t = time.perf_counter()
-    summary = generate(cfg, out / "dataset", progress=progress)
-    tm = summary["timings"]
-    print(f"generated {tm['frames']} frames in {summary['wall_seconds']:.0f} s (Cycles {tm['render_seconds']:.0f} s, "
-          f"shapes {tm['shapes_seconds']:.0f} s)")
+    run = generate(cfg, out / "dataset", RunOptions(progress=progress)).run
+    print(f"generated {run.frames} frames in {run.wall_seconds:.0f} s (Cycles {run.seconds['render']:.0f} s, "
+          f"shapes {run.seconds['shapes']:.0f} s)")
     rep = validate(out / "dataset", deep=True, progress=progress, roots=asset_roots(cfg, man))
-    print(f"validated in {time.perf_counter() - t - summary['wall_seconds']:.0f} s")
+    print(f"validated in {time.perf_counter() - t - run.wall_seconds:.0f} s")
     print(rep.summary())
     worst = defaultdict(lambda: 1.0)
-    for agree, key in zip(rep.deep["part_agreement"], rep.deep["frame_keys"]):
-        meta = json.loads((out / "dataset" / key / "frame.json").read_text())
+    for c in rep.deep:
+        meta = json.loads((out / "dataset" / c.frame / "frame.json").read_text())
         for inst in meta["instances"]:
-            worst[inst["model"]] = min(worst[inst["model"]], agree)
+            worst[inst["model"]] = min(worst[inst["model"]], c.part_agreement)
     missing = sorted({m.id for m in man.models} - set(worst))
     print(f"{len(man.models)} models; part-id agreement, worst frame each model appears in:")
     for m, a in sorted(worst.items()):

@@ -137,9 +137,9 @@ def main(argv=None) -> int:
     data = work / "data"
     runs = [(f"n{n}", n, 0) for n in plan.sizes] + [(f"n{plan.sizes[-1]}-seed1", plan.sizes[-1], 1)]
     steps = Steps(work, 1 + 2 * len(runs) + 1 + 3 * (len(runs) + 1) + 1, not a.no_progress)
-    from refmodel.config import load_config
+    from refmodel.config import load_ref_config
 
-    cfg = load_config(MODEL, plan.model_overrides)
+    cfg = load_ref_config(MODEL, plan.model_overrides)
     steps.run("generate", [["datagen", "generate", "--config", DATA, "--out", data, "--resume", "--no-progress",
                             *plan.data_overrides]], data / "dataset.json" if _complete(data) else None)
     largest = work / "runs" / f"n{plan.sizes[-1]}"

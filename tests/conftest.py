@@ -54,10 +54,10 @@ def manifest(test_config):
 @pytest.fixture(scope="session")
 def tiny_dataset(tmp_path_factory, test_config) -> Path:
     """A dataset from configs/test.yaml (3 scenes, 6 frames), generated once per session."""
-    from datagen.pipeline import generate
+    from datagen.pipeline import RunOptions, generate
 
     out = tmp_path_factory.mktemp("tiny") / "ds"
-    generate(test_config, out, progress=False)
+    generate(test_config, out, RunOptions(progress=False))
     return out
 
 

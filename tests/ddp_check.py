@@ -27,13 +27,13 @@ OVERRIDES = ["model.enc_dropout=0", "model.dec_dropout=0", "model.mlp_dropout=0"
 
 
 def setup(data: str, extra=()):
-    from refmodel.config import load_config
+    from refmodel.config import load_ref_config
     from refmodel.criterion import Criterion
     from refmodel.data import FrameDataset, collate
     from refmodel.model import PartDetector
     from refmodel.train import DetectorStep, Task
 
-    cfg = load_config(REPO / "configs" / "model" / "cpu-tiny.yaml", OVERRIDES + list(extra))
+    cfg = load_ref_config(REPO / "configs" / "model" / "cpu-tiny.yaml", OVERRIDES + list(extra))
     ds = FrameDataset(data, "trainval", cfg, train=True, frames=4)
     torch.manual_seed(0)
     model = PartDetector(cfg.model).double()
@@ -53,7 +53,7 @@ def double(batch: dict) -> dict:
 
 
 def gradients(task, micro, procs, step_module, eval_bn=False) -> dict:
-    from refmodel.train import one_step
+    from refmodel.train import Stepper, one_step
 
     opt = torch.optim.SGD(task.model.parameters(), lr=0.0)
     task.model.train()
@@ -61,8 +61,8 @@ def gradients(task, micro, procs, step_module, eval_bn=False) -> dict:
         for m in task.model.modules():
             if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
                 m.eval()
-    scaler = torch.amp.GradScaler("cuda", enabled=False)
-    one_step(task, step_module, opt, scaler, [double(b) for b in micro], procs, task.train, 0.0, False, torch.float32)
+    stepper = Stepper(step_module, opt, torch.amp.GradScaler("cuda", enabled=False), procs, False, torch.float32)
+    one_step(task, stepper, [double(b) for b in micro], 0.0)
     return {n: p.grad.clone() for n, p in task.model.named_parameters() if p.grad is not None}
 
 

@@ -130,6 +130,6 @@ def test_generation_skips_a_broken_model_and_reports_it(tmp_path, cache_dir):
     for i in range(8):
         s = sample_scene(cfg, man, "trainval", i, pool)
         assert all(inst.model_id != tv[0].id for inst in s.instances)
-        skipped.update(s.log["skipped_models"])
+        skipped.update(s.log.skipped_models)
     assert tv[0].id in skipped and "checksum" in skipped[tv[0].id]
     json.dumps(skipped)

@@ -22,6 +22,7 @@ def test_flip_mirrors_the_motion_and_keeps_opening_positive(fixture_models, mid)
     m = fixture_models[mid]
     plain = make_instance(m, False, np.ones(3))
     flipped = make_instance(m, True, np.ones(3))
+    assert len(plain.parts) > 1 and len(flipped.parts) == len(plain.parts)  # an articulated part to compare
     for a, b in zip(plain.parts[1:], flipped.parts[1:]):
         pts = a.points(0.0, 2000)
         assert np.allclose(b.points(0.0, 2000), pts * [-1, 1, 1], atol=1e-9)

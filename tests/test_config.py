@@ -9,10 +9,18 @@ from datagen.config import ConfigError, load_config
 from conftest import REPO
 
 
-@pytest.mark.parametrize("name", ["default.yaml", "paper.yaml", "test.yaml"])
-def test_shipped_configs_load(name):
+@pytest.mark.parametrize("name", ["default.yaml", "paper.yaml", "test.yaml", "fitness.yaml"])
+def test_shipped_configs_load_with_the_papers_field_of_view(name):
     cfg = load_config(REPO / "configs" / name)
-    assert cfg.camera.hfov_deg == pytest.approx(86.64) or name == "test.yaml"
+    assert cfg.camera.hfov_deg == pytest.approx(86.64)
+
+
+@pytest.mark.parametrize("name", ["cpu-tiny.yaml", "cpu-small.yaml", "gpu.yaml", "paper.yaml"])
+def test_shipped_model_configs_load(name):
+    from refmodel.config import load_ref_config
+
+    cfg = load_ref_config(REPO / "configs" / "model" / name)
+    assert cfg.name == name.removesuffix(".yaml") and cfg.data.mask == "predicted"
 
 
 def test_paper_config_has_the_papers_numbers():

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from datagen.io import Dataset
-from datagen.pipeline import generate
+from datagen.pipeline import RunOptions, generate
 from datagen.validate.checks import validate
 
 from conftest import REPO
@@ -29,8 +29,8 @@ def _frames(root):
 def test_tiny_dataset_validates_deep(tiny_dataset):
     rep = validate(tiny_dataset, deep=True)
     assert rep.ok, rep.summary()
-    assert rep.frames == 6 and rep.scenes == 3 and rep.deep["frames"] == 6
-    assert max(rep.deep["depth_median_mm"]) < 1.0 and min(rep.deep["part_agreement"]) >= 0.99
+    assert rep.frames == 6 and rep.scenes == 3 and len(rep.deep) == 6
+    assert max(c.depth_median_mm for c in rep.deep) < 1.0 and min(c.part_agreement for c in rep.deep) >= 0.99
 
 
 def test_dataset_json_counts(tiny_dataset):
@@ -43,7 +43,7 @@ def test_same_seed_same_labels_whatever_the_workers(tiny_dataset, test_config, t
     """Same config and seed, two workers running scenes in whatever order: identical frames."""
     cfg = test_config.model_copy(deep=True)
     cfg.workers = 2
-    generate(cfg, tmp_path / "b", progress=False)
+    generate(cfg, tmp_path / "b", RunOptions(progress=False))
     a, b = _frames(tiny_dataset), _frames(tmp_path / "b")
     assert a.keys() == b.keys() and len(a) == 6
     for k in a:
@@ -55,7 +55,7 @@ def test_other_seed_other_scenes(tiny_dataset, test_config, tmp_path):
     cfg = test_config.model_copy(deep=True)
     cfg.seed = 1
     cfg.splits = {"test": cfg.splits["test"]}
-    generate(cfg, tmp_path / "c", progress=False, shapes=False)
+    generate(cfg, tmp_path / "c", RunOptions(progress=False, shapes=False))
     a = json.loads((tiny_dataset / "test" / "000000" / "scene.json").read_text())
     c = json.loads((tmp_path / "c" / "test" / "000000" / "scene.json").read_text())
     assert a["instances"] != c["instances"]
@@ -98,14 +98,14 @@ def test_validator_rejects_corrupted_copies(tiny_dataset, tmp_path):
     data = (bad / frame / "part.png").read_bytes()
     (bad / frame / "part.png").write_bytes(data[: len(data) // 2])
     rep = validate(bad)
-    assert not rep.ok and any("part.png cannot be read" in e for e in rep.errors)
+    assert not rep.ok and any("part.png cannot be read" in str(e) for e in rep.errors)
 
     bad = _copy(tiny_dataset, tmp_path / "key")
     meta = json.loads((bad / frame / "frame.json").read_text())
     del meta["parts"][0]["box_closed"]
     (bad / frame / "frame.json").write_text(json.dumps(meta))
     rep = validate(bad)
-    assert not rep.ok and any("missing key 'box_closed'" in e for e in rep.errors)
+    assert not rep.ok and any("missing key 'box_closed'" in str(e) for e in rep.errors)
 
     bad = _copy(tiny_dataset, tmp_path / "rot")
     meta = json.loads((bad / frame / "frame.json").read_text())
@@ -113,7 +113,7 @@ def test_validator_rejects_corrupted_copies(tiny_dataset, tmp_path):
     meta["parts"][0]["box"]["rotation"] = (R @ np.diag([1.0, 1.0, -1.0])).tolist()  # a reflection
     (bad / frame / "frame.json").write_text(json.dumps(meta))
     rep = validate(bad)
-    assert not rep.ok and any("not a proper rotation" in e for e in rep.errors)
+    assert not rep.ok and any("not a proper rotation" in str(e) for e in rep.errors)
 
     bad = _copy(tiny_dataset, tmp_path / "state")
     meta = json.loads((bad / frame / "frame.json").read_text())
@@ -121,7 +121,7 @@ def test_validator_rejects_corrupted_copies(tiny_dataset, tmp_path):
     j["state"] = j["state_max"] + 0.5
     (bad / frame / "frame.json").write_text(json.dumps(meta))
     rep = validate(bad)
-    assert not rep.ok and any("outside [0, state_max" in e for e in rep.errors)
+    assert not rep.ok and any("outside [0, state_max" in str(e) for e in rep.errors)
 
     bad = _copy(tiny_dataset, tmp_path / "mask")
     from datagen.fileio import read_png, write_png
@@ -130,7 +130,7 @@ def test_validator_rejects_corrupted_copies(tiny_dataset, tmp_path):
     part[part > 0] = 999
     write_png(bad / frame / "part.png", part.astype(np.uint16))
     rep = validate(bad)
-    assert not rep.ok and any("999" in e for e in rep.errors)
+    assert not rep.ok and any("999" in str(e) for e in rep.errors)
 
 
 def test_deep_validation_catches_wrong_labels(tiny_dataset, tmp_path):
@@ -142,7 +142,7 @@ def test_deep_validation_catches_wrong_labels(tiny_dataset, tmp_path):
     write_depth_exr(f.parent / "depth.exr", np.where(d > 0, d + 0.01, 0).astype(np.float32))
     assert validate(bad).ok  # structurally fine ...
     rep = validate(bad, deep=True)  # ... but 1 cm off the geometry
-    assert not rep.ok and any("depth differs" in e for e in rep.errors)
+    assert not rep.ok and any("depth differs" in str(e) for e in rep.errors)
 
 
 @pytest.mark.parametrize("kill_at, finished_scenes", [("scene_done:1", 1), ("frame_file:7", 0)])

@@ -26,7 +26,9 @@ def test_cv2_is_a_4x_build_with_exr():
 
 
 def test_opencv_reads_every_frame_file_as_documented(tiny_dataset):
-    for ref in Dataset(tiny_dataset).frames():
+    refs = Dataset(tiny_dataset).frames()
+    assert len(refs) == 6
+    for ref in refs:
         d = ref.path
         depth = cv2.imread(str(d / "depth.exr"), cv2.IMREAD_UNCHANGED)
         ours = read_depth_exr(d / "depth.exr")
@@ -49,7 +51,9 @@ def _freeimage():
 def test_imageio_freeimage_reads_the_depth(tiny_dataset):
     import imageio.v2 as iio
 
-    for ref in Dataset(tiny_dataset).frames():
+    refs = Dataset(tiny_dataset).frames()
+    assert len(refs) == 6
+    for ref in refs:
         depth = iio.imread(ref.path / "depth.exr", format="EXR-FI")
         assert depth.dtype == np.float32 and np.array_equal(depth, read_depth_exr(ref.path / "depth.exr"))
 

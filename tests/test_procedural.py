@@ -53,6 +53,7 @@ def test_models_are_closed_at_rest_and_front_facing(library, category):
 
 def test_variants_differ_by_seed(library):
     _, models = library
+    assert set(models) == set(CATEGORIES)
     for c in CATEGORIES:
         sizes = {tuple(np.round(m.bounds()[1] - m.bounds()[0], 3)) for m in models[c]}
         assert len(sizes) > SEEDS // 2, c
@@ -81,6 +82,7 @@ def test_knobs_buttons_and_turntables_are_frozen(library):
 def test_same_seed_same_files(tmp_path):
     a = build_model("storage", 7, tmp_path / "a")
     b = build_model("storage", 7, tmp_path / "b")
-    for f in sorted(a.rglob("*")):
-        if f.is_file():
-            assert f.read_bytes() == (b / f.relative_to(a)).read_bytes(), f
+    files = [f for f in sorted(a.rglob("*")) if f.is_file()]
+    assert len(files) >= 5 and len(files) == sum(1 for f in b.rglob("*") if f.is_file())
+    for f in files:
+        assert f.read_bytes() == (b / f.relative_to(a)).read_bytes(), f

@@ -186,7 +186,7 @@ def test_train_and_val_lists(tiny_dataset, test_config, tmp_path):
     assert validate(ds).ok
     (ds / "val.txt").write_text("")
     rep = validate(ds)
-    assert not rep.ok and any("train.txt + val.txt differ" in e for e in rep.errors)
+    assert not rep.ok and any("train.txt + val.txt differ" in str(e) for e in rep.errors)
 
 
 @pytest.mark.heavy

@@ -10,7 +10,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from refmodel.boxes import corners, rotation_from_6d, rotation_to_6d  # noqa: E402
-from refmodel.config import ConfigError, load_config  # noqa: E402
+from refmodel.config import ConfigError, load_ref_config  # noqa: E402
 from refmodel.matcher import hungarian_match, match_cost  # noqa: E402
 from refmodel.ops import ball_query, furthest_point_sample, furthest_point_sample_plain  # noqa: E402
 
@@ -81,14 +81,14 @@ def test_matcher_finds_the_cheapest_assignment():
 
 def test_config_errors_name_the_key():
     with pytest.raises(ConfigError, match="model.dec_layers = 0"):
-        load_config(TINY, ["model.dec_layers=0"])
+        load_ref_config(TINY, ["model.dec_layers=0"])
     with pytest.raises(ConfigError, match="unknown key 'model.widht'"):
-        load_config(TINY, ["model.widht=3"])
+        load_ref_config(TINY, ["model.widht=3"])
 
 
 @pytest.fixture(scope="module")
 def tiny_cfg():
-    return load_config(TINY)
+    return load_ref_config(TINY)
 
 
 def _part_points(sample, frame):

@@ -59,6 +59,7 @@ def test_yaw_floor_and_gaps(scenes, test_config):
 
 def test_swept_parts_do_not_interpenetrate(scenes):
     """3D check: no vertex of one instance's swept parts lies inside another instance's hull."""
+    assert sum(len(s.instances) > 1 for s in scenes[:60]) >= 5  # scenes with neighbours to check
     for s in scenes[:60]:
         hulls = []
         for inst in s.instances:
@@ -72,6 +73,7 @@ def test_swept_parts_do_not_interpenetrate(scenes):
 
 
 def test_room_holds_instances_and_cameras(scenes):
+    assert scenes and all(s.instances and s.cameras for s in scenes)
     for s in scenes:
         (x0, x1), (z0, z1) = s.room.x, s.room.z
         for inst in s.instances:
@@ -111,6 +113,7 @@ def test_camera_constraints(scenes, test_config):
 
 def test_every_frame_has_a_non_ignored_instance(scenes, test_config):
     v = test_config.visibility
+    assert sum(len(s.cameras) for s in scenes) >= len(scenes)
     for s in scenes:
         for c in s.cameras:
             assert any(not d.ignored for d in c.visibility.values())

@@ -60,6 +60,7 @@ def procedural_models(tmp_path_factory):
 
 
 def test_procedural_parts_are_exact_closed_volumes(procedural_models, cache_dir):
+    assert len(procedural_models) >= 5
     for model in procedural_models:
         path = build_asset_shapes(model, True, SC, cache_dir)
         for p in asset_parts(model, True):

@@ -35,3 +35,33 @@ def test_the_checker_catches_each_kind_of_violation(tmp_path):
     assert "camera (rank 5) imports visibility (rank 5)" in bad
     assert "refmodel imports datagen.geometry" in bad
     assert "import cycle" in bad  # pipeline imports geometry, which now imports pipeline
+
+
+import structure_rules  # noqa: E402
+
+
+def test_functions_are_short_take_few_positional_arguments_and_the_box_table_is_defined_once():
+    assert structure_rules.violations() == []
+
+
+def test_the_shape_checker_catches_each_kind_of_violation(tmp_path):
+    import shutil
+
+    for pkg in ("datagen", "refmodel"):
+        shutil.copytree(REPO / pkg, tmp_path / pkg, ignore=shutil.ignore_patterns("__pycache__"))
+    long_body = "\n".join(f"    x{k} = {k}" for k in range(85))
+    plant = {
+        "datagen/geometry.py": f"def too_long():\n{long_body}\n    return 0\n"
+                               "def too_many(a, b, c, d, e, f, g, h):\n    return a\n",
+        "refmodel/kpf.py": "SIGNS2 = [[(k >> 2) & 1, (k >> 1) & 1, k & 1] for k in range(8)]\n"
+                           "def my_corners(c, s):\n    return c + SIGNS * s\n",
+    }
+    for f, code in plant.items():
+        p = tmp_path / f
+        p.write_text(p.read_text() + "\n\n" + code)
+    bad = "\n".join(structure_rules.violations(tmp_path))
+    assert "too_long: 87 lines (more than 80)" in bad
+    assert "too_many: 8 positional parameters" in bad
+    assert "refmodel/kpf.py: a second definition of the box corner table" in bad
+    assert "my_corners: box corners computed again" in bad
+    assert structure_rules.violations() == []  # and the real tree has none

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..assets.model import ArticulatedModel, Part, load_mesh
+from ..assets.model import ArticulatedModel, ModelPart, mesh_points
 from ..config import AugmentConfig
 from ..geometry import foot_on_line, joint_motion, normalize, rigid, rot_y, transform_points
 
@@ -67,13 +67,7 @@ class PartSpec:
     def points(self, state: float | None = None, max_points: int = 5000) -> np.ndarray:
         """Surface vertices (object frame) at ``state``; subsampled evenly for sweeps."""
         M = self.motion(state)
-        pts = []
-        for v in self.visuals:
-            verts = load_mesh(v.mesh).vertices
-            if len(verts) > max_points:
-                verts = verts[np.linspace(0, len(verts) - 1, max_points).astype(int)]
-            pts.append(transform_points(M @ np.asarray(v.object_from_mesh), verts))
-        return np.concatenate(pts)
+        return mesh_points(((v.mesh, M @ np.asarray(v.object_from_mesh)) for v in self.visuals), max_points)
 
     def sweep_points(self, step: float = np.radians(10), max_points: int = 2000) -> np.ndarray:
         """Vertices at states from closed to current: the space the opening moves through."""
@@ -153,7 +147,7 @@ def linear_map(flip: bool, scale) -> np.ndarray:
     return np.diag(list(np.asarray(scale, dtype=np.float64)) + [1.0]) @ (FLIP if flip else np.eye(4))
 
 
-def transformed_joint(part: Part, L: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+def transformed_joint(part: ModelPart, L: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Axis, origin and length factor of a part's joint under the linear map L (flip, scale)."""
     a = np.asarray(part.joint.axis, dtype=np.float64)
     La = L @ a
@@ -165,15 +159,9 @@ def transformed_joint(part: Part, L: np.ndarray) -> tuple[np.ndarray, np.ndarray
     return axis, origin, factor
 
 
-def part_points(part: Part, L4: np.ndarray, max_points: int = 20000) -> np.ndarray:
+def part_points(part: ModelPart, L4: np.ndarray, max_points: int = 20000) -> np.ndarray:
     """Surface vertices of a part at the closed state under the 4x4 map L4."""
-    pts = []
-    for v in part.visuals:
-        verts = load_mesh(v.mesh).vertices
-        if len(verts) > max_points:
-            verts = verts[np.linspace(0, len(verts) - 1, max_points).astype(int)]
-        pts.append(transform_points(L4 @ v.object_from_mesh, verts))
-    return np.concatenate(pts)
+    return mesh_points(((v.mesh, L4 @ v.object_from_mesh) for v in part.visuals), max_points)
 
 
 def hull_points(points: np.ndarray) -> np.ndarray:
@@ -342,10 +330,10 @@ def parts_collide(inst: InstanceSpec, limit: float) -> bool:
 
 
 def sample_instance(model: ArticulatedModel, rng: np.random.Generator, cfg: AugmentConfig,
-                    log: dict | None = None) -> InstanceSpec:
+                    log=None) -> InstanceSpec:
     """Random flip, resize (``sample_scale``), and articulation U(0, d_max); the states are
-    drawn again while two articulated parts interpenetrate (counted in ``log``
-    ["state_resamples"]), at most ``state_tries`` times, then every part closes."""
+    drawn again while two articulated parts interpenetrate (counted in ``log.state_resamples``,
+    a scene's SamplingLog), at most ``state_tries`` times, then every part closes."""
     flip = bool(rng.random() < cfg.flip_probability)
     scale = sample_scale(model, rng, cfg)
     inst = make_instance(model, flip, scale, cfg=cfg, rng=rng)
@@ -355,7 +343,7 @@ def sample_instance(model: ArticulatedModel, rng: np.random.Generator, cfg: Augm
         if not parts_collide(inst, cfg.max_part_overlap):
             return inst
         if log is not None:
-            log["state_resamples"] = log.get("state_resamples", 0) + 1
+            log.state_resamples += 1
         for p in inst.parts:  # the same draws make_instance makes, the geometry unchanged
             if p.state_max > 0:
                 p.state = float(rng.uniform(0.0, p.state_max))

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..geometry import foot_on_line, joint_motion, transform_points
-from .model import ArticulatedModel, load_mesh
+from .model import ArticulatedModel, mesh_points
 
 
 @dataclass
@@ -37,13 +37,7 @@ class Front:
 
 
 def _points(part, max_points: int = 3000) -> np.ndarray:
-    pts = []
-    for v in part.visuals:
-        verts = load_mesh(v.mesh).vertices
-        if len(verts) > max_points:
-            verts = verts[np.linspace(0, len(verts) - 1, max_points).astype(int)]
-        pts.append(transform_points(v.object_from_mesh, verts))
-    return np.concatenate(pts)
+    return mesh_points(((v.mesh, v.object_from_mesh) for v in part.visuals), max_points)
 
 
 def part_vote(part, body_mid_y: float) -> tuple[np.ndarray, float] | None:

@@ -9,6 +9,7 @@ from yourdfpy's parse of the same file and are read by trimesh.
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,7 @@ from ..categories import PARTNET_TO_CATEGORY
 from ..config import FreezeConfig
 from ..geometry import foot_on_line, rigid, rot_y, rpy_matrix, transform_points
 from .kinematics import Kinematics
-from .model import ArticulatedModel, AssetError, Joint, Part, Visual, load_mesh
+from .model import ArticulatedModel, AssetError, ModelJoint, ModelPart, Visual, mesh_points
 from .urdf import Link, model_checksum, parse_urdf, read_meta, read_semantics
 
 # PartNet-Mobility roots every model with a fixed joint of this rpy, which turns the
@@ -76,13 +77,8 @@ def _group_parts(links: dict[str, Link], semantics, freeze: FreezeConfig, urdf: 
 
 
 def _vertices(visuals, base_from_link: dict[str, np.ndarray], max_points: int = 4000) -> np.ndarray:
-    pts = []
-    for link, path, T in visuals:
-        v = load_mesh(path).vertices
-        if len(v) > max_points:
-            v = v[np.linspace(0, len(v) - 1, max_points).astype(int)]
-        pts.append(transform_points(base_from_link[link] @ T, v))
-    return np.concatenate(pts) if pts else np.zeros((0, 3))
+    """Vertices of (link, mesh, link_from_mesh) visuals in the base frame."""
+    return mesh_points(((path, base_from_link[link] @ T) for link, path, T in visuals), max_points)
 
 
 def _union_volume(a: np.ndarray, b: np.ndarray) -> float:
@@ -107,105 +103,157 @@ def load_model(model_dir: str | Path, freeze: FreezeConfig | None = None, model_
         raise UnsupportedCategory(f"{model_dir / 'meta.json'}: model_cat '{pm_cat}' is not one of the ten categories")
     category = PARTNET_TO_CATEGORY[pm_cat]
     model_id = model_id or (f"pm-{model_dir.name}" if source == "partnet" else model_dir.name)
-    semantics = read_semantics(model_dir)
     links = parse_urdf(urdf)
     allowed = tuple(rules[category].joint_types) if rules and category in rules else None
-    owner, frozen = _group_parts(links, semantics, freeze, urdf, allowed, category)
+    owner, frozen = _group_parts(links, read_semantics(model_dir), freeze, urdf, allowed, category)
     kin = Kinematics(urdf)
     for name in links:
         if name not in kin.links:
             raise AssetError(f"{urdf}: link '{name}' is not in SAPIEN's articulation")
+    m = _Model(urdf, links, kin, *_part_groups(links, owner, urdf), _rest_state(links))
+    kin.set(m.q)
+    if freeze.min_size > 0:
+        frozen += _freeze_small(m, freeze.min_size)
+    base_pts = _vertices(m.visuals(m.groups[""]), {n: kin.link_pose(n) for n in links})
+    closed = {}
+    for r in m.part_roots:
+        closed[r] = _closed_state(m, r, base_pts)
+        m.q[r] = closed[r].q
+    parts = _assemble_parts(m, closed, yaw_deg)
+    return ArticulatedModel(model_id, category, source, str(model_dir), parts, frozen, pm_cat, model_checksum(model_dir),
+                            yaw_deg)
 
+
+@dataclass
+class _Model:
+    """A URDF on the way to an ArticulatedModel: its links, SAPIEN's kinematics, the part each
+    link belongs to (root link -> members; "" the base) and the joint values it rests at."""
+
+    urdf: Path
+    links: dict[str, Link]
+    kin: Kinematics
+    part_roots: list[str]
+    groups: dict[str, list[str]]
+    q: dict[str, float]
+
+    def visuals(self, members) -> list:
+        """(link, mesh path, link_from_mesh) of the member links."""
+        return [(n, path, T) for n in members for path, T in self.links[n].visuals]
+
+
+@dataclass
+class _Closed:
+    """Where a part's joint is closed, which way it opens (+1 / -1) and how far it can."""
+
+    q: float
+    sign: float
+    open_range: float
+
+
+def _part_groups(links: dict[str, Link], owner: dict[str, str], urdf: Path) -> tuple[list[str], dict[str, list[str]]]:
+    """The articulated parts' root links (shallow first) and each part's links, root first."""
     part_roots = sorted({p for p in owner.values() if p}, key=lambda n: (len(n), n))
     groups = {"": [n for n in links if owner[n] == ""]}
-    for r in part_roots:  # the part's root link first
+    for r in part_roots:
         groups[r] = [r] + [n for n in links if owner[n] == r and n != r]
     for r, members in groups.items():
         if not any(links[n].visuals for n in members):
             what = "base" if r == "" else f"part at link '{r}'"
             raise AssetError(f"{urdf}: {what} has no visual geometry")
+    return part_roots, groups
 
-    # Frozen and fixed joints rest at 0 (clipped into their limits).
+
+def _rest_state(links: dict[str, Link]) -> dict[str, float]:
+    """Frozen and fixed joints rest at 0 (clipped into their limits); an unfrozen turntable
+    (continuous) becomes a revolute joint over a full turn from its rest pose."""
     q: dict[str, float] = {}
-    for name, l in links.items():
-        if l.joint_type in ("revolute", "prismatic"):
-            q[name] = float(np.clip(0.0, l.lower, l.upper))
-        elif l.joint_type == "continuous":  # an unfrozen turntable turns freely from its rest pose
-            l.joint_type, l.lower, l.upper = "revolute", 0.0, 2 * np.pi
+    for name, link in links.items():
+        if link.joint_type in ("revolute", "prismatic"):
+            q[name] = float(np.clip(0.0, link.lower, link.upper))
+        elif link.joint_type == "continuous":
+            link.joint_type, link.lower, link.upper = "revolute", 0.0, 2 * np.pi
+    return q
 
-    def vis(members):
-        return [(n, p, T) for n in members for p, T in links[n].visuals]
 
-    kin.set(q)
-    poses = {n: kin.link_pose(n) for n in links}
-    if freeze.min_size > 0:
-        for r in list(part_roots):
-            pts = _vertices(vis(groups[r]), poses)
-            if np.max(pts.max(0) - pts.min(0)) < freeze.min_size:
-                part_roots.remove(r)
-                groups[""] += groups.pop(r)
-                frozen.append({"link": r, "joint": links[r].joint_name, "into": "base",
-                               "reason": f"smaller than {freeze.min_size} m"})
-    base_pts = _vertices(vis(groups[""]), poses)
+def _freeze_small(m: _Model, min_size: float) -> list[dict]:
+    """Parts whose largest side is below ``min_size`` join the base; returns the freeze records."""
+    poses = {n: m.kin.link_pose(n) for n in m.links}
+    frozen = []
+    for r in list(m.part_roots):
+        pts = _vertices(m.visuals(m.groups[r]), poses)
+        if np.max(pts.max(0) - pts.min(0)) < min_size:
+            m.part_roots.remove(r)
+            m.groups[""] += m.groups.pop(r)
+            frozen.append({"link": r, "joint": m.links[r].joint_name, "into": "base",
+                           "reason": f"smaller than {min_size} m"})
+    return frozen
 
-    closed: dict[str, tuple[float, float, float]] = {}  # part root -> (q_closed, sign, range)
-    for r in part_roots:
-        l = links[r]
-        lo, hi = l.lower, l.upper
-        if hi - lo < 1e-9:
-            raise AssetError(f"{urdf}: joint '{l.joint_name}': limits [{lo}, {hi}] leave no motion")
 
-        def part_pts(value):
-            kin.set({**q, r: value})
-            return _vertices(vis(groups[r]), {n: kin.link_pose(n) for n in groups[r]})
+def _closed_state(m: _Model, r: str, base_pts: np.ndarray) -> _Closed:
+    """Closed = most compact with the body; near-ties (a door folding flat against the body
+    below it) go to the state nearest the mesh's rest pose q = 0."""
+    link = m.links[r]
+    low, high = link.lower, link.upper
+    if high - low < 1e-9:
+        raise AssetError(f"{m.urdf}: joint '{link.joint_name}': limits [{low}, {high}] leave no motion")
 
-        # Closed = most compact with the body; near-ties (a door folding flat against
-        # the body below it) go to the state nearest the mesh's rest pose q = 0.
-        cands = [lo, hi] + ([0.0] if lo < 0.0 < hi else [])
-        vols = np.array([_union_volume(base_pts, part_pts(c)) for c in cands])
-        near = [c for c, v in zip(cands, vols) if v <= vols.min() * (1 + CLOSED_TIE)]
-        qc = min(near, key=abs)
-        if qc == lo:
-            sign = 1.0
-        elif qc == hi:
-            sign = -1.0
-        else:  # closed inside the range: open towards the side that leaves the body
-            step = 0.25 * min(hi - qc, qc - lo)
-            sign = 1.0 if _union_volume(base_pts, part_pts(qc + step)) >= _union_volume(base_pts, part_pts(qc - step)) else -1.0
-        rng_ = (hi - qc) if sign > 0 else (qc - lo)
-        closed[r] = (qc, sign, rng_)
-        q[r] = qc
+    def part_pts(value):
+        m.kin.set({**m.q, r: value})
+        return _vertices(m.visuals(m.groups[r]), {n: m.kin.link_pose(n) for n in m.groups[r]})
 
-    kin.set(q)
-    base_from_link = {n: kin.link_pose(n) for n in links}
-    all_pts = _vertices(vis(list(links)), base_from_link, max_points=100000)
+    cands = [low, high] + ([0.0] if low < 0.0 < high else [])
+    vols = np.array([_union_volume(base_pts, part_pts(c)) for c in cands])
+    near = [c for c, v in zip(cands, vols) if v <= vols.min() * (1 + CLOSED_TIE)]
+    q_closed = min(near, key=abs)
+    if q_closed == low:
+        sign = 1.0
+    elif q_closed == high:
+        sign = -1.0
+    else:  # closed inside the range: open towards the side that leaves the body
+        step = 0.25 * min(high - q_closed, q_closed - low)
+        out_up = _union_volume(base_pts, part_pts(q_closed + step))
+        sign = 1.0 if out_up >= _union_volume(base_pts, part_pts(q_closed - step)) else -1.0
+    return _Closed(q_closed, sign, (high - q_closed) if sign > 0 else (q_closed - low))
+
+
+def _object_frame(m: _Model, yaw_deg: float) -> tuple[np.ndarray, np.ndarray, dict[str, np.ndarray]]:
+    """The object frame (docs/FORMAT.md: x right, y up, z front, on the floor, centred): the turn
+    from the base, object_from_base, and each link's pose in the base at the closed state."""
+    m.kin.set(m.q)
+    base_from_link = {n: m.kin.link_pose(n) for n in m.links}
+    all_pts = _vertices(m.visuals(list(m.links)), base_from_link, max_points=100000)
     turn = rot_y(np.radians(yaw_deg)) @ OBJECT_FROM_BASE_ROTATION
     rotated = all_pts @ turn.T
-    lo_, hi_ = rotated.min(0), rotated.max(0)
-    shift = -np.array([(lo_[0] + hi_[0]) / 2, lo_[1], (lo_[2] + hi_[2]) / 2])
-    object_from_base = rigid(turn, shift)
+    low, high = rotated.min(0), rotated.max(0)
+    shift = -np.array([(low[0] + high[0]) / 2, low[1], (low[2] + high[2]) / 2])
+    return turn, rigid(turn, shift), base_from_link
 
+
+def _assemble_parts(m: _Model, closed: dict[str, _Closed], yaw_deg: float) -> list[ModelPart]:
+    """The base and each articulated part in the object frame: visuals, joint, checked bounds."""
+    turn, object_from_base, base_from_link = _object_frame(m, yaw_deg)
     parts = []
-    for k, r in enumerate([""] + part_roots):
-        members = groups[r]
-        visuals = [Visual(p, object_from_base @ base_from_link[n] @ T, n) for n, p, T in vis(members)]
+    for k, r in enumerate([""] + m.part_roots):
+        members = m.groups[r]
+        visuals = [Visual(p, object_from_base @ base_from_link[n] @ T, n) for n, p, T in m.visuals(members)]
         if r == "":
-            joint = Joint("fixed", np.zeros(3), np.zeros(3))
+            joint = ModelJoint("fixed", np.zeros(3), np.zeros(3))
             name = "base"
         else:
-            qc, sign, rng_ = closed[r]
-            point, direction = kin.joint_frame(r)
-            axis = sign * (turn @ direction)
+            c = closed[r]
+            point, direction = m.kin.joint_frame(r)
+            axis = c.sign * (turn @ direction)
             origin = transform_points(object_from_base, point[None])[0]
-            jt = links[r].joint_type
-            joint = Joint(jt, axis / np.linalg.norm(axis), origin, links[r].joint_name, qc, sign, rng_)
-            name = links[r].label or r
-        part = Part(k, name, members, joint, visuals)
+            link = m.links[r]
+            joint = ModelJoint(link.joint_type, axis / np.linalg.norm(axis), origin, link.joint_name, c.q, c.sign,
+                          c.open_range)
+            name = link.label or r
+        part = ModelPart(k, name, members, joint, visuals)
         b = part.bounds()
         if not np.all(np.isfinite(b)) or np.any(b[1] - b[0] <= 1e-6):
-            raise AssetError(f"{urdf}: part '{name}' (links {members}) has zero size {np.round(b[1] - b[0], 6).tolist()}")
+            raise AssetError(f"{m.urdf}: part '{name}' (links {members}) has zero size "
+                             f"{np.round(b[1] - b[0], 6).tolist()}")
         if joint.type == "revolute":
             joint.origin = foot_on_line(b.mean(0), joint.origin, joint.axis)
         parts.append(part)
-    return ArticulatedModel(model_id, category, source, str(model_dir), parts, frozen, pm_cat, model_checksum(model_dir),
-                            yaw_deg)
+    return parts

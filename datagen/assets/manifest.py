@@ -129,7 +129,7 @@ def assign_splits(entries: list[ModelEntry], test_fraction: float = 0.2) -> None
             e.split = "test" if k < n_test else "trainval"
 
 
-def index_models(root: str | Path, source: str, freeze: FreezeConfig | None = None, test_fraction: float = 0.2,
+def index_models(root: str | Path, source: str, freeze: FreezeConfig | None = None, test_fraction: float = 0.2, *,
                  progress: bool = False, rules: dict | None = None, align: bool | None = None,
                  reference: "Manifest | None" = None) -> Manifest:
     """Load every model folder under ``root`` once; keep the usable ones, report the rest.

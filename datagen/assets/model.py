@@ -30,7 +30,7 @@ class Visual:
 
 
 @dataclass
-class Joint:
+class ModelJoint:
     """A part's joint in the object frame; positive state opens, 0 is closed."""
 
     type: str  # fixed | revolute | prismatic
@@ -54,11 +54,11 @@ class Joint:
 
 
 @dataclass
-class Part:
+class ModelPart:
     index: int  # 0 is the base part
     name: str
     links: list[str]
-    joint: Joint
+    joint: ModelJoint
     visuals: list[Visual] = field(default_factory=list)
 
     def bounds(self) -> np.ndarray:
@@ -74,14 +74,14 @@ class ArticulatedModel:
     category: str
     source: str  # partnet | procedural
     path: str
-    parts: list[Part]
+    parts: list[ModelPart]
     frozen: list[dict] = field(default_factory=list)  # joints folded into a parent part, and why
     partnet_category: str = ""
     checksum: str = ""
     yaw_deg: float = 0.0  # turn about +y applied at loading (alignment), degrees
 
     @property
-    def articulated(self) -> list[Part]:
+    def articulated(self) -> list[ModelPart]:
         return [p for p in self.parts if p.joint.type != "fixed"]
 
     def bounds(self) -> np.ndarray:
@@ -104,6 +104,18 @@ def load_mesh(path: str) -> trimesh.Trimesh:
     if not np.all(np.isfinite(m.vertices)):
         raise AssetError(f"{p}: mesh file has non-finite vertices")
     return trimesh.Trimesh(vertices=np.asarray(m.vertices, np.float64), faces=np.asarray(m.faces), process=False)
+
+
+def mesh_points(pieces, max_points: int) -> np.ndarray:
+    """The vertices of meshes ``(path, 4x4 map)`` under their maps, each mesh's evenly
+    subsampled to at most ``max_points``: what bounds, sweeps and fronts are measured on."""
+    pts = []
+    for path, T in pieces:
+        v = load_mesh(path).vertices
+        if len(v) > max_points:
+            v = v[np.linspace(0, len(v) - 1, max_points).astype(int)]
+        pts.append(transform_points(T, v))
+    return np.concatenate(pts) if pts else np.zeros((0, 3))
 
 
 @lru_cache(maxsize=256)

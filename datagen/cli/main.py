@@ -61,7 +61,7 @@ def _shard(text: str | None):
 
 
 def cmd_generate(args) -> int:
-    from ..pipeline import ConfigMismatch, OutputExists, OutputLocked, generate, recorded_config, recorded_shard
+    from ..pipeline import ConfigMismatch, OutputExists, OutputLocked, RunOptions, generate, recorded_config, recorded_shard
     from ..stopping import Stopped
 
     cfg = _config(args, recorded=recorded_config(Path(args.out)) if args.resume else None)
@@ -73,9 +73,10 @@ def cmd_generate(args) -> int:
             print(f"config error: --split {bad[0]!r} is not in the config's splits {sorted(cfg.splits)}", file=sys.stderr)
             return EXIT_CONFIG
     try:
-        summary = generate(cfg, args.out, splits, resume=args.resume, progress=not args.no_progress, check=args.check,
-                           executor=args.executor, address=args.address, shard=shard,
-                           verbose=args.verbose, workers=args.workers)
+        opts = RunOptions(splits=tuple(splits) if splits else None, resume=args.resume, progress=not args.no_progress,
+                          check=args.check, executor=args.executor, address=args.address, shard=shard,
+                          verbose=args.verbose, workers=args.workers)
+        result = generate(cfg, args.out, opts)
     except (OutputExists, OutputLocked, ConfigMismatch) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_CONFIG
@@ -92,32 +93,34 @@ def cmd_generate(args) -> int:
         print(f"error: no space left on the device ({e.filename or e.strerror}); the finished scenes are kept, "
               "free some space and run again with --resume", file=sys.stderr)
         return EXIT_DISK
-    t = summary["timings"]
-    run = summary["run"]
-    frames = t["frames"]
-    wall = summary["wall_seconds"]
-    print(f"wrote {args.out}: " + ", ".join(f"{s} {v['scenes']} scenes / {v['frames']} frames"
-                                            for s, v in summary["splits"].items()))
-    if frames:
-        print(f"this run ({run['executor']}, {run['workers']} workers): {frames} frames of {run['scenes']} scenes in "
-              f"{wall:.1f} s ({run['frames_per_second']:.3f} frames/s; Cycles {t['render_seconds'] / frames:.2f} s/frame; "
-              "seconds by stage: " + ", ".join(f"{k} {v:.1f}" for k, v in run["seconds"].items() if v) + ")")
-    if summary["camera_rejections"]:
-        print("cameras rejected by reason: " + ", ".join(f"{k} {v}" for k, v in summary["camera_rejections"].items()))
-    for m in summary["assets"]["skipped_models"]:
+    return report_run(result, args.out)
+
+
+def report_run(result, out) -> int:
+    """What a generate run prints: the dataset (from its dataset.json), the run, the checks."""
+    data, run, c = result.dataset, result.run, result.check
+    print(f"wrote {out}: " + ", ".join(f"{s} {v['scenes']} scenes / {v['frames']} frames"
+                                       for s, v in data["splits"].items()))
+    if run.frames:
+        print(f"this run ({run.executor}, {run.workers} workers): {run.frames} frames of {run.scenes} scenes in "
+              f"{run.wall_seconds:.1f} s ({run.frames_per_second:.3f} frames/s; Cycles "
+              f"{run.seconds['render'] / run.frames:.2f} s/frame; seconds by stage: "
+              + ", ".join(f"{k} {v:.1f}" for k, v in run.seconds.items() if v) + ")")
+    if data["camera_rejections"]:
+        print("cameras rejected by reason: " + ", ".join(f"{k} {v}" for k, v in data["camera_rejections"].items()))
+    for m in data["assets"]["skipped_models"]:
         print(f"skipped model {m.get('model') or m.get('path')}: {m['reason'].splitlines()[0]}", file=sys.stderr)
-    if summary["resumed_scenes"]:
-        print(f"resumed: {summary['resumed_scenes']} finished scenes kept")
-    for f in summary["skipped_scenes"]:
+    if run.resumed_scenes:
+        print(f"resumed: {run.resumed_scenes} finished scenes kept")
+    for f in data["skipped_scenes"]:
         print(f"skipped scene {f['split']}/{f['scene']}: {f['error'].splitlines()[0]}", file=sys.stderr)
-    for e in summary.get("shapes", {}).get("errors", []):
+    for e in data["shapes"]["errors"]:
         print(f"shape problem: {e}", file=sys.stderr)
-    c = summary.get("check")
     if c is not None:
-        print(f"check: {c['frames'] - c['failed_frames']} of {c['frames']} frames of {c['scenes']} scenes pass validate --deep")
-        for e in c["errors"][:20]:
+        print(f"check: {c.frames - c.failed_frames} of {c.frames} frames of {c.scenes} scenes pass validate --deep")
+        for e in c.errors[:20]:
             print(f"  {e}", file=sys.stderr)
-        if c["failed_frames"]:
+        if c.failed_frames:
             return 1
     return 0
 

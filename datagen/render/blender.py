@@ -35,8 +35,11 @@ from ..assets.textures import MaterialSpec
 log = logging.getLogger("datagen.render")
 
 BLENDER_FROM_WORLD = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
-# Blender keeps object matrices in float32: 1e-6 relative is a few float32 steps.
-PLACEMENT_TOLERANCE = 1e-6
+# Blender keeps object matrices in float32 and rebuilds matrix_world from location, rotation and
+# scale: a stretched, turned object comes back off by up to ~20 float32 steps of its largest
+# entry (1.8e-6 seen on a procedural box, configs/fitness.yaml). 1e-5 of that entry still
+# catches any real misplacement (50 um on a 5 m scene, far below the 1 mm depth check).
+PLACEMENT_TOLERANCE = 1e-5
 COMBINED, DEPTH, INDEX = "ViewLayer.Combined", "ViewLayer.Depth.Z", "ViewLayer.Object Index.X"
 ALBEDO, NORMAL = "ViewLayer.Denoising Albedo", "ViewLayer.Denoising Normal."  # Cycles' guide passes
 
@@ -246,7 +249,7 @@ class BlenderSession:
         for ob, pm in self.placed:
             want = BLENDER_FROM_WORLD @ pm.object_matrix
             got = np.array(ob.matrix_world)
-            err = np.abs(got - want).max() / max(1.0, np.abs(want[:3, 3]).max())
+            err = np.abs(got - want).max() / max(1.0, np.abs(want).max())
             if err > PLACEMENT_TOLERANCE:
                 raise RuntimeError(f"Blender placed {pm.mesh} (part {pm.part}) off its spec by {err:.2e} "
                                    f"(matrix_world {got.tolist()} for {want.tolist()})")

@@ -90,96 +90,122 @@ def _detail_for_camera(nt) -> None:
     nt.links.new(mix.outputs["Shader"], nt.nodes.get("Material Output").inputs["Surface"])
 
 
+# Procedural families: wave grain (scale, distortion) of the wood families; planks of the floor
+WOOD_GRAIN = {"wood": (1.5, 6.0), "wood_floor": (1.5, 6.0), "laminate": (3.0, 2.0)}
+GRAIN_DETAIL = 3.0
+PLANK = {"Scale": 1.0, "Brick Width": 2.5, "Row Height": 0.25, "Mortar Size": 0.005}
+WOOD_BUMP = 0.5  # of the spec's bump
+TILE_SHADE, MORTAR_SHADE, TILE_BUMP = 0.9, 0.6, 0.3
+# noise families: noise scale, colour spread around the ramp's middle, share of the spec's bump
+NOISE_SCALE = {"carpet": 200.0, "concrete": 8.0, "plaster": 30.0, "brushed_steel": 60.0}
+NOISE_SPREAD = {"concrete": 0.6, "carpet": 0.4, "plaster": 0.2, "paint": 0.05}
+NOISE_BUMP = {"concrete": 1.0, "plaster": 1.0, "carpet": 1.0}
+NOISE_DEFAULTS = {"scale": 10.0, "spread": 0.1, "bump": 0.2, "detail": 6.0}
+TWO_TONE = ("concrete", "carpet")  # noise families ramping between both colours
+BRUSH_STRETCH, BRUSH_ANISOTROPY = 0.05, 0.6
+
+
 def _build(spec: MaterialSpec, name: str | None) -> bpy.types.Material:
     mat = bpy.data.materials.new(name or spec.id or "material")
     mat.use_nodes = True
     nt = mat.node_tree
     bsdf = nt.nodes.get("Principled BSDF")
-    fam = spec.family
-    c1 = tuple(spec.get("color"))[:3]
-    c2 = tuple(spec.get("color2"))[:3]
     bsdf.inputs["Roughness"].default_value = spec.get("roughness")
     bsdf.inputs["Metallic"].default_value = spec.get("metallic")
-    scale, rot, bump = spec.get("scale"), spec.get("rotation"), spec.get("bump")
-    if fam == "glass":
-        bsdf.inputs["Base Color"].default_value = (*c1, 1.0)
-        bsdf.inputs["Transmission Weight"].default_value = 1.0
-        bsdf.inputs["IOR"].default_value = spec.get("ior")
-        return mat
-    if fam == "texture":
-        maps = spec.maps
-        vec = _coords(nt, scale, rot)
-        for key, socket, colorspace in (("color", "Base Color", "sRGB"), ("roughness", "Roughness", "Non-Color"),
-                                        ("normal", None, "Non-Color")):
-            if key not in maps:
-                continue
-            tex = nt.nodes.new("ShaderNodeTexImage")
-            tex.image = bpy.data.images.load(maps[key], check_existing=True)
-            tex.image.colorspace_settings.name = colorspace
-            tex.projection = "BOX"
-            tex.projection_blend = 0.2
-            nt.links.new(vec, tex.inputs["Vector"])
-            if socket:
-                nt.links.new(tex.outputs["Color"], bsdf.inputs[socket])
-            else:
-                nm = nt.nodes.new("ShaderNodeNormalMap")
-                nt.links.new(tex.outputs["Color"], nm.inputs["Color"])
-                nt.links.new(nm.outputs["Normal"], bsdf.inputs["Normal"])
-        return mat
-    vec = _coords(nt, scale, rot)
-    if fam in ("wood", "laminate", "wood_floor"):
-        wave = nt.nodes.new("ShaderNodeTexWave")
-        wave.inputs["Scale"].default_value = 1.5 if fam != "laminate" else 3.0
-        wave.inputs["Distortion"].default_value = 6.0 if fam != "laminate" else 2.0
-        wave.inputs["Detail"].default_value = 3.0
-        nt.links.new(vec, wave.inputs["Vector"])
-        fac = wave.outputs["Fac"]
-        if fam == "wood_floor":
-            brick = nt.nodes.new("ShaderNodeTexBrick")
-            brick.inputs["Scale"].default_value = 1.0
-            brick.inputs["Brick Width"].default_value = 2.5
-            brick.inputs["Row Height"].default_value = 0.25
-            brick.inputs["Mortar Size"].default_value = 0.005
-            nt.links.new(vec, brick.inputs["Vector"])
-            mul = nt.nodes.new("ShaderNodeMath")
-            mul.operation = "MULTIPLY"
-            nt.links.new(fac, mul.inputs[0])
-            nt.links.new(brick.outputs["Fac"], mul.inputs[1])
-            fac = mul.outputs["Value"]
-        nt.links.new(_ramp(nt, fac, c1, c2), bsdf.inputs["Base Color"])
-        _bump(nt, fac, bump * 0.5, bsdf)
-    elif fam in ("tiles",):
-        brick = nt.nodes.new("ShaderNodeTexBrick")
-        brick.offset = 0.0
-        brick.inputs["Color1"].default_value = (*c1, 1.0)
-        brick.inputs["Color2"].default_value = (*[0.9 * c for c in c1], 1.0)
-        brick.inputs["Mortar"].default_value = (*[0.6 * c for c in c2], 1.0)
-        brick.inputs["Brick Width"].default_value = 1.0
-        brick.inputs["Row Height"].default_value = 1.0
-        nt.links.new(vec, brick.inputs["Vector"])
-        nt.links.new(brick.outputs["Color"], bsdf.inputs["Base Color"])
-        _bump(nt, brick.outputs["Fac"], 0.3, bsdf)
-    else:  # noise-based families: painted metal, brushed steel, plastic, concrete, carpet, paint, plaster
-        noise = nt.nodes.new("ShaderNodeTexNoise")
-        noise.inputs["Scale"].default_value = {"carpet": 200.0, "concrete": 8.0, "plaster": 30.0,
-                                               "brushed_steel": 60.0}.get(fam, 10.0)
-        noise.inputs["Detail"].default_value = 6.0
-        if fam == "brushed_steel":
-            mp = vec.node
-            mp.inputs["Scale"].default_value = (scale * 0.05, scale, scale)
-            bsdf.inputs["Anisotropic"].default_value = 0.6
-        nt.links.new(vec, noise.inputs["Vector"])
-        amount = {"concrete": 0.6, "carpet": 0.4, "plaster": 0.2, "paint": 0.05}.get(fam, 0.1)
-        fac = nt.nodes.new("ShaderNodeMapRange")
-        fac.inputs["To Min"].default_value = 0.5 - amount / 2
-        fac.inputs["To Max"].default_value = 0.5 + amount / 2
-        nt.links.new(noise.outputs["Factor"], fac.inputs["Value"])
-        nt.links.new(_ramp(nt, fac.outputs["Result"], c1, c2 if fam in ("concrete", "carpet") else c1),
-                     bsdf.inputs["Base Color"])
-        if fam == "carpet":
-            bsdf.inputs["Roughness"].default_value = 1.0
-        _bump(nt, noise.outputs["Factor"], bump * (1.0 if fam in ("concrete", "plaster", "carpet") else 0.2), bsdf)
+    build = FAMILIES.get(spec.family, _noise_family)
+    build(nt, bsdf, spec, tuple(spec.get("color"))[:3], tuple(spec.get("color2"))[:3])
     return mat
+
+
+def _glass(nt, bsdf, spec: MaterialSpec, c1, c2) -> None:
+    bsdf.inputs["Base Color"].default_value = (*c1, 1.0)
+    bsdf.inputs["Transmission Weight"].default_value = 1.0
+    bsdf.inputs["IOR"].default_value = spec.get("ior")
+
+
+def _texture(nt, bsdf, spec: MaterialSpec, c1, c2) -> None:
+    """Image maps (colour, roughness, normal) box-projected."""
+    maps = spec.maps
+    vec = _coords(nt, spec.get("scale"), spec.get("rotation"))
+    for key, socket, colorspace in (("color", "Base Color", "sRGB"), ("roughness", "Roughness", "Non-Color"),
+                                    ("normal", None, "Non-Color")):
+        if key not in maps:
+            continue
+        tex = nt.nodes.new("ShaderNodeTexImage")
+        tex.image = bpy.data.images.load(maps[key], check_existing=True)
+        tex.image.colorspace_settings.name = colorspace
+        tex.projection = "BOX"
+        tex.projection_blend = 0.2
+        nt.links.new(vec, tex.inputs["Vector"])
+        if socket:
+            nt.links.new(tex.outputs["Color"], bsdf.inputs[socket])
+        else:
+            nm = nt.nodes.new("ShaderNodeNormalMap")
+            nt.links.new(tex.outputs["Color"], nm.inputs["Color"])
+            nt.links.new(nm.outputs["Normal"], bsdf.inputs["Normal"])
+
+
+def _wood(nt, bsdf, spec: MaterialSpec, c1, c2) -> None:
+    """Wave grain; the floor's is cut into planks."""
+    fam = spec.family
+    vec = _coords(nt, spec.get("scale"), spec.get("rotation"))
+    wave = nt.nodes.new("ShaderNodeTexWave")
+    wave.inputs["Scale"].default_value, wave.inputs["Distortion"].default_value = WOOD_GRAIN[fam]
+    wave.inputs["Detail"].default_value = GRAIN_DETAIL
+    nt.links.new(vec, wave.inputs["Vector"])
+    fac = wave.outputs["Fac"]
+    if fam == "wood_floor":
+        brick = nt.nodes.new("ShaderNodeTexBrick")
+        for key, v in PLANK.items():
+            brick.inputs[key].default_value = v
+        nt.links.new(vec, brick.inputs["Vector"])
+        mul = nt.nodes.new("ShaderNodeMath")
+        mul.operation = "MULTIPLY"
+        nt.links.new(fac, mul.inputs[0])
+        nt.links.new(brick.outputs["Fac"], mul.inputs[1])
+        fac = mul.outputs["Value"]
+    nt.links.new(_ramp(nt, fac, c1, c2), bsdf.inputs["Base Color"])
+    _bump(nt, fac, spec.get("bump") * WOOD_BUMP, bsdf)
+
+
+def _tiles(nt, bsdf, spec: MaterialSpec, c1, c2) -> None:
+    vec = _coords(nt, spec.get("scale"), spec.get("rotation"))
+    brick = nt.nodes.new("ShaderNodeTexBrick")
+    brick.offset = 0.0
+    brick.inputs["Color1"].default_value = (*c1, 1.0)
+    brick.inputs["Color2"].default_value = (*[TILE_SHADE * c for c in c1], 1.0)
+    brick.inputs["Mortar"].default_value = (*[MORTAR_SHADE * c for c in c2], 1.0)
+    brick.inputs["Brick Width"].default_value = 1.0
+    brick.inputs["Row Height"].default_value = 1.0
+    nt.links.new(vec, brick.inputs["Vector"])
+    nt.links.new(brick.outputs["Color"], bsdf.inputs["Base Color"])
+    _bump(nt, brick.outputs["Fac"], TILE_BUMP, bsdf)
+
+
+def _noise_family(nt, bsdf, spec: MaterialSpec, c1, c2) -> None:
+    """Noise-based families: painted metal, brushed steel, plastic, concrete, carpet, paint, plaster."""
+    fam, scale = spec.family, spec.get("scale")
+    vec = _coords(nt, scale, spec.get("rotation"))
+    noise = nt.nodes.new("ShaderNodeTexNoise")
+    noise.inputs["Scale"].default_value = NOISE_SCALE.get(fam, NOISE_DEFAULTS["scale"])
+    noise.inputs["Detail"].default_value = NOISE_DEFAULTS["detail"]
+    if fam == "brushed_steel":
+        vec.node.inputs["Scale"].default_value = (scale * BRUSH_STRETCH, scale, scale)
+        bsdf.inputs["Anisotropic"].default_value = BRUSH_ANISOTROPY
+    nt.links.new(vec, noise.inputs["Vector"])
+    spread = NOISE_SPREAD.get(fam, NOISE_DEFAULTS["spread"])
+    fac = nt.nodes.new("ShaderNodeMapRange")
+    fac.inputs["To Min"].default_value = 0.5 - spread / 2
+    fac.inputs["To Max"].default_value = 0.5 + spread / 2
+    nt.links.new(noise.outputs["Factor"], fac.inputs["Value"])
+    nt.links.new(_ramp(nt, fac.outputs["Result"], c1, c2 if fam in TWO_TONE else c1), bsdf.inputs["Base Color"])
+    if fam == "carpet":
+        bsdf.inputs["Roughness"].default_value = 1.0
+    _bump(nt, noise.outputs["Factor"], spec.get("bump") * NOISE_BUMP.get(fam, NOISE_DEFAULTS["bump"]), bsdf)
+
+
+FAMILIES = {"glass": _glass, "texture": _texture, "wood": _wood, "laminate": _wood, "wood_floor": _wood,
+            "tiles": _tiles}  # any other family: _noise_family
 
 
 def is_glass(mat: bpy.types.Material) -> bool:

@@ -7,6 +7,8 @@ no usable camera is re-sampled with the next attempt number.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 
 from ..articulation.instance import InstanceSpec, sample_instance
@@ -23,7 +25,7 @@ from ..seeding import frame_seed, scene_rng
 from ..visibility.raycast import Labelled, SceneGeometry, is_ignored
 from .placement import PlacementFailed, place_instances, room_bounds, scene_center
 from .posed import instance_boxes, part_mesh_world, room_mesh
-from .spec import AreaLight, CameraSpec, LightingSpec, PartMaterials, RoomSpec, SceneSpec
+from .spec import AreaLight, CameraSpec, LightingSpec, PartMaterials, RoomSpec, SamplingLog, SceneSpec
 
 
 class SceneFailed(RuntimeError):
@@ -45,8 +47,8 @@ def available_categories(cfg: Config, man: Manifest, split: str) -> list[str]:
 
 
 def _choose_instances(cfg: Config, man: Manifest, split: str, index: int, rs: np.random.Generator,
-                      log: dict) -> list[InstanceSpec]:
-    bad_models = log["skipped_models"]
+                      log: SamplingLog) -> list[InstanceSpec]:
+    bad_models = log.skipped_models
     pools = man.by_split(split, cfg.assets.categories)
     cats = available_categories(cfg, man, split)
     if not cats:
@@ -131,42 +133,47 @@ def sample_cameras(cfg: Config, spec: SceneSpec, geom: SceneGeometry, footprints
     return cams, rejected
 
 
+@dataclass
+class SamplingSeconds:
+    """Seconds a scene's sampling spent in instances + placement and in cameras + visibility."""
+
+    placement: float = 0.0
+    cameras: float = 0.0
+
+
 def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: list[HdrMap],
-                 timings: dict | None = None) -> SceneSpec:
-    """``timings`` (optional) receives seconds spent in instances + placement and in cameras + visibility."""
+                 seconds: SamplingSeconds | None = None) -> SceneSpec:
+    """``seconds`` (optional) receives the time spent, by stage."""
     import time
 
-    log = {"attempts": 0, "placement_rejections": 0, "camera_rejections": {}, "cameras_sampled": 0, "failures": [],
-           "skipped_models": {}, "state_resamples": 0}
-    timings = timings if timings is not None else {}
-    timings.setdefault("placement", 0.0)
-    timings.setdefault("cameras", 0.0)
+    log = SamplingLog()
+    seconds = seconds if seconds is not None else SamplingSeconds()
     for attempt in range(cfg.scene.max_attempts):
-        log["attempts"] = attempt + 1
+        log.attempts = attempt + 1
         t0 = time.perf_counter()
         rs = scene_rng(cfg.seed, split, index, attempt, "scene")
         instances = _choose_instances(cfg, man, split, index, rs, log)
         try:
             footprints, rej = place_instances(instances, rs, cfg.scene)
         except PlacementFailed as e:
-            log["failures"].append(f"attempt {attempt}: {e}")
-            timings["placement"] += time.perf_counter() - t0
+            log.failures.append(f"attempt {attempt}: {e}")
+            seconds.placement += time.perf_counter() - t0
             continue
-        log["placement_rejections"] += rej
+        log.placement_rejections += rej
         center = scene_center(footprints)
         x, z = room_bounds(footprints, center, cfg.camera.distance[1], rs, cfg.scene.room.margin)
         room = RoomSpec(x, z, float(rs.uniform(*cfg.scene.room.wall_height)))
         spec = SceneSpec(split, index, cfg.seed, attempt, room, instances)
         geom = scene_geometry(spec)
         t1 = time.perf_counter()
-        timings["placement"] += t1 - t0
+        seconds.placement += t1 - t0
         cams, rejected = sample_cameras(cfg, spec, geom, footprints, scene_rng(cfg.seed, split, index, attempt, "camera"))
-        timings["cameras"] += time.perf_counter() - t1
+        seconds.cameras += time.perf_counter() - t1
         for k, v in rejected.items():
-            log["camera_rejections"][k] = log["camera_rejections"].get(k, 0) + v
-        log["cameras_sampled"] += len(cams) + sum(rejected.values())
+            log.camera_rejections[k] = log.camera_rejections.get(k, 0) + v
+        log.cameras_sampled += len(cams) + sum(rejected.values())
         if not cams:
-            log["failures"].append(f"attempt {attempt}: no camera sees a non-ignored instance")
+            log.failures.append(f"attempt {attempt}: no camera sees a non-ignored instance")
             continue
         spec.cameras = cams
         _appearance(cfg, spec, scene_rng(cfg.seed, split, index, attempt, "materials"),
@@ -174,4 +181,4 @@ def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: l
         spec.render = cfg.render.model_copy()
         spec.log = log
         return spec
-    raise SceneFailed(f"{split} scene {index}: no valid scene after {cfg.scene.max_attempts} attempts ({log['failures'][-3:]})")
+    raise SceneFailed(f"{split} scene {index}: no valid scene after {cfg.scene.max_attempts} attempts ({log.failures[-3:]})")

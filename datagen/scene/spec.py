@@ -6,7 +6,7 @@ floor at y = 0; cameras are OpenCV (x right, y down, z forward).
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 from ..articulation.instance import InstanceSpec
@@ -119,6 +119,28 @@ class LightingSpec:
 
 
 @dataclass
+class SamplingLog:
+    """How a scene came to be (scene.json's ``log``): attempts, rejections by reason, the models
+    skipped and why, and the device that rendered it."""
+
+    attempts: int = 0
+    placement_rejections: int = 0
+    camera_rejections: dict[str, int] = field(default_factory=dict)
+    cameras_sampled: int = 0
+    failures: list[str] = field(default_factory=list)
+    skipped_models: dict[str, str] = field(default_factory=dict)
+    state_resamples: int = 0
+    device: str | None = None
+
+    def to_json(self) -> dict:
+        return {k: v for k, v in asdict(self).items() if k != "device" or v is not None}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "SamplingLog":
+        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
+
+
+@dataclass
 class SceneSpec:
     split: str
     index: int
@@ -130,7 +152,7 @@ class SceneSpec:
     part_materials: dict[str, PartMaterials] = field(default_factory=dict)  # "inst/part"; empty = original
     lighting: LightingSpec = field(default_factory=LightingSpec)
     render: RenderConfig = field(default_factory=RenderConfig)
-    log: dict = field(default_factory=dict)
+    log: SamplingLog = field(default_factory=SamplingLog)
 
     @property
     def scene_id(self) -> str:
@@ -159,7 +181,7 @@ class SceneSpec:
             "lighting": self.lighting.to_json(),
             "cameras": [c.to_json() for c in self.cameras],
             "render": self.render.output_json(),
-            "log": self.log,
+            "log": self.log.to_json(),
         }
 
     @classmethod
@@ -171,7 +193,7 @@ class SceneSpec:
                    {k: PartMaterials.from_json(v) for k, v in d.get("part_materials", {}).items()},
                    LightingSpec.from_json(d.get("lighting", {})),
                    RenderConfig.model_validate({**RENDER_BEFORE_KEYS, **d.get("render", {})}),
-                   d.get("log", {}))
+                   SamplingLog.from_json(d.get("log", {})))
 
     def write(self, path: str | Path, roots: Roots) -> None:
         """scene.json with every file given as a root reference, never an absolute path."""

@@ -17,6 +17,7 @@ import multiprocessing as mp
 import shutil
 import sys
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -86,22 +87,23 @@ def build_asset_shapes(model: ArticulatedModel, flip: bool, sc: ShapeConfig, cac
     aid = f"{model.model_id}-flip" if flip else model.model_id
     parts = asset_parts(model, flip)
     info = {"asset": aid, "key": key, "settings": sc.model_dump(), "parts": []}
-    watertight, errors, timings, pieces = {}, {}, {}, {}
+    built = _Built()
     for p in parts:
         t = time.perf_counter()
         where = f"{aid} part {p.index} ({p.name})"
         try:
-            pieces[p.index] = [to_normalized(m, p.box_center, p.box_size) for m in part_pieces(p)]
-            watertight[p.index] = make_watertight(pieces[p.index], sc.method, sc.resolution, sc.padding, where,
-                                                  alpha=sc.alpha, offset=sc.offset)
+            built.pieces[p.index] = [to_normalized(m, p.box_center, p.box_size) for m in part_pieces(p)]
+            built.watertight[p.index] = make_watertight(built.pieces[p.index], sc.method, sc.resolution, sc.padding,
+                                                        where, alpha=sc.alpha, offset=sc.offset)
         except (ShapeError, AssetError) as e:
-            errors[p.index] = str(e)
-        timings[p.index] = time.perf_counter() - t
-    ok = [p for p in parts if p.index in watertight]
-    budget = dict(zip([p.index for p in ok], face_budget([watertight[p.index] for p in ok],
-                                                          [p.box_size for p in ok], sc.faces_per_instance))) if ok else {}
+            built.errors[p.index] = str(e)
+        built.seconds[p.index] = time.perf_counter() - t
+    ok = [p for p in parts if p.index in built.watertight]
+    if ok:
+        built.budget = dict(zip([p.index for p in ok], face_budget([built.watertight[p.index] for p in ok],
+                                                                   [p.box_size for p in ok], sc.faces_per_instance)))
     with atomic_dir(final) as tmp:
-        _write_parts(tmp, parts, watertight, errors, timings, pieces, budget, sc, aid, info)
+        _write_parts(tmp, parts, built, sc, aid, info)
         info["files"] = tree_checksums(tmp)
         write_json(tmp / "info.json", info)
         checkpoint("shape_asset")
@@ -118,9 +120,21 @@ def entry_is_whole(folder: Path) -> bool:
     return recorded is not None and tree_checksums(folder, skip=("info.json",)) == recorded
 
 
-def _write_parts(tmp: Path, parts, watertight, errors, timings, pieces, budget, sc: ShapeConfig, aid: str,
-                 info: dict) -> None:
+@dataclass
+class _Built:
+    """An asset's parts on the way to the cache, by part index: pieces in normalized part space,
+    the watertight mesh or the error, seconds so far, face budget."""
+
+    pieces: dict = field(default_factory=dict)
+    watertight: dict = field(default_factory=dict)
+    errors: dict = field(default_factory=dict)
+    seconds: dict = field(default_factory=dict)
+    budget: dict = field(default_factory=dict)
+
+
+def _write_parts(tmp: Path, parts, built: _Built, sc: ShapeConfig, aid: str, info: dict) -> None:
     """Decimate, export and sample every part that has a watertight mesh; record each in info."""
+    watertight, errors, timings, pieces, budget = built.watertight, built.errors, built.seconds, built.pieces, built.budget
     for p in parts:
         entry = {"index": p.index, "name": p.name}
         if p.index in errors:

@@ -239,7 +239,7 @@ def mesh2sdf_fix(mesh: trimesh.Trimesh, res: int = 128, pad: float = 0.05) -> tr
 
 
 def make_watertight(pieces: list[trimesh.Trimesh] | trimesh.Trimesh, method: str = "auto", res: int = 128,
-                    pad: float = 0.05, where: str = "part", thicken: bool = False, alpha: float = 2.0,
+                    pad: float = 0.05, where: str = "part", *, thicken: bool = False, alpha: float = 2.0,
                     offset: float = 0.1, image: int = 256) -> trimesh.Trimesh:
     """A closed volume from a part's pieces (meshes in normalized part space); ``image`` is
     the depth-map size of ``tsdf``."""

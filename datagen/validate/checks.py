@@ -27,30 +27,58 @@ from ..roots import RootError, Roots
 JOINT_TYPES = ("fixed", "revolute", "prismatic")
 
 
+@dataclass(frozen=True)
+class Problem:
+    """A failed check: where (a file or folder) and what; frame checks also name the frame (its
+    folder's name), the check, the value measured and the limit it broke, so callers never
+    parse the text."""
+
+    where: str
+    message: str
+    frame: str | None = None
+    check: str | None = None
+    value: float | None = None
+    limit: float | None = None
+
+    def __str__(self) -> str:
+        return f"{self.where}: {self.message}"
+
+
+@dataclass(frozen=True)
+class FrameCheck:
+    """One frame's deep-check figures."""
+
+    frame: str  # split/scene/frame
+    depth_median_mm: float
+    part_agreement: float
+    in_box_min: float | None  # the least share of a part's pixels inside its box (None: no part checked)
+
+
 @dataclass
 class Report:
     frames: int = 0
     scenes: int = 0
     assets: int = 0
-    errors: list[str] = field(default_factory=list)
+    errors: list[Problem] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
-    deep: dict = field(default_factory=lambda: {"depth_median_mm": [], "part_agreement": [], "in_box": [],
-                                                "frames": 0, "frame_keys": []})
+    deep: list[FrameCheck] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
         return not self.errors
 
-    def fail(self, where, msg: str) -> None:
-        self.errors.append(f"{where}: {msg}")
+    def fail(self, where, msg: str, **detail) -> None:
+        self.errors.append(Problem(str(where), msg, **detail))
 
     def summary(self) -> str:
         lines = [f"checked {self.scenes} scenes, {self.frames} frames, {self.assets} assets"]
         d = self.deep
-        if d["frames"]:
-            lines.append(f"deep checks on {d['frames']} frames: depth median error max {max(d['depth_median_mm']):.4f} mm, "
-                         f"part-id agreement min {min(d['part_agreement']) * 100:.2f}%, "
-                         f"pixels inside their box min {min(d['in_box']) * 100 if d['in_box'] else 100:.2f}%")
+        if d:
+            boxes = [c.in_box_min for c in d if c.in_box_min is not None]
+            lines.append(f"deep checks on {len(d)} frames: depth median error max "
+                         f"{max(c.depth_median_mm for c in d):.4f} mm, part-id agreement min "
+                         f"{min(c.part_agreement for c in d) * 100:.2f}%, pixels inside their box min "
+                         f"{min(boxes) * 100 if boxes else 100:.2f}%")
         lines += [f"warning: {w}" for w in self.warnings[:20]]
         if len(self.warnings) > 20:
             lines.append(f"warning: ... and {len(self.warnings) - 20} more")
@@ -116,6 +144,7 @@ def check_frame_json(meta: dict, where, rep: Report) -> bool:
 
 def check_frame(frame_dir: Path, rep: Report, assets_dir: Path | None) -> dict | None:
     where = str(frame_dir)
+    rep = _FrameReport(rep, frame_dir.name)
     for name in FRAME_FILES:
         if not (frame_dir / name).exists():
             rep.fail(where, f"{name} is missing")
@@ -208,6 +237,16 @@ def check_asset(d: Path, rep: Report) -> None:
             rep.fail(where, f"part {p['index']}: occupancy.npz unreadable ({e})")
 
 
+class _FrameReport:
+    """A Report whose problems name one frame."""
+
+    def __init__(self, rep: Report, frame: str):
+        self.rep, self.frame = rep, frame
+
+    def fail(self, where, msg: str, **detail) -> None:
+        self.rep.fail(where, msg, frame=self.frame, **detail)
+
+
 def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float | None, roots: Roots) -> None:
     from ..assets.model import AssetError
     from ..io import camera_K
@@ -222,6 +261,7 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
     for fr in frames:
         meta, depth, part = fr["meta"], fr["depth"], fr["part"]
         where = f"{scene_dir}/{meta['frame']}"
+        frep = _FrameReport(rep, meta["frame"])
         cam = meta["camera"]
         K = camera_K(meta)
         W, H = cam["width"], cam["height"]
@@ -229,7 +269,8 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
             fx = W / 2 / np.tan(np.radians(hfov_deg) / 2)
             if abs(K[0, 0] - fx) > 1e-6 * fx or abs(K[1, 1] - fx) > 1e-6 * fx or K[0, 2] != (W - 1) / 2 \
                     or K[1, 2] != (H - 1) / 2:
-                rep.fail(where, f"K {K.tolist()} does not match the configured field of view {hfov_deg} deg")
+                frep.fail(where, f"K {K.tolist()} does not match the configured field of view {hfov_deg} deg",
+                          check="field_of_view")
         d_rc, _, p_rc = geom.cast(np.asarray(cam["world_from_camera"]), K, W, H)
         obj = (p_rc > 0) | (part > 0)
         if not obj.any():
@@ -237,26 +278,34 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
         err = np.abs(d_rc - depth)[obj]
         med_mm = float(np.median(err) * 1000)
         agree = float((p_rc == part)[obj].mean())
-        rep.deep["depth_median_mm"].append(med_mm)
-        rep.deep["part_agreement"].append(agree)
-        rep.deep["frame_keys"].append(f"{meta['split']}/{meta['scene']}/{meta['frame']}")
-        rep.deep["frames"] += 1
         if med_mm >= 1.0:
-            rep.fail(where, f"depth differs from the ray-cast scene by {med_mm:.3f} mm (median on object pixels)")
+            frep.fail(where, f"depth differs from the ray-cast scene by {med_mm:.3f} mm (median on object pixels)",
+                      check="depth_median_mm", value=med_mm, limit=1.0)
         if agree < 0.99:
-            rep.fail(where, f"part mask agrees with ray-cast part ids on {agree * 100:.2f}% of object pixels (< 99%)")
-        pts = backproject(depth, K)
-        ignored = {i["id"] for i in meta["instances"] if i["ignored"]}
-        for p in meta["parts"]:
-            m = part == p["id"]
-            if p["instance"] in ignored or m.sum() < 20:
-                continue
-            b = p["box"]
-            tol = 0.01 + 0.02 * float(np.max(b["size"]))
-            inside = points_in_box(pts[m], b["center"], b["rotation"], b["size"], tol).mean()
-            rep.deep["in_box"].append(float(inside))
-            if inside < 0.98:
-                rep.fail(where, f"part {p['id']}: only {inside * 100:.1f}% of its pixels lie inside its box (< 98%)")
+            frep.fail(where, f"part mask agrees with ray-cast part ids on {agree * 100:.2f}% of object pixels (< 99%)",
+                      check="part_agreement", value=agree, limit=0.99)
+        inside = _in_box(meta, depth, part, K, frep, where)
+        rep.deep.append(FrameCheck(f"{meta['split']}/{meta['scene']}/{meta['frame']}", med_mm, agree,
+                                   min(inside) if inside else None))
+
+
+def _in_box(meta: dict, depth, part, K, rep: "_FrameReport", where: str) -> list[float]:
+    """Each non-ignored part's share of pixels that, lifted, lie inside its box."""
+    pts = backproject(depth, K)
+    ignored = {i["id"] for i in meta["instances"] if i["ignored"]}
+    shares = []
+    for p in meta["parts"]:
+        m = part == p["id"]
+        if p["instance"] in ignored or m.sum() < 20:
+            continue
+        b = p["box"]
+        tol = 0.01 + 0.02 * float(np.max(b["size"]))
+        inside = float(points_in_box(pts[m], b["center"], b["rotation"], b["size"], tol).mean())
+        shares.append(inside)
+        if inside < 0.98:
+            rep.fail(where, f"part {p['id']}: only {inside * 100:.1f}% of its pixels lie inside its box (< 98%)",
+                     check="in_box", value=inside, limit=0.98)
+    return shares
 
 
 def check_lists(root: Path, rep: Report) -> None:

@@ -160,7 +160,7 @@ class ModelBuilder:
         for m in meshes if isinstance(meshes, (list, tuple)) else [meshes]:
             link.pieces.append((m, material))
 
-    def articulated(self, label: str, kind: str, jtype: str, axis, origin, upper: float, parent: LinkDef | None = None,
+    def articulated(self, label: str, kind: str, jtype: str, axis, origin, upper: float, *, parent: LinkDef | None = None,
                     reversed_: bool | None = None) -> LinkDef:
         if reversed_ is None:
             reversed_ = bool(self.rng.random() < 0.25)

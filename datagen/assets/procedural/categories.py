@@ -49,8 +49,10 @@ def _revolute_upper(b: ModelBuilder) -> float:
     return float(b.rng.uniform(np.pi / 2, np.pi))
 
 
-def side_door(b: ModelBuilder, x0, x1, y0, y1, z0, hinge: str, t=T, label="door", glass=False, handle=True):
-    """A door in front of z0 hinged on a vertical edge; opening swings it out to +z."""
+def side_door(b: ModelBuilder, rect, z0, hinge: str, *, t=T, label="door", glass=False, handle=True):
+    """A door over ``rect`` (x0, x1, y0, y1) in front of z0 hinged on a vertical edge; opening
+    swings it out to +z."""
+    x0, x1, y0, y1 = rect
     if hinge == "left":
         axis, origin = (0, -1, 0), (x0, (y0 + y1) / 2, z0)
     else:
@@ -69,8 +71,10 @@ def side_door(b: ModelBuilder, x0, x1, y0, y1, z0, hinge: str, t=T, label="door"
     return d
 
 
-def flap_door(b: ModelBuilder, x0, x1, y0, y1, z0, t=T, label="door", window=False, handle=True):
-    """A door hinged along its bottom edge (dishwashers, ovens); opening tips it forward."""
+def flap_door(b: ModelBuilder, rect, z0, *, t=T, label="door", window=False, handle=True):
+    """A door over ``rect`` (x0, x1, y0, y1) hinged along its bottom edge (dishwashers, ovens);
+    opening tips it forward."""
+    x0, x1, y0, y1 = rect
     d = b.articulated(label, "hinge", "revolute", (1, 0, 0), (0.0, y0, z0), _revolute_upper(b))
     if window:
         h, w = y1 - y0, x1 - x0
@@ -86,8 +90,10 @@ def flap_door(b: ModelBuilder, x0, x1, y0, y1, z0, t=T, label="door", window=Fal
     return d
 
 
-def drawer(b: ModelBuilder, x0, x1, y0, y1, z0, depth, t=T, label="drawer", handle=True):
-    """A drawer front at z0 with a box behind it; opening slides it out along +z."""
+def drawer(b: ModelBuilder, rect, z0, depth, *, t=T, label="drawer", handle=True):
+    """A drawer front over ``rect`` (x0, x1, y0, y1) at z0 with a box behind it; opening slides
+    it out along +z."""
+    x0, x1, y0, y1 = rect
     d = b.articulated(label, "slider", "prismatic", (0, 0, 1), ((x0 + x1) / 2, (y0 + y1) / 2, z0),
                       float(depth * b.rng.uniform(0.6, 0.9)))
     b.add(d, box((x0, y0, z0), (x1, y1, z0 + t)), "front")
@@ -157,10 +163,10 @@ def make_storage(b: ModelBuilder) -> None:
                 b.add(b.body, box((sx0, y0 - T / 2, -D / 2 + T), (sx1, y0 + T / 2, D / 2 - 0.004)), "body")
             fx0, fx1, fy0, fy1 = x0 + GAP, x0 + col_w - GAP, y0 + GAP, y1 - GAP
             if h < 0.35 and rng.random() < 0.8 or rng.random() < 0.3:
-                drawer(b, fx0, fx1, fy0, fy1, D / 2, D - 2 * T - 0.01)
+                drawer(b, (fx0, fx1, fy0, fy1), D / 2, D - 2 * T - 0.01)
             else:
                 hinge = "left" if (c < cols / 2 if cols > 1 else rng.random() < 0.5) else "right"
-                side_door(b, fx0, fx1, fy0, fy1, D / 2, hinge, glass=bool(rng.random() < 0.15))
+                side_door(b, (fx0, fx1, fy0, fy1), D / 2, hinge, glass=bool(rng.random() < 0.15))
             y = y1
 
 
@@ -199,9 +205,9 @@ def make_table(b: ModelBuilder) -> None:
         y = T
         for h in hs:
             if door:
-                side_door(b, px0 + GAP, px1 - GAP, y + GAP, y + h - GAP, D / 2 - 0.02, "right")
+                side_door(b, (px0 + GAP, px1 - GAP, y + GAP, y + h - GAP), D / 2 - 0.02, "right")
             else:
-                drawer(b, px0 + GAP, px1 - GAP, y + GAP, y + h - GAP, D / 2 - 0.02, D - 0.1)
+                drawer(b, (px0 + GAP, px1 - GAP, y + GAP, y + h - GAP), D / 2 - 0.02, D - 0.1)
             y += h
     if apron:
         ax0, ax1 = -W / 2 + leg, (W / 2 - ped_w if stack else W / 2 - leg)
@@ -209,7 +215,7 @@ def make_table(b: ModelBuilder) -> None:
                        box((ax0, y_ap, -D / 2 + 0.02), (ax1, H - top_t, -D / 2 + 0.035))], "body")
         w = (ax1 - ax0) / apron
         for i in range(apron):
-            drawer(b, ax0 + i * w + GAP, ax0 + (i + 1) * w - GAP, y_ap + GAP, H - top_t - GAP, D / 2 - 0.02, D - 0.1)
+            drawer(b, (ax0 + i * w + GAP, ax0 + (i + 1) * w - GAP, y_ap + GAP, H - top_t - GAP), D / 2 - 0.02, D - 0.1)
 
 
 def make_dishwasher(b: ModelBuilder) -> None:
@@ -223,16 +229,17 @@ def make_dishwasher(b: ModelBuilder) -> None:
     b.add(b.body, hollow_box((-W / 2, base_h, -D / 2), (W / 2, H, D / 2), T), "body")
     b.add(b.body, box((-W / 2 + T, base_h + T, -D / 2 + T), (W / 2 - T, base_h + T + 0.01, D / 2 - 0.01)), "interior")
     top_rack_y = base_h + 0.6 * (H - base_h)
-    _rack(b, b.body, -W / 2 + T + 0.01, W / 2 - T - 0.01, top_rack_y, -D / 2 + T + 0.01, D / 2 - 0.04)
+    _rack(b, b.body, (-W / 2 + T + 0.01, W / 2 - T - 0.01), top_rack_y, (-D / 2 + T + 0.01, D / 2 - 0.04))
     door_t = rng.uniform(0.04, 0.06)
-    flap_door(b, -W / 2, W / 2, base_h, H - 0.005, D / 2, t=door_t)
+    flap_door(b, (-W / 2, W / 2, base_h, H - 0.005), D / 2, t=door_t)
     if rng.random() < 0.5:
         rack = b.articulated("drawer", "slider", "prismatic", (0, 0, 1), (0, base_h + 0.1, D / 2 - 0.04),
                              float(rng.uniform(0.3, 0.45) * D))
-        _rack(b, rack, -W / 2 + T + 0.01, W / 2 - T - 0.01, base_h + 0.06, -D / 2 + T + 0.02, D / 2 - 0.05)
+        _rack(b, rack, (-W / 2 + T + 0.01, W / 2 - T - 0.01), base_h + 0.06, (-D / 2 + T + 0.02, D / 2 - 0.05))
 
 
-def _rack(b: ModelBuilder, link, x0, x1, y, z0, z1, wire=0.005):
+def _rack(b: ModelBuilder, link, xs, y, zs, wire=0.005):
+    (x0, x1), (z0, z1) = xs, zs
     bars = [box((x0, y, z), (x1, y + wire, z + wire)) for z in np.linspace(z0, z1 - wire, 7)]
     bars += [box((x, y, z0), (x + wire, y + 0.1, z1)) for x in (x0, x1 - wire)]
     bars += [box((x, y, z0), (x + wire, y + wire, z1)) for x in np.linspace(x0, x1 - wire, 6)[1:-1]]
@@ -246,7 +253,7 @@ def make_trashcan(b: ModelBuilder) -> None:
     cabinet = rng.random() < 0.3
     if cabinet:  # kitchen bin cabinet: a pull-out drawer under the lid
         b.add(b.body, hollow_box((-W / 2, 0, -D / 2), (W / 2, H, D / 2), T, open_face="front"), "body")
-        drawer(b, -W / 2 + GAP, W / 2 - GAP, 0.02, H * 0.6, D / 2, D - 0.06)
+        drawer(b, (-W / 2 + GAP, W / 2 - GAP, 0.02, H * 0.6), D / 2, D - 0.06)
         b.add(b.body, box((-W / 2 + T, H * 0.6, D / 2 - T), (W / 2 - T, H - T, D / 2)), "body")
     else:
         b.add(b.body, hollow_box((-W / 2, 0, -D / 2), (W / 2, H, D / 2), 0.01, open_face="top"), "body")
@@ -272,7 +279,7 @@ def make_safe(b: ModelBuilder) -> None:
     if H > 0.6:
         b.add(b.body, box((-W / 2 + wall, H * 0.5, -D / 2 + wall), (W / 2 - wall, H * 0.5 + 0.015, D / 2 - wall - 0.01)), "interior")
     hinge = "right" if rng.random() < 0.6 else "left"
-    door = side_door(b, -W / 2 + GAP, W / 2 - GAP, 0.02 + GAP, H - GAP, D / 2, hinge, t=rng.uniform(0.04, 0.07), handle=False)
+    door = side_door(b, (-W / 2 + GAP, W / 2 - GAP, 0.02 + GAP, H - GAP), D / 2, hinge, t=rng.uniform(0.04, 0.07), handle=False)
     t_door = max(m.bounds[1][2] for m, _ in door.pieces)
     cx = -W / 4 if hinge == "right" else W / 4
     dial = b.articulated("knob", "hinge", "continuous", (0, 0, 1), (cx, H * 0.6, t_door), 0.0, parent=door, reversed_=False)
@@ -299,8 +306,7 @@ def make_oven(b: ModelBuilder) -> None:
         if k > 0:
             b.add(b.body, box((-W / 2 + T, y - T / 2, -D / 2 + T), (W / 2 - T, y + T / 2, D / 2 - 0.002)), "body")
         small = n == 3 and k == 0
-        flap_door(b, -W / 2 + GAP, W / 2 - GAP, y + GAP, y + h - GAP, D / 2, t=0.03, window=not small,
-                  label="door")
+        flap_door(b, (-W / 2 + GAP, W / 2 - GAP, y + GAP, y + h - GAP), D / 2, t=0.03, window=not small, label="door")
         if not small:
             b.add(b.body, box((-W / 2 + T + 0.02, y + 0.3 * h, -D / 2 + T), (W / 2 - T - 0.02, y + 0.3 * h + 0.008, D / 2 - 0.05)), "handle")
         y += h
@@ -315,7 +321,7 @@ def make_microwave(b: ModelBuilder) -> None:
     if with_drawer:  # a microwave over a drawer base
         dh = rng.uniform(0.12, 0.2)
         b.add(b.body, hollow_box((-W / 2, 0, -D / 2), (W / 2, dh, D / 2), T), "body")
-        drawer(b, -W / 2 + GAP, W / 2 - GAP, GAP, dh - GAP, D / 2, D - 0.05)
+        drawer(b, (-W / 2 + GAP, W / 2 - GAP, GAP, dh - GAP), D / 2, D - 0.05)
         y0 = dh
     panel = rng.uniform(0.1, 0.14)
     b.add(b.body, hollow_box((-W / 2, y0, -D / 2), (W / 2, y0 + H, D / 2), T), "body")
@@ -325,8 +331,7 @@ def make_microwave(b: ModelBuilder) -> None:
     tray = b.articulated("rotation_tray", "hinge", "continuous", (0, 1, 0), (-panel / 2, y0 + T, 0.0), 0.0,
                          reversed_=False)
     b.add(tray, cylinder((-panel / 2, y0 + T + 0.005, 0.0), 0.4 * min(W - panel, D), 0.008, axis="y"), "glass")
-    side_door(b, -W / 2 + GAP, W / 2 - panel - GAP, y0 + GAP, y0 + H - GAP, D / 2, "left", t=0.025, glass=True,
-              handle=rng.random() < 0.5)
+    side_door(b, (-W / 2 + GAP, W / 2 - panel - GAP, y0 + GAP, y0 + H - GAP), D / 2, "left", t=0.025, glass=True, handle=rng.random() < 0.5)
 
 
 def make_refrigerator(b: ModelBuilder) -> None:
@@ -345,23 +350,23 @@ def make_refrigerator(b: ModelBuilder) -> None:
     z = D / 2
     left_hinge = rng.random() < 0.5
     if layout == "single":
-        side_door(b, -W / 2, W / 2, base_h, H, z, "left" if left_hinge else "right", t=t)
+        side_door(b, (-W / 2, W / 2, base_h, H), z, "left" if left_hinge else "right", t=t)
     elif layout == "top_freezer":
         ys = base_h + 0.7 * (H - base_h)
         b.add(b.body, box((inner[0], ys - 0.015, -D / 2 + 0.03), (inner[1], ys + 0.015, D / 2 - 0.002)), "body")
-        side_door(b, -W / 2, W / 2, base_h, ys - GAP, z, "left" if left_hinge else "right", t=t)
-        side_door(b, -W / 2, W / 2, ys + GAP, H, z, "left" if left_hinge else "right", t=t)
+        side_door(b, (-W / 2, W / 2, base_h, ys - GAP), z, "left" if left_hinge else "right", t=t)
+        side_door(b, (-W / 2, W / 2, ys + GAP, H), z, "left" if left_hinge else "right", t=t)
     elif layout == "side_by_side":
         split = rng.uniform(-0.08, 0.0) * W
         b.add(b.body, box((split - 0.015, base_h + 0.03, -D / 2 + 0.03), (split + 0.015, H - 0.03, D / 2 - 0.002)), "body")
-        side_door(b, -W / 2, split - GAP, base_h, H, z, "left", t=t)
-        side_door(b, split + GAP, W / 2, base_h, H, z, "right", t=t)
+        side_door(b, (-W / 2, split - GAP, base_h, H), z, "left", t=t)
+        side_door(b, (split + GAP, W / 2, base_h, H), z, "right", t=t)
     else:
         ys = base_h + 0.32 * (H - base_h)
         b.add(b.body, box((inner[0], ys - 0.015, -D / 2 + 0.03), (inner[1], ys + 0.015, D / 2 - 0.002)), "body")
-        side_door(b, -W / 2, -GAP, ys + GAP, H, z, "left", t=t)
-        side_door(b, GAP, W / 2, ys + GAP, H, z, "right", t=t)
-        side_door(b, -W / 2, W / 2, base_h, ys - GAP, z, "left" if left_hinge else "right", t=t)
+        side_door(b, (-W / 2, -GAP, ys + GAP, H), z, "left", t=t)
+        side_door(b, (GAP, W / 2, ys + GAP, H), z, "right", t=t)
+        side_door(b, (-W / 2, W / 2, base_h, ys - GAP), z, "left" if left_hinge else "right", t=t)
 
 
 def make_washing_machine(b: ModelBuilder) -> None:
