@@ -1,11 +1,17 @@
 """The reference model's costs: seconds per training step and peak memory, parameter counts,
-seconds per frame for predict (with and without query oversampling + part fusion) and eval.
+where a step's time goes (by stage), the split between waiting for data and the model on real
+frames, seconds per frame for predict (with and without query oversampling + part fusion) and eval.
 
     python -m benchmarks model [--data DIR] [--configs cpu-tiny paper] [--batches 1 4] [--steps 3]
+                               [--profile cpu-small] [--loader-config cpu-small]
 
 Training steps run on synthetic clouds of the config's size with a frame's worth of parts, so
-no dataset is needed for them; predict and eval use ``--data`` (default data/default, if
-there) with a freshly initialized cpu-tiny model (costs, not accuracy).
+no dataset is needed for them; the stage profile (torch's profiler over the model's own
+labels: FPS, ball query, encoder attention, decoder, heads, refiner, matcher, shape decoder,
+and the backward pass) too. The data/model split trains ``--loader-config`` for a few steps on
+``--data`` with its ``data.workers`` loader processes and reads log.jsonl's ``data_s`` and
+``model_s``; predict and eval use ``--data`` (default data/default, if there) with a freshly
+initialized cpu-tiny model (costs, not accuracy).
 """
 from __future__ import annotations
 
@@ -71,6 +77,61 @@ def step_cost(name: str, batch: int, steps: int, parts: int = 6) -> dict:
             "parameters": counts}
 
 
+STAGES = ("fps", "ball query", "encoder attention", "decoder layers", "heads", "refiner", "matcher", "shape decoder",
+          "backward")
+
+
+def stage_profile(name: str, batch: int, steps: int = 2, parts: int = 6) -> tuple[dict[str, float], float]:
+    """Seconds per step in each labelled stage (inclusive CPU time of the profiler's scopes) and
+    the whole step, on synthetic clouds."""
+    import torch
+    from torch.profiler import ProfilerActivity, profile, record_function
+
+    from refmodel.config import load_ref_config
+    from refmodel.criterion import Criterion
+    from refmodel.model import PartDetector
+
+    cfg = load_ref_config(REPO / "configs" / "model" / f"{name}.yaml")
+    torch.manual_seed(0)
+    model, crit = PartDetector(cfg.model), Criterion(cfg)
+    rng = torch.Generator().manual_seed(0)
+    n = cfg.data.points
+    b = {"xyz": torch.randn(batch, n, 3, generator=rng), "features": torch.rand(batch, n, 3, generator=rng) - 0.5,
+         "targets": _targets(batch, parts, cfg.data.occupancy_points, rng)}
+
+    def step():
+        loss, _ = crit(model, model(b["xyz"], b["features"], refine_all=True), b)
+        with record_function("backward"):
+            loss.backward()
+
+    step()  # warm-up
+    with profile(activities=[ProfilerActivity.CPU]) as prof:
+        t = time.perf_counter()
+        for _ in range(steps):
+            step()
+        total = (time.perf_counter() - t) / steps
+    by = {e.key: e.cpu_time_total / 1e6 / steps for e in prof.key_averages() if e.key in STAGES}
+    return {k: by.get(k, 0.0) for k in STAGES}, total
+
+
+def loader_split(name: str, data: Path, steps: int) -> dict:
+    """Train ``name`` for a few steps on real frames; the mean seconds per step waiting for data
+    and in the model, from log.jsonl (the first line, with the loader's start, left out)."""
+    import json
+
+    from refmodel.config import load_ref_config
+    from refmodel.train import train
+
+    cfg = load_ref_config(REPO / "configs" / "model" / f"{name}.yaml",
+                          [f"train.max_steps={steps}", "train.log_every=1", "train.split=trainval"])
+    with tempfile.TemporaryDirectory() as tmp:
+        train(cfg, data, Path(tmp), progress=False)
+        rows = [json.loads(x) for x in (Path(tmp) / "log.jsonl").read_text().splitlines()][1:]
+    data_s = sum(r["data_s"] for r in rows) / len(rows)
+    model_s = sum(r["model_s"] for r in rows) / len(rows)
+    return {"workers": cfg.data.workers, "data_s": data_s, "model_s": model_s, "data_share": data_s / (data_s + model_s)}
+
+
 def predict_cost(data: Path, frames: int) -> dict:
     from refmodel.config import load_ref_config
     from refmodel.evaluate import evaluate
@@ -105,6 +166,10 @@ def main(argv=None) -> int:
     p.add_argument("--steps", type=int, default=3)
     p.add_argument("--data", default=str(REPO / "data" / "default"))
     p.add_argument("--frames", type=int, default=3, help="predict/eval: test frames")
+    p.add_argument("--profile", default="cpu-small", help="the config whose step is profiled by stage ('' skips)")
+    p.add_argument("--profile-batch", type=int, default=4)
+    p.add_argument("--loader-config", default="cpu-small", help="the config whose data/model split is measured")
+    p.add_argument("--loader-steps", type=int, default=6)
     a = p.parse_args(argv)
     import torch
 
@@ -118,7 +183,14 @@ def main(argv=None) -> int:
             print(f"[model] {name:9s} batch {b}: {r['seconds_per_step']:.2f} s/step, peak resident {r['peak_rss_mb']:.0f} MB")
         counts = rows[-1]["parameters"]
         print(f"[model] {name} parameters: " + ", ".join(f"{k} {v / 1e6:.2f} M" for k, v in counts.items()))
+    if a.profile:
+        stages, total = stage_profile(a.profile, a.profile_batch)
+        print(f"[model] {a.profile} batch {a.profile_batch}, one training step {total:.2f} s, by stage (inclusive): "
+              + ", ".join(f"{k} {v:.3f} s" for k, v in stages.items()))
     if Path(a.data, "dataset.json").is_file():
+        r = loader_split(a.loader_config, Path(a.data), a.loader_steps)
+        print(f"[model] {a.loader_config} on {a.data}, {r['workers']} loader workers: data {r['data_s']:.3f} s + model "
+              f"{r['model_s']:.2f} s a step, data share {100 * r['data_share']:.1f}%")
         for label, s in predict_cost(Path(a.data), a.frames).items():
             print(f"[model] {'eval' if label == 'eval' else 'predict ' + label}: {s:.2f} s/frame (cpu-tiny, {a.frames} test frames)")
     else:

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Literal, Optional
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 CATEGORIES = ("dishwasher", "trashcan", "safe", "oven", "storage", "table", "microwave", "refrigerator",
               "washing_machine", "box")
@@ -124,6 +124,12 @@ class TrainConfig(_Strict):
     split: str = Field("train", description="frames to train on: train (train.txt), trainval, val, test")
     accumulate: int = Field(1, ge=1, le=1024, description=(
         "micro-batches per optimizer step: a step sees batch x processes (torchrun) x accumulate frames"))
+
+    @field_validator("amp", mode="before")
+    @classmethod
+    def _amp(cls, v):
+        """YAML reads on / off (``train.amp=off``) as booleans."""
+        return {True: "on", False: "off"}.get(v, v) if isinstance(v, bool) else v
 
 
 class InferConfig(_Strict):

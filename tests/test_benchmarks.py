@@ -44,9 +44,14 @@ def test_the_quality_section_scores_only_the_frames_of_the_chosen_models(cache_d
 
 def test_the_model_section_runs_at_tiny_size(tiny_dataset):
     r = _bench("model", "--configs", "cpu-tiny", "--batches", "1", "--steps", "1", "--data", tiny_dataset,
-               "--frames", "1")
+               "--frames", "1", "--profile", "cpu-tiny", "--profile-batch", "1", "--loader-config", "cpu-tiny",
+               "--loader-steps", "3")
     assert r.returncode == 0, r.stderr[-3000:]
     assert "s/step" in r.stdout and "predict with QO + PF" in r.stdout and "eval:" in r.stdout
+    stages = next(line for line in r.stdout.splitlines() if "by stage" in line)
+    for stage in ("fps", "ball query", "encoder attention", "matcher", "shape decoder", "backward"):
+        assert f"{stage} " in stages and f"{stage} 0.000 s" not in stages, stage  # every stage measured
+    assert "data share" in r.stdout
 
 
 def test_an_unknown_section_is_one_clear_error():
