@@ -25,7 +25,7 @@ validate: $(STAMP)
 
 test: $(STAMP)
 	bash scripts/ensure-system-packages.sh
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile --durations=25 tests
 
 # the edit loop: every test but the heavy end-to-end ones (make test runs all)
 test-fast: $(STAMP)

@@ -327,7 +327,7 @@ TINY = ("camera.width=160", "camera.height=90", "camera.per_scene=1", "render.sa
 def bench_scale(scenes: int, cache, config: str | None = None, base=(), workers=(1, 2),
                 executors=("local", "ray")) -> dict:
     from datagen.config import load_config
-    from datagen.pipeline import generate
+    from datagen.pipeline import RunOptions, generate
 
     cfg = load_config(Path(config) if config else REPO_CONFIG, [*base, *([f"cache_dir={cache}"] if cache else [])])
     cfg.splits = {"trainval": cfg.splits["trainval"].model_copy(update={"scenes": scenes})}

@@ -126,7 +126,7 @@ def _frames(cfg, count: int, sources=SOURCES):
     """(name, scene spec, camera) of the benchmark's frames: camera 0 of the first scenes of ``sources``
     (a config's pick is made on the frames of the models it renders)."""
     from datagen.assets.library import resolve_manifest
-    from datagen.pipeline import hdr_pools
+    from datagen.record import hdr_pools
     from datagen.scene.sample import SceneFailed, sample_scene
 
     configs = [("procedural", cfg)] if "procedural" in sources else []

@@ -99,7 +99,7 @@ class RayExecutor:
         self.ray = ray
         self.tmp = self.watcher = None
         if not ray.is_initialized():
-            kw = {"address": address, "include_dashboard": False, "log_to_driver": verbose,
+            kw = {"address": address, "include_dashboard": False, "log_to_driver": setup.verbose,
                   "logging_level": logging.WARNING}
             if address is None:  # a private local cluster: its session files go to a temp folder we remove
                 # Ray's socket paths must stay under 107 characters: a long TMPDIR falls back to /tmp

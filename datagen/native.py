@@ -1,9 +1,11 @@
 """Native libraries in a Python process: their libraries and their output.
 
-- SAPIEN loads its own OpenImageDenoise 2.0 when imported; Blender's bpy needs the 2.3
-  library of the same soname. Whichever loads first wins, and bpy then fails to import
-  ("undefined symbol: oidnIsCUDADeviceSupported"). Loading bpy's copy first, before SAPIEN
-  is imported, lets both work in the same process (``prefer_blender_oidn``).
+- SAPIEN loads its own OpenImageDenoise 2.0 when imported, pymeshlab its own Embree 4;
+  Blender's bpy needs newer libraries of the same sonames. Whichever loads first wins, and
+  bpy then fails to import ("undefined symbol: oidnIsCUDADeviceSupported",
+  "rtcGetSceneTraversable"). Loading bpy's copies first, before SAPIEN or pymeshlab is
+  imported, lets all of them work in one process (``prefer_blender_libraries``; both
+  libraries keep their ABI within the major version).
 - C libraries (Blender) print to file descriptors 1 and 2, past ``sys.stdout``:
   ``native_output`` sends them to a log file.
 """
@@ -16,25 +18,27 @@ import sys
 from contextlib import contextmanager
 from pathlib import Path
 
-_done = False
+_loaded: set[str] = set()
+# the module that brings an older copy -> bpy's libraries it would shadow, in load order
+_SHARED = {"sapien": ["libOpenImageDenoise_core.so.*", "libOpenImageDenoise.so.2"], "pymeshlab": ["libembree4.so.4"]}
 
 
-def prefer_blender_oidn() -> None:
-    global _done
-    if _done or "sapien" in sys.modules or not sys.platform.startswith("linux"):
-        _done = True
+def prefer_blender_libraries() -> None:
+    """Load bpy's OpenImageDenoise and Embree globally, unless the module with the older copy
+    is already imported (then it is too late, and bpy is not needed in that process)."""
+    if not sys.platform.startswith("linux") or len(_loaded) == len(_SHARED):
         return
-    _done = True
     spec = importlib.util.find_spec("bpy")
-    if spec is None or spec.origin is None:
-        return
-    lib = os.path.join(os.path.dirname(spec.origin), "lib")
-    for name in sorted(os.listdir(lib)) if os.path.isdir(lib) else []:
-        if name.startswith("libOpenImageDenoise_core.so."):
-            ctypes.CDLL(os.path.join(lib, name), mode=ctypes.RTLD_GLOBAL)
-    main = os.path.join(lib, "libOpenImageDenoise.so.2")
-    if os.path.exists(main):
-        ctypes.CDLL(main, mode=ctypes.RTLD_GLOBAL)
+    lib = Path(spec.origin).parent / "lib" if spec and spec.origin else None
+    for rival, patterns in _SHARED.items():
+        if rival in _loaded:
+            continue
+        _loaded.add(rival)
+        if rival in sys.modules or lib is None:
+            continue
+        for pattern in patterns:
+            for path in sorted(lib.glob(pattern)):
+                ctypes.CDLL(str(path), mode=ctypes.RTLD_GLOBAL)
 
 
 def drop_inherited_blender_paths() -> None:

@@ -215,7 +215,7 @@ def markdown(r: dict, name: str = "model") -> str:
     lines += ["", "## Part detection mAP and precision", "", PART_RULE + ".", "",
               "| | " + " | ".join(f"mAP{x}" for x in PART_THRESHOLDS) + " |", "|---|" + "---|" * len(PART_THRESHOLDS),
               f"| {name} | " + " | ".join(_pct(p[x]) for x in PART_THRESHOLDS) + " |",
-              f"| precision | " + " | ".join(_pct(r["part_precision"][x]) for x in PART_THRESHOLDS) + " |", "",
+              "| precision | " + " | ".join(_pct(r["part_precision"][x]) for x in PART_THRESHOLDS) + " |", "",
               "Paper Table 3 (its columns): | mAP@90 | Precision | F-Score@90% |", "|---|---|---|---|",
               f"| {name} | {_pct(p['@90'])} | {_pct(r['part_precision']['@90'])} | {_pct(s['fscore@90'])} |"]
 

@@ -277,23 +277,23 @@ def _resume(task: Task, opt, ckpt: Path, given: dict, device) -> int:
 
 
 def fit(task: Task, cfg: RefConfig, out: Path, name: str, resume: bool, progress: bool) -> dict:
-    tc = task.train
-    out.mkdir(parents=True, exist_ok=True)
-    procs = Processes.from_env(pick_device(tc.device))
-    sched = Schedule.of(len(task.dataset), tc, procs.world)
-    opt = build_optimizer(task.model.to(procs.device), tc)
-    ckpt, given = out / name, json.loads(cfg.model_dump_json())
-    step = _resume(task, opt, ckpt, given, procs.device) if resume and ckpt.exists() else 0
-    torch.manual_seed(cfg.seed * 1000 + procs.rank + 7919 * step)  # dropout differs by process and resume
-    stepper = Stepper.build(task, opt, procs)
-    if procs.main:
-        (out / "config.yaml").write_text(yaml.safe_dump(given, sort_keys=False))
-    run = _RunLog(out, sched.total, step, f"train {task.config_section}", progress=progress and procs.main,
-                  main=procs.main)
-    task.model.train()
-    last: dict = {}
-    try:
-        with stop_requests() as asked:
+    with stop_requests() as asked:  # before any file is written: a signal from then on stops in order
+        tc = task.train
+        out.mkdir(parents=True, exist_ok=True)
+        procs = Processes.from_env(pick_device(tc.device))
+        sched = Schedule.of(len(task.dataset), tc, procs.world)
+        opt = build_optimizer(task.model.to(procs.device), tc)
+        ckpt, given = out / name, json.loads(cfg.model_dump_json())
+        step = _resume(task, opt, ckpt, given, procs.device) if resume and ckpt.exists() else 0
+        torch.manual_seed(cfg.seed * 1000 + procs.rank + 7919 * step)  # dropout differs by process and resume
+        stepper = Stepper.build(task, opt, procs)
+        if procs.main:
+            (out / "config.yaml").write_text(yaml.safe_dump(given, sort_keys=False))
+        run = _RunLog(out, sched.total, step, f"train {task.config_section}", progress=progress and procs.main,
+                      main=procs.main)
+        task.model.train()
+        last: dict = {}
+        try:
             while step < sched.total:
                 epoch, before = step // sched.per_epoch, step
                 for micro in _epoch_batches(task, cfg, sched, epoch, step, procs):
@@ -313,9 +313,9 @@ def fit(task: Task, cfg: RefConfig, out: Path, name: str, resume: bool, progress
                         break
                 if step == before:
                     raise DataError(f"epoch {epoch} gave no batch ({len(task.dataset)} frames)")
-    finally:
-        run.close()
-        procs.close()
+        finally:
+            run.close()
+            procs.close()
     return {"steps": step, "last": last, "checkpoint": str(ckpt), "main": procs.main}
 
 

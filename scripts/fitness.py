@@ -143,7 +143,8 @@ def main(argv=None) -> int:
     steps.run("generate", [["datagen", "generate", "--config", DATA, "--out", data, "--resume", "--no-progress",
                             *plan.data_overrides]], data / "dataset.json" if _complete(data) else None)
     largest = work / "runs" / f"n{plan.sizes[-1]}"
-    for name, n, seed in runs:
+    scores = {}
+    for name, n, seed in runs:  # each run scored right after its training: a stopped run has its first rows
         run = work / "runs" / name
         common = ["--config", MODEL, "--data", data, "--no-progress", f"seed={seed}", *plan.model_overrides]
         steps.run(f"train-seg-{name}", [["refmodel", "train-seg", *common, "--out", run / "seg", "--resume",
@@ -151,25 +152,13 @@ def main(argv=None) -> int:
                   run / "seg" / "checkpoint.pt" if finished(run / "seg", cfg.segment.train.max_steps) else None)
         steps.run(f"train-{name}", [["refmodel", "train", *common, "--out", run, "--resume", f"train.frames={n}"]],
                   run / "checkpoint.pt" if finished(run, cfg.train.max_steps) else None)
+        scores[name] = _score(steps, plan, work, data, name, n, run / "seg" / "checkpoint.pt")
+        scores[name].update(train_seconds=train_seconds(run), loader=data_share(run))
     untrained = work / "runs" / "untrained"
     steps.run("untrained", [["refmodel", "train", "--config", MODEL, "--data", data, "--out", untrained,
                              "--no-progress", *plan.model_overrides, "train.max_steps=1", "train.lr=1e-12",
                              "train.min_lr=1e-12"]], untrained / "checkpoint.pt")
-    table = {}
-    for name, n in [("untrained", 0)] + [(r[0], r[1]) for r in runs]:
-        run = work / "runs" / name
-        seg = (run if name != "untrained" else largest) / "seg" / "checkpoint.pt"
-        table[name] = {"frames": n}
-        own = min(plan.train_frames, n) if n else plan.train_frames
-        for label, split, mask, frames in (("test", "test", "predicted", None), ("test_bg", "test", "none", None),
-                                           ("train", "train", "predicted", own)):
-            ev = work / "eval" / f"{name}-{label}"
-            steps.run(f"eval-{name}-{label}", _predict_and_eval(run, seg, data, split, mask, frames, work, name, label,
-                                                                plan), ev / "metrics.json")
-            table[name][label] = json.loads((ev / "metrics.json").read_text())
-        if name != "untrained":
-            table[name]["train_seconds"] = train_seconds(run)
-            table[name]["loader"] = data_share(run)
+    table = {"untrained": _score(steps, plan, work, data, "untrained", 0, largest / "seg" / "checkpoint.pt"), **scores}
     vis = work / "pred" / "vis"
     steps.run("vis", [["refmodel", "predict", "--checkpoint", largest / "checkpoint.pt", "--seg-checkpoint",
                        largest / "seg" / "checkpoint.pt", "--data", data, "--split", "test", "--frames",
@@ -182,6 +171,19 @@ def main(argv=None) -> int:
     for f in written:
         print(f"wrote {f}")
     return 0
+
+
+def _score(steps: Steps, plan: Plan, work: Path, data: Path, name: str, n: int, seg: Path) -> dict:
+    """A run's three scores: the test split with the predicted mask and with none, and its own frames."""
+    row = {"frames": n}
+    own = min(plan.train_frames, n) if n else plan.train_frames
+    for label, split, mask, frames in (("test", "test", "predicted", None), ("test_bg", "test", "none", None),
+                                       ("train", "train", "predicted", own)):
+        ev = work / "eval" / f"{name}-{label}"
+        steps.run(f"eval-{name}-{label}", _predict_and_eval(work / "runs" / name, seg, data, split, mask, frames, work,
+                                                            name, label, plan), ev / "metrics.json")
+        row[label] = json.loads((ev / "metrics.json").read_text())
+    return row
 
 
 def _predict_and_eval(run, seg, data, split, mask, frames, work, name, label, plan) -> list[list]:

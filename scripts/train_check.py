@@ -56,7 +56,6 @@ def _synthetic_step_seconds(cfg, batch: int, steps: int) -> tuple[float, float]:
 
     from benchmarks.model import _targets
     from refmodel.criterion import Criterion
-    from refmodel.data import to_device
     from refmodel.distributed import Processes
     from refmodel.model import PartDetector
     from refmodel.train import DetectorStep, Stepper, Task, build_optimizer, one_step, pick_device

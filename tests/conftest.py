@@ -10,6 +10,11 @@ import pytest
 
 warnings.filterwarnings("ignore", message=".*libvulkan.*")
 
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    # make test runs two test processes on the machine's cores: one OpenMP thread each for torch
+    # (its threads busy-wait, and two processes of two threads on two cores slow each other tenfold)
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 FIXTURES = SHARED / "fixtures" / "partnet_mobility"

@@ -170,7 +170,7 @@ def test_index_against_the_reference_keeps_its_split_and_reports_the_differences
 
 def test_train_and_val_lists(tiny_dataset, test_config, tmp_path):
     from datagen.io import Dataset
-    from datagen.pipeline import write_frame_lists
+    from datagen.record import write_frame_lists
     from datagen.validate.checks import validate
 
     ds = tmp_path / "ds"
@@ -199,6 +199,7 @@ def test_no_two_parts_of_an_instance_interpenetrate(cache_dir, tmp_path):
     from datagen.articulation.instance import sample_instance
     from datagen.assets.procedural import build_model
     from datagen.config import AugmentConfig, ShapeConfig
+    from datagen.scene.spec import SamplingLog
     from datagen.shape.cache import build_asset_shapes
 
     sc = ShapeConfig(occupancy_points=64)
@@ -212,7 +213,7 @@ def test_no_two_parts_of_an_instance_interpenetrate(cache_dir, tmp_path):
     shapes = {}
     rng = np.random.default_rng(0)
     cfg = AugmentConfig()
-    log, worst, pairs = {}, 0.0, 0
+    log, worst, pairs = SamplingLog(), 0.0, 0
     for k in range(240):
         m = models[k % len(models)]
         inst = sample_instance(m, rng, cfg, log)
@@ -237,9 +238,9 @@ def test_no_two_parts_of_an_instance_interpenetrate(cache_dir, tmp_path):
                     worst = max(worst, float(other.contains(inside).mean()))
                 pairs += 1
     assert pairs > 300
-    print(f'pairs {pairs}, worst overlap {worst:.4f}, state resamples {log.get("state_resamples", 0)}')
+    print(f'pairs {pairs}, worst overlap {worst:.4f}, state resamples {log.state_resamples}')
     assert worst <= 0.05, worst
-    assert log.get("state_resamples", 0) > 0  # doors did swing into each other and were redrawn
+    assert log.state_resamples > 0  # doors did swing into each other and were redrawn
 
 
 @needs_fixtures

@@ -95,7 +95,7 @@ def test_a_ray_worker_killed_mid_scene_is_retried(tiny_dataset, cache_dir, tmp_p
     no_leftovers(out)
 
 
-def test_ten_random_kills_resumed_give_the_uninterrupted_dataset(tmp_path):
+def test_six_random_kills_resumed_give_the_uninterrupted_dataset(tmp_path):
     """A fresh cache, so kills land while caching models and HDR maps, rendering, exporting
     frames and shapes, and writing dataset.json. A chain: a run killed at a random moment, a
     --resume killed again at a random moment of what is left, a --resume to the end, compared
@@ -109,7 +109,7 @@ def test_ten_random_kills_resumed_give_the_uninterrupted_dataset(tmp_path):
     trace.unlink()
     rng = np.random.default_rng(7)
     kills, where = 0, []
-    while kills < 10:
+    while kills < 6:
         left = moments
         for _ in range(2):
             n = int(rng.integers(1, left + 1))

@@ -45,17 +45,17 @@ infer:
   queries: 128             # N_q at test (paper 512)
   runs: 3                  # N_Q (paper 10)
   mesh_resolution: 32
-segment:                   # as cpu-tiny's, at the frames' full 320 x 180
+segment:                   # as cpu-tiny's, at half the frames' 320 x 180 (0.5 s a step of 8 frames on 2 cores)
   encoder: resnet18
   width: 8
   decoder_channels: 32
   highres_channels: 16
   atrous_rates: [3, 6, 9]
-  image_scale: 1.0
+  image_scale: 0.5
   train:
     batch: 8
     epochs: 1000
-    max_steps: 400
+    max_steps: 300
     lr: 2.0e-3
     warmup_epochs: 1
     weight_decay: 1.0e-4

@@ -18,9 +18,9 @@ from .model import AssetError
 
 def sapien_articulation(urdf: Path):
     """A PhysX-only articulation of the URDF (visual and collision shapes left out)."""
-    from ..native import prefer_blender_oidn
+    from ..native import prefer_blender_libraries
 
-    prefer_blender_oidn()
+    prefer_blender_libraries()
     import sapien
 
     root = ET.parse(urdf).getroot()

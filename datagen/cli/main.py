@@ -61,7 +61,8 @@ def _shard(text: str | None):
 
 
 def cmd_generate(args) -> int:
-    from ..pipeline import ConfigMismatch, OutputExists, OutputLocked, RunOptions, generate, recorded_config, recorded_shard
+    from ..pipeline import OutputExists, OutputLocked, RunOptions, generate
+    from ..record import ConfigMismatch, recorded_config, recorded_shard
     from ..stopping import Stopped
 
     cfg = _config(args, recorded=recorded_config(Path(args.out)) if args.resume else None)
@@ -81,7 +82,7 @@ def cmd_generate(args) -> int:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_CONFIG
     except Stopped as e:
-        from ..pipeline import count_dataset
+        from ..record import count_dataset
 
         kept = sum(v["scenes"] for v in count_dataset(Path(args.out)).values())
         print(f"stopped by {e.name}: {kept} finished scenes kept in {args.out}, nothing partial; resume with: "
@@ -126,7 +127,8 @@ def report_run(result, out) -> int:
 
 
 def cmd_merge(args) -> int:
-    from ..pipeline import OutputLocked, merge
+    from ..merge import merge
+    from ..pipeline import OutputLocked
 
     try:
         data = merge(args.out, args.shards, partial=args.partial)

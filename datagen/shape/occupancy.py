@@ -15,6 +15,7 @@ import trimesh
 
 from ..fileio import write_bytes
 from ..mesh import ray_intersector
+from ..native import prefer_blender_libraries
 from .watertight import ShapeError, is_closed_volume
 
 DIRECTIONS = np.array([[0.5773, 0.5774, 0.5773], [-0.6247, 0.4851, 0.6120], [0.2673, -0.8018, 0.5345]])
@@ -22,6 +23,7 @@ DIRECTIONS = np.array([[0.5773, 0.5774, 0.5773], [-0.6247, 0.4851, 0.6120], [0.2
 
 def decimate(mesh: trimesh.Trimesh, faces: int, where: str = "part") -> trimesh.Trimesh:
     """Quadric edge collapse to about ``faces`` faces, keeping the mesh a closed volume."""
+    prefer_blender_libraries()
     import pymeshlab
 
     if len(mesh.faces) <= faces:

@@ -24,6 +24,7 @@ import trimesh
 from scipy import ndimage
 
 from ..mesh import ray_intersector
+from ..native import prefer_blender_libraries
 
 
 class ShapeError(ValueError):
@@ -215,6 +216,7 @@ def tsdf(mesh: trimesh.Trimesh, res: int = 128, pad: float = 0.05, views: int = 
 def alpha_wrap(mesh: trimesh.Trimesh, alpha: float = 2.0, offset: float = 0.1) -> trimesh.Trimesh:
     """alpha (the largest gap that gets sealed) and offset (how far the wrap stays off the
     surface) in percent of the bounding-box diagonal."""
+    prefer_blender_libraries()
     import pymeshlab
 
     ms = pymeshlab.MeshSet()

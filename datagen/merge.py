@@ -1,0 +1,108 @@
+"""``datagen merge``: shard outputs (``generate --shard i/N``) into one dataset, as one run would give.
+
+The shards must be one run's: one config, each i/N exactly once, each finished
+(``partial`` merges what is there and records the rest in dataset.json).
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+from .assets.library import resolve_manifest
+from .config import Config
+from .fileio import read_json
+from .layout import DATASET_FILE, SPLITS, iter_scenes
+from .pipeline import OutputLock
+from .record import (ConfigMismatch, hdr_pools, missing_categories, shard_of, write_dataset_json)
+
+
+def merge(out: str | Path, shard_dirs: list[str | Path], cfg: Config | None = None, partial: bool = False) -> dict:
+    """Copy the scenes and assets of shard outputs into ``out`` (hard links on one filesystem) and
+    write its dataset.json as one run would have (``runs`` gathers the shards'). The shards must be
+    one run's: one config, each i/N exactly once and finished (``partial``: what is there, the
+    missing and unfinished shards recorded in dataset.json)."""
+    from .config import load_config
+
+    out = Path(out)
+    shard_dirs = [Path(d) for d in shard_dirs]
+    metas = []
+    for d in shard_dirs:
+        if not (d / DATASET_FILE).is_file():
+            raise FileNotFoundError(f"{d}: not a dataset folder (dataset.json is missing)")
+        metas.append(read_json(d / DATASET_FILE))
+    _same_configs(shard_dirs, metas)
+    shards = check_shard_set(shard_dirs, metas, partial)
+    cfg = cfg or load_config(data=metas[0]["config"])
+    out.mkdir(parents=True, exist_ok=True)
+    with OutputLock(out):
+        for d in shard_dirs:
+            for split, sc in iter_scenes(d):
+                dst = out / split / sc.name
+                if not dst.exists():
+                    dst.parent.mkdir(parents=True, exist_ok=True)
+                    shutil.copytree(sc, dst, copy_function=os.link if _same_fs(sc, out) else shutil.copy2)
+            for a in (d / "assets").iterdir() if (d / "assets").is_dir() else []:
+                if not (out / "assets" / a.name).exists():
+                    shutil.copytree(a, out / "assets" / a.name)
+        man = resolve_manifest(cfg, progress=False)
+        splits = [s for s in SPLITS if s in cfg.splits]
+        failures = [f for m in metas for f in m.get("skipped_scenes", [])]
+        whole = not shards["missing"] and not shards["unfinished"]
+        data = write_dataset_json(cfg, out, man, hdr_pools(cfg, splits), failures=[],
+                                  missing=missing_categories(cfg, man, splits), previous=failures,
+                                  runs=[r for m in metas for r in m.get("runs", [])], complete=whole,
+                                  extra=None if whole else {"partial_merge": shards})
+    return data
+
+
+def _same_configs(dirs: list[Path], metas: list[dict]) -> None:
+    from .config import first_difference, load_config
+
+    ids = [load_config(data=m["config"]).identity_json() for m in metas]
+    for d, ident in zip(dirs[1:], ids[1:]):
+        diff = first_difference(ids[0], ident)
+        if diff is not None:
+            key, a, b = diff
+            raise ConfigMismatch(f"the shards were made with different configs ({key}: {json.dumps(a)} in {dirs[0]}, "
+                                 f"{json.dumps(b)} in {d}); merge only shards of one run")
+
+
+def check_shard_set(dirs: list[Path], metas: list[dict], partial: bool) -> dict:
+    """Each i/N exactly once, all of one N, each finished; else one line naming the shards
+    (``partial`` lets missing and unfinished ones pass). Returns N, the shards merged, the
+    missing ones and the unfinished folders."""
+    given: dict[tuple[int, int], list[Path]] = {}
+    for d, m in zip(dirs, metas):
+        sh = shard_of(m)
+        if sh is None:
+            raise ConfigMismatch(f"{d}: not a shard (made without --shard i/N); merge takes generate --shard outputs")
+        given.setdefault(sh, []).append(d)
+    ns = sorted({n for _, n in given})
+    if len(ns) > 1:
+        raise ConfigMismatch("shards of different N: " + ", ".join(f"{i}/{n} ({', '.join(map(str, ds))})"
+                                                                   for (i, n), ds in sorted(given.items())))
+    n = ns[0]
+    for (i, _), ds in sorted(given.items()):
+        if len(ds) > 1:
+            raise ConfigMismatch(f"shard {i}/{n} given {len(ds)} times ({', '.join(map(str, ds))}); each shard once")
+    missing = [i for i in range(n) if (i, n) not in given]
+    unfinished = [(d, shard_of(m)[0]) for d, m in zip(dirs, metas) if m.get("complete") is False]
+    if missing and not partial:
+        raise ConfigMismatch(f"shard{'s' if len(missing) > 1 else ''} {', '.join(f'{i}/{n}' for i in missing)} "
+                             f"missing (given: {', '.join(f'{i}/{n}' for i, _ in sorted(given))}); "
+                             "pass --partial to merge what is there")
+    if unfinished and not partial:
+        d, i = unfinished[0]
+        raise ConfigMismatch(f"{d}: shard {i}/{n} did not finish; resume it (datagen generate --out {d} --resume) "
+                             "or pass --partial")
+    return {"shards": n, "merged": sorted(i for i, _ in given), "missing": missing,
+            "unfinished": sorted(i for _, i in unfinished)}
+
+
+def _same_fs(a: Path, b: Path) -> bool:
+    try:
+        return os.stat(a).st_dev == os.stat(b).st_dev
+    except OSError:
+        return False
