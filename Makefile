@@ -61,7 +61,7 @@ eval: $(STAMP)
 	done
 
 # consumer fitness (docs/FITNESS.md): generate configs/fitness.yaml, train cpu-small on 30 / 120 / 480 frames
-# (and a second seed), score every model on unseen test models; about 2.5 hours on 2 cores, resumable
+# (and a second seed), score every model on unseen test models; about 3 hours on 2 cores, resumable
 fitness: $(STAMP)
 	$(BIN)/python scripts/fitness.py --work $(or $(FITNESS_WORK),runs/fitness) --report $(or $(FITNESS_REPORT),docs)
 
