@@ -23,13 +23,18 @@ _loaded: set[str] = set()
 _SHARED = {"sapien": ["libOpenImageDenoise_core.so.*", "libOpenImageDenoise.so.2"], "pymeshlab": ["libembree4.so.4"]}
 
 
+def blender_lib_dir() -> Path | None:
+    """The bpy wheel's folder of native libraries (None where bpy is not installed)."""
+    spec = importlib.util.find_spec("bpy")
+    return Path(spec.origin).parent / "lib" if spec and spec.origin else None
+
+
 def prefer_blender_libraries() -> None:
     """Load bpy's OpenImageDenoise and Embree globally, unless the module with the older copy
     is already imported (then it is too late, and bpy is not needed in that process)."""
     if not sys.platform.startswith("linux") or len(_loaded) == len(_SHARED):
         return
-    spec = importlib.util.find_spec("bpy")
-    lib = Path(spec.origin).parent / "lib" if spec and spec.origin else None
+    lib = blender_lib_dir()
     for rival, patterns in _SHARED.items():
         if rival in _loaded:
             continue

@@ -14,11 +14,11 @@ own to 44.5 dB, Cycles handing the passes over in its own way (tests/test_render
 from __future__ import annotations
 
 import ctypes
-import importlib.util
 from functools import lru_cache
-from pathlib import Path
 
 import numpy as np
+
+from ..native import blender_lib_dir
 
 QUALITY = {"fast": 4, "balanced": 5, "high": 6}  # OIDNQuality
 _FLOAT3 = 3  # OIDN_FORMAT_FLOAT3
@@ -28,8 +28,8 @@ _CPU = 1  # OIDN_DEVICE_TYPE_CPU
 @lru_cache(maxsize=1)
 def _lib():
     """The bpy wheel's OpenImageDenoise C library, with the signatures of the calls made here."""
-    spec = importlib.util.find_spec("bpy")
-    libs = sorted((Path(spec.origin).parent / "lib").glob("libOpenImageDenoise.so*")) if spec else []
+    lib = blender_lib_dir()
+    libs = sorted(lib.glob("libOpenImageDenoise.so*")) if lib else []
     if not libs:
         raise RuntimeError("render.denoise_prefilter_quality: the bpy wheel's OpenImageDenoise library "
                            "(bpy/lib/libOpenImageDenoise.so*) is not there")
