@@ -97,6 +97,12 @@ class Steps:
         if self.bar:
             self.bar.update(1)
 
+    def at(self, n: int) -> None:
+        """Puts the bar at step ``n`` (the lanes' steps are done in other processes)."""
+        if self.bar and n != self.bar.n:
+            self.bar.n = n
+            self.bar.refresh()
+
     def close(self) -> None:
         if self.bar:
             self.bar.close()
@@ -130,30 +136,31 @@ def main(argv=None) -> int:
     p.add_argument("--work", default=str(REPO / "runs" / "fitness"))
     p.add_argument("--report", default=str(REPO / "docs"), help="FITNESS.md and images/ go here")
     p.add_argument("--tiny", action="store_true", help="a few frames and steps: the test suite's smoke run")
+    p.add_argument("--lanes", type=int, default=2,
+                   help="training runs at once, one thread each (two on 2 cores: torch's small ops gain little "
+                        "from a second thread)")
+    p.add_argument("--only", help=argparse.SUPPRESS)  # a lane: these runs' training and scores, nothing else
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     plan = Plan.tiny() if a.tiny else Plan.full()
     work, report = Path(a.work), Path(a.report)
     data = work / "data"
     runs = [(f"n{n}", n, 0) for n in plan.sizes] + [(f"n{plan.sizes[-1]}-seed1", plan.sizes[-1], 1)]
-    steps = Steps(work, 1 + 2 * len(runs) + 1 + 3 * (len(runs) + 1) + 1, not a.no_progress)
-    from refmodel.config import load_ref_config
+    if a.only:
+        from datagen.stopping import as_worker
 
-    cfg = load_ref_config(MODEL, plan.model_overrides)
+        as_worker()  # gone with the driver, even a SIGKILLed one
+        for run in runs:
+            if run[0] in a.only.split(","):
+                train_and_score(Steps(work, 0, False), plan, work, data, run)
+        return 0
+    steps = Steps(work, 1 + 5 * len(runs) + 1 + 3 + 1, not a.no_progress)
     steps.run("generate", [["datagen", "generate", "--config", DATA, "--out", data, "--resume", "--no-progress",
                             *plan.data_overrides]], data / "dataset.json" if _complete(data) else None)
+    if a.lanes > 1:
+        in_lanes(a, runs, steps, plan, work)
     largest = work / "runs" / f"n{plan.sizes[-1]}"
-    scores = {}
-    for name, n, seed in runs:  # each run scored right after its training: a stopped run has its first rows
-        run = work / "runs" / name
-        common = ["--config", MODEL, "--data", data, "--no-progress", f"seed={seed}", *plan.model_overrides]
-        steps.run(f"train-seg-{name}", [["refmodel", "train-seg", *common, "--out", run / "seg", "--resume",
-                                         f"segment.train.frames={n}"]],
-                  run / "seg" / "checkpoint.pt" if finished(run / "seg", cfg.segment.train.max_steps) else None)
-        steps.run(f"train-{name}", [["refmodel", "train", *common, "--out", run, "--resume", f"train.frames={n}"]],
-                  run / "checkpoint.pt" if finished(run, cfg.train.max_steps) else None)
-        scores[name] = _score(steps, plan, work, data, name, n, run / "seg" / "checkpoint.pt")
-        scores[name].update(train_seconds=train_seconds(run), loader=data_share(run))
+    scores = {run[0]: train_and_score(steps, plan, work, data, run) for run in runs}
     untrained = work / "runs" / "untrained"
     steps.run("untrained", [["refmodel", "train", "--config", MODEL, "--data", data, "--out", untrained,
                              "--no-progress", *plan.model_overrides, "train.max_steps=1", "train.lr=1e-12",
@@ -171,6 +178,74 @@ def main(argv=None) -> int:
     for f in written:
         print(f"wrote {f}")
     return 0
+
+
+def train_and_score(steps: Steps, plan: Plan, work: Path, data: Path, run: tuple) -> dict:
+    """One training size: its segmentation model, its detector, then its three scores (five steps)."""
+    from refmodel.config import load_ref_config
+
+    name, n, seed = run
+    cfg = load_ref_config(MODEL, plan.model_overrides)
+    out = work / "runs" / name
+    common = ["--config", MODEL, "--data", data, "--no-progress", f"seed={seed}", *plan.model_overrides]
+    steps.run(f"train-seg-{name}", [["refmodel", "train-seg", *common, "--out", out / "seg", "--resume",
+                                     f"segment.train.frames={n}"]],
+              out / "seg" / "checkpoint.pt" if finished(out / "seg", cfg.segment.train.max_steps) else None)
+    steps.run(f"train-{name}", [["refmodel", "train", *common, "--out", out, "--resume", f"train.frames={n}"]],
+              out / "checkpoint.pt" if finished(out, cfg.train.max_steps) else None)
+    row = _score(steps, plan, work, data, name, n, out / "seg" / "checkpoint.pt")
+    return {**row, "train_seconds": train_seconds(out), "loader": data_share(out)}
+
+
+def in_lanes(a, runs: list[tuple], steps: Steps, plan: Plan, work: Path) -> None:
+    """The training runs in ``a.lanes`` child processes of one thread each, runs dealt round-robin.
+
+    A child that fails stops the others; a signal to this process stops them too (each takes its
+    stop signal as ``refmodel train`` does), so a run stopped here resumes as a serial one would.
+    """
+    import os
+    import signal
+    import subprocess
+    import time
+
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    lanes = [",".join(r[0] for r in runs[i::a.lanes]) for i in range(min(a.lanes, len(runs)))]
+    base = [sys.executable, __file__, "--work", str(work), "--report", str(a.report), "--no-progress"]
+    children = [subprocess.Popen([*base, *(["--tiny"] if a.tiny else []), "--only", names], env=env)
+                for names in lanes]
+    signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
+    if steps.bar:
+        steps.bar.set_postfix_str(f"{len(lanes)} lanes: {' | '.join(lanes)}", refresh=True)
+    try:
+        while any(c.poll() is None for c in children):
+            if any(c.returncode not in (None, 0) for c in children):
+                break
+            steps.at(1 + done_steps(plan, work, runs))
+            time.sleep(2 if a.tiny else 15)
+    finally:
+        for c in children:
+            if c.poll() is None:
+                c.send_signal(signal.SIGTERM)
+        for c in children:
+            c.wait()
+        steps.at(1)  # the steps below count them again, each skipped as done
+    failed = [names for names, c in zip(lanes, children) if c.returncode != 0]
+    if failed:
+        raise SystemExit(f"fitness: the lane of {', '.join(failed)} failed; see {work / 'logs'}")
+
+
+def done_steps(plan: Plan, work: Path, runs: list[tuple]) -> int:
+    """How many of the runs' five steps are done (the progress bar of the lanes)."""
+    from refmodel.config import load_ref_config
+
+    cfg = load_ref_config(MODEL, plan.model_overrides)
+    count = 0
+    for name, _, _ in runs:
+        out = work / "runs" / name
+        count += finished(out / "seg", cfg.segment.train.max_steps) + finished(out, cfg.train.max_steps)
+        count += sum((work / "eval" / f"{name}-{label}" / "metrics.json").exists()
+                     for label in ("test", "test_bg", "train"))
+    return count
 
 
 def _score(steps: Steps, plan: Plan, work: Path, data: Path, name: str, n: int, seg: Path) -> dict:

@@ -1,4 +1,4 @@
-"""make fitness at tiny size: every file it writes, its table, and a second run that only reads them."""
+"""make fitness at tiny size: stopped in its lanes and resumed, every file it writes, its table, and a run that only reads them."""
 import json
 import subprocess
 import sys
@@ -16,6 +16,14 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     cmd = [sys.executable, str(REPO / "scripts" / "fitness.py"), "--tiny", "--work", str(work), "--report", str(report),
            "--no-progress"]
     env = {**__import__("os").environ, "DATAGEN_CACHE": str(cache_dir)}
+    # stopped once its training lanes run: the lanes stop with it, and the next run goes on
+    report_file = tmp_path / "launch.json"
+    launch = [sys.executable, str(REPO / "tests" / "launch.py"), str(report_file), "15", "--signal", "TERM",
+              "--after", str(work / "runs" / "n2" / "seg" / "*"), "--"]
+    r = subprocess.run([*launch, *cmd], cwd=REPO, capture_output=True, text=True, env=env)
+    stopped = json.loads(report_file.read_text())
+    assert stopped["rc"] == 143 and not stopped["killed"], (stopped, r.stderr[-3000:])
+    assert not (work / "fitness.json").exists()
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     table = json.loads((work / "fitness.json").read_text())
