@@ -140,12 +140,18 @@ def main(argv=None) -> int:
                    help="training runs at once, one thread each (two on 2 cores: torch's small ops gain little "
                         "from a second thread)")
     p.add_argument("--only", help=argparse.SUPPRESS)  # a lane: these runs' training and scores, nothing else
+    p.add_argument("--report-only", action="store_true",
+                   help="write the report from the scores there are (a run stopped or under way): no step is run")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     plan = Plan.tiny() if a.tiny else Plan.full()
     work, report = Path(a.work), Path(a.report)
     data = work / "data"
     runs = [(f"n{n}", n, 0) for n in plan.sizes] + [(f"n{plan.sizes[-1]}-seed1", plan.sizes[-1], 1)]
+    if a.report_only:
+        for f in write_report(scores_so_far(plan, work, runs), work, Path(a.report), plan):
+            print(f"wrote {f}")
+        return 0
     if a.only:
         from datagen.stopping import as_worker
 
@@ -248,6 +254,25 @@ def done_steps(plan: Plan, work: Path, runs: list[tuple]) -> int:
     return count
 
 
+def scores_so_far(plan: Plan, work: Path, runs: list[tuple]) -> dict:
+    """The table of what is scored so far: the rows with any score, their cells that are there."""
+    from refmodel.config import load_ref_config
+
+    cfg = load_ref_config(MODEL, plan.model_overrides)
+    table = {}
+    for name, n in [("untrained", 0), *((r[0], r[1]) for r in runs)]:
+        row = {"frames": n}
+        for label in ("test", "test_bg", "train"):
+            f = work / "eval" / f"{name}-{label}" / "metrics.json"
+            if f.exists():
+                row[label] = json.loads(f.read_text())
+        if name != "untrained" and finished(work / "runs" / name, cfg.train.max_steps):
+            row.update(train_seconds=train_seconds(work / "runs" / name), loader=data_share(work / "runs" / name))
+        if len(row) > 1:
+            table[name] = row
+    return table
+
+
 def _score(steps: Steps, plan: Plan, work: Path, data: Path, name: str, n: int, seg: Path) -> dict:
     """A run's three scores: the test split with the predicted mask and with none, and its own frames."""
     row = {"frames": n}
@@ -282,25 +307,38 @@ def write_report(table: dict, work: Path, report: Path, plan: Plan) -> list[Path
     plot = report / "images" / "fitness.png"
     sheet = report / "images" / "fitness-predictions.jpg"
     _plot(table, plot)
-    _sheet(work / "pred" / "vis", sheet)
+    written = [md, plot]
+    if (work / "pred" / "vis" / "done").exists():
+        _sheet(work / "pred" / "vis", sheet)
+        written.append(sheet)
     _tables(table, md, plot, sheet)
-    return [md, plot, sheet]
+    return written
 
 
 def _pct(v) -> str:
     return "–" if v is None or v != v else f"{100 * v:.1f}"
 
 
+def _at(r: dict, *path):
+    """``r[path...]``, or None where the score is not there yet (a report of a run under way)."""
+    for key in path:
+        if not isinstance(r, dict) or key not in r:
+            return None
+        r = r[key]
+    return r
+
+
 def _row(name: str, r: dict) -> str:
-    t, bg, tr = r["test"], r["test_bg"], r["train"]
-    k = t["kinematics"]
-    deg = lambda v, u: "–" if v != v else f"{v:.1f}{u}"  # noqa: E731
+    k = _at(r, "test", "kinematics") or {}
+    deg = lambda v, u: "–" if v is None or v != v else f"{v:.1f}{u}"  # noqa: E731
     wall = f"{r['train_seconds'] / 60:.1f} min" if "train_seconds" in r else "–"
-    return (f"| {name} | {r['frames']} | " + " | ".join(_pct(t["part_map"][x]) for x in ("@10", "@25", "@50", "@70", "@90"))
-            + f" | {_pct(t['shape_map']['fscore@80'])} | {_pct(t['shape_map']['cd@5'])} | {_pct(t['shape_map']['iou@25'])}"
-            + f" | {deg(k['state_revolute_deg'], '°')} / {deg(k['state_prismatic_cm'], ' cm')} | {deg(k['oe_deg'], '°')}"
-            + f" | {deg(k['md_cm'], ' cm')} | {_pct(k['type_accuracy'])} | {_pct(bg['part_map']['@50'])}"
-            + f" | {_pct(tr['part_map']['@50'])} | {_pct(t['mask'].get('iou'))} | {wall} |")
+    cells = [_pct(_at(r, "test", "part_map", x)) for x in ("@10", "@25", "@50", "@70", "@90")]
+    cells += [_pct(_at(r, "test", "shape_map", x)) for x in ("fscore@80", "cd@5", "iou@25")]
+    cells += [f"{deg(k.get('state_revolute_deg'), '°')} / {deg(k.get('state_prismatic_cm'), ' cm')}",
+              deg(k.get("oe_deg"), "°"), deg(k.get("md_cm"), " cm"), _pct(k.get("type_accuracy")),
+              _pct(_at(r, "test_bg", "part_map", "@50")), _pct(_at(r, "train", "part_map", "@50")),
+              _pct(_at(r, "test", "mask", "iou")), wall]
+    return f"| {name} | {r['frames']} | " + " | ".join(cells) + " |"
 
 
 def _tables(table: dict, md: Path, plot: Path, sheet: Path) -> None:
@@ -333,13 +371,15 @@ def _plot(table: dict, out: Path) -> None:
     sized = [(r["frames"], r) for name, r in table.items() if name != "untrained" and "seed1" not in name]
     seeds = [(r["frames"], r) for name, r in table.items() if "seed1" in name]
     fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
-    for key, label, get in (("part", "test part mAP@50", lambda r: r["test"]["part_map"]["@50"]),
-                            ("shape", "test shape mAP CD@5%", lambda r: r["test"]["shape_map"]["cd@5"]),
-                            ("bg", "test part mAP@50, no mask", lambda r: r["test_bg"]["part_map"]["@50"])):
-        xs, ys = [n for n, _ in sized], [100 * get(r) for _, r in sized]
-        line, = ax.plot(xs, ys, "o-", label=label)
-        ax.plot([n for n, _ in seeds], [100 * get(r) for _, r in seeds], "x", color=line.get_color(), ms=9)
-        ax.axhline(100 * get(table["untrained"]), color=line.get_color(), ls=":", lw=1)
+    for label, get in (("test part mAP@50", lambda r: _at(r, "test", "part_map", "@50")),
+                       ("test shape mAP CD@5%", lambda r: _at(r, "test", "shape_map", "cd@5")),
+                       ("test part mAP@50, no mask", lambda r: _at(r, "test_bg", "part_map", "@50"))):
+        there = lambda rows: ([n for n, r in rows if get(r) is not None],  # noqa: E731
+                              [100 * get(r) for _, r in rows if get(r) is not None])
+        line, = ax.plot(*there(sized), "o-", label=label)
+        ax.plot(*there(seeds), "x", color=line.get_color(), ms=9)
+        if "untrained" in table and get(table["untrained"]) is not None:
+            ax.axhline(100 * get(table["untrained"]), color=line.get_color(), ls=":", lw=1)
     ax.set_xscale("log")
     ax.set_xlabel("training frames (x: second seed; dotted: untrained)")
     ax.set_ylabel("%")

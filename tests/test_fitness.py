@@ -24,6 +24,12 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     stopped = json.loads(report_file.read_text())
     assert stopped["rc"] == 143 and not stopped["killed"], (stopped, r.stderr[-3000:])
     assert not (work / "fitness.json").exists()
+    # the report of a stopped run: what is scored so far, no step run
+    r = subprocess.run([*cmd, "--report-only"], cwd=REPO, capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    partial = (report / "FITNESS.md").read_text()
+    assert "paper Table 1, Ours (reference only)" in partial and (report / "images" / "fitness.png").exists()
+    assert not (report / "images" / "fitness-predictions.jpg").exists() and not (work / "fitness.json").exists()
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     table = json.loads((work / "fitness.json").read_text())
