@@ -62,13 +62,25 @@ def _instance_geometry(parts: list[dict], n_surface: int, faces: int, rng) -> di
     return out
 
 
+def _inside(meshes: list, pts: np.ndarray) -> np.ndarray:
+    """Points inside any of the meshes, each tested by an intersector freed after it: trimesh
+    keeps one per mesh (``mesh.contains``), each an Embree scene with a device of its own, and
+    about a thousand of them alive crash the process (a frame predicted with no mask has that many)."""
+    from trimesh.ray import has_embree
+
+    if has_embree:
+        from trimesh.ray.ray_pyembree import RayMeshIntersector
+    else:
+        from trimesh.ray.ray_triangle import RayMeshIntersector
+    return np.any([RayMeshIntersector(m).contains_points(pts) for m in meshes], axis=0)
+
+
 def _volume_iou(a: dict, b: dict, n: int, rng) -> float:
     if not a["meshes"] or not b["meshes"]:
         return 0.0
     lo, hi = np.minimum(a["lo"], b["lo"]), np.maximum(a["hi"], b["hi"])
     pts = rng.uniform(lo, hi, (n, 3))
-    ia = np.any([m.contains(pts) for m in a["meshes"]], axis=0)
-    ib = np.any([m.contains(pts) for m in b["meshes"]], axis=0)
+    ia, ib = _inside(a["meshes"], pts), _inside(b["meshes"], pts)
     union = (ia | ib).sum()
     return float((ia & ib).sum() / union) if union else 0.0
 

@@ -45,6 +45,7 @@ class Plan:
     model_overrides: list[str] = field(default_factory=list)
     predict_overrides: list[str] = field(default_factory=list)
     vis_frames: int = 4
+    bg: bool = True  # also score the test split with no mask (Ours-BG)
 
     @classmethod
     def full(cls) -> "Plan":
@@ -140,11 +141,15 @@ def main(argv=None) -> int:
                    help="training runs at once, one thread each (two on 2 cores: torch's small ops gain little "
                         "from a second thread)")
     p.add_argument("--only", help=argparse.SUPPRESS)  # a lane: these runs' training and scores, nothing else
+    p.add_argument("--no-bg", action="store_true",
+                   help="score the test split with the predicted mask only (Ours-BG shows – where not scored): "
+                        "a weak model predicts parts all over the room without a mask, 3 to 5 times slower to score")
     p.add_argument("--report-only", action="store_true",
                    help="write the report from the scores there are (a run stopped or under way): no step is run")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     plan = Plan.tiny() if a.tiny else Plan.full()
+    plan.bg = not a.no_bg
     work, report = Path(a.work), Path(a.report)
     data = work / "data"
     runs = [(f"n{n}", n, 0) for n in plan.sizes] + [(f"n{plan.sizes[-1]}-seed1", plan.sizes[-1], 1)]
@@ -216,7 +221,8 @@ def in_lanes(a, runs: list[tuple], steps: Steps, plan: Plan, work: Path) -> None
 
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     lanes = [",".join(r[0] for r in runs[i::a.lanes]) for i in range(min(a.lanes, len(runs)))]
-    base = [sys.executable, __file__, "--work", str(work), "--report", str(a.report), "--no-progress"]
+    base = [sys.executable, __file__, "--work", str(work), "--report", str(a.report), "--no-progress",
+            *(["--no-bg"] if a.no_bg else [])]
     children = [subprocess.Popen([*base, *(["--tiny"] if a.tiny else []), "--only", names], env=env)
                 for names in lanes]
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
@@ -280,6 +286,9 @@ def _score(steps: Steps, plan: Plan, work: Path, data: Path, name: str, n: int, 
     for label, split, mask, frames in (("test", "test", "predicted", None), ("test_bg", "test", "none", None),
                                        ("train", "train", "predicted", own)):
         ev = work / "eval" / f"{name}-{label}"
+        if label == "test_bg" and not plan.bg and not (ev / "metrics.json").exists():
+            steps.run(f"eval-{name}-{label}", [])  # not scored: the progress bar counts it
+            continue
         steps.run(f"eval-{name}-{label}", _predict_and_eval(work / "runs" / name, seg, data, split, mask, frames, work,
                                                             name, label, plan), ev / "metrics.json")
         row[label] = json.loads((ev / "metrics.json").read_text())

@@ -127,3 +127,22 @@ def test_the_oracle_scores_one_through_predict_and_eval(tiny_dataset, tmp_path):
     next(shifted.rglob("prediction.json")).unlink()
     r = _run("eval", "--data", str(tiny_dataset), "--pred", str(shifted), "--split", "trainval", "--out", str(tmp_path / "r3"))
     assert r.returncode == 2 and "is missing" in r.stderr
+
+
+def test_volume_iou_of_an_instance_of_many_parts_does_not_crash():
+    """A frame predicted with no mask has instances of thousands of part meshes: each tested for
+    inside points by an Embree scene of its own, more than about a thousand alive crashed eval
+    (a segfault, so the check runs in a process of its own)."""
+    code = """
+import numpy as np, trimesh
+from refmodel.evaluate import _volume_iou
+geo = lambda ms: {"meshes": ms, "lo": np.min([m.bounds[0] for m in ms], 0), "hi": np.max([m.bounds[1] for m in ms], 0)}
+many = geo([trimesh.creation.box(extents=(1, 1, 1)) for _ in range(1500)])
+print(_volume_iou(many, geo([trimesh.creation.box(extents=(1, 1, 1))]), 4000, np.random.default_rng(0)))
+shifted = geo([trimesh.creation.box(extents=(1, 1, 1)).apply_translation((0.5, 0, 0))])
+print(_volume_iou(many, shifted, 4000, np.random.default_rng(0)))
+"""
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    same, shifted = map(float, r.stdout.split())
+    assert same == 1.0 and shifted == pytest.approx(1 / 3, abs=0.03)
