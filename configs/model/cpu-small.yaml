@@ -36,7 +36,7 @@ model:
 train:
   batch: 4
   epochs: 1000
-  max_steps: 450           # the fixed budget: 2.2 to 3.3 s a step of 4 frames on 2 cores, 17 to 25 min
+  max_steps: 450           # the fixed budget: 1.4 to 1.5 s a step of 4 frames in each of two one-thread lanes, 11 to 12 min
   lr: 9.0e-4
   warmup_epochs: 1
   checkpoint_every: 50
