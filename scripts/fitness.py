@@ -390,6 +390,8 @@ def _plot(table: dict, out: Path) -> None:
         if "untrained" in table and get(table["untrained"]) is not None:
             ax.axhline(100 * get(table["untrained"]), color=line.get_color(), ls=":", lw=1)
     ax.set_xscale("log")
+    ax.set_xticks([n for n, _ in sized], [str(n) for n, _ in sized])
+    ax.minorticks_off()
     ax.set_xlabel("training frames (x: second seed; dotted: untrained)")
     ax.set_ylabel("%")
     ax.set_title("cpu-small on unseen test models")
