@@ -35,6 +35,14 @@ PAPER_TABLE1 = {"Ours": {"fscore@80": 0.7477, "cd@5": 0.7739, "iou@25": 0.4135},
                 "Ours-BG": {"fscore@80": 0.7422, "cd@5": 0.7571, "iou@25": 0.4006}}
 
 
+SCORES = ("test", "test_bg", "train")  # the test split with the predicted mask, with none, its own frames
+
+
+def metrics_path(work: Path, name: str, label: str) -> Path:
+    """Where a run's score lies (its presence marks the step done)."""
+    return work / "eval" / f"{name}-{label}" / "metrics.json"
+
+
 @dataclass
 class Plan:
     """Sizes, budgets and overrides of a run (full, or --tiny for the test suite)."""
@@ -205,7 +213,11 @@ def train_and_score(steps: Steps, plan: Plan, work: Path, data: Path, run: tuple
     steps.run(f"train-{name}", [["refmodel", "train", *common, "--out", out, "--resume", f"train.frames={n}"]],
               out / "checkpoint.pt" if finished(out, cfg.train.max_steps) else None)
     row = _score(steps, plan, work, data, name, n, out / "seg" / "checkpoint.pt")
-    return {**row, "train_seconds": train_seconds(out), "loader": data_share(out)}
+    return {**row, **training_stats(out)}
+
+
+def training_stats(run: Path) -> dict:
+    return {"train_seconds": train_seconds(run), "loader": data_share(run)}
 
 
 def in_lanes(a, runs: list[tuple], steps: Steps, plan: Plan, work: Path) -> None:
@@ -219,12 +231,14 @@ def in_lanes(a, runs: list[tuple], steps: Steps, plan: Plan, work: Path) -> None
     import subprocess
     import time
 
+    from refmodel.config import load_ref_config
+
+    cfg = load_ref_config(MODEL, plan.model_overrides)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     lanes = [",".join(r[0] for r in runs[i::a.lanes]) for i in range(min(a.lanes, len(runs)))]
     base = [sys.executable, __file__, "--work", str(work), "--report", str(a.report), "--no-progress",
-            *(["--no-bg"] if a.no_bg else [])]
-    children = [subprocess.Popen([*base, *(["--tiny"] if a.tiny else []), "--only", names], env=env)
-                for names in lanes]
+            *(["--no-bg"] if a.no_bg else []), *(["--tiny"] if a.tiny else [])]
+    children = [subprocess.Popen([*base, "--only", names], env=env) for names in lanes]
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
     if steps.bar:
         steps.bar.set_postfix_str(f"{len(lanes)} lanes: {' | '.join(lanes)}", refresh=True)
@@ -232,7 +246,7 @@ def in_lanes(a, runs: list[tuple], steps: Steps, plan: Plan, work: Path) -> None
         while any(c.poll() is None for c in children):
             if any(c.returncode not in (None, 0) for c in children):
                 break
-            steps.at(1 + done_steps(plan, work, runs))
+            steps.at(1 + done_steps(cfg, work, runs))
             time.sleep(2 if a.tiny else 15)
     finally:
         for c in children:
@@ -246,17 +260,13 @@ def in_lanes(a, runs: list[tuple], steps: Steps, plan: Plan, work: Path) -> None
         raise SystemExit(f"fitness: the lane of {', '.join(failed)} failed; see {work / 'logs'}")
 
 
-def done_steps(plan: Plan, work: Path, runs: list[tuple]) -> int:
+def done_steps(cfg, work: Path, runs: list[tuple]) -> int:
     """How many of the runs' five steps are done (the progress bar of the lanes)."""
-    from refmodel.config import load_ref_config
-
-    cfg = load_ref_config(MODEL, plan.model_overrides)
     count = 0
     for name, _, _ in runs:
         out = work / "runs" / name
         count += finished(out / "seg", cfg.segment.train.max_steps) + finished(out, cfg.train.max_steps)
-        count += sum((work / "eval" / f"{name}-{label}" / "metrics.json").exists()
-                     for label in ("test", "test_bg", "train"))
+        count += sum(metrics_path(work, name, label).exists() for label in SCORES)
     return count
 
 
@@ -268,12 +278,11 @@ def scores_so_far(plan: Plan, work: Path, runs: list[tuple]) -> dict:
     table = {}
     for name, n in [("untrained", 0), *((r[0], r[1]) for r in runs)]:
         row = {"frames": n}
-        for label in ("test", "test_bg", "train"):
-            f = work / "eval" / f"{name}-{label}" / "metrics.json"
-            if f.exists():
-                row[label] = json.loads(f.read_text())
+        for label in SCORES:
+            if metrics_path(work, name, label).exists():
+                row[label] = json.loads(metrics_path(work, name, label).read_text())
         if name != "untrained" and finished(work / "runs" / name, cfg.train.max_steps):
-            row.update(train_seconds=train_seconds(work / "runs" / name), loader=data_share(work / "runs" / name))
+            row.update(training_stats(work / "runs" / name))
         if len(row) > 1:
             table[name] = row
     return table
@@ -285,19 +294,19 @@ def _score(steps: Steps, plan: Plan, work: Path, data: Path, name: str, n: int, 
     own = min(plan.train_frames, n) if n else plan.train_frames
     for label, split, mask, frames in (("test", "test", "predicted", None), ("test_bg", "test", "none", None),
                                        ("train", "train", "predicted", own)):
-        ev = work / "eval" / f"{name}-{label}"
-        if label == "test_bg" and not plan.bg and not (ev / "metrics.json").exists():
+        done = metrics_path(work, name, label)
+        if label == "test_bg" and not plan.bg and not done.exists():
             steps.run(f"eval-{name}-{label}", [])  # not scored: the progress bar counts it
             continue
         steps.run(f"eval-{name}-{label}", _predict_and_eval(work / "runs" / name, seg, data, split, mask, frames, work,
-                                                            name, label, plan), ev / "metrics.json")
-        row[label] = json.loads((ev / "metrics.json").read_text())
+                                                            name, label, plan), done)
+        row[label] = json.loads(done.read_text())
     return row
 
 
 def _predict_and_eval(run, seg, data, split, mask, frames, work, name, label, plan) -> list[list]:
     """Predict the split (its first ``frames``) with a mask source, then eval."""
-    pred, ev = work / "pred" / f"{name}-{label}", work / "eval" / f"{name}-{label}"
+    pred, ev = work / "pred" / f"{name}-{label}", metrics_path(work, name, label).parent
     some = ["--frames", frames] if frames else []
     return [["refmodel", "predict", "--checkpoint", run / "checkpoint.pt", "--seg-checkpoint", seg, "--mask", mask,
              "--data", data, "--split", split, "--out", pred, "--no-progress", *some, *plan.predict_overrides],
