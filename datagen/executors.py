@@ -17,16 +17,19 @@ import errno
 import logging
 import multiprocessing as mp
 import os
+import signal
 import tempfile
+from contextlib import contextmanager
 from typing import Iterable, Iterator
 
 from .fileio import private_tmpdir
 from .job import DiskFull, SceneResult, SceneWorker, WorkerSetup
-from .stopping import as_worker, reclaim_signals, release, watch_folder
+from .stopping import Stopped, as_worker, deferred, release, watch_folder
 
 log = logging.getLogger("datagen")
 
 _WORKER: SceneWorker | None = None
+POLL_S = 0.5  # a Ray wait's longest: how soon a stop signal is taken in the driver
 
 
 def _init_pool_worker(*payload) -> None:
@@ -94,23 +97,41 @@ class RayExecutor:
     name = "ray"
 
     def __init__(self, setup: WorkerSetup, workers: int, address: str | None = None):
+        os.environ.setdefault("RAY_DISABLE_FAILURE_SIGNAL_HANDLER", "1")  # read at import: see _start
         import ray
 
         self.ray = ray
         self.tmp = self.watcher = None
-        if not ray.is_initialized():
-            kw = {"address": address, "include_dashboard": False, "log_to_driver": setup.verbose,
-                  "logging_level": logging.WARNING}
-            if address is None:  # a private local cluster: its session files go to a temp folder we remove
-                # Ray's socket paths must stay under 107 characters: a long TMPDIR falls back to /tmp
-                self.tmp = private_tmpdir("ray", None if len(tempfile.gettempdir()) < 48 else "/tmp")
-                self.watcher = watch_folder(self.tmp)  # the cluster goes with this process, however it ends
-                kw.update(num_cpus=workers, _temp_dir=self.tmp)
-            ray.init(**kw)
-            reclaim_signals()  # Ray's core worker installs its own SIGTERM handler in this process
-        self.workers = workers if address is None else max(1, int(ray.cluster_resources().get("CPU", workers)))
-        self.payload = setup.payload()
         self.actors = []
+        try:
+            with deferred():  # its end installs the stop handler again: ray.init replaces SIGTERM's
+                if not ray.is_initialized():
+                    self._start(setup, workers, address)
+                cpus = ray.cluster_resources().get("CPU", workers)
+        except BaseException:  # a stop or a failed start: the private cluster goes
+            self.close(graceful=False)
+            raise
+        self.workers = workers if address is None else max(1, int(cpus))
+        self.payload = setup.payload()
+
+    def _start(self, setup: WorkerSetup, workers: int, address: str | None) -> None:
+        """``ray.init``, a stop signal noted while it runs (``deferred``): Ray's own SIGTERM handler
+        (``sys.exit``, raised inside its start-up, a segfault at exit) is not installed, nor its
+        native crash handler (an abort on SIGTERM)."""
+        kw = {"address": address, "include_dashboard": False, "log_to_driver": setup.verbose,
+              "logging_level": logging.WARNING}
+        if address is None:  # a private local cluster: its session files go to a temp folder we remove
+            # Ray's socket paths must stay under 107 characters: a long TMPDIR falls back to /tmp
+            self.tmp = private_tmpdir("ray", None if len(tempfile.gettempdir()) < 48 else "/tmp")
+            self.watcher = watch_folder(self.tmp)  # the cluster goes with this process, however it ends
+            kw.update(num_cpus=workers, _temp_dir=self.tmp)
+        try:
+            with _ray_keeps_sigterm(self.ray):
+                self.ray.init(**kw)
+        except SystemExit as e:
+            if e.code != signal.SIGTERM:
+                raise
+            raise Stopped(signal.SIGTERM) from None
 
     def _actors(self, n: int):
         if not self.actors:
@@ -123,23 +144,42 @@ class RayExecutor:
 
         if not jobs:
             return
-        pool = ActorPool(self._actors(min(self.workers, len(jobs))))
+        with deferred():
+            pool = ActorPool(self._actors(min(self.workers, len(jobs))))
+            for job in jobs:
+                pool.submit(lambda a, job: a.run.remote(*job), job)
         try:
-            yield from pool.map_unordered(lambda a, job: a.run.remote(*job), jobs)
+            while pool.has_next():
+                yield self._polled(lambda: pool.get_next_unordered(timeout=POLL_S), TimeoutError)
         except self.ray.exceptions.RayTaskError as e:
             if isinstance(e.cause, OSError) and e.cause.errno == errno.ENOSPC:
                 raise DiskFull.of(e.cause) from None
             raise
 
+    def _polled(self, call, timeout_error):
+        """``call()`` (a Ray wait of ``POLL_S``) until it does not time out, a stop signal taken
+        between calls, never inside Ray's native code."""
+        while True:
+            with deferred():
+                try:
+                    return call()
+                except timeout_error:
+                    pass
+
+    def _get(self, refs: list):
+        return self._polled(lambda: self.ray.get(refs, timeout=POLL_S), self.ray.exceptions.GetTimeoutError)
+
     def pids(self) -> list[int]:
-        return self.ray.get([a.pid.remote() for a in self.actors])
+        return self._get([a.pid.remote() for a in self.actors])
 
     def map_tasks(self, fn, items: Iterable) -> list:
         """``fn`` over ``items`` as Ray tasks (retried when a worker dies), in order. The scene
         actors go first: they hold a CPU each, and the tasks would wait for them for ever."""
-        self._close_actors()
-        task = self.ray.remote(num_cpus=1, max_retries=-1)(fn)
-        return self.ray.get([task.remote(x) for x in items])
+        with deferred():
+            self._close_actors()
+            task = self.ray.remote(num_cpus=1, max_retries=-1)(fn)
+            refs = [task.remote(x) for x in items]
+        return self._get(refs)
 
     def _close_actors(self, graceful: bool = True) -> None:
         """Close each actor's Blender session, then kill it; not graceful: kill at once (a close
@@ -154,13 +194,28 @@ class RayExecutor:
         self.actors = []
 
     def close(self, graceful: bool = True) -> None:
-        self._close_actors(graceful)
-        if self.tmp is not None:
-            import shutil
+        with deferred():
+            self._close_actors(graceful)
+            if self.tmp is not None:
+                import shutil
 
-            self.ray.shutdown()
-            release(self.watcher)
-            shutil.rmtree(self.tmp, ignore_errors=True)
+                self.ray.shutdown()
+                release(self.watcher)
+                shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+@contextmanager
+def _ray_keeps_sigterm(ray):
+    """Ray's ``set_sigterm_handler`` made a no-op for the block (where this Ray has one)."""
+    utils = getattr(ray._private, "utils", None)
+    real = getattr(utils, "set_sigterm_handler", None)
+    if real is not None:
+        utils.set_sigterm_handler = lambda handler: None
+    try:
+        yield
+    finally:
+        if real is not None:
+            utils.set_sigterm_handler = real
 
 
 class _RayWorker:

@@ -4,6 +4,9 @@
   where its main thread is, so the normal unwinding stops the executor's workers, removes
   temp folders and releases the lock; a second signal while it stops kills its child
   processes and exits at once.
+- ``deferred()``: within it a stop signal is noted and raised at its end, for calls into native
+  code that a Python exception must not cross (Ray's core worker: ``Stopped`` raised inside
+  its ``wait`` or its start-up gave a ``SystemError`` or a segfault at exit).
 - Every worker process calls ``as_worker()`` first: it dies with its parent (Linux's
   parent-death signal, and a thread that watches the parent's pid), and leaves the
   terminal's SIGINT and SIGHUP to the driver, which stops it in order.
@@ -27,6 +30,7 @@ STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
 _PR_SET_PDEATHSIG = 1
 _spared: set[int] = set()  # children a second signal leaves alone (the folder watchers)
 _handlers: list = []  # the handler of the innermost stop_on_signals block
+_deferring: list = []  # the handler of the deferred block in force, if any
 
 
 class Stopped(BaseException):
@@ -91,12 +95,39 @@ def stop_on_signals():
             signal.signal(s, h)
 
 
+@contextmanager
+def deferred():
+    """Within the block a stop signal is noted, not raised; it is raised (as ``Stopped``) when the
+    block ends, after the stop handler is installed again. A second signal still exits at once.
+    Outside ``stop_on_signals``, or inside another deferred block, it adds nothing."""
+    if not _handlers or _deferring:
+        yield
+        return
+    noted: list[int] = []
+
+    def note(signum, frame):
+        if noted:  # a second signal: as the stop handler's
+            kill_children()
+            os._exit(128 + signum)
+        noted.append(signum)
+
+    _deferring.append(note)
+    try:
+        reclaim_signals()
+        yield
+    finally:
+        _deferring.pop()
+        reclaim_signals()
+    if noted:
+        _handlers[-1](noted[0], None)
+
+
 def reclaim_signals() -> None:
     """Install the stop handler again: a native library (Ray's core worker) may have replaced it
     below Python, where ``signal.getsignal`` does not see it."""
     if _handlers:
         for s in STOP_SIGNALS:
-            signal.signal(s, _handlers[-1])
+            signal.signal(s, (_deferring or _handlers)[-1])
 
 
 def as_worker() -> None:

@@ -95,6 +95,24 @@ def test_signals_at_random_moments_of_a_ray_run_resume_to_the_uninterrupted_data
                               stop)
 
 
+# the files a private Ray cluster writes as ray.init goes: its session, the raylet, its agents, the
+# driver's own core worker (the moment a stop once crashed the driver at exit), then the actors
+RAY_START = ["session_latest", "*/logs/raylet.out", "*/sockets/raylet", "*/logs/runtime_env_agent.out",
+             "*/logs/python-core-driver-*", "*/logs/python-core-worker-*"]
+
+
+def test_signals_at_each_moment_of_a_ray_clusters_start_stop_the_run_cleanly(cache_dir, tmp_path, short_tmp):
+    """Ray installs handlers of its own while it starts (SIGTERM: ``sys.exit``, then a native abort):
+    a stop signal at any of its steps still ends in the stop line, the stop's exit code, nothing left."""
+    for i, milestone in enumerate(RAY_START):
+        out = tmp_path / f"out{i}"
+        sig = ("INT", "TERM")[i % 2]
+        r, rep = launched(tmp_path, ["--out", out, "--cache-dir", cache_dir, "--executor", "ray", "--workers", "2"],
+                          env=run_env(short_tmp), signal_after=(sig, f"{short_tmp}/datagen-ray-*/{milestone}"))
+        assert rep["rc"] != 0, (milestone, r.stderr[-2000:])  # the signal came before the end
+        assert_stopped_cleanly(r, rep, out, short_tmp)
+
+
 @pytest.mark.parametrize("executor", ["local", "ray"])
 def test_a_sigkilled_driver_leaves_no_worker_and_resumes_to_the_same_dataset(tiny_dataset, cache_dir, tmp_path,
                                                                              short_tmp, executor):

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import errno
 import logging
+import signal
 import sys
 import time
 import warnings
@@ -408,6 +409,9 @@ def main(argv=None) -> int:
     except (UsageError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_CONFIG
+    except KeyboardInterrupt:  # a command without stop handling, or generate before it takes its signals
+        print("stopped by SIGINT before it finished; run the same command again", file=sys.stderr)
+        return 128 + signal.SIGINT
 
 
 if __name__ == "__main__":
