@@ -54,6 +54,12 @@ class Plan:
     predict_overrides: list[str] = field(default_factory=list)
     vis_frames: int = 4
     bg: bool = True  # also score the test split with no mask (Ours-BG)
+    steps: int | None = None  # the detector's step budget where not the model config's
+
+    @property
+    def tag(self) -> str:
+        """The report's names for this budget: "" for the config's, "-1500steps" for another."""
+        return f"-{self.steps}steps" if self.steps else ""
 
     @classmethod
     def full(cls) -> "Plan":
@@ -144,6 +150,11 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--work", default=str(REPO / "runs" / "fitness"))
     p.add_argument("--report", default=str(REPO / "docs"), help="FITNESS.md and images/ go here")
+    p.add_argument("--data", help="the generated frames (default WORK/data): another run's, to train the same "
+                                  "frames with another --steps")
+    p.add_argument("--own-frames", type=int, help="how many of its own training frames each model is scored on "
+                                                  "(default 60)")
+    p.add_argument("--steps", type=int, help="the detector's step budget (default: the model config's train.max_steps)")
     p.add_argument("--tiny", action="store_true", help="a few frames and steps: the test suite's smoke run")
     p.add_argument("--lanes", type=int, default=2,
                    help="training runs at once, one thread each (two on 2 cores: torch's small ops gain little "
@@ -158,8 +169,13 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     plan = Plan.tiny() if a.tiny else Plan.full()
     plan.bg = not a.no_bg
+    if a.own_frames:
+        plan.train_frames = a.own_frames
+    if a.steps:
+        plan.steps = a.steps
+        plan.model_overrides.append(f"train.max_steps={a.steps}")
     work, report = Path(a.work), Path(a.report)
-    data = work / "data"
+    data = Path(a.data) if a.data else work / "data"
     runs = [(f"n{n}", n, 0) for n in plan.sizes] + [(f"n{plan.sizes[-1]}-seed1", plan.sizes[-1], 1)]
     if a.report_only:
         for f in write_report(scores_so_far(plan, work, runs), work, Path(a.report), plan):
@@ -217,7 +233,8 @@ def train_and_score(steps: Steps, plan: Plan, work: Path, data: Path, run: tuple
 
 
 def training_stats(run: Path) -> dict:
-    return {"train_seconds": train_seconds(run), "loader": data_share(run)}
+    last = json.loads((run / "log.jsonl").read_text().splitlines()[-1])
+    return {"train_seconds": train_seconds(run), "steps": last["step"], "loader": data_share(run)}
 
 
 def in_lanes(a, runs: list[tuple], steps: Steps, plan: Plan, work: Path) -> None:
@@ -237,7 +254,9 @@ def in_lanes(a, runs: list[tuple], steps: Steps, plan: Plan, work: Path) -> None
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     lanes = [",".join(r[0] for r in runs[i::a.lanes]) for i in range(min(a.lanes, len(runs)))]
     base = [sys.executable, __file__, "--work", str(work), "--report", str(a.report), "--no-progress",
-            *(["--no-bg"] if a.no_bg else []), *(["--tiny"] if a.tiny else [])]
+            *(["--no-bg"] if a.no_bg else []), *(["--tiny"] if a.tiny else []),
+            *(["--data", a.data] if a.data else []), *(["--steps", str(a.steps)] if a.steps else []),
+            *(["--own-frames", str(a.own_frames)] if a.own_frames else [])]
     children = [subprocess.Popen([*base, "--only", names], env=env) for names in lanes]
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
     if steps.bar:
@@ -322,14 +341,14 @@ def _complete(data: Path) -> bool:
 def write_report(table: dict, work: Path, report: Path, plan: Plan) -> list[Path]:
     (report / "images").mkdir(parents=True, exist_ok=True)
     md = report / "FITNESS.md"
-    plot = report / "images" / "fitness.png"
-    sheet = report / "images" / "fitness-predictions.jpg"
-    _plot(table, plot)
+    plot = report / "images" / f"fitness{plan.tag}.png"
+    sheet = report / "images" / f"fitness{plan.tag}-predictions.jpg"
+    _plot(table, plot, plan)
     written = [md, plot]
     if (work / "pred" / "vis" / "done").exists():
         _sheet(work / "pred" / "vis", sheet)
         written.append(sheet)
-    _tables(table, md, plot, sheet)
+    _tables(table, md, plot, sheet, plan)
     return written
 
 
@@ -350,37 +369,43 @@ def _row(name: str, r: dict) -> str:
     k = _at(r, "test", "kinematics") or {}
     deg = lambda v, u: "–" if v is None or v != v else f"{v:.1f}{u}"  # noqa: E731
     wall = f"{r['train_seconds'] / 60:.1f} min" if "train_seconds" in r else "–"
+    steps = str(r.get("steps", 1 if name == "untrained" else "–"))
     cells = [_pct(_at(r, "test", "part_map", x)) for x in ("@10", "@25", "@50", "@70", "@90")]
     cells += [_pct(_at(r, "test", "shape_map", x)) for x in ("fscore@80", "cd@5", "iou@25")]
     cells += [f"{deg(k.get('state_revolute_deg'), '°')} / {deg(k.get('state_prismatic_cm'), ' cm')}",
               deg(k.get("oe_deg"), "°"), deg(k.get("md_cm"), " cm"), _pct(k.get("type_accuracy")),
               _pct(_at(r, "test_bg", "part_map", "@50")), _pct(_at(r, "train", "part_map", "@50")),
-              _pct(_at(r, "test", "mask", "iou")), wall]
+              _pct(_at(r, "test", "mask", "iou")), steps, wall]
     return f"| {name} | {r['frames']} | " + " | ".join(cells) + " |"
 
 
-def _tables(table: dict, md: Path, plot: Path, sheet: Path) -> None:
+def _tables(table: dict, md: Path, plot: Path, sheet: Path, plan: Plan) -> None:
+    """The table of this budget between its markers in ``md``; the rest of the file is kept
+    (a file without them gets the table and pictures at its end, a missing one is begun)."""
     head = ("| model | training frames | test part mAP@10 | @25 | @50 | @70 | @90 | shape F@80% | CD@5% | IoU@25% "
             "| State | OE | MD | type accuracy | test mAP@50, no mask (Ours-BG) | own training frames mAP@50 "
-            "| mask IoU | training wall time |")
+            "| mask IoU | detector steps | training wall time |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     lines += [_row(name, r) for name, r in table.items()]
     for name, ref in PAPER_TABLE1.items():
         lines.append(f"| paper Table 1, {name} (reference only) | 20,000 | – | – | – | – | – | {_pct(ref['fscore@80'])} "
-                     f"| {_pct(ref['cd@5'])} | {_pct(ref['iou@25'])} | – | – | – | – | – | – | – | – |")
+                     f"| {_pct(ref['cd@5'])} | {_pct(ref['iou@25'])} | – | – | – | – | – | – | – | – | – |")
     body = "\n".join(lines)
     text = md.read_text() if md.exists() else ""
-    start, end = "<!-- fitness table -->", "<!-- /fitness table -->"
+    start, end = f"<!-- fitness table{plan.tag} -->", f"<!-- /fitness table{plan.tag} -->"
     block = f"{start}\n{body}\n{end}"
+    pictures = f"![test mAP against training frames](images/{plot.name})\n\n![predictions](images/{sheet.name})\n"
     if start in text and end in text:
         text = text[: text.index(start)] + block + text[text.index(end) + len(end):]
+    elif text:
+        budget = f"{plan.steps} detector steps" if plan.steps else "the model config's step budget"
+        text = f"{text.rstrip()}\n\n## Trained for {budget}\n\n{block}\n\n{pictures}"
     else:
-        text = (f"# Consumer fitness\n\n{block}\n\n![test mAP against training frames](images/{plot.name})"
-                f"\n\n![predictions](images/{sheet.name})\n")
+        text = f"# Consumer fitness\n\n{block}\n\n{pictures}"
     md.write_text(text)
 
 
-def _plot(table: dict, out: Path) -> None:
+def _plot(table: dict, out: Path, plan: Plan) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -403,7 +428,7 @@ def _plot(table: dict, out: Path) -> None:
     ax.minorticks_off()
     ax.set_xlabel("training frames (x: second seed; dotted: untrained)")
     ax.set_ylabel("%")
-    ax.set_title("cpu-small on unseen test models")
+    ax.set_title(f"cpu-small on unseen test models{f', {plan.steps} steps' if plan.steps else ''}")
     ax.legend(fontsize=7)
     fig.tight_layout()
     tmp = out.with_name(f".{out.name}.tmp.png")

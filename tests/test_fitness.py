@@ -54,3 +54,16 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     assert again.startswith("# My notes") and again.endswith("more notes\n") and md.split("<!-- fitness table -->")[1] \
         .split("<!-- /fitness table -->")[0] in again
     assert json.loads((work / "fitness.json").read_text()) == table
+    # another step budget on the same frames: nothing generated, its own table and plot beside the first
+    other = tmp_path / "other"
+    r = subprocess.run([*cmd[:4], str(other), *cmd[5:], "--data", str(work / "data"), "--steps", "4", "--own-frames", "1",
+                        "--no-bg"], cwd=REPO, capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert not (other / "data").exists() and not (other / "logs" / "generate.log").exists()
+    longer = json.loads((other / "fitness.json").read_text())
+    assert [row.get("steps") for row in longer.values()] == [None, 4, 4, 4]
+    assert all(row["train"]["frames"] == 1 and "test_bg" not in row for row in longer.values())
+    both = (report / "FITNESS.md").read_text()
+    assert both.startswith(again.rstrip()) and "## Trained for 4 detector steps" in both
+    assert both.count("<!-- fitness table-4steps -->") == 1 and "| detector steps |" in both
+    assert (report / "images" / "fitness-4steps.png").exists() and (report / "images" / "fitness-4steps-predictions.jpg").exists()
