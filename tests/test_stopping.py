@@ -229,3 +229,25 @@ def test_refmodel_train_writes_its_checkpoint_on_sigterm_and_resumes(tiny_datase
     r, rep = launched(tmp_path, [*args, "--resume"], env=run_env(short_tmp), command=("refmodel",))
     assert rep["rc"] == 0, r.stderr[-2000:]
     assert torch.load(run / "checkpoint.pt", weights_only=True)["step"] == 4
+
+
+def test_a_stop_signal_in_a_deferred_block_is_raised_at_its_end_and_not_before():
+    import os
+    import signal
+
+    from datagen.stopping import Stopped, deferred, stop_on_signals
+
+    before = signal.getsignal(signal.SIGTERM)
+    reached = []
+    with pytest.raises(Stopped) as e:
+        with stop_on_signals():
+            with deferred():
+                os.kill(os.getpid(), signal.SIGTERM)
+                with deferred():  # a block inside another adds nothing: the outer one raises
+                    reached.append("inner")
+                reached.append("after the signal")
+            reached.append("after the block")
+    assert reached == ["inner", "after the signal"] and e.value.name == "SIGTERM" and e.value.exit_code == 143
+    assert signal.getsignal(signal.SIGTERM) is before
+    with deferred():  # outside stop_on_signals: nothing to defer
+        assert signal.getsignal(signal.SIGTERM) is before
