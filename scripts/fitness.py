@@ -416,7 +416,8 @@ def _plot(table: dict, out: Path, plan: Plan) -> None:
     fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
     for label, get in (("test part mAP@50", lambda r: _at(r, "test", "part_map", "@50")),
                        ("test shape mAP CD@5%", lambda r: _at(r, "test", "shape_map", "cd@5")),
-                       ("test part mAP@50, no mask", lambda r: _at(r, "test_bg", "part_map", "@50"))):
+                       ("test part mAP@50, no mask", lambda r: _at(r, "test_bg", "part_map", "@50")),
+                       ("own training frames part mAP@50", lambda r: _at(r, "train", "part_map", "@50"))):
         there = lambda rows: ([n for n, r in rows if get(r) is not None],  # noqa: E731
                               [100 * get(r) for _, r in rows if get(r) is not None])
         line, = ax.plot(*there(sized), "o-", label=label)
@@ -424,11 +425,15 @@ def _plot(table: dict, out: Path, plan: Plan) -> None:
         if "untrained" in table and get(table["untrained"]) is not None:
             ax.axhline(100 * get(table["untrained"]), color=line.get_color(), ls=":", lw=1)
     ax.set_xscale("log")
+    ax.set_yscale("symlog", linthresh=1.0)  # the test's tenths of a percent beside the own frames' tens
+    ticks = [0, 0.5, 1, 3, 10, 30, 100]
+    ax.set_yticks(ticks, [str(t) for t in ticks])
+    ax.set_ylim(0, 100)
     ax.set_xticks([n for n, _ in sized], [str(n) for n, _ in sized])
     ax.minorticks_off()
     ax.set_xlabel("training frames (x: second seed; dotted: untrained)")
     ax.set_ylabel("%")
-    ax.set_title(f"cpu-small on unseen test models{f', {plan.steps} steps' if plan.steps else ''}")
+    ax.set_title(f"cpu-small: unseen test models and own frames{f', {plan.steps} steps' if plan.steps else ''}")
     ax.legend(fontsize=7)
     fig.tight_layout()
     tmp = out.with_name(f".{out.name}.tmp.png")
