@@ -72,6 +72,12 @@ def kill_children() -> None:
                 pass
 
 
+def _exit_at_once(signum: int) -> None:
+    """A second stop signal: the children killed, this process gone, no unwinding."""
+    kill_children()
+    os._exit(128 + signum)
+
+
 @contextmanager
 def stop_on_signals():
     """Within the block, a stop signal raises ``Stopped``; a second one kills the children and exits."""
@@ -80,8 +86,7 @@ def stop_on_signals():
 
     def handler(signum, frame):
         if first:
-            kill_children()
-            os._exit(128 + signum)
+            _exit_at_once(signum)
         first.append(signum)
         raise Stopped(signum)
 
@@ -107,8 +112,7 @@ def deferred():
 
     def note(signum, frame):
         if noted:  # a second signal: as the stop handler's
-            kill_children()
-            os._exit(128 + signum)
+            _exit_at_once(signum)
         noted.append(signum)
 
     _deferring.append(note)

@@ -130,9 +130,8 @@ def finished(run: Path, steps: int) -> bool:
     return ckpt.exists() and torch.load(ckpt, map_location="cpu", weights_only=True)["step"] >= steps
 
 
-def train_seconds(run: Path) -> float:
-    """Training wall time from log.jsonl (steps between lines over their rate; resumes add up)."""
-    rows = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
+def train_seconds(rows: list[dict]) -> float:
+    """Training wall time from log.jsonl's rows (steps between lines over their rate; resumes add up)."""
     t, prev = 0.0, 0
     for r in rows:
         t += (r["step"] - prev) / r["steps_per_s"]
@@ -140,8 +139,8 @@ def train_seconds(run: Path) -> float:
     return t
 
 
-def data_share(run: Path) -> dict:
-    rows = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()][1:] or [{}]
+def data_share(rows: list[dict]) -> dict:
+    rows = rows[1:] or [{}]
     mean = lambda k: sum(r.get(k, 0.0) for r in rows) / len(rows)  # noqa: E731
     return {"data_s": mean("data_s"), "model_s": mean("model_s"), "data_share": mean("data_share")}
 
@@ -233,8 +232,8 @@ def train_and_score(steps: Steps, plan: Plan, work: Path, data: Path, run: tuple
 
 
 def training_stats(run: Path) -> dict:
-    last = json.loads((run / "log.jsonl").read_text().splitlines()[-1])
-    return {"train_seconds": train_seconds(run), "steps": last["step"], "loader": data_share(run)}
+    rows = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
+    return {"train_seconds": train_seconds(rows), "steps": rows[-1]["step"], "loader": data_share(rows)}
 
 
 def in_lanes(a, runs: list[tuple], steps: Steps, plan: Plan, work: Path) -> None:
