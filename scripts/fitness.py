@@ -130,17 +130,29 @@ def finished(run: Path, steps: int) -> bool:
     return ckpt.exists() and torch.load(ckpt, map_location="cpu", weights_only=True)["step"] >= steps
 
 
-def train_seconds(rows: list[dict]) -> float:
-    """Training wall time from log.jsonl's rows (steps between lines over their rate; resumes add up)."""
-    t, prev = 0.0, 0
+def kept_rows(rows: list[dict]) -> list[dict]:
+    """log.jsonl's rows of the steps the checkpoint holds: a resumed run redoes the steps since its
+    checkpoint, so its first row drops the earlier rows of the steps it redoes (and the time
+    they took, a pause of the process included)."""
+    kept: list[dict] = []
     for r in rows:
+        while kept and kept[-1]["step"] >= r["step"]:
+            kept.pop()
+        kept.append(r)
+    return kept
+
+
+def train_seconds(rows: list[dict]) -> float:
+    """Training wall time of the kept rows (steps between lines over their rate)."""
+    t, prev = 0.0, 0
+    for r in kept_rows(rows):
         t += (r["step"] - prev) / r["steps_per_s"]
         prev = r["step"]
     return t
 
 
 def data_share(rows: list[dict]) -> dict:
-    rows = rows[1:] or [{}]
+    rows = kept_rows(rows)[1:] or [{}]
     mean = lambda k: sum(r.get(k, 0.0) for r in rows) / len(rows)  # noqa: E731
     return {"data_s": mean("data_s"), "model_s": mean("model_s"), "data_share": mean("data_share")}
 
