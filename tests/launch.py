@@ -7,7 +7,7 @@ CMD has exited, whatever of its process tree still runs is a child here, however
 started (a pool worker, a Ray raylet or actor, a daemon of its own session). The launcher
 waits up to GRACE seconds for them to end, kills any that did not, and writes REPORT (JSON):
 CMD's exit code, the command lines of the processes seen after it exited, how long they took
-to go, and those it had to kill. ``--signal`` sends SIG to CMD after SECONDS, or as soon as
+to go (all, and each: the last moment it was seen), and those it had to kill. ``--signal`` sends SIG to CMD after SECONDS, or as soon as
 PATH (a glob) matches (a moment the product's own fault hooks do not choose).
 """
 from __future__ import annotations
@@ -72,10 +72,12 @@ def main(argv: list[str]) -> int:
     rc = proc.wait()
     t0 = time.monotonic()
     seen: dict[int, str] = {}
+    last_seen: dict[int, float] = {}
     while True:
         reap()
         kids = children()
         seen.update(kids)
+        last_seen.update((pid, time.monotonic() - t0) for pid in kids)
         if not kids or time.monotonic() - t0 > grace:
             break
         time.sleep(0.05)
@@ -86,6 +88,7 @@ def main(argv: list[str]) -> int:
     time.sleep(0.2)
     reap()
     report.write_text(json.dumps({"rc": rc, "seen": sorted(seen.values()), "gone_after_s": gone_after,
+                                  "gone": sorted([seen[pid], last_seen[pid]] for pid in seen),
                                   "killed": sorted(killed.values())}))
     return 0
 

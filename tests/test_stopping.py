@@ -122,8 +122,11 @@ def test_a_sigkilled_driver_leaves_no_worker_and_resumes_to_the_same_dataset(tin
     r, rep = launched(tmp_path, args, env=run_env(short_tmp), signal_after=("KILL", out / "trainval" / "000000"),
                       grace=20)
     assert rep["rc"] == -9, (rep, r.stderr[-2000:])
-    assert rep["seen"], rep  # it had workers, and they outlived it for a moment ...
-    assert not rep["killed"] and rep["gone_after_s"] < 1.0, rep  # ... and went at once, not after their scene
+    assert rep["seen"] and not rep["killed"], rep  # it had workers, they outlived it for a moment, and ended
+    # the workers went at once, not after their scene; Ray's folder watcher, which killed them, may then take
+    # its time to remove the cluster's folder (seconds on a loaded machine), and ends by itself
+    workers = [s for cmd, s in rep["gone"] if "-m datagen.stopping" not in cmd]
+    assert all(s < 1.0 for s in workers), rep
     r, rep = launched(tmp_path, [*args, "--resume"], env=run_env(short_tmp))
     assert rep["rc"] == 0 and not rep["killed"], (rep, r.stderr[-2000:])
     assert_same_dataset(tiny_dataset, out)
