@@ -91,19 +91,24 @@ def private_tmp(kind: str) -> Iterator[Path]:
 
 
 def _alive(pid: int) -> bool:
+    """A process that runs: a zombie (exited, not yet reaped by its parent) is gone."""
     try:
         os.kill(pid, 0)
     except ProcessLookupError:
         return False
     except PermissionError:
         return True
-    return True
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return True  # no procfs: the signal's answer stands
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
 def clean_dead_tmp(root: str | Path | None = None, stop=None) -> int:
     """Remove the ``private_tmpdir`` folders of processes that are gone (killed workers).
     ``stop(folder)``, where given, first ends processes that still hold files in such a folder
-    (a killed driver's Ray cluster, stopping.kill_holders)."""
+    (a killed driver's Ray cluster, stopping.end_holders)."""
     n = 0
     for d in Path(root or tempfile.gettempdir()).glob(f"{TMP_PREFIX}*-*-*"):
         pid = d.name[len(TMP_PREFIX):].split("-")[1]

@@ -31,7 +31,7 @@ from .layout import FRAME_FILES, SCENE_FILE, SPLITS, clean_stale_tmp, scene_dir
 from .record import (check_same_config, code_version, existing_scenes, hdr_pools, missing_categories,
                      write_dataset_json, write_started)
 from .scene.sample import SceneFailed
-from .stopping import kill_holders, stop_on_signals
+from .stopping import end_holders, stop_on_signals
 
 log = logging.getLogger("datagen")
 
@@ -225,7 +225,7 @@ def generate(cfg: Config, out: str | Path, opts: RunOptions = RunOptions()) -> G
     out.mkdir(parents=True, exist_ok=True)
     mark_driver()
     with stop_on_signals(), OutputLock(out):
-        n, dead = clean_leftovers(out), clean_dead_tmp(stop=kill_holders)
+        n, dead = clean_leftovers(out), clean_dead_tmp(stop=end_holders)
         if n:
             log.info("removed %d unfinished files and folders from an interrupted run in %s", n, out)
         if dead:
@@ -235,7 +235,7 @@ def generate(cfg: Config, out: str | Path, opts: RunOptions = RunOptions()) -> G
             return _generate(cfg, out, splits, opts)
         finally:  # a run stopped by an error (a full disk) or a signal leaves no half-written scene either
             clean_leftovers(out)
-            clean_dead_tmp(stop=kill_holders)  # the temp folders of pool workers, which end without atexit
+            clean_dead_tmp(stop=end_holders)  # the temp folders of pool workers, which end without atexit
 
 
 def _generate(cfg: Config, out: Path, splits: list[str], opts: RunOptions) -> GenerateResult:

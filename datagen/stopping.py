@@ -206,11 +206,16 @@ def _watcher_main(folder: str, owner: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
     sys.stdin.buffer.read()  # returns when the owner closes the pipe or dies
-    for _ in range(3):  # a process may start another while we kill: look again
-        if not kill_holders(Path(folder), spare=(owner,)):
-            break
-        time.sleep(0.2)
+    end_holders(Path(folder), spare=(owner,))
     shutil.rmtree(folder, ignore_errors=True)
+
+
+def end_holders(folder: Path, spare=(), timeout: float = 20.0) -> None:
+    """SIGKILL the holders of ``folder`` until none is left: a killed process holds its files until
+    it has exited (seconds on a loaded machine), and one may start another while we kill."""
+    deadline = time.monotonic() + timeout
+    while kill_holders(folder, spare) and time.monotonic() < deadline:
+        time.sleep(0.1)
 
 
 if __name__ == "__main__":

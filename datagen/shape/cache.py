@@ -29,9 +29,9 @@ from ..assets.manifest import Manifest
 from ..assets.model import ArticulatedModel, AssetError, load_pieces
 from ..config import Config, ShapeConfig
 from ..faults import checkpoint
-from ..fileio import atomic_dir, read_json, tree_checksums, write_json
+from ..fileio import atomic_dir, clean_dead_tmp, read_json, tree_checksums, write_json
 from ..seeding import rng as make_rng
-from ..stopping import as_worker
+from ..stopping import as_worker, end_holders
 from .occupancy import OccupancySampler, decimate, write_occupancy
 from .watertight import ShapeError, is_closed_volume, make_watertight
 
@@ -201,6 +201,7 @@ def fill_cache(cfg: Config, man: Manifest, assets: list[tuple[str, bool]], progr
         if workers <= 1 or len(jobs) <= 1:
             it = map(_job, jobs)
         else:  # the pool is terminated when the block is left early (an error, a stop signal)
+            stack.callback(clean_dead_tmp, stop=end_holders)  # then its killed workers' temp folders go
             pool = stack.enter_context(mp.get_context("spawn").Pool(min(workers, len(jobs)), initializer=as_worker))
             it = pool.imap_unordered(_job, jobs)
         for model_id, flip, path, err in it:
