@@ -9,12 +9,14 @@ does, without a Python start per step), each step's output in WORK/logs/:
    models, textures and HDR maps trainval never uses;
 2. for each training size (the 1x / 4x / 16x prefixes of trainval: 30 / 120 / 480 frames),
    ``refmodel train-seg`` and ``refmodel train`` with configs/model/cpu-small.yaml and the same
-   step budget, plus a second seed for the largest; an untrained model beside them;
+   step budget, plus a second seed for the largest (``--seeds N``: N seeds of every size); an
+   untrained model beside them;
 3. ``refmodel predict`` + ``refmodel eval`` of every model on the test split with the
    predicted mask ("Ours") and with none ("Ours-BG"), and on 60 of its own training frames;
-4. WORK/fitness.json, REPORT/FITNESS.md's tables, REPORT/images/fitness.png (test part
-   mAP@50 and shape mAP against the number of training frames) and the predictions of four
-   test frames of the largest run (REPORT/images/fitness-predictions.jpg).
+4. WORK/fitness.json, REPORT/FITNESS.md's tables and the claim's verdict (test part mAP@50
+   rises with the frames, each step more than the seeds' spread), REPORT/images/fitness.png
+   (test part mAP@50 and shape mAP against the number of training frames) and the predictions
+   of four test frames of the largest run (REPORT/images/fitness-predictions.jpg).
 
 Every step writes its outputs atomically or is resumable, and is skipped when they are there:
 stop it at any moment and run it again to go on. One progress bar over all steps.
@@ -36,6 +38,19 @@ PAPER_TABLE1 = {"Ours": {"fscore@80": 0.7477, "cd@5": 0.7739, "iou@25": 0.4135},
 
 
 SCORES = ("test", "test_bg", "train")  # the test split with the predicted mask, with none, its own frames
+TARGETS = {"part mAP@50": 0.30, "shape mAP CD@5%": 0.10}  # issue 29's, for the largest run (fractions, as metrics.json)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One detector to train: ``n`` training frames, a seed; seed 0 is named ``n<frames>``."""
+
+    n: int
+    seed: int = 0
+
+    @property
+    def name(self) -> str:
+        return f"n{self.n}" + (f"-seed{self.seed}" if self.seed else "")
 
 
 def metrics_path(work: Path, name: str, label: str) -> Path:
@@ -55,6 +70,12 @@ class Plan:
     vis_frames: int = 4
     bg: bool = True  # also score the test split with no mask (Ours-BG)
     steps: int | None = None  # the detector's step budget where not the model config's
+    seeds: int = 1  # seeds of every size; with 1, the largest still gets a second one
+
+    def runs(self) -> list[Run]:
+        """Every size's seeds, the sizes in order; the lanes deal them round-robin."""
+        runs = [Run(n, s) for n in self.sizes for s in range(self.seeds)]
+        return runs + [Run(self.sizes[-1], 1)] if self.seeds == 1 else runs
 
     @property
     def tag(self) -> str:
@@ -166,6 +187,9 @@ def main(argv=None) -> int:
     p.add_argument("--own-frames", type=int, help="how many of its own training frames each model is scored on "
                                                   "(default 60)")
     p.add_argument("--steps", type=int, help="the detector's step budget (default: the model config's train.max_steps)")
+    p.add_argument("--seeds", type=int, default=1,
+                   help="seeds of every size (default 1: one, and a second for the largest); the claim's spread is "
+                        "the widest of a size's seeds")
     p.add_argument("--tiny", action="store_true", help="a few frames and steps: the test suite's smoke run")
     p.add_argument("--lanes", type=int, default=2,
                    help="training runs at once, one thread each (two on 2 cores: torch's small ops gain little "
@@ -185,9 +209,12 @@ def main(argv=None) -> int:
     if a.steps:
         plan.steps = a.steps
         plan.model_overrides.append(f"train.max_steps={a.steps}")
+    if a.seeds < 1:
+        raise SystemExit(f"fitness: --seeds {a.seeds}: must be at least 1")
+    plan.seeds = a.seeds
     work, report = Path(a.work), Path(a.report)
     data = Path(a.data) if a.data else work / "data"
-    runs = [(f"n{n}", n, 0) for n in plan.sizes] + [(f"n{plan.sizes[-1]}-seed1", plan.sizes[-1], 1)]
+    runs = plan.runs()
     if a.report_only:
         for f in write_report(scores_so_far(plan, work, runs), work, Path(a.report), plan):
             print(f"wrote {f}")
@@ -197,7 +224,7 @@ def main(argv=None) -> int:
 
         as_worker()  # gone with the driver, even a SIGKILLed one
         for run in runs:
-            if run[0] in a.only.split(","):
+            if run.name in a.only.split(","):
                 train_and_score(Steps(work, 0, False), plan, work, data, run)
         return 0
     steps = Steps(work, 1 + 5 * len(runs) + 1 + 3 + 1, not a.no_progress)
@@ -206,7 +233,7 @@ def main(argv=None) -> int:
     if a.lanes > 1:
         in_lanes(a, runs, steps, plan, work)
     largest = work / "runs" / f"n{plan.sizes[-1]}"
-    scores = {run[0]: train_and_score(steps, plan, work, data, run) for run in runs}
+    scores = {run.name: train_and_score(steps, plan, work, data, run) for run in runs}
     untrained = work / "runs" / "untrained"
     steps.run("untrained", [["refmodel", "train", "--config", MODEL, "--data", data, "--out", untrained,
                              "--no-progress", *plan.model_overrides, "train.max_steps=1", "train.lr=1e-12",
@@ -226,11 +253,11 @@ def main(argv=None) -> int:
     return 0
 
 
-def train_and_score(steps: Steps, plan: Plan, work: Path, data: Path, run: tuple) -> dict:
+def train_and_score(steps: Steps, plan: Plan, work: Path, data: Path, run: Run) -> dict:
     """One training size: its segmentation model, its detector, then its three scores (five steps)."""
     from refmodel.config import load_ref_config
 
-    name, n, seed = run
+    name, n, seed = run.name, run.n, run.seed
     cfg = load_ref_config(MODEL, plan.model_overrides)
     out = work / "runs" / name
     common = ["--config", MODEL, "--data", data, "--no-progress", f"seed={seed}", *plan.model_overrides]
@@ -248,7 +275,7 @@ def training_stats(run: Path) -> dict:
     return {"train_seconds": train_seconds(rows), "steps": rows[-1]["step"], "loader": data_share(rows)}
 
 
-def in_lanes(a, runs: list[tuple], steps: Steps, plan: Plan, work: Path) -> None:
+def in_lanes(a, runs: list[Run], steps: Steps, plan: Plan, work: Path) -> None:
     """The training runs in ``a.lanes`` child processes of one thread each, runs dealt round-robin.
 
     A child that fails stops the others; a signal to this process stops them too (each takes its
@@ -263,11 +290,11 @@ def in_lanes(a, runs: list[tuple], steps: Steps, plan: Plan, work: Path) -> None
 
     cfg = load_ref_config(MODEL, plan.model_overrides)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    lanes = [",".join(r[0] for r in runs[i::a.lanes]) for i in range(min(a.lanes, len(runs)))]
+    lanes = [",".join(r.name for r in runs[i::a.lanes]) for i in range(min(a.lanes, len(runs)))]
     base = [sys.executable, __file__, "--work", str(work), "--report", str(a.report), "--no-progress",
             *(["--no-bg"] if a.no_bg else []), *(["--tiny"] if a.tiny else []),
             *(["--data", a.data] if a.data else []), *(["--steps", str(a.steps)] if a.steps else []),
-            *(["--own-frames", str(a.own_frames)] if a.own_frames else [])]
+            *(["--own-frames", str(a.own_frames)] if a.own_frames else []), "--seeds", str(a.seeds)]
     children = [subprocess.Popen([*base, "--only", names], env=env) for names in lanes]
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
     if steps.bar:
@@ -290,23 +317,23 @@ def in_lanes(a, runs: list[tuple], steps: Steps, plan: Plan, work: Path) -> None
         raise SystemExit(f"fitness: the lane of {', '.join(failed)} failed; see {work / 'logs'}")
 
 
-def done_steps(cfg, work: Path, runs: list[tuple]) -> int:
+def done_steps(cfg, work: Path, runs: list[Run]) -> int:
     """How many of the runs' five steps are done (the progress bar of the lanes)."""
     count = 0
-    for name, _, _ in runs:
-        out = work / "runs" / name
+    for run in runs:
+        out = work / "runs" / run.name
         count += finished(out / "seg", cfg.segment.train.max_steps) + finished(out, cfg.train.max_steps)
-        count += sum(metrics_path(work, name, label).exists() for label in SCORES)
+        count += sum(metrics_path(work, run.name, label).exists() for label in SCORES)
     return count
 
 
-def scores_so_far(plan: Plan, work: Path, runs: list[tuple]) -> dict:
+def scores_so_far(plan: Plan, work: Path, runs: list[Run]) -> dict:
     """The table of what is scored so far: the rows with any score, their cells that are there."""
     from refmodel.config import load_ref_config
 
     cfg = load_ref_config(MODEL, plan.model_overrides)
     table = {}
-    for name, n in [("untrained", 0), *((r[0], r[1]) for r in runs)]:
+    for name, n in [("untrained", 0), *((r.name, r.n) for r in runs)]:
         row = {"frames": n}
         for label in SCORES:
             if metrics_path(work, name, label).exists():
@@ -401,7 +428,7 @@ def _tables(table: dict, md: Path, plot: Path, sheet: Path, plan: Plan) -> None:
     for name, ref in PAPER_TABLE1.items():
         lines.append(f"| paper Table 1, {name} (reference only) | 20,000 | – | – | – | – | – | {_pct(ref['fscore@80'])} "
                      f"| {_pct(ref['cd@5'])} | {_pct(ref['iou@25'])} | – | – | – | – | – | – | – | – | – |")
-    body = "\n".join(lines)
+    body = "\n".join([*lines, "", *verdict(table)])
     text = md.read_text() if md.exists() else ""
     start, end = f"<!-- fitness table{plan.tag} -->", f"<!-- /fitness table{plan.tag} -->"
     block = f"{start}\n{body}\n{end}"
@@ -416,23 +443,69 @@ def _tables(table: dict, md: Path, plot: Path, sheet: Path, plan: Plan) -> None:
     md.write_text(text)
 
 
+def by_size(table: dict, get) -> dict[int, list[float]]:
+    """Each training size's values of ``get`` over its seeds (the trained rows scored so far), sizes in order."""
+    sizes: dict[int, list[float]] = {}
+    for name, r in table.items():
+        if name != "untrained" and get(r) is not None:
+            sizes.setdefault(r["frames"], []).append(get(r))
+    return dict(sorted(sizes.items()))
+
+
+def _test_map(r: dict):
+    return _at(r, "test", "part_map", "@50")
+
+
+def _pp(v) -> str:
+    return "–" if v is None else f"{100 * v:.2f}"
+
+
+def verdict(table: dict) -> list[str]:
+    """Whether the run shows issue 29's claim, in words: test part mAP@50 rises from each size to the
+    next by more than the widest spread of a size's seeds, and every seed of the largest size is
+    above untrained by more than that spread. Then the largest run's targets."""
+    sizes = by_size(table, _test_map)
+    spreads = [max(v) - min(v) for v in sizes.values() if len(v) > 1]
+    if len(sizes) < 2 or not spreads:
+        return ["**Claim**: not judged yet: it needs two sizes scored and a size with two seeds."]
+    spread, mean = max(spreads), {n: sum(v) / len(v) for n, v in sizes.items()}
+    ns = list(mean)
+    steps = [mean[b] - mean[a] for a, b in zip(ns, ns[1:])]
+    untrained = _test_map(table.get("untrained", {}))
+    holds = all(d > spread for d in steps) and untrained is not None and min(sizes[ns[-1]]) - untrained > spread
+    each = "; ".join(f"{n} frames {_pp(mean[n])}" + (f" ({', '.join(map(_pp, sizes[n]))})" if len(sizes[n]) > 1 else "")
+                     for n in ns)
+    return [f"**Claim** (test part mAP@50 rises with the training frames, each step more than the widest spread of a "
+            f"size's seeds; the largest size above untrained by more than it): **{'holds' if holds else 'not shown'}**. "
+            f"Percent, mean over seeds (each seed): {each}; steps {', '.join(f'{100 * d:+.2f}' for d in steps)}; "
+            f"spread {_pp(spread)}; untrained {_pp(untrained)}.", "", targets(table, ns[-1])]
+
+
+def targets(table: dict, n: int) -> str:
+    """The issue's targets against every seed of the ``n``-frame run."""
+    rows = [r for name, r in table.items() if name != "untrained" and r["frames"] == n]
+    reached = {"part mAP@50": [_test_map(r) for r in rows],
+               "shape mAP CD@5%": [_at(r, "test", "shape_map", "cd@5") for r in rows]}
+    met = all(v is not None and v >= TARGETS[k] for k, vs in reached.items() for v in vs)
+    cells = [f"{k} ≥ {100 * TARGETS[k]:.0f}% (reached {', '.join(_pp(v) + '%' for v in vs)})" for k, vs in reached.items()]
+    return f"**Targets** of the {n}-frame run: {'; '.join(cells)}: **{'met' if met else 'not met'}**."
+
+
 def _plot(table: dict, out: Path, plan: Plan) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    sized = [(r["frames"], r) for name, r in table.items() if name != "untrained" and "seed1" not in name]
-    seeds = [(r["frames"], r) for name, r in table.items() if "seed1" in name]
     fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
     for label, get in (("test part mAP@50", lambda r: _at(r, "test", "part_map", "@50")),
                        ("test shape mAP CD@5%", lambda r: _at(r, "test", "shape_map", "cd@5")),
                        ("test part mAP@50, no mask", lambda r: _at(r, "test_bg", "part_map", "@50")),
                        ("own training frames part mAP@50", lambda r: _at(r, "train", "part_map", "@50"))):
-        there = lambda rows: ([n for n, r in rows if get(r) is not None],  # noqa: E731
-                              [100 * get(r) for _, r in rows if get(r) is not None])
-        line, = ax.plot(*there(sized), "o-", label=label)
-        ax.plot(*there(seeds), "x", color=line.get_color(), ms=9)
+        sizes = by_size(table, get)
+        line, = ax.plot(list(sizes), [100 * sum(v) / len(v) for v in sizes.values()], "o-", label=label)
+        several = [(n, 100 * v) for n, vs in sizes.items() if len(vs) > 1 for v in vs]
+        ax.plot([n for n, _ in several], [v for _, v in several], "x", color=line.get_color(), ms=9)
         if "untrained" in table and get(table["untrained"]) is not None:
             ax.axhline(100 * get(table["untrained"]), color=line.get_color(), ls=":", lw=1)
     ax.set_xscale("log")
@@ -440,9 +513,10 @@ def _plot(table: dict, out: Path, plan: Plan) -> None:
     ticks = [0, 0.5, 1, 3, 10, 30, 100]
     ax.set_yticks(ticks, [str(t) for t in ticks])
     ax.set_ylim(0, 100)
-    ax.set_xticks([n for n, _ in sized], [str(n) for n, _ in sized])
+    ns = sorted({r["frames"] for name, r in table.items() if name != "untrained"})
+    ax.set_xticks(ns, [str(n) for n in ns])
     ax.minorticks_off()
-    ax.set_xlabel("training frames (x: second seed; dotted: untrained)")
+    ax.set_xlabel("training frames (line: mean over seeds, x: each seed; dotted: untrained)")
     ax.set_ylabel("%")
     ax.set_title(f"cpu-small: unseen test models and own frames{f', {plan.steps} steps' if plan.steps else ''}")
     ax.legend(fontsize=7)

@@ -42,6 +42,7 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
             assert row["train_seconds"] > 0 and 0 <= row["loader"]["data_share"] <= 1
     md = (report / "FITNESS.md").read_text()
     assert md.count("\n| n") == 3 and "| untrained | 0 |" in md and "paper Table 1, Ours (reference only)" in md
+    assert "**Claim** (test part mAP@50 rises" in md and "**Targets** of the 4-frame run" in md
     for pic in ("fitness.png", "fitness-predictions.jpg"):
         with Image.open(report / "images" / pic) as im:
             assert im.width > 100 and im.height > 100
@@ -54,14 +55,15 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     assert again.startswith("# My notes") and again.endswith("more notes\n") and md.split("<!-- fitness table -->")[1] \
         .split("<!-- /fitness table -->")[0] in again
     assert json.loads((work / "fitness.json").read_text()) == table
-    # another step budget on the same frames: nothing generated, its own table and plot beside the first
+    # another step budget and two seeds a size on the same frames: nothing generated, its own table and plot
     other = tmp_path / "other"
     r = subprocess.run([*cmd[:4], str(other), *cmd[5:], "--data", str(work / "data"), "--steps", "4", "--own-frames", "1",
-                        "--no-bg"], cwd=REPO, capture_output=True, text=True, env=env)
+                        "--no-bg", "--seeds", "2"], cwd=REPO, capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     assert not (other / "data").exists() and not (other / "logs" / "generate.log").exists()
     longer = json.loads((other / "fitness.json").read_text())
-    assert [row.get("steps") for row in longer.values()] == [None, 4, 4, 4]
+    assert list(longer) == ["untrained", "n2", "n2-seed1", "n4", "n4-seed1"]
+    assert [row.get("steps") for row in longer.values()] == [None, 4, 4, 4, 4]
     assert all(row["train"]["frames"] == 1 and "test_bg" not in row for row in longer.values())
     both = (report / "FITNESS.md").read_text()
     assert both.startswith(again.rstrip()) and "## Trained for 4 detector steps" in both

@@ -1,4 +1,4 @@
-"""The fitness report's training figures from a log.jsonl with a resume in it (scripts/fitness.py)."""
+"""The fitness report (scripts/fitness.py): training figures from a log.jsonl with a resume in it, the claim's verdict, the runs of --seeds."""
 import sys
 
 from conftest import REPO
@@ -19,3 +19,36 @@ def test_a_resume_drops_the_rows_of_the_steps_it_redoes_and_the_pause_in_them():
     assert [r["step"] for r in fitness.kept_rows(resumed)] == [10, 20, 30, 40, 50, 60]
     assert fitness.train_seconds(resumed) == fitness.train_seconds(plain) == 60.0
     assert fitness.data_share(resumed) == fitness.data_share(plain)
+
+
+def _scored(frames, map50, cd5=0.0):
+    return {"frames": frames, "test": {"part_map": {"@50": map50}, "shape_map": {"cd@5": cd5}}}
+
+
+def test_the_claim_holds_only_where_each_step_beats_the_seeds_spread_and_the_largest_beats_untrained():
+    untrained = {"untrained": _scored(0, 0.0)}
+    rising = {**untrained, "n30": _scored(30, 0.01), "n120": _scored(120, 0.05),
+              "n480": _scored(480, 0.12, 0.2), "n480-seed1": _scored(480, 0.10, 0.1)}
+    lines = fitness.verdict(rising)
+    assert "**holds**" in lines[0] and "480 frames 11.00 (12.00, 10.00)" in lines[0] and "spread 2.00" in lines[0]
+    assert "**not met**" in lines[-1] and "reached 12.00%, 10.00%" in lines[-1]
+    # a step no larger than the spread
+    assert "**not shown**" in fitness.verdict({**rising, "n120": _scored(120, 0.02)})[0]
+    # the 1,500-step run of docs/FITNESS.md: falling with the frames
+    falling = {**untrained, "n30": _scored(30, 0.0050), "n120": _scored(120, 0.0027),
+               "n480": _scored(480, 0.0014), "n480-seed1": _scored(480, 0.0011)}
+    assert "**not shown**" in fitness.verdict(falling)[0] and "steps -0.23, -0.15" in fitness.verdict(falling)[0]
+    # every seed a size, the widest spread counts; the targets met only by every seed of the largest
+    wide = {**rising, "n30-seed1": _scored(30, 0.06), "n120-seed1": _scored(120, 0.05)}
+    assert "**not shown**" in fitness.verdict(wide)[0] and "spread 5.00" in fitness.verdict(wide)[0]
+    strong = {**untrained, "n30": _scored(30, 0.1), "n120": _scored(120, 0.2), "n480": _scored(480, 0.4, 0.2),
+              "n480-seed1": _scored(480, 0.35, 0.12)}
+    assert "**holds**" in fitness.verdict(strong)[0] and "**met**" in fitness.verdict(strong)[-1]
+    assert "not judged yet" in fitness.verdict({**untrained, "n30": _scored(30, 0.1), "n120": _scored(120, 0.2)})[0]
+
+
+def test_seeds_give_every_size_its_seeds_and_one_seed_keeps_a_second_for_the_largest():
+    plan = fitness.Plan([30, 120, 480])
+    assert [r.name for r in plan.runs()] == ["n30", "n120", "n480", "n480-seed1"]
+    plan.seeds = 2
+    assert [r.name for r in plan.runs()] == ["n30", "n30-seed1", "n120", "n120-seed1", "n480", "n480-seed1"]
