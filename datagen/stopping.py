@@ -158,15 +158,28 @@ def holders(folder: Path, spare=()) -> list[int]:
     skip = {os.getpid(), *spare}
     out = []
     for d in Path("/proc").glob("[0-9]*"):
-        if int(d.name) in skip:
-            continue
-        try:
-            links = [os.readlink(d / "cwd")] + [os.readlink(f) for f in (d / "fd").iterdir()]
-        except OSError:
-            continue
-        if any(x == folder or x.startswith(folder + os.sep) for x in links):
+        if int(d.name) not in skip and any(x == folder or x.startswith(folder + os.sep) for x in _links(d)):
             out.append(int(d.name))
     return out
+
+
+def _links(proc: Path) -> list[str]:
+    """A process's working folder and open files; a file it closes while they are read is left out,
+    not the process (one starting up opens and closes files all the time)."""
+    links = []
+    for f in [proc / "cwd", *_fds(proc)]:
+        try:
+            links.append(os.readlink(f))
+        except OSError:
+            pass
+    return links
+
+
+def _fds(proc: Path) -> list[Path]:
+    try:
+        return list((proc / "fd").iterdir())
+    except OSError:  # gone, or not ours to read
+        return []
 
 
 def kill_holders(folder: Path, spare=()) -> int:

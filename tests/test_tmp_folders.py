@@ -46,3 +46,19 @@ def test_end_holders_returns_once_no_process_holds_the_folder(tmp_path):
     finally:
         for p in procs:
             p.kill()
+
+
+def test_a_process_opening_and_closing_files_is_always_a_holder(tmp_path):
+    """One starting up opens and closes files all the time: a file closed between listing its
+    files and reading one must not hide the process (its working folder holds it all the same)."""
+    churn = "import os\nwhile True:\n    fds = [os.open('/proc/self/stat', os.O_RDONLY) for _ in range(64)]\n    [os.close(f) for f in fds]\n"
+    proc = subprocess.Popen([sys.executable, "-c", churn], cwd=tmp_path)
+    try:
+        deadline = time.monotonic() + 30
+        while not holders(tmp_path) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        missed = sum(proc.pid not in holders(tmp_path) for _ in range(300))
+        assert missed == 0, f"missed in {missed} of 300 looks"
+    finally:
+        proc.kill()
+        proc.wait()
