@@ -178,7 +178,7 @@ def data_share(rows: list[dict]) -> dict:
     return {"data_s": mean("data_s"), "model_s": mean("model_s"), "data_share": mean("data_share")}
 
 
-def main(argv=None) -> int:
+def parse(argv) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--work", default=str(REPO / "runs" / "fitness"))
     p.add_argument("--report", default=str(REPO / "docs"), help="FITNESS.md and images/ go here")
@@ -202,6 +202,13 @@ def main(argv=None) -> int:
                    help="write the report from the scores there are (a run stopped or under way): no step is run")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
+    if a.seeds < 1:
+        raise SystemExit(f"fitness: --seeds {a.seeds}: must be at least 1")
+    return a
+
+
+def plan_of(a: argparse.Namespace) -> Plan:
+    """The sizes, budgets and overrides the command line asks for."""
     plan = Plan.tiny() if a.tiny else Plan.full()
     plan.bg = not a.no_bg
     if a.own_frames:
@@ -209,9 +216,13 @@ def main(argv=None) -> int:
     if a.steps:
         plan.steps = a.steps
         plan.model_overrides.append(f"train.max_steps={a.steps}")
-    if a.seeds < 1:
-        raise SystemExit(f"fitness: --seeds {a.seeds}: must be at least 1")
     plan.seeds = a.seeds
+    return plan
+
+
+def main(argv=None) -> int:
+    a = parse(argv)
+    plan = plan_of(a)
     work, report = Path(a.work), Path(a.report)
     data = Path(a.data) if a.data else work / "data"
     runs = plan.runs()
