@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -37,6 +38,7 @@ PAPER_TABLE1 = {"Ours": {"fscore@80": 0.7477, "cd@5": 0.7739, "iou@25": 0.4135},
                 "Ours-BG": {"fscore@80": 0.7422, "cd@5": 0.7571, "iou@25": 0.4006}}
 
 
+STOP_CODES = {128 + s for s in (signal.SIGHUP, signal.SIGINT, signal.SIGTERM)}  # how the project's commands exit when stopped
 SCORES = ("test", "test_bg", "train")  # the test split with the predicted mask, with none, its own frames
 TARGETS = {"part mAP@50": 0.30, "shape mAP CD@5%": 0.10}  # issue 29's, for the largest run (fractions, as metrics.json)
 
@@ -129,6 +131,10 @@ class Steps:
                     rc = mains[cmd[0]]([str(c) for c in cmd[1:]])
                 if rc != 0:
                     tail = log.read_text().strip().splitlines()[-1:]
+                    if rc in STOP_CODES:  # the command took a stop signal and kept what it had done
+                        print(f"fitness: step {name} stopped (exit {rc}); run the same command to go on",
+                              file=sys.stderr)
+                        raise SystemExit(rc)
                     raise SystemExit(f"fitness: step {name} failed (exit {rc}): {tail}; see {log}")
         if self.bar:
             self.bar.update(1)
@@ -293,7 +299,6 @@ def in_lanes(a, runs: list[Run], steps: Steps, plan: Plan, work: Path) -> None:
     stop signal as ``refmodel train`` does), so a run stopped here resumes as a serial one would.
     """
     import os
-    import signal
     import subprocess
     import time
 

@@ -23,6 +23,7 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     r = subprocess.run([*launch, *cmd], cwd=REPO, capture_output=True, text=True, env=env)
     stopped = json.loads(report_file.read_text())
     assert stopped["rc"] == 143 and not stopped["killed"], (stopped, r.stderr[-3000:])
+    assert "stopped (exit 143); run the same command to go on" in r.stderr and "failed" not in r.stderr, r.stderr[-3000:]
     assert not (work / "fitness.json").exists()
     # the report of a stopped run: what is scored so far, no step run
     r = subprocess.run([*cmd, "--report-only"], cwd=REPO, capture_output=True, text=True, env=env)
