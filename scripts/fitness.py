@@ -38,7 +38,6 @@ PAPER_TABLE1 = {"Ours": {"fscore@80": 0.7477, "cd@5": 0.7739, "iou@25": 0.4135},
                 "Ours-BG": {"fscore@80": 0.7422, "cd@5": 0.7571, "iou@25": 0.4006}}
 
 
-STOP_CODES = {128 + s for s in (signal.SIGHUP, signal.SIGINT, signal.SIGTERM)}  # how the project's commands exit when stopped
 SCORES = ("test", "test_bg", "train")  # the test split with the predicted mask, with none, its own frames
 TARGETS = {"part mAP@50": 0.30, "shape mAP CD@5%": 0.10}  # issue 29's, for the largest run (fractions, as metrics.json)
 
@@ -118,6 +117,7 @@ class Steps:
         import contextlib
 
         from datagen.cli import main as datagen_main
+        from datagen.stopping import STOP_SIGNALS
         from refmodel.cli import main as refmodel_main
 
         mains = {"datagen": datagen_main, "refmodel": refmodel_main}
@@ -131,7 +131,7 @@ class Steps:
                     rc = mains[cmd[0]]([str(c) for c in cmd[1:]])
                 if rc != 0:
                     tail = log.read_text().strip().splitlines()[-1:]
-                    if rc in STOP_CODES:  # the command took a stop signal and kept what it had done
+                    if rc in {128 + s for s in STOP_SIGNALS}:  # it took a stop signal, kept what it had done
                         print(f"fitness: step {name} stopped (exit {rc}); run the same command to go on",
                               file=sys.stderr)
                         raise SystemExit(rc)
@@ -249,7 +249,7 @@ def main(argv=None) -> int:
                             *plan.data_overrides]], data / "dataset.json" if _complete(data) else None)
     if a.lanes > 1:
         in_lanes(a, runs, steps, plan, work)
-    largest = work / "runs" / f"n{plan.sizes[-1]}"
+    largest = work / "runs" / Run(plan.sizes[-1]).name
     scores = {run.name: train_and_score(steps, plan, work, data, run) for run in runs}
     untrained = work / "runs" / "untrained"
     steps.run("untrained", [["refmodel", "train", "--config", MODEL, "--data", data, "--out", untrained,
@@ -406,8 +406,8 @@ def write_report(table: dict, work: Path, report: Path, plan: Plan) -> list[Path
     return written
 
 
-def _pct(v) -> str:
-    return "–" if v is None or v != v else f"{100 * v:.1f}"
+def _pct(v, digits: int = 1) -> str:
+    return "–" if v is None or v != v else f"{100 * v:.{digits}f}"
 
 
 def _at(r: dict, *path):
@@ -472,10 +472,6 @@ def _test_map(r: dict):
     return _at(r, "test", "part_map", "@50")
 
 
-def _pp(v) -> str:
-    return "–" if v is None else f"{100 * v:.2f}"
-
-
 def verdict(table: dict) -> list[str]:
     """Whether the run shows issue 29's claim, in words: test part mAP@50 rises from each size to the
     next by more than the widest spread of a size's seeds, and every seed of the largest size is
@@ -489,12 +485,12 @@ def verdict(table: dict) -> list[str]:
     steps = [mean[b] - mean[a] for a, b in zip(ns, ns[1:])]
     untrained = _test_map(table.get("untrained", {}))
     holds = all(d > spread for d in steps) and untrained is not None and min(sizes[ns[-1]]) - untrained > spread
-    each = "; ".join(f"{n} frames {_pp(mean[n])}" + (f" ({', '.join(map(_pp, sizes[n]))})" if len(sizes[n]) > 1 else "")
+    each = "; ".join(f"{n} frames {_pct(mean[n], 2)}" + (f" ({', '.join(_pct(v, 2) for v in sizes[n])})" if len(sizes[n]) > 1 else "")
                      for n in ns)
     return [f"**Claim** (test part mAP@50 rises with the training frames, each step more than the widest spread of a "
             f"size's seeds; the largest size above untrained by more than it): **{'holds' if holds else 'not shown'}**. "
             f"Percent, mean over seeds (each seed): {each}; steps {', '.join(f'{100 * d:+.2f}' for d in steps)}; "
-            f"spread {_pp(spread)}; untrained {_pp(untrained)}.", "", targets(table, ns[-1])]
+            f"spread {_pct(spread, 2)}; untrained {_pct(untrained, 2)}.", "", targets(table, ns[-1])]
 
 
 def targets(table: dict, n: int) -> str:
@@ -503,7 +499,7 @@ def targets(table: dict, n: int) -> str:
     reached = {"part mAP@50": [_test_map(r) for r in rows],
                "shape mAP CD@5%": [_at(r, "test", "shape_map", "cd@5") for r in rows]}
     met = all(v is not None and v >= TARGETS[k] for k, vs in reached.items() for v in vs)
-    cells = [f"{k} ≥ {100 * TARGETS[k]:.0f}% (reached {', '.join(_pp(v) + '%' for v in vs)})" for k, vs in reached.items()]
+    cells = [f"{k} ≥ {100 * TARGETS[k]:.0f}% (reached {', '.join(_pct(v, 2) + '%' for v in vs)})" for k, vs in reached.items()]
     return f"**Targets** of the {n}-frame run: {'; '.join(cells)}: **{'met' if met else 'not met'}**."
 
 
@@ -514,7 +510,7 @@ def _plot(table: dict, out: Path, plan: Plan) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
-    for label, get in (("test part mAP@50", lambda r: _at(r, "test", "part_map", "@50")),
+    for label, get in (("test part mAP@50", _test_map),
                        ("test shape mAP CD@5%", lambda r: _at(r, "test", "shape_map", "cd@5")),
                        ("test part mAP@50, no mask", lambda r: _at(r, "test_bg", "part_map", "@50")),
                        ("own training frames part mAP@50", lambda r: _at(r, "train", "part_map", "@50"))):
