@@ -206,6 +206,9 @@ def parse(argv) -> argparse.Namespace:
                         "a weak model predicts parts all over the room without a mask, 3 to 5 times slower to score")
     p.add_argument("--report-only", action="store_true",
                    help="write the report from the scores there are (a run stopped or under way): no step is run")
+    p.add_argument("--status", action="store_true",
+                   help="print where the run of these options stands (each detector's steps, pace, loss and scores; "
+                        "each lane's training time left) from its files, and exit: no step is run")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     if a.seeds < 1:
@@ -232,6 +235,11 @@ def main(argv=None) -> int:
     work, report = Path(a.work), Path(a.report)
     data = Path(a.data) if a.data else work / "data"
     runs = plan.runs()
+    if a.status:
+        import time
+
+        print("\n".join(status(plan, work, a.lanes, time.time())))
+        return 0
     if a.report_only:
         for f in write_report(scores_so_far(plan, work, runs), work, Path(a.report), plan):
             print(f"wrote {f}")
@@ -306,7 +314,7 @@ def in_lanes(a, runs: list[Run], steps: Steps, plan: Plan, work: Path) -> None:
 
     cfg = load_ref_config(MODEL, plan.model_overrides)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    lanes = [",".join(r.name for r in runs[i::a.lanes]) for i in range(min(a.lanes, len(runs)))]
+    lanes = [",".join(r.name for r in lane) for lane in lanes_of(runs, a.lanes)]
     base = [sys.executable, __file__, "--work", str(work), "--report", str(a.report), "--no-progress",
             *(["--no-bg"] if a.no_bg else []), *(["--tiny"] if a.tiny else []),
             *(["--data", a.data] if a.data else []), *(["--steps", str(a.steps)] if a.steps else []),
@@ -331,6 +339,72 @@ def in_lanes(a, runs: list[Run], steps: Steps, plan: Plan, work: Path) -> None:
     failed = [names for names, c in zip(lanes, children) if c.returncode != 0]
     if failed:
         raise SystemExit(f"fitness: the lane of {', '.join(failed)} failed; see {work / 'logs'}")
+
+
+def lanes_of(runs: list[Run], lanes: int) -> list[list[Run]]:
+    """The runs each lane trains in turn, dealt round-robin (so the seeds of a size run side by side)."""
+    return [runs[i::lanes] for i in range(min(lanes, len(runs)))]
+
+
+@dataclass
+class Progress:
+    """A detector's training so far, from its log.jsonl: the last step logged, and the median pace
+    and mean loss of its last rows (None before the first row)."""
+
+    step: int = 0
+    seconds_per_step: float | None = None
+    loss: float | None = None
+    logged_at: float | None = None  # the log's modification time
+
+
+def progress(run: Path, last: int = 20) -> Progress:
+    log = run / "log.jsonl"
+    if not log.exists():
+        return Progress()
+    rows = []
+    for line in log.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:  # the line a lane is writing now
+            continue
+    rows = kept_rows([r for r in rows if isinstance(r, dict) and "step" in r])
+    if not rows:
+        return Progress(logged_at=log.stat().st_mtime)
+    tail = rows[-last:]
+    paces = sorted(1 / r["steps_per_s"] for r in tail if r.get("steps_per_s"))
+    losses = [r["total"] for r in tail if "total" in r]
+    return Progress(rows[-1]["step"], paces[len(paces) // 2] if paces else None,
+                    sum(losses) / len(losses) if losses else None, log.stat().st_mtime)
+
+
+def status(plan: Plan, work: Path, lanes: int, now: float) -> list[str]:
+    """Where a run stands, from its files only (a run under way, stopped, or done): each detector's
+    steps of the budget, pace, loss and scores, and each lane's training time left at its pace."""
+    from refmodel.config import load_ref_config
+
+    budget = load_ref_config(MODEL, plan.model_overrides).train.max_steps
+    runs = plan.runs()
+    state = {r.name: progress(work / "runs" / r.name) for r in runs}
+    lines = [f"fitness {work}: {len(runs)} detectors of {budget} steps in {min(lanes, len(runs))} lanes",
+             f"{'model':<12} {'steps':>15} {'s/step':>7} {'loss':>6}  scored (part mAP@50, %)"]
+    for name in ["untrained", *state]:
+        p = state.get(name, Progress())
+        trained = "–" if name == "untrained" else f"{p.step} / {budget}"
+        pace = "–" if p.seconds_per_step is None else f"{p.seconds_per_step:.2f}"
+        loss = "–" if p.loss is None else f"{p.loss:.1f}"
+        scored = [f"{label} {_pct(_at(json.loads(metrics_path(work, name, label).read_text()), 'part_map', '@50'), 2)}"
+                  for label in SCORES if metrics_path(work, name, label).exists()]
+        lines.append(f"{name:<12} {trained:>15} {pace:>7} {loss:>6}  {', '.join(scored) or '–'}")
+    known = [p.seconds_per_step for p in state.values() if p.seconds_per_step]
+    for i, lane in enumerate(lanes_of(runs, lanes), 1):
+        paces = [state[r.name].seconds_per_step for r in lane if state[r.name].seconds_per_step]
+        pace = paces[-1] if paces else (sum(known) / len(known) if known else None)
+        left = sum(max(0, budget - state[r.name].step) for r in lane)
+        when = [state[r.name].logged_at for r in lane if state[r.name].logged_at]
+        ago = f", last logged {(now - max(when)) / 60:.0f} min ago" if when else ""
+        hours = f", about {left * pace / 3600:.1f} h at {pace:.2f} s a step, then its scores" if pace and left else ""
+        lines.append(f"lane {i} ({', '.join(r.name for r in lane)}): {left} steps left{hours}{ago}")
+    return lines
 
 
 def done_steps(cfg, work: Path, runs: list[Run]) -> int:

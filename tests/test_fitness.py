@@ -25,6 +25,14 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     assert stopped["rc"] == 143 and not stopped["killed"], (stopped, r.stderr[-3000:])
     assert "stopped (exit 143); run the same command to go on" in r.stderr and "failed" not in r.stderr, r.stderr[-3000:]
     assert not (work / "fitness.json").exists()
+    # where the stopped run stands, from its files
+    r = subprocess.run([*cmd, "--status"], cwd=REPO, capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    lines = r.stdout.splitlines()
+    assert lines[0].endswith(": 3 detectors of 3 steps in 2 lanes"), lines
+    assert [x.split()[0] for x in lines[2:6]] == ["untrained", "n2", "n4", "n4-seed1"], lines
+    assert lines[6].startswith("lane 1 (n2, n4-seed1): ") and lines[7].startswith("lane 2 (n4): "), lines
+    assert not (work / "fitness.json").exists()
     # the report of a stopped run: what is scored so far, no step run
     r = subprocess.run([*cmd, "--report-only"], cwd=REPO, capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
@@ -48,6 +56,10 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
         with Image.open(report / "images" / pic) as im:
             assert im.width > 100 and im.height > 100
     assert len(list((work / "logs").glob("*.log"))) == 21
+    r = subprocess.run([*cmd, "--status"], cwd=REPO, capture_output=True, text=True, env=env)
+    lines = r.stdout.splitlines()
+    assert all(" 3 / 3 " in x and "test " in x and "train " in x for x in lines[3:6]), lines
+    assert "test " in lines[2] and all(": 0 steps left" in x for x in lines[6:]), lines
     # the text around the table is kept; a second run skips every step and writes the same table
     (report / "FITNESS.md").write_text("# My notes\n\n" + md + "\nmore notes\n")
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=env)

@@ -1,4 +1,6 @@
-"""The fitness report (scripts/fitness.py): training figures from a log.jsonl with a resume in it, the claim's verdict, the runs of --seeds."""
+"""The fitness report (scripts/fitness.py): training figures from a log.jsonl with a resume in it, the claim's verdict,
+the runs of --seeds, and --status of a run under way."""
+import json
 import sys
 
 from conftest import REPO
@@ -52,3 +54,23 @@ def test_seeds_give_every_size_its_seeds_and_one_seed_keeps_a_second_for_the_lar
     assert [r.name for r in plan.runs()] == ["n30", "n120", "n480", "n480-seed1"]
     plan.seeds = 2
     assert [r.name for r in plan.runs()] == ["n30", "n30-seed1", "n120", "n120-seed1", "n480", "n480-seed1"]
+
+
+def test_status_reads_each_detectors_steps_pace_and_loss_and_each_lanes_time_left(tmp_path):
+    plan = fitness.Plan([30, 120], steps=100, model_overrides=["train.max_steps=100"])
+    run = tmp_path / "runs" / "n30"
+    run.mkdir(parents=True)
+    # resumed from step 20 after a pause, and a line being written when it is read
+    rows = [_row(10, 0.5), _row(20, 0.5), _row(30, 0.01), _row(30, 0.5), _row(40, 0.25)]
+    for r, loss in zip(rows, (50, 40, 99, 30, 20)):
+        r["total"] = loss
+    (run / "log.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + '\n{"step": 5')
+    p = fitness.progress(run)
+    assert (p.step, p.seconds_per_step, p.loss) == (40, 2.0, 35.0)
+    lines = fitness.status(plan, tmp_path, lanes=2, now=p.logged_at + 120)
+    assert lines[0].endswith(": 3 detectors of 100 steps in 2 lanes")
+    assert lines[3].split() == ["n30", "40", "/", "100", "2.00", "35.0", "–"]
+    # lane 1 at its own pace; lane 2, not started, at the pace known
+    assert lines[-2] == "lane 1 (n30, n120-seed1): 160 steps left, about 0.1 h at 2.00 s a step, then its scores, " \
+                        "last logged 2 min ago"
+    assert lines[-1] == "lane 2 (n120): 100 steps left, about 0.1 h at 2.00 s a step, then its scores"
