@@ -150,6 +150,19 @@ class Steps:
             self.bar.close()
 
 
+@dataclass
+class Job:
+    """What each step of a fitness run needs: its plan, its folders, and the runner of its steps."""
+
+    plan: Plan
+    work: Path
+    data: Path
+    steps: Steps
+
+    def run_dir(self, name: str) -> Path:
+        return self.work / "runs" / name
+
+
 def finished(run: Path, steps: int) -> bool:
     import torch
 
@@ -250,20 +263,21 @@ def main(argv=None) -> int:
         as_worker()  # gone with the driver, even a SIGKILLed one
         for run in runs:
             if run.name in a.only.split(","):
-                train_and_score(Steps(work, 0, False), plan, work, data, run)
+                train_and_score(Job(plan, work, data, Steps(work, 0, False)), run)
         return 0
     steps = Steps(work, 1 + 5 * len(runs) + 1 + 3 + 1, not a.no_progress)
+    job = Job(plan, work, data, steps)
     steps.run("generate", [["datagen", "generate", "--config", DATA, "--out", data, "--resume", "--no-progress",
                             *plan.data_overrides]], data / "dataset.json" if _complete(data) else None)
     if a.lanes > 1:
-        in_lanes(a, runs, steps, plan, work)
-    largest = work / "runs" / Run(plan.sizes[-1]).name
-    scores = {run.name: train_and_score(steps, plan, work, data, run) for run in runs}
-    untrained = work / "runs" / "untrained"
+        in_lanes(a, runs, job)
+    largest = job.run_dir(Run(plan.sizes[-1]).name)
+    scores = {run.name: train_and_score(job, run) for run in runs}
+    untrained = job.run_dir("untrained")
     steps.run("untrained", [["refmodel", "train", "--config", MODEL, "--data", data, "--out", untrained,
                              "--no-progress", *plan.model_overrides, "train.max_steps=1", "train.lr=1e-12",
                              "train.min_lr=1e-12"]], untrained / "checkpoint.pt")
-    table = {"untrained": _score(steps, plan, work, data, "untrained", 0, largest / "seg" / "checkpoint.pt"), **scores}
+    table = {"untrained": _score(job, "untrained", 0, largest / "seg" / "checkpoint.pt"), **scores}
     vis = work / "pred" / "vis"
     steps.run("vis", [["refmodel", "predict", "--checkpoint", largest / "checkpoint.pt", "--seg-checkpoint",
                        largest / "seg" / "checkpoint.pt", "--data", data, "--split", "test", "--frames",
@@ -278,20 +292,20 @@ def main(argv=None) -> int:
     return 0
 
 
-def train_and_score(steps: Steps, plan: Plan, work: Path, data: Path, run: Run) -> dict:
+def train_and_score(job: Job, run: Run) -> dict:
     """One training size: its segmentation model, its detector, then its three scores (five steps)."""
     from refmodel.config import load_ref_config
 
-    name, n, seed = run.name, run.n, run.seed
-    cfg = load_ref_config(MODEL, plan.model_overrides)
-    out = work / "runs" / name
-    common = ["--config", MODEL, "--data", data, "--no-progress", f"seed={seed}", *plan.model_overrides]
-    steps.run(f"train-seg-{name}", [["refmodel", "train-seg", *common, "--out", out / "seg", "--resume",
-                                     f"segment.train.frames={n}"]],
-              out / "seg" / "checkpoint.pt" if finished(out / "seg", cfg.segment.train.max_steps) else None)
-    steps.run(f"train-{name}", [["refmodel", "train", *common, "--out", out, "--resume", f"train.frames={n}"]],
-              out / "checkpoint.pt" if finished(out, cfg.train.max_steps) else None)
-    row = _score(steps, plan, work, data, name, n, out / "seg" / "checkpoint.pt")
+    name, n = run.name, run.n
+    cfg = load_ref_config(MODEL, job.plan.model_overrides)
+    out = job.run_dir(name)
+    common = ["--config", MODEL, "--data", job.data, "--no-progress", f"seed={run.seed}", *job.plan.model_overrides]
+    job.steps.run(f"train-seg-{name}", [["refmodel", "train-seg", *common, "--out", out / "seg", "--resume",
+                                         f"segment.train.frames={n}"]],
+                  out / "seg" / "checkpoint.pt" if finished(out / "seg", cfg.segment.train.max_steps) else None)
+    job.steps.run(f"train-{name}", [["refmodel", "train", *common, "--out", out, "--resume", f"train.frames={n}"]],
+                  out / "checkpoint.pt" if finished(out, cfg.train.max_steps) else None)
+    row = _score(job, name, n, out / "seg" / "checkpoint.pt")
     return {**row, **training_stats(out)}
 
 
@@ -300,7 +314,7 @@ def training_stats(run: Path) -> dict:
     return {"train_seconds": train_seconds(rows), "steps": rows[-1]["step"], "loader": data_share(rows)}
 
 
-def in_lanes(a, runs: list[Run], steps: Steps, plan: Plan, work: Path) -> None:
+def in_lanes(a, runs: list[Run], job: Job) -> None:
     """The training runs in ``a.lanes`` child processes of one thread each, runs dealt round-robin.
 
     A child that fails stops the others; a signal to this process stops them too (each takes its
@@ -312,7 +326,8 @@ def in_lanes(a, runs: list[Run], steps: Steps, plan: Plan, work: Path) -> None:
 
     from refmodel.config import load_ref_config
 
-    cfg = load_ref_config(MODEL, plan.model_overrides)
+    steps, work = job.steps, job.work
+    cfg = load_ref_config(MODEL, job.plan.model_overrides)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     lanes = [",".join(r.name for r in lane) for lane in lanes_of(runs, a.lanes)]
     base = [sys.executable, __file__, "--work", str(work), "--report", str(a.report), "--no-progress",
@@ -435,30 +450,41 @@ def scores_so_far(plan: Plan, work: Path, runs: list[Run]) -> dict:
     return table
 
 
-def _score(steps: Steps, plan: Plan, work: Path, data: Path, name: str, n: int, seg: Path) -> dict:
+@dataclass(frozen=True)
+class Scoring:
+    """One of a model's scores: a split, its first ``frames`` (None: all), a mask source."""
+
+    label: str
+    split: str
+    mask: str
+    frames: int | None = None
+
+
+def _score(job: Job, name: str, n: int, seg: Path) -> dict:
     """A run's three scores: the test split with the predicted mask and with none, and its own frames."""
     row = {"frames": n}
-    own = min(plan.train_frames, n) if n else plan.train_frames
-    for label, split, mask, frames in (("test", "test", "predicted", None), ("test_bg", "test", "none", None),
-                                       ("train", "train", "predicted", own)):
-        done = metrics_path(work, name, label)
-        if label == "test_bg" and not plan.bg and not done.exists():
-            steps.run(f"eval-{name}-{label}", [])  # not scored: the progress bar counts it
+    own = min(job.plan.train_frames, n) if n else job.plan.train_frames
+    for sc in (Scoring("test", "test", "predicted"), Scoring("test_bg", "test", "none"),
+               Scoring("train", "train", "predicted", own)):
+        done = metrics_path(job.work, name, sc.label)
+        if sc.label == "test_bg" and not job.plan.bg and not done.exists():
+            job.steps.run(f"eval-{name}-{sc.label}", [])  # not scored: the progress bar counts it
             continue
-        steps.run(f"eval-{name}-{label}", _predict_and_eval(work / "runs" / name, seg, data, split, mask, frames, work,
-                                                            name, label, plan), done)
-        row[label] = json.loads(done.read_text())
+        job.steps.run(f"eval-{name}-{sc.label}", _predict_and_eval(job, name, sc, seg), done)
+        row[sc.label] = json.loads(done.read_text())
     return row
 
 
-def _predict_and_eval(run, seg, data, split, mask, frames, work, name, label, plan) -> list[list]:
+def _predict_and_eval(job: Job, name: str, sc: Scoring, seg: Path) -> list[list]:
     """Predict the split (its first ``frames``) with a mask source, then eval."""
-    pred, ev = work / "pred" / f"{name}-{label}", metrics_path(work, name, label).parent
-    some = ["--frames", frames] if frames else []
-    return [["refmodel", "predict", "--checkpoint", run / "checkpoint.pt", "--seg-checkpoint", seg, "--mask", mask,
-             "--data", data, "--split", split, "--out", pred, "--no-progress", *some, *plan.predict_overrides],
+    pred, ev = job.work / "pred" / f"{name}-{sc.label}", metrics_path(job.work, name, sc.label).parent
+    some = ["--frames", sc.frames] if sc.frames else []
+    data, split = job.data, sc.split
+    return [["refmodel", "predict", "--checkpoint", job.run_dir(name) / "checkpoint.pt", "--seg-checkpoint", seg,
+             "--mask", sc.mask, "--data", data, "--split", split, "--out", pred, "--no-progress", *some,
+             *job.plan.predict_overrides],
             ["refmodel", "eval", "--data", data, "--pred", pred, "--split", split, "--out", ev, "--name",
-             f"{name} {label}", *some]]
+             f"{name} {sc.label}", *some]]
 
 
 def _complete(data: Path) -> bool:
