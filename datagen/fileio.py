@@ -6,6 +6,7 @@ file, the new one, or a stray temporary that ``.tmp`` in its name marks for clea
 """
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import shutil
@@ -213,3 +214,41 @@ def read_exr_rgb(path: str | Path) -> np.ndarray:
         if key in ch:
             return np.asarray(ch[key], np.float32)[..., :3]
     return np.stack([np.asarray(ch[c], np.float32) for c in ("R", "G", "B")], -1)
+
+
+class OutputLocked(RuntimeError):
+    """Another run is writing the output folder."""
+
+
+class OutputLock:
+    """An exclusive lock on an output folder (``flock``: released by the kernel when the
+    holder dies, so a killed run never leaves a stale lock; the file is removed on release).
+
+    One per writer of a folder: ``datagen generate`` and ``merge`` (``.datagen.lock``),
+    ``refmodel``'s trainers and ``scripts/fitness.py`` (their own names, ``owner`` in the message)."""
+
+    def __init__(self, out: Path, owner: str = "datagen run", name: str = ".datagen.lock"):
+        self.path, self.owner = Path(out) / name, owner
+        self.fd = None
+
+    def __enter__(self):
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 64).decode().strip() or "?"
+            os.close(fd)
+            raise OutputLocked(f"{self.path.parent} is being written by another {self.owner} (pid {holder}); "
+                               "wait for it to end or choose another --out") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, str(os.getpid()).encode())
+        self.fd = fd
+        return self
+
+    def __exit__(self, *exc):
+        if self.fd is not None:
+            self.path.unlink(missing_ok=True)
+            fcntl.flock(self.fd, fcntl.LOCK_UN)
+            os.close(self.fd)
+            self.fd = None

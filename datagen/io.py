@@ -7,7 +7,8 @@
 
 The format is docs/FORMAT.md; where the files lie is ``datagen.layout``. The box contract
 (``BOX_CORNER_SIGNS``, ``box_corners``, ``BOX_EDGES``) is defined here, once, for the generator
-and every reader.
+and every reader. ``OutputLock`` (from ``datagen.fileio``) is here for the consumers that write
+folders of their own (``refmodel``'s trainers), since they take nothing else of ``datagen``.
 """
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from . import layout
-from .fileio import read_depth_exr, read_json, read_png
+from .fileio import OutputLock, OutputLocked, read_depth_exr, read_json, read_png  # noqa: F401 (the lock: re-exported)
 from .layout import DATASET_FILE, SPLITS
 from .geometry import backproject
 

@@ -12,9 +12,8 @@ from pathlib import Path
 
 from .assets.library import resolve_manifest
 from .config import Config
-from .fileio import read_json
+from .fileio import OutputLock, read_json
 from .layout import DATASET_FILE, SPLITS, iter_scenes
-from .pipeline import OutputLock
 from .record import (ConfigMismatch, hdr_pools, missing_categories, shard_of, write_dataset_json)
 
 

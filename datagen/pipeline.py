@@ -9,7 +9,6 @@ dataset.json is record.py's; merging shards, merge.py's.
 """
 from __future__ import annotations
 
-import fcntl
 import json
 import logging
 import os
@@ -25,7 +24,7 @@ from .assets.library import resolve_manifest
 from .config import Config
 from .executors import make_executor
 from .faults import mark_driver
-from .fileio import TMP_MARK, clean_dead_tmp, read_json
+from .fileio import TMP_MARK, OutputLock, clean_dead_tmp, read_json
 from .job import SceneCheck, SceneResult, SceneWorker, StageSeconds, WorkerSetup
 from .layout import FRAME_FILES, SCENE_FILE, SPLITS, clean_stale_tmp, scene_dir
 from .record import (check_same_config, code_version, existing_scenes, hdr_pools, missing_categories,
@@ -35,46 +34,8 @@ from .stopping import end_holders, stop_on_signals
 
 log = logging.getLogger("datagen")
 
-LOCK_FILE = ".datagen.lock"
-
-
 class OutputExists(RuntimeError):
     pass
-
-
-class OutputLocked(RuntimeError):
-    """Another run is writing the output folder."""
-
-
-class OutputLock:
-    """An exclusive lock on an output folder (``flock``: released by the kernel when the
-    holder dies, so a killed run never leaves a stale lock; the file is removed on release)."""
-
-    def __init__(self, out: Path):
-        self.path = Path(out) / LOCK_FILE
-        self.fd = None
-
-    def __enter__(self):
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.read(fd, 64).decode().strip() or "?"
-            os.close(fd)
-            raise OutputLocked(f"{self.path.parent} is being written by another datagen run (pid {holder}); "
-                               "wait for it to end or choose another --out") from None
-        os.ftruncate(fd, 0)
-        os.write(fd, str(os.getpid()).encode())
-        self.fd = fd
-        return self
-
-    def __exit__(self, *exc):
-        if self.fd is not None:
-            self.path.unlink(missing_ok=True)
-            fcntl.flock(self.fd, fcntl.LOCK_UN)
-            os.close(self.fd)
-            self.fd = None
 
 
 def scene_complete(folder: Path) -> bool:

@@ -100,6 +100,8 @@ def cmd_eval(args) -> int:
 
 def main(argv=None) -> int:
     warnings.filterwarnings("ignore", message=".*libvulkan.*")
+    from datagen.io import OutputLocked
+
     from .config import ConfigError
     from .data import DataError
     from .predictions import PredictionError
@@ -113,7 +115,7 @@ def main(argv=None) -> int:
         parser.error(f"unrecognized arguments: {' '.join(rest)}")
     try:
         return args.fn(args)
-    except (ConfigError, DataError, PredictionError, CheckpointError, FileNotFoundError) as e:
+    except (ConfigError, DataError, PredictionError, CheckpointError, FileNotFoundError, OutputLocked) as e:
         print(f"error: {e}" if not str(e).startswith("config error") else str(e), file=sys.stderr)
         return EXIT_INPUT
 

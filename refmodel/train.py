@@ -26,13 +26,14 @@ import sys
 import time
 import warnings
 import zipfile
-from contextlib import contextmanager, nullcontext
+from contextlib import ExitStack, contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import torch
 import yaml
+from datagen.io import OutputLock, OutputLocked
 from torch import nn
 
 from .config import RefConfig, TrainConfig
@@ -276,11 +277,35 @@ def _resume(task: Task, opt, ckpt: Path, given: dict, device) -> int:
     return state["step"]
 
 
+TRAIN_LOCK = ".refmodel.lock"
+
+
+@contextmanager
+def writer_lock(out: Path, procs: Processes):
+    """``out`` locked by the first process for the run, so a second training into the folder stops
+    at once instead of mixing its checkpoint and log with this one's. Every process learns of a
+    refusal (none is left waiting on the others)."""
+    lock, refused = OutputLock(out, "refmodel training", TRAIN_LOCK), None
+    if procs.main:
+        try:
+            lock.__enter__()
+        except OutputLocked as e:
+            refused = e
+    if procs.sum(torch.tensor([float(refused is not None)], device=procs.device)).item():
+        raise refused or OutputLocked(f"{out} is being written by another refmodel training")
+    try:
+        yield
+    finally:
+        lock.__exit__()
+
+
 def fit(task: Task, cfg: RefConfig, out: Path, name: str, resume: bool, progress: bool) -> dict:
-    with stop_requests() as asked:  # before any file is written: a signal from then on stops in order
+    with stop_requests() as asked, ExitStack() as held:  # before any file is written: a signal from then on stops in order
         tc = task.train
         out.mkdir(parents=True, exist_ok=True)
         procs = Processes.from_env(pick_device(tc.device))
+        held.callback(procs.close)
+        held.enter_context(writer_lock(out, procs))
         sched = Schedule.of(len(task.dataset), tc, procs.world)
         opt = build_optimizer(task.model.to(procs.device), tc)
         ckpt, given = out / name, json.loads(cfg.model_dump_json())
@@ -315,7 +340,6 @@ def fit(task: Task, cfg: RefConfig, out: Path, name: str, resume: bool, progress
                     raise DataError(f"epoch {epoch} gave no batch ({len(task.dataset)} frames)")
         finally:
             run.close()
-            procs.close()
     return {"steps": step, "last": last, "checkpoint": str(ckpt), "main": procs.main}
 
 

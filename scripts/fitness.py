@@ -245,7 +245,7 @@ def plan_of(a: argparse.Namespace) -> Plan:
 def main(argv=None) -> int:
     a = parse(argv)
     plan = plan_of(a)
-    work, report = Path(a.work), Path(a.report)
+    work = Path(a.work)
     data = Path(a.data) if a.data else work / "data"
     runs = plan.runs()
     if a.status:
@@ -265,8 +265,20 @@ def main(argv=None) -> int:
             if run.name in a.only.split(","):
                 train_and_score(Job(plan, work, data, Steps(work, 0, False)), run)
         return 0
-    steps = Steps(work, 1 + 5 * len(runs) + 1 + 3 + 1, not a.no_progress)
-    job = Job(plan, work, data, steps)
+    from datagen.fileio import OutputLock, OutputLocked
+
+    try:
+        with OutputLock(work, "fitness run", ".fitness.lock"):  # a second driver would train into the same folders
+            return run_all(a, Job(plan, work, data, Steps(work, 1 + 5 * len(runs) + 1 + 3 + 1, not a.no_progress)))
+    except OutputLocked as e:
+        raise SystemExit(f"fitness: {e}") from None
+
+
+def run_all(a: argparse.Namespace, job: Job) -> int:
+    """Every step in order, each skipped where its output is there: frames, training (in lanes),
+    scores, the untrained model's, the pictures, the report."""
+    plan, work, data, steps = job.plan, job.work, job.data, job.steps
+    runs = plan.runs()
     steps.run("generate", [["datagen", "generate", "--config", DATA, "--out", data, "--resume", "--no-progress",
                             *plan.data_overrides]], data / "dataset.json" if _complete(data) else None)
     if a.lanes > 1:
@@ -286,7 +298,7 @@ def main(argv=None) -> int:
     (vis / "done").touch()
     steps.close()
     (work / "fitness.json").write_text(json.dumps(table, indent=1))
-    written = write_report(table, work, report, plan)
+    written = write_report(table, work, Path(a.report), plan)
     for f in written:
         print(f"wrote {f}")
     return 0

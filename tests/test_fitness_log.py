@@ -56,6 +56,21 @@ def test_seeds_give_every_size_its_seeds_and_one_seed_keeps_a_second_for_the_lar
     assert [r.name for r in plan.runs()] == ["n30", "n30-seed1", "n120", "n120-seed1", "n480", "n480-seed1"]
 
 
+def test_a_second_driver_on_the_same_work_folder_stops_at_once_with_one_line(tmp_path):
+    import os
+    import subprocess
+
+    from datagen.fileio import OutputLock
+
+    with OutputLock(tmp_path, "fitness run", ".fitness.lock"):  # what a running driver holds
+        r = subprocess.run([sys.executable, str(REPO / "scripts" / "fitness.py"), "--tiny", "--work", str(tmp_path),
+                            "--no-progress"], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 1 and r.stderr.strip() == (
+        f"fitness: {tmp_path} is being written by another fitness run (pid {os.getpid()}); wait for it to end or "
+        "choose another --out"), r.stderr[-2000:]
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing begun, the lock file gone with its holder
+
+
 def test_status_reads_each_detectors_steps_pace_and_loss_and_each_lanes_time_left(tmp_path):
     plan = fitness.Plan([30, 120], steps=100, model_overrides=["train.max_steps=100"])
     run = tmp_path / "runs" / "n30"

@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from datagen.pipeline import OutputLock
+from datagen.fileio import OutputLock
 
 from conftest import REPO
 

@@ -234,6 +234,42 @@ def test_refmodel_train_writes_its_checkpoint_on_sigterm_and_resumes(tiny_datase
     assert torch.load(run / "checkpoint.pt", weights_only=True)["step"] == 4
 
 
+def test_a_second_training_into_the_same_folder_stops_at_once_and_leaves_the_first_whole(tiny_dataset, tmp_path):
+    """Two ``refmodel train`` into one --out (a command run twice, two fitness drivers) would mix
+    their checkpoints and log rows: the second stops with one line naming the first."""
+    import signal
+    import time
+
+    import torch
+
+    run = tmp_path / "run"
+    args = [sys.executable, "-m", "refmodel", "train", "--config", REPO / "configs" / "model" / "cpu-tiny.yaml",
+            "--data", tiny_dataset, "--out", run, "--no-progress", "train.max_steps=500", "train.log_every=1",
+            "data.workers=0"]
+    first = subprocess.Popen(args, cwd=REPO, stderr=subprocess.PIPE, text=True)
+    try:
+        while not (run / "log.jsonl").exists() and first.poll() is None:
+            time.sleep(0.05)
+        second = subprocess.run([*args, "--resume"], cwd=REPO, capture_output=True, text=True)
+        assert second.returncode == 2, second.stderr[-2000:]
+        assert second.stderr.strip() == (f"error: {run} is being written by another refmodel training (pid {first.pid}); "
+                                         "wait for it to end or choose another --out"), second.stderr[-2000:]
+        assert first.poll() is None
+    finally:
+        first.send_signal(signal.SIGTERM)
+        _, err = first.communicate(timeout=120)
+    assert first.returncode == 143, err[-2000:]
+    steps = [json.loads(x)["step"] for x in (run / "log.jsonl").read_text().splitlines()]
+    assert steps == list(range(1, len(steps) + 1))  # one run's rows, none of the second's
+    assert torch.load(run / "checkpoint.pt", weights_only=True)["step"] == steps[-1]
+    assert not (run / ".refmodel.lock").exists()
+    # the lock went with the first: the same command goes on from its checkpoint
+    again = subprocess.run([*args[:-3], "train.max_steps=" + str(steps[-1] + 1), "train.log_every=1",
+                            "data.workers=0", "--resume"], cwd=REPO, capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr[-2000:]
+    assert torch.load(run / "checkpoint.pt", weights_only=True)["step"] == steps[-1] + 1
+
+
 def test_a_stop_signal_in_a_deferred_block_is_raised_at_its_end_and_not_before():
     import os
     import signal

@@ -62,7 +62,8 @@ def _shard(text: str | None):
 
 
 def cmd_generate(args) -> int:
-    from ..pipeline import OutputExists, OutputLocked, RunOptions, generate
+    from ..fileio import OutputLocked
+    from ..pipeline import OutputExists, RunOptions, generate
     from ..record import ConfigMismatch, recorded_config, recorded_shard
     from ..stopping import Stopped
 
@@ -128,8 +129,8 @@ def report_run(result, out) -> int:
 
 
 def cmd_merge(args) -> int:
+    from ..fileio import OutputLocked
     from ..merge import merge
-    from ..pipeline import OutputLocked
 
     try:
         data = merge(args.out, args.shards, partial=args.partial)
