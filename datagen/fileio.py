@@ -216,6 +216,14 @@ def read_exr_rgb(path: str | Path) -> np.ndarray:
     return np.stack([np.asarray(ch[c], np.float32) for c in ("R", "G", "B")], -1)
 
 
+def names_file(path: Path, fd: int) -> bool:
+    """Whether ``path`` still names the file open as ``fd`` (not removed, nor replaced by another)."""
+    try:
+        return os.path.samestat(os.stat(path), os.fstat(fd))
+    except FileNotFoundError:
+        return False
+
+
 class OutputLocked(RuntimeError):
     """Another run is writing the output folder."""
 
@@ -233,14 +241,18 @@ class OutputLock:
 
     def __enter__(self):
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.read(fd, 64).decode().strip() or "?"
-            os.close(fd)
-            raise OutputLocked(f"{self.path.parent} is being written by another {self.owner} (pid {holder}); "
-                               "wait for it to end or choose another --out") from None
+        while True:
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                holder = os.read(fd, 64).decode().strip() or "?"
+                os.close(fd)
+                raise OutputLocked(f"{self.path.parent} is being written by another {self.owner} (pid {holder}); "
+                                   "wait for it to end or choose another --out") from None
+            if names_file(self.path, fd):
+                break
+            os.close(fd)  # the file a holder removed as it let go, after this opened it: lock the path's file
         os.ftruncate(fd, 0)
         os.write(fd, str(os.getpid()).encode())
         self.fd = fd

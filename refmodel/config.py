@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Literal, Optional
+from typing import Annotated, Literal, Optional
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
@@ -119,6 +119,9 @@ class TrainConfig(_Strict):
     amp: Literal["auto", "on", "off"] = "auto"
     device: Literal["auto", "cpu", "cuda"] = "auto"
     checkpoint_every: int = Field(500, ge=1, description="steps")
+    snapshots: tuple[Annotated[int, Field(ge=1)], ...] = Field((), description=(
+        "steps whose checkpoint is also kept, as checkpoint-STEP.pt beside checkpoint.pt: the points of a "
+        "learning curve (of this schedule: the learning rate there is not yet at its floor)"))
     log_every: int = Field(10, ge=1, description="steps")
     frames: Optional[int] = Field(None, ge=1, description="train on the first N frames only (overfit checks)")
     split: str = Field("train", description="frames to train on: train (train.txt), trainval, val, test")

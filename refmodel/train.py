@@ -5,8 +5,9 @@ both the detector and the segmentation model.
 
 A run folder holds ``config.yaml`` (the resolved config), ``checkpoint.pt`` (model,
 optimizer, step; written atomically every ``checkpoint_every`` steps, at the end and when a
-stop signal comes) and ``log.jsonl`` (one line per ``log_every`` steps: step, epoch, lr,
-steps/s, seconds per step waiting for data and in the model, and every loss term averaged
+stop signal comes), a copy of it at each of ``train.snapshots``' steps (checkpoint-STEP.pt,
+a learning curve's points) and ``log.jsonl`` (one line per ``log_every`` steps: step, epoch,
+lr, steps/s, seconds per step waiting for data and in the model, and every loss term averaged
 over those steps). A checkpoint holds tensors and plain data only and is read with
 ``weights_only=True``: a file from elsewhere cannot run code.
 
@@ -108,6 +109,11 @@ def save_checkpoint(path: Path, **state) -> None:
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
     torch.save(state, tmp)
     os.replace(tmp, path)
+
+
+def snapshot_path(checkpoint: Path, step: int) -> Path:
+    """Where ``train.snapshots`` keeps a step's checkpoint: checkpoint-6000.pt beside checkpoint.pt."""
+    return checkpoint.with_name(f"{checkpoint.stem}-{step}{checkpoint.suffix}")
 
 
 def read_checkpoint(path: str | Path, device="cpu") -> dict:
@@ -329,9 +335,13 @@ def fit(task: Task, cfg: RefConfig, out: Path, name: str, resume: bool, progress
                     stop = bool(procs.sum(torch.tensor([float(len(asked))], device=procs.device)).item())
                     run.step(step, epoch, lr, last, data_s=micro.seconds, model_s=time.perf_counter() - t1,
                              last=stop or step == sched.total, every=tc.log_every)
-                    if procs.main and (step % tc.checkpoint_every == 0 or step == sched.total or stop):
-                        save_checkpoint(ckpt, model=task.model.state_dict(), optimizer=opt.state_dict(), step=step,
-                                        config=given, rng=torch.get_rng_state())
+                    snap = step in tc.snapshots
+                    if procs.main and (step % tc.checkpoint_every == 0 or step == sched.total or stop or snap):
+                        state = dict(model=task.model.state_dict(), optimizer=opt.state_dict(), step=step,
+                                     config=given, rng=torch.get_rng_state())
+                        save_checkpoint(ckpt, **state)
+                        if snap:
+                            save_checkpoint(snapshot_path(ckpt, step), **state)
                     if stop:
                         raise TrainingStopped(asked[0] if asked else signal.SIGTERM, step, ckpt)
                     if step >= sched.total:

@@ -13,6 +13,8 @@ does, without a Python start per step), each step's output in WORK/logs/:
    untrained model beside them;
 3. ``refmodel predict`` + ``refmodel eval`` of every model on the test split with the
    predicted mask ("Ours") and with none ("Ours-BG"), and on 60 of its own training frames;
+   with ``--snapshots 6000,12000``, also the checkpoints those steps of its schedule kept
+   (``train.snapshots``) on the test split: a learning curve, with its own plot;
 4. WORK/fitness.json, REPORT/FITNESS.md's tables and the claim's verdict (test part mAP@50
    rises with the frames, each step more than the seeds' spread), REPORT/images/fitness.png
    (test part mAP@50 and shape mAP against the number of training frames) and the predictions
@@ -54,6 +56,11 @@ class Run:
         return f"n{self.n}" + (f"-seed{self.seed}" if self.seed else "")
 
 
+def score_labels(plan: "Plan") -> tuple[str, ...]:
+    """A trained run's scores: ``SCORES``, then the test split at each snapshot (``test-6000``)."""
+    return SCORES + tuple(f"test-{k}" for k in plan.snapshots)
+
+
 def metrics_path(work: Path, name: str, label: str) -> Path:
     """Where a run's score lies (its presence marks the step done)."""
     return work / "eval" / f"{name}-{label}" / "metrics.json"
@@ -72,6 +79,7 @@ class Plan:
     bg: bool = True  # also score the test split with no mask (Ours-BG)
     steps: int | None = None  # the detector's step budget where not the model config's
     seeds: int = 1  # seeds of every size; with 1, the largest still gets a second one
+    snapshots: tuple[int, ...] = ()  # detector steps whose checkpoints are also scored on the test split
 
     def runs(self) -> list[Run]:
         """Every size's seeds, the sizes in order; the lanes deal them round-robin."""
@@ -209,6 +217,9 @@ def parse(argv) -> argparse.Namespace:
     p.add_argument("--seeds", type=int, default=1,
                    help="seeds of every size (default 1: one, and a second for the largest); the claim's spread is "
                         "the widest of a size's seeds")
+    p.add_argument("--snapshots", default="",
+                   help="detector steps, comma-separated (6000,12000), whose checkpoints are kept and scored on the "
+                        "test split too: a learning curve of the run's schedule")
     p.add_argument("--tiny", action="store_true", help="a few frames and steps: the test suite's smoke run")
     p.add_argument("--lanes", type=int, default=2,
                    help="training runs at once, one thread each (two on 2 cores: torch's small ops gain little "
@@ -226,6 +237,12 @@ def parse(argv) -> argparse.Namespace:
     a = p.parse_args(argv)
     if a.seeds < 1:
         raise SystemExit(f"fitness: --seeds {a.seeds}: must be at least 1")
+    try:
+        a.snapshots = tuple(sorted({int(x) for x in a.snapshots.split(",") if x.strip()}))
+    except ValueError:
+        raise SystemExit(f"fitness: --snapshots {a.snapshots}: must be steps, comma-separated (6000,12000)") from None
+    if any(k < 1 for k in a.snapshots):
+        raise SystemExit(f"fitness: --snapshots {','.join(map(str, a.snapshots))}: steps must be at least 1")
     return a
 
 
@@ -239,6 +256,9 @@ def plan_of(a: argparse.Namespace) -> Plan:
         plan.steps = a.steps
         plan.model_overrides.append(f"train.max_steps={a.steps}")
     plan.seeds = a.seeds
+    if a.snapshots:
+        plan.snapshots = a.snapshots
+        plan.model_overrides.append(f"train.snapshots=[{','.join(map(str, a.snapshots))}]")
     return plan
 
 
@@ -248,6 +268,13 @@ def main(argv=None) -> int:
     work = Path(a.work)
     data = Path(a.data) if a.data else work / "data"
     runs = plan.runs()
+    if plan.snapshots:
+        from refmodel.config import load_ref_config
+
+        budget = load_ref_config(MODEL, plan.model_overrides).train.max_steps
+        if max(plan.snapshots) >= budget:
+            raise SystemExit(f"fitness: --snapshots {','.join(map(str, plan.snapshots))}: steps must be below the "
+                             f"detector's budget ({budget} steps), whose last checkpoint is scored anyway")
     if a.status:
         import time
 
@@ -269,7 +296,8 @@ def main(argv=None) -> int:
 
     try:
         with OutputLock(work, "fitness run", ".fitness.lock"):  # a second driver would train into the same folders
-            return run_all(a, Job(plan, work, data, Steps(work, 1 + 5 * len(runs) + 1 + 3 + 1, not a.no_progress)))
+            total = 1 + (5 + len(plan.snapshots)) * len(runs) + 1 + 3 + 1
+            return run_all(a, Job(plan, work, data, Steps(work, total, not a.no_progress)))
     except OutputLocked as e:
         raise SystemExit(f"fitness: {e}") from None
 
@@ -305,7 +333,8 @@ def run_all(a: argparse.Namespace, job: Job) -> int:
 
 
 def train_and_score(job: Job, run: Run) -> dict:
-    """One training size: its segmentation model, its detector, then its three scores (five steps)."""
+    """One training size: its segmentation model, its detector, then its scores (with --snapshots,
+    the test split's at each snapshot too)."""
     from refmodel.config import load_ref_config
 
     name, n = run.name, run.n
@@ -345,7 +374,8 @@ def in_lanes(a, runs: list[Run], job: Job) -> None:
     base = [sys.executable, __file__, "--work", str(work), "--report", str(a.report), "--no-progress",
             *(["--no-bg"] if a.no_bg else []), *(["--tiny"] if a.tiny else []),
             *(["--data", a.data] if a.data else []), *(["--steps", str(a.steps)] if a.steps else []),
-            *(["--own-frames", str(a.own_frames)] if a.own_frames else []), "--seeds", str(a.seeds)]
+            *(["--own-frames", str(a.own_frames)] if a.own_frames else []), "--seeds", str(a.seeds),
+            *(["--snapshots", ",".join(map(str, a.snapshots))] if a.snapshots else [])]
     children = [subprocess.Popen([*base, "--only", names], env=env) for names in lanes]
     signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
     if steps.bar:
@@ -354,7 +384,7 @@ def in_lanes(a, runs: list[Run], job: Job) -> None:
         while any(c.poll() is None for c in children):
             if any(c.returncode not in (None, 0) for c in children):
                 break
-            steps.at(1 + done_steps(cfg, work, runs))
+            steps.at(1 + done_steps(cfg, work, runs, score_labels(job.plan)))
             time.sleep(2 if a.tiny else 15)
     finally:
         for c in children:
@@ -420,7 +450,7 @@ def status(plan: Plan, work: Path, lanes: int, now: float) -> list[str]:
         pace = "–" if p.seconds_per_step is None else f"{p.seconds_per_step:.2f}"
         loss = "–" if p.loss is None else f"{p.loss:.1f}"
         scored = [f"{label} {_pct(_at(json.loads(metrics_path(work, name, label).read_text()), 'part_map', '@50'), 2)}"
-                  for label in SCORES if metrics_path(work, name, label).exists()]
+                  for label in score_labels(plan) if metrics_path(work, name, label).exists()]
         lines.append(f"{name:<12} {trained:>15} {pace:>7} {loss:>6}  {', '.join(scored) or '–'}")
     known = [p.seconds_per_step for p in state.values() if p.seconds_per_step]
     for i, lane in enumerate(lanes_of(runs, lanes), 1):
@@ -434,13 +464,13 @@ def status(plan: Plan, work: Path, lanes: int, now: float) -> list[str]:
     return lines
 
 
-def done_steps(cfg, work: Path, runs: list[Run]) -> int:
-    """How many of the runs' five steps are done (the progress bar of the lanes)."""
+def done_steps(cfg, work: Path, runs: list[Run], labels: tuple[str, ...]) -> int:
+    """How many of the runs' steps are done (the progress bar of the lanes)."""
     count = 0
     for run in runs:
         out = work / "runs" / run.name
         count += finished(out / "seg", cfg.segment.train.max_steps) + finished(out, cfg.train.max_steps)
-        count += sum(metrics_path(work, run.name, label).exists() for label in SCORES)
+        count += sum(metrics_path(work, run.name, label).exists() for label in labels)
     return count
 
 
@@ -455,6 +485,9 @@ def scores_so_far(plan: Plan, work: Path, runs: list[Run]) -> dict:
         for label in SCORES:
             if metrics_path(work, name, label).exists():
                 row[label] = json.loads(metrics_path(work, name, label).read_text())
+        for k in plan.snapshots if n else ():
+            if metrics_path(work, name, f"test-{k}").exists():
+                row.setdefault("curve", {})[str(k)] = json.loads(metrics_path(work, name, f"test-{k}").read_text())
         if name != "untrained" and finished(work / "runs" / name, cfg.train.max_steps):
             row.update(training_stats(work / "runs" / name))
         if len(row) > 1:
@@ -470,6 +503,11 @@ class Scoring:
     split: str
     mask: str
     frames: int | None = None
+    step: int | None = None  # a snapshot's (train.snapshots); None: the run's last checkpoint
+
+    @classmethod
+    def snapshot(cls, step: int) -> "Scoring":
+        return cls(f"test-{step}", "test", "predicted", step=step)
 
 
 def _score(job: Job, name: str, n: int, seg: Path) -> dict:
@@ -484,6 +522,16 @@ def _score(job: Job, name: str, n: int, seg: Path) -> dict:
             continue
         job.steps.run(f"eval-{name}-{sc.label}", _predict_and_eval(job, name, sc, seg), done)
         row[sc.label] = json.loads(done.read_text())
+    from refmodel.train import snapshot_path
+
+    for k in job.plan.snapshots if n else ():
+        sc = Scoring.snapshot(k)
+        done = metrics_path(job.work, name, sc.label)
+        if not done.exists() and not snapshot_path(job.run_dir(name) / "checkpoint.pt", k).exists():
+            job.steps.run(f"eval-{name}-{sc.label}", [])  # not kept (trained before --snapshots asked for it)
+            continue
+        job.steps.run(f"eval-{name}-{sc.label}", _predict_and_eval(job, name, sc, seg), done)
+        row.setdefault("curve", {})[str(k)] = json.loads(done.read_text())
     return row
 
 
@@ -492,7 +540,11 @@ def _predict_and_eval(job: Job, name: str, sc: Scoring, seg: Path) -> list[list]
     pred, ev = job.work / "pred" / f"{name}-{sc.label}", metrics_path(job.work, name, sc.label).parent
     some = ["--frames", sc.frames] if sc.frames else []
     data, split = job.data, sc.split
-    return [["refmodel", "predict", "--checkpoint", job.run_dir(name) / "checkpoint.pt", "--seg-checkpoint", seg,
+    from refmodel.train import snapshot_path
+
+    ckpt = job.run_dir(name) / "checkpoint.pt"
+    ckpt = snapshot_path(ckpt, sc.step) if sc.step else ckpt
+    return [["refmodel", "predict", "--checkpoint", ckpt, "--seg-checkpoint", seg,
              "--mask", sc.mask, "--data", data, "--split", split, "--out", pred, "--no-progress", *some,
              *job.plan.predict_overrides],
             ["refmodel", "eval", "--data", data, "--pred", pred, "--split", split, "--out", ev, "--name",
@@ -511,6 +563,9 @@ def write_report(table: dict, work: Path, report: Path, plan: Plan) -> list[Path
     sheet = report / "images" / f"fitness{plan.tag}-predictions.jpg"
     _plot(table, plot, plan)
     written = [md, plot]
+    if plan.snapshots:
+        _plot_curve(table, report / "images" / f"fitness{plan.tag}-curve.png", plan)
+        written.append(report / "images" / f"fitness{plan.tag}-curve.png")
     if (work / "pred" / "vis" / "done").exists():
         _sheet(work / "pred" / "vis", sheet)
         written.append(sheet)
@@ -556,11 +611,13 @@ def _tables(table: dict, md: Path, plot: Path, sheet: Path, plan: Plan) -> None:
     for name, ref in PAPER_TABLE1.items():
         lines.append(f"| paper Table 1, {name} (reference only) | 20,000 | – | – | – | – | – | {_pct(ref['fscore@80'])} "
                      f"| {_pct(ref['cd@5'])} | {_pct(ref['iou@25'])} | – | – | – | – | – | – | – | – | – |")
-    body = "\n".join([*lines, "", *verdict(table)])
+    body = "\n".join([*lines, "", *verdict(table), *curve_lines(table, plan)])
     text = md.read_text() if md.exists() else ""
     start, end = f"<!-- fitness table{plan.tag} -->", f"<!-- /fitness table{plan.tag} -->"
     block = f"{start}\n{body}\n{end}"
     pictures = f"![test mAP against training frames](images/{plot.name})\n\n![predictions](images/{sheet.name})\n"
+    if plan.snapshots:
+        pictures += f"\n![test mAP against detector steps](images/fitness{plan.tag}-curve.png)\n"
     if start in text and end in text:
         text = text[: text.index(start)] + block + text[text.index(end) + len(end):]
     elif text:
@@ -569,6 +626,41 @@ def _tables(table: dict, md: Path, plot: Path, sheet: Path, plan: Plan) -> None:
     else:
         text = f"# Consumer fitness\n\n{block}\n\n{pictures}"
     md.write_text(text)
+
+
+def budget_of(table: dict, plan: Plan) -> int:
+    """The detectors' step budget: --steps, or the steps the trained rows hold (the config's)."""
+    return plan.steps or max((r.get("steps", 0) for name, r in table.items() if name != "untrained"), default=0)
+
+
+def at_snapshot(table: dict, k: int) -> dict:
+    """The table as its test scores were at snapshot ``k``: the rows scored there (untrained as it is)."""
+    out = {name: r for name, r in table.items() if name == "untrained"}
+    out.update({name: {**r, "test": r["curve"][str(k)]} for name, r in table.items() if str(k) in r.get("curve", {})})
+    return out
+
+
+def curve_lines(table: dict, plan: Plan) -> list[str]:
+    """The learning curve: test part mAP@50 and shape mAP CD@5% at each snapshot and at the end, and
+    the claim's verdict at each snapshot."""
+    if not plan.snapshots:
+        return []
+    cols = [*plan.snapshots, budget_of(table, plan)]
+    lines = ["", f"Learning curve: test part mAP@50 / shape mAP CD@5%, percent, at snapshots of the same runs "
+                 f"(`--snapshots`; the cosine schedule's learning rate is not yet at its floor there, so a snapshot is "
+                 f"not a model trained for that budget) and at the end.", "",
+             "| model | training frames | " + " | ".join(f"{k} steps" for k in cols) + " |",
+             "|---|---|" + "---|" * len(cols)]
+    for name, r in table.items():
+        if name == "untrained":
+            continue
+        tests = [r.get("curve", {}).get(str(k)) for k in plan.snapshots] + [r.get("test")]
+        cells = [f"{_pct(_at(t, 'part_map', '@50'), 2)} / {_pct(_at(t, 'shape_map', 'cd@5'), 2)}" if t else "–"
+                 for t in tests]
+        lines.append(f"| {name} | {r['frames']} | " + " | ".join(cells) + " |")
+    for k in plan.snapshots:
+        lines += ["", f"At {k} steps: " + verdict(at_snapshot(table, k))[0]]
+    return lines
 
 
 def by_size(table: dict, get) -> dict[int, list[float]]:
@@ -644,11 +736,49 @@ def _plot(table: dict, out: Path, plan: Plan) -> None:
     ax.set_ylabel("%")
     ax.set_title(f"cpu-small: unseen test models and own frames{f', {plan.steps} steps' if plan.steps else ''}")
     ax.legend(fontsize=7)
+    _save(fig, out)
+
+
+def _save(fig, out: Path) -> None:
+    """The figure written whole or not at all."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     tmp = out.with_name(f".{out.name}.tmp.png")
     fig.savefig(tmp)
     plt.close(fig)
     tmp.replace(out)
+
+
+def _plot_curve(table: dict, out: Path, plan: Plan) -> None:
+    """Test part mAP@50 against detector steps: a line a size through the means over its seeds, an x each seed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
+    points = [*plan.snapshots, budget_of(table, plan)]
+    for n in sorted({r["frames"] for name, r in table.items() if name != "untrained"}):
+        xs, means, seeds = [], [], []
+        for k in points:
+            step = at_snapshot(table, k) if k in plan.snapshots else table
+            vs = [100 * _test_map(r) for name, r in step.items()
+                  if name != "untrained" and r["frames"] == n and _test_map(r) is not None]
+            if vs:
+                xs.append(k)
+                means.append(sum(vs) / len(vs))
+                seeds += [(k, v) for v in vs] if len(vs) > 1 else []
+        line, = ax.plot(xs, means, "o-", label=f"{n} frames")
+        ax.plot([k for k, _ in seeds], [v for _, v in seeds], "x", color=line.get_color(), ms=9)
+    if "untrained" in table and _test_map(table["untrained"]) is not None:
+        ax.axhline(100 * _test_map(table["untrained"]), color="grey", ls=":", lw=1, label="untrained")
+    ax.set_xticks(points, [str(k) for k in points])
+    ax.set_xlabel("detector steps (line: mean over seeds, x: each seed)")
+    ax.set_ylabel("test part mAP@50, %")
+    ax.set_title("cpu-small: unseen test models along the schedule")
+    ax.legend(fontsize=7)
+    _save(fig, out)
 
 
 def _sheet(pred: Path, out: Path) -> None:

@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import pytest
+import torch
 from PIL import Image
 
 from conftest import REPO
@@ -68,17 +69,26 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     assert again.startswith("# My notes") and again.endswith("more notes\n") and md.split("<!-- fitness table -->")[1] \
         .split("<!-- /fitness table -->")[0] in again
     assert json.loads((work / "fitness.json").read_text()) == table
-    # another step budget and two seeds a size on the same frames: nothing generated, its own table and plot
+    # another step budget, two seeds a size and a snapshot on the same frames: nothing generated, its own table and plots
     other = tmp_path / "other"
-    r = subprocess.run([*cmd[:4], str(other), *cmd[5:], "--data", str(work / "data"), "--steps", "4", "--own-frames", "1",
-                        "--no-bg", "--seeds", "2"], cwd=REPO, capture_output=True, text=True, env=env)
+    longer_cmd = [*cmd[:4], str(other), *cmd[5:], "--data", str(work / "data"), "--steps", "4", "--own-frames", "1",
+                  "--no-bg", "--seeds", "2", "--snapshots", "2"]
+    r = subprocess.run(longer_cmd, cwd=REPO, capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
+    r = subprocess.run([*longer_cmd, "--status"], cwd=REPO, capture_output=True, text=True, env=env)
+    assert r.returncode == 0 and all("test-2 " in x for x in r.stdout.splitlines()[3:7]), r.stdout
     assert not (other / "data").exists() and not (other / "logs" / "generate.log").exists()
     longer = json.loads((other / "fitness.json").read_text())
     assert list(longer) == ["untrained", "n2", "n2-seed1", "n4", "n4-seed1"]
     assert [row.get("steps") for row in longer.values()] == [None, 4, 4, 4, 4]
     assert all(row["train"]["frames"] == 1 and "test_bg" not in row for row in longer.values())
+    assert "curve" not in longer["untrained"] and all(
+        {"part_map", "shape_map"} <= set(row["curve"]["2"]) for name, row in longer.items() if name != "untrained")
+    assert all(torch.load(other / "runs" / name / "checkpoint-2.pt", weights_only=True)["step"] == 2
+               for name in longer if name != "untrained")
     both = (report / "FITNESS.md").read_text()
     assert both.startswith(again.rstrip()) and "## Trained for 4 detector steps" in both
     assert both.count("<!-- fitness table-4steps -->") == 1 and "| detector steps |" in both
     assert (report / "images" / "fitness-4steps.png").exists() and (report / "images" / "fitness-4steps-predictions.jpg").exists()
+    assert "| model | training frames | 2 steps | 4 steps |" in both and "\nAt 2 steps: **Claim**" in both
+    assert "(images/fitness-4steps-curve.png)" in both and (report / "images" / "fitness-4steps-curve.png").exists()

@@ -89,3 +89,32 @@ def test_status_reads_each_detectors_steps_pace_and_loss_and_each_lanes_time_lef
     assert lines[-2] == "lane 1 (n30, n120-seed1): 160 steps left, about 0.1 h at 2.00 s a step, then its scores, " \
                         "last logged 2 min ago"
     assert lines[-1] == "lane 2 (n120): 100 steps left, about 0.1 h at 2.00 s a step, then its scores"
+
+
+def test_the_learning_curve_reads_each_snapshots_test_scores_and_judges_the_claim_at_each(tmp_path):
+    plan = fitness.Plan([30, 120], steps=100, seeds=2, snapshots=(25, 50))
+    # at 25 steps 30 frames lead; by the end 120 frames do, each step more than the seeds' spread
+    table = {"untrained": _scored(0, 0.0)}
+    for name, n, early, late in (("n30", 30, 0.05, 0.02), ("n30-seed1", 30, 0.04, 0.03),
+                                 ("n120", 120, 0.01, 0.10), ("n120-seed1", 120, 0.02, 0.11)):
+        table[name] = {**_scored(n, late), "steps": 100, "curve": {"25": _scored(n, early)["test"]}}
+    lines = fitness.curve_lines(table, plan)
+    assert "| model | training frames | 25 steps | 50 steps | 100 steps |" in lines
+    assert "| n30 | 30 | 5.00 / 0.00 | – | 2.00 / 0.00 |" in lines
+    at = {k: next(x for x in lines if x.startswith(f"At {k} steps: ")) for k in (25, 50)}
+    assert "**not shown**" in at[25] and "steps -3.00" in at[25]
+    assert "not judged yet" in at[50]  # nothing scored there
+    assert "**holds**" in fitness.verdict(table)[0]
+    fitness._plot_curve(table, tmp_path / "curve.png", plan)
+    assert (tmp_path / "curve.png").stat().st_size > 10_000
+    assert fitness.score_labels(plan) == ("test", "test_bg", "train", "test-25", "test-50")
+
+
+def test_snapshots_must_be_steps_below_the_budget():
+    import subprocess
+
+    for value, says in (("6000,x", "must be steps, comma-separated"), ("0", "must be at least 1"),
+                        ("100,450", "must be below the detector's budget (450 steps)")):
+        r = subprocess.run([sys.executable, str(REPO / "scripts" / "fitness.py"), "--snapshots", value, "--status"],
+                           cwd=REPO, capture_output=True, text=True)
+        assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and says in r.stderr, r.stderr[-2000:]

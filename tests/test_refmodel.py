@@ -224,6 +224,30 @@ def test_training_resumes_from_its_checkpoint(overfit_run, tiny_dataset, tmp_pat
     assert log[-1]["step"] == 320 and len(log) == 16
 
 
+def test_snapshots_keep_the_checkpoint_of_their_steps(tiny_dataset, tmp_path):
+    """train.snapshots=[1,2] of a 3-step run keeps checkpoint-1.pt and -2.pt; the first holds what a
+    1-step run of the same seed ends with (no warm-up: both steps take the same learning rate)."""
+    import torch
+
+    common = ["--config", str(TINY), "--data", str(tiny_dataset), "--no-progress", "train.frames=4",
+              "train.warmup_epochs=0", "data.workers=0"]
+    r = _refmodel("train", *common, "--out", str(tmp_path / "a"), "train.max_steps=3", "train.snapshots=[1,2]")
+    assert r.returncode == 0, r.stderr[-3000:]
+    r = _refmodel("train", *common, "--out", str(tmp_path / "b"), "train.max_steps=1")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert sorted(p.name for p in (tmp_path / "a").glob("*.pt")) == ["checkpoint-1.pt", "checkpoint-2.pt",
+                                                                     "checkpoint.pt"]
+    load = lambda p: torch.load(p, map_location="cpu", weights_only=True)  # noqa: E731
+    a = {k: load(tmp_path / "a" / f"checkpoint{k}.pt") for k in ("-1", "-2", "")}
+    assert [a[k]["step"] for k in ("-1", "-2", "")] == [1, 2, 3]
+    one = load(tmp_path / "b" / "checkpoint.pt")["model"]
+    assert all(torch.equal(one[k], a["-1"]["model"][k]) for k in one)
+    moved = lambda x, y: any(not torch.equal(x[k], y[k]) for k in x)  # noqa: E731
+    assert moved(a["-1"]["model"], a["-2"]["model"]) and moved(a["-2"]["model"], a[""]["model"])
+    r = _refmodel("train", *common, "--out", str(tmp_path / "c"), "train.snapshots=[0]")
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "train.snapshots" in r.stderr, r.stderr
+
+
 def test_bad_input_is_one_line_and_exit_2(tmp_path, tiny_dataset):
     def run(*args):
         return subprocess.run([sys.executable, "-m", "refmodel", *args], cwd=REPO, capture_output=True, text=True)

@@ -10,7 +10,7 @@ import sys
 import numpy as np
 import pytest
 
-from datagen.fileio import OutputLock
+from datagen.fileio import OutputLock, OutputLocked, names_file
 
 from conftest import REPO
 
@@ -181,3 +181,24 @@ def test_a_second_run_on_a_locked_output_fails_with_one_line(tmp_path, cache_dir
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "being written by another datagen run" in lines[0], lines
     assert not (out / ".datagen.lock").exists() and not (out / "trainval").exists()
+
+
+def test_a_lock_file_removed_as_its_holder_let_go_is_not_taken_for_the_lock(tmp_path):
+    """A run that opened the lock file just before its holder removed it and let go can lock that
+    removed file; a third run meanwhile locks the new file at the path. The second must see that
+    the path no longer names its file (OutputLock then opens the path again, and is refused)."""
+    import fcntl
+    import os
+
+    first = OutputLock(tmp_path).__enter__()
+    opened = os.open(first.path, os.O_RDWR)  # the second run, before the holder lets go
+    assert names_file(first.path, opened)
+    first.__exit__()
+    third = OutputLock(tmp_path).__enter__()
+    fcntl.flock(opened, fcntl.LOCK_EX | fcntl.LOCK_NB)  # the removed file's lock is free
+    assert not names_file(first.path, opened)
+    os.close(opened)
+    with pytest.raises(OutputLocked, match=f"pid {os.getpid()}"):
+        OutputLock(tmp_path).__enter__()
+    third.__exit__()
+    assert not first.path.exists()
