@@ -649,7 +649,7 @@ def curve_lines(table: dict, plan: Plan) -> list[str]:
     lines = ["", f"Learning curve: test part mAP@50 / shape mAP CD@5%, percent, at snapshots of the same runs "
                  f"(`--snapshots`; the cosine schedule's learning rate is not yet at its floor there, so a snapshot is "
                  f"not a model trained for that budget) and at the end.", "",
-             "| model | training frames | " + " | ".join(f"{k} steps" for k in cols) + " |",
+             "| model | training frames | " + " | ".join(f"{k} steps" if k else "the end" for k in cols) + " |",
              "|---|---|" + "---|" * len(cols)]
     for name, r in table.items():
         if name == "untrained":
@@ -758,7 +758,7 @@ def _plot_curve(table: dict, out: Path, plan: Plan) -> None:
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
-    points = [*plan.snapshots, budget_of(table, plan)]
+    points, shown = [*plan.snapshots, budget_of(table, plan)], set()
     for n in sorted({r["frames"] for name, r in table.items() if name != "untrained"}):
         xs, means, seeds = [], [], []
         for k in points:
@@ -769,11 +769,12 @@ def _plot_curve(table: dict, out: Path, plan: Plan) -> None:
                 xs.append(k)
                 means.append(sum(vs) / len(vs))
                 seeds += [(k, v) for v in vs] if len(vs) > 1 else []
+        shown.update(xs)
         line, = ax.plot(xs, means, "o-", label=f"{n} frames")
         ax.plot([k for k, _ in seeds], [v for _, v in seeds], "x", color=line.get_color(), ms=9)
     if "untrained" in table and _test_map(table["untrained"]) is not None:
         ax.axhline(100 * _test_map(table["untrained"]), color="grey", ls=":", lw=1, label="untrained")
-    ax.set_xticks(points, [str(k) for k in points])
+    ax.set_xticks(sorted(shown), [str(k) for k in sorted(shown)])
     ax.set_xlabel("detector steps (line: mean over seeds, x: each seed)")
     ax.set_ylabel("test part mAP@50, %")
     ax.set_title("cpu-small: unseen test models along the schedule")
