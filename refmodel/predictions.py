@@ -2,7 +2,7 @@
 read back -- and checked, since they may come from anywhere -- by ``refmodel eval``.
 
 ``read_prediction`` refuses a file that is not valid JSON, has another format version, or
-holds a part with a missing key, a non-finite number, a score outside [0, 1], a size that is
+holds a part with a missing key, a non-finite number, a negative score, a size that is
 not positive, a joint axis of zero length, a box rotation that is not a proper rotation, an
 unknown category or joint type, or a mesh file that is not there: one line naming the file,
 the part and the key (``PredictionError``).
@@ -98,8 +98,8 @@ class _Part:
 def _read_part(path: Path, k: int, record) -> dict:
     r = _Part(path, k, record)
     score = r.number("score")
-    if not 0 <= score <= 1:
-        r.fail("score", f"is {score}, outside [0, 1]")
+    if score < 0:  # a confidence for ranking: part fusion scales a cluster's up past 1 (the paper's KPF)
+        r.fail("score", f"is {score}, negative")
     category = r.choice("category", CATEGORIES)
     instance = r.get("instance")
     if isinstance(instance, bool) or not isinstance(instance, int):

@@ -51,6 +51,8 @@ def test_fusion_of_copies_returns_the_part():
     for k in ("center", "size", "axis", "origin", "rotation"):
         assert np.allclose(fused[k], p[k]), k
     assert fused["state"] == pytest.approx(0.4) and fused["score"] == pytest.approx(0.9)  # 0.9 * 5 / 5
+    # found more often than there were runs: the paper scales the score up, past 1 (a confidence, not a probability)
+    assert kpf.part_fusion(copies, T=3, tau_kiou=0.5, tau_scaled=0.1)[0]["score"] == pytest.approx(1.5)
     # a rotation averaged from noisy copies is still a rotation (special Procrustes)
     rng = np.random.default_rng(0)
     noisy = [dict(p, rotation=kpf.Rotation.from_rotvec(rng.normal(0, 0.05, 3)).as_matrix()) for _ in range(5)]

@@ -221,8 +221,8 @@ BAD_PREDICTIONS = {
                                 f.write_text(json.dumps(d))), ["joint.axis", "non-zero length"]),
     "not a rotation": (lambda f, d: (d["parts"][0]["box"].__setitem__("rotation", [[1, 0, 0], [0, 1, 0], [0, 0, -1]]),
                                      f.write_text(json.dumps(d))), ["part 0: box.rotation is not a proper rotation"]),
-    "score": (lambda f, d: (d["parts"][0].__setitem__("score", 1.5), f.write_text(json.dumps(d))),
-              ["part 0: score is 1.5, outside [0, 1]"]),
+    "score": (lambda f, d: (d["parts"][0].__setitem__("score", -0.5), f.write_text(json.dumps(d))),
+              ["part 0: score is -0.5, negative"]),
 }
 
 
@@ -237,6 +237,30 @@ def test_a_bad_prediction_file_is_one_line_naming_file_part_and_key(case, tiny_d
     r = refmodel("eval", "--data", tiny_dataset, "--pred", pred, "--out", tmp_path / "out")
     one_line(r, str(f) if case != "missing mesh" else str(f.parent), *needles)
     assert not (tmp_path / "out").exists()  # nothing half-written
+
+
+@pytest.mark.heavy
+def test_scores_above_one_rank_as_confidences(tiny_dataset, oracle, tmp_path):
+    """Part fusion scores a part found in more runs than N_Q above 1 (the paper's KPF); eval ranks by
+    it: every true part at 1.5 and a false one (a true one 1 m off) at 2 puts a false positive first,
+    the same false part at 0.5 leaves every mAP at 100."""
+    scores = {}
+    for name, false_score in (("first", 2.0), ("last", 0.5)):
+        pred = tmp_path / name
+        shutil.copytree(oracle, pred)
+        for f in sorted(pred.rglob("prediction.json")):
+            d = json.loads(f.read_text())
+            for p in d["parts"]:
+                p["score"] = 1.5
+            if f == sorted(pred.rglob("prediction.json"))[0]:
+                off = json.loads(json.dumps(d["parts"][0]))
+                off["box"]["center"][0] += 1.0
+                d["parts"].append({**off, "score": false_score})
+            f.write_text(json.dumps(d))
+        r = refmodel("eval", "--data", tiny_dataset, "--pred", pred, "--split", "test", "--out", tmp_path / f"e-{name}")
+        assert r.returncode == 0, r.stderr[-2000:]
+        scores[name] = json.loads((tmp_path / f"e-{name}" / "metrics.json").read_text())["part_map"]["@50"]
+    assert scores["last"] == pytest.approx(1.0) and scores["first"] < 0.99, scores
 
 
 class _Planted:
