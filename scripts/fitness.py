@@ -58,7 +58,7 @@ class Run:
 
 def score_labels(plan: "Plan") -> tuple[str, ...]:
     """A trained run's scores: ``SCORES``, then the test split at each snapshot (``test-6000``)."""
-    return SCORES + tuple(f"test-{k}" for k in plan.snapshots)
+    return SCORES + tuple(Scoring.snapshot(k).label for k in plan.snapshots)
 
 
 def metrics_path(work: Path, name: str, label: str) -> Path:
@@ -486,8 +486,9 @@ def scores_so_far(plan: Plan, work: Path, runs: list[Run]) -> dict:
             if metrics_path(work, name, label).exists():
                 row[label] = json.loads(metrics_path(work, name, label).read_text())
         for k in plan.snapshots if n else ():
-            if metrics_path(work, name, f"test-{k}").exists():
-                row.setdefault("curve", {})[str(k)] = json.loads(metrics_path(work, name, f"test-{k}").read_text())
+            done = metrics_path(work, name, Scoring.snapshot(k).label)
+            if done.exists():
+                row.setdefault("curve", {})[str(k)] = json.loads(done.read_text())
         if name != "untrained" and finished(work / "runs" / name, cfg.train.max_steps):
             row.update(training_stats(work / "runs" / name))
         if len(row) > 1:
