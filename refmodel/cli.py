@@ -27,7 +27,8 @@ def cmd_train(args) -> int:
         return e.exit_code
     if not res["main"]:  # torchrun: the first process speaks for all
         return 0
-    print(f"trained {res['steps']} steps; loss {res['last'].get('total', float('nan')):.4f}; "
+    paused = f" of {res['total']} (train.pause_at: --resume goes on)" if res["steps"] < res["total"] else ""
+    print(f"trained {res['steps']} steps{paused}; loss {res['last'].get('total', float('nan')):.4f}; "
           f"checkpoint {res['checkpoint']}; log {Path(args.out) / 'log.jsonl'}")
     return 0
 

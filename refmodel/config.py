@@ -122,6 +122,9 @@ class TrainConfig(_Strict):
     snapshots: tuple[Annotated[int, Field(ge=1)], ...] = Field((), description=(
         "steps whose checkpoint is also kept, as checkpoint-STEP.pt beside checkpoint.pt: the points of a "
         "learning curve (of this schedule: the learning rate there is not yet at its floor)"))
+    pause_at: Optional[int] = Field(None, ge=1, description=(
+        "stop after this step, its checkpoint written, the schedule still the whole run's (max_steps): "
+        "--resume goes on from there as if never stopped"))
     log_every: int = Field(10, ge=1, description="steps")
     frames: Optional[int] = Field(None, ge=1, description="train on the first N frames only (overfit checks)")
     split: str = Field("train", description="frames to train on: train (train.txt), trainval, val, test")

@@ -6,7 +6,8 @@ both the detector and the segmentation model.
 A run folder holds ``config.yaml`` (the resolved config), ``checkpoint.pt`` (model,
 optimizer, step; written atomically every ``checkpoint_every`` steps, at the end and when a
 stop signal comes), a copy of it at each of ``train.snapshots``' steps (checkpoint-STEP.pt,
-a learning curve's points) and ``log.jsonl`` (one line per ``log_every`` steps: step, epoch,
+a learning curve's points; ``train.pause_at`` stops the run at a step of its schedule, for
+``--resume`` to go on later) and ``log.jsonl`` (one line per ``log_every`` steps: step, epoch,
 lr, steps/s, seconds per step waiting for data and in the model, and every loss term averaged
 over those steps). A checkpoint holds tensors and plain data only and is read with
 ``weights_only=True``: a file from elsewhere cannot run code.
@@ -273,14 +274,32 @@ class Schedule:
         return cls(per_step, per_epoch, total, min(int(tc.warmup_epochs * per_epoch), total // 2))
 
 
-def _resume(task: Task, opt, ckpt: Path, given: dict, device) -> int:
-    """The checkpoint's model and optimizer (its model must be the config's); returns its step."""
+def _resume(task: Task, opt, ckpt: Path, given: dict, device) -> dict:
+    """The checkpoint's model and optimizer (its model must be the config's); returns its state."""
     state = read_checkpoint(ckpt, device)
     same_architecture(state["config"].get(task.config_section, {}), given[task.config_section], ckpt,
                       task.config_section)
     restore(task.model, state["model"], ckpt)
     opt.load_state_dict(state["optimizer"])
-    return state["step"]
+    return state
+
+
+def random_state() -> dict:
+    """torch's random streams (dropout's draws), kept in a checkpoint."""
+    cuda = {"cuda_rng": torch.cuda.get_rng_state()} if torch.cuda.is_available() and torch.cuda.is_initialized() else {}
+    return {"rng": torch.get_rng_state(), **cuda}
+
+
+def seed_draws(seed: int, step: int, procs: Processes, saved: dict | None) -> None:
+    """Where torch's random draws go on from: a single process resumed takes up the streams its
+    checkpoint kept, so a run stopped (or paused) and resumed is the run never stopped, bit for bit;
+    processes of torchrun (whose checkpoint keeps the first one's) a seed of their rank and step."""
+    if saved and "rng" in saved and procs.world == 1:
+        torch.set_rng_state(saved["rng"].cpu())
+        if "cuda_rng" in saved and procs.device.type == "cuda":
+            torch.cuda.set_rng_state(saved["cuda_rng"].cpu())
+        return
+    torch.manual_seed(seed * 1000 + procs.rank + 7919 * step)  # dropout differs by process and resume
 
 
 TRAIN_LOCK = ".refmodel.lock"
@@ -315,8 +334,9 @@ def fit(task: Task, cfg: RefConfig, out: Path, name: str, resume: bool, progress
         sched = Schedule.of(len(task.dataset), tc, procs.world)
         opt = build_optimizer(task.model.to(procs.device), tc)
         ckpt, given = out / name, json.loads(cfg.model_dump_json())
-        step = _resume(task, opt, ckpt, given, procs.device) if resume and ckpt.exists() else 0
-        torch.manual_seed(cfg.seed * 1000 + procs.rank + 7919 * step)  # dropout differs by process and resume
+        saved = _resume(task, opt, ckpt, given, procs.device) if resume and ckpt.exists() else None
+        step = saved["step"] if saved else 0
+        seed_draws(cfg.seed, step, procs, saved)
         stepper = Stepper.build(task, opt, procs)
         if procs.main:
             (out / "config.yaml").write_text(yaml.safe_dump(given, sort_keys=False))
@@ -324,8 +344,9 @@ def fit(task: Task, cfg: RefConfig, out: Path, name: str, resume: bool, progress
                       main=procs.main)
         task.model.train()
         last: dict = {}
+        end = min(sched.total, tc.pause_at or sched.total)
         try:
-            while step < sched.total:
+            while step < end:
                 epoch, before = step // sched.per_epoch, step
                 for micro in _epoch_batches(task, cfg, sched, epoch, step, procs):
                     lr = lr_at(step, sched.total, sched.warmup, tc.lr, tc.min_lr)
@@ -334,23 +355,23 @@ def fit(task: Task, cfg: RefConfig, out: Path, name: str, resume: bool, progress
                     step += 1
                     stop = bool(procs.sum(torch.tensor([float(len(asked))], device=procs.device)).item())
                     run.step(step, epoch, lr, last, data_s=micro.seconds, model_s=time.perf_counter() - t1,
-                             last=stop or step == sched.total, every=tc.log_every)
+                             last=stop or step == end, every=tc.log_every)
                     snap = step in tc.snapshots
-                    if procs.main and (step % tc.checkpoint_every == 0 or step == sched.total or stop or snap):
+                    if procs.main and (step % tc.checkpoint_every == 0 or step == end or stop or snap):
                         state = dict(model=task.model.state_dict(), optimizer=opt.state_dict(), step=step,
-                                     config=given, rng=torch.get_rng_state())
+                                     config=given, **random_state())
                         save_checkpoint(ckpt, **state)
                         if snap:
                             save_checkpoint(snapshot_path(ckpt, step), **state)
                     if stop:
                         raise TrainingStopped(asked[0] if asked else signal.SIGTERM, step, ckpt)
-                    if step >= sched.total:
+                    if step >= end:
                         break
                 if step == before:
                     raise DataError(f"epoch {epoch} gave no batch ({len(task.dataset)} frames)")
         finally:
             run.close()
-    return {"steps": step, "last": last, "checkpoint": str(ckpt), "main": procs.main}
+    return {"steps": step, "total": sched.total, "last": last, "checkpoint": str(ckpt), "main": procs.main}
 
 
 @dataclass
@@ -368,7 +389,8 @@ def _epoch_batches(task: Task, cfg: RefConfig, sched: Schedule, epoch: int, step
     done = (step - epoch * sched.per_epoch) * tc.batch * tc.accumulate
     loader = torch.utils.data.DataLoader(task.dataset, batch_size=tc.batch, sampler=share[done:],
                                          collate_fn=task.collate, num_workers=cfg.data.workers,
-                                         worker_init_fn=_leave_signals_to_parent)
+                                         worker_init_fn=_leave_signals_to_parent,
+                                         generator=torch.Generator().manual_seed(epoch))  # not dropout's stream
     batches = iter(loader)
     for _ in range(sched.per_epoch - (step - epoch * sched.per_epoch)):
         t0 = time.perf_counter()

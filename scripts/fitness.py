@@ -120,8 +120,10 @@ class Steps:
 
             self.bar = tqdm(total=total, desc="fitness", unit="step", file=sys.stderr)
 
-    def run(self, name: str, commands: list[list], done: Path | None = None) -> None:
-        """``commands``: argument lists whose first item is ``datagen`` or ``refmodel``."""
+    def run(self, name: str, commands: list[list], done: Path | None = None, counted: bool = True) -> None:
+        """``commands``: argument lists whose first item is ``datagen`` or ``refmodel``. A step run
+        ahead of its turn (``counted`` False: a run trained to a snapshot) is counted when its turn
+        comes and finds it done."""
         import contextlib
 
         from datagen.cli import main as datagen_main
@@ -144,7 +146,7 @@ class Steps:
                               file=sys.stderr)
                         raise SystemExit(rc)
                     raise SystemExit(f"fitness: step {name} failed (exit {rc}): {tail}; see {log}")
-        if self.bar:
+        if self.bar and counted:
             self.bar.update(1)
 
     def at(self, n: int) -> None:
@@ -288,9 +290,7 @@ def main(argv=None) -> int:
         from datagen.stopping import as_worker
 
         as_worker()  # gone with the driver, even a SIGKILLed one
-        for run in runs:
-            if run.name in a.only.split(","):
-                train_and_score(Job(plan, work, data, Steps(work, 0, False)), run)
+        train_lane(Job(plan, work, data, Steps(work, 0, False)), [r for r in runs if r.name in a.only.split(",")])
         return 0
     from datagen.fileio import OutputLock, OutputLocked
 
@@ -312,7 +312,7 @@ def run_all(a: argparse.Namespace, job: Job) -> int:
     if a.lanes > 1:
         in_lanes(a, runs, job)
     largest = job.run_dir(Run(plan.sizes[-1]).name)
-    scores = {run.name: train_and_score(job, run) for run in runs}
+    scores = train_lane(job, runs)
     untrained = job.run_dir("untrained")
     steps.run("untrained", [["refmodel", "train", "--config", MODEL, "--data", data, "--out", untrained,
                              "--no-progress", *plan.model_overrides, "train.max_steps=1", "train.lr=1e-12",
@@ -332,21 +332,42 @@ def run_all(a: argparse.Namespace, job: Job) -> int:
     return 0
 
 
+def train_lane(job: Job, runs: list[Run]) -> dict[str, dict]:
+    """Runs trained and scored in turn. With --snapshots, the learning curve first: every run is
+    trained to the first snapshot's step (``train.pause_at``, the schedule still the budget's) and
+    that snapshot scored, then every run to the next, and so on; then each run to its budget and
+    its scores. So all sizes' points at a snapshot come before any model's end."""
+    for k in job.plan.snapshots:
+        for run in runs:
+            train_to(job, run, pause_at=k)
+            _score_snapshot(job, run.name, k, job.run_dir(run.name) / "seg" / "checkpoint.pt", counted=False)
+    return {run.name: train_and_score(job, run) for run in runs}
+
+
+def train_to(job: Job, run: Run, pause_at: int | None = None) -> None:
+    """A run's segmentation model, then its detector to step ``pause_at`` (None: its whole budget;
+    a detector past that step already is left as it is)."""
+    from refmodel.config import load_ref_config
+
+    name, n, out = run.name, run.n, job.run_dir(run.name)
+    cfg = load_ref_config(MODEL, job.plan.model_overrides)
+    common = ["--config", MODEL, "--data", job.data, "--no-progress", f"seed={run.seed}", *job.plan.model_overrides]
+    counted = pause_at is None
+    job.steps.run(f"train-seg-{name}", [["refmodel", "train-seg", *common, "--out", out / "seg", "--resume",
+                                         f"segment.train.frames={n}"]],
+                  out / "seg" / "checkpoint.pt" if finished(out / "seg", cfg.segment.train.max_steps) else None, counted)
+    pause = [f"train.pause_at={pause_at}"] if pause_at else []
+    job.steps.run(f"train-{name}", [["refmodel", "train", *common, "--out", out, "--resume", f"train.frames={n}",
+                                     *pause]], out / "checkpoint.pt" if finished(out, pause_at or cfg.train.max_steps)
+                  else None, counted)
+
+
 def train_and_score(job: Job, run: Run) -> dict:
     """One training size: its segmentation model, its detector, then its scores (with --snapshots,
     the test split's at each snapshot too)."""
-    from refmodel.config import load_ref_config
-
-    name, n = run.name, run.n
-    cfg = load_ref_config(MODEL, job.plan.model_overrides)
-    out = job.run_dir(name)
-    common = ["--config", MODEL, "--data", job.data, "--no-progress", f"seed={run.seed}", *job.plan.model_overrides]
-    job.steps.run(f"train-seg-{name}", [["refmodel", "train-seg", *common, "--out", out / "seg", "--resume",
-                                         f"segment.train.frames={n}"]],
-                  out / "seg" / "checkpoint.pt" if finished(out / "seg", cfg.segment.train.max_steps) else None)
-    job.steps.run(f"train-{name}", [["refmodel", "train", *common, "--out", out, "--resume", f"train.frames={n}"]],
-                  out / "checkpoint.pt" if finished(out, cfg.train.max_steps) else None)
-    row = _score(job, name, n, out / "seg" / "checkpoint.pt")
+    train_to(job, run)
+    out = job.run_dir(run.name)
+    row = _score(job, run.name, run.n, out / "seg" / "checkpoint.pt")
     return {**row, **training_stats(out)}
 
 
@@ -523,17 +544,25 @@ def _score(job: Job, name: str, n: int, seg: Path) -> dict:
             continue
         job.steps.run(f"eval-{name}-{sc.label}", _predict_and_eval(job, name, sc, seg), done)
         row[sc.label] = json.loads(done.read_text())
+    for k in job.plan.snapshots if n else ():
+        scored = _score_snapshot(job, name, k, seg)
+        if scored:
+            row.setdefault("curve", {})[str(k)] = scored
+    return row
+
+
+def _score_snapshot(job: Job, name: str, k: int, seg: Path, counted: bool = True) -> dict | None:
+    """The test split's scores of a run's checkpoint at step ``k``; None where it was not kept
+    (trained before --snapshots asked for it)."""
     from refmodel.train import snapshot_path
 
-    for k in job.plan.snapshots if n else ():
-        sc = Scoring.snapshot(k)
-        done = metrics_path(job.work, name, sc.label)
-        if not done.exists() and not snapshot_path(job.run_dir(name) / "checkpoint.pt", k).exists():
-            job.steps.run(f"eval-{name}-{sc.label}", [])  # not kept (trained before --snapshots asked for it)
-            continue
-        job.steps.run(f"eval-{name}-{sc.label}", _predict_and_eval(job, name, sc, seg), done)
-        row.setdefault("curve", {})[str(k)] = json.loads(done.read_text())
-    return row
+    sc = Scoring.snapshot(k)
+    done = metrics_path(job.work, name, sc.label)
+    if not done.exists() and not snapshot_path(job.run_dir(name) / "checkpoint.pt", k).exists():
+        job.steps.run(f"eval-{name}-{sc.label}", [], counted=counted)
+        return None
+    job.steps.run(f"eval-{name}-{sc.label}", _predict_and_eval(job, name, sc, seg), done, counted)
+    return json.loads(done.read_text())
 
 
 def _predict_and_eval(job: Job, name: str, sc: Scoring, seg: Path) -> list[list]:

@@ -86,6 +86,12 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
         {"part_map", "shape_map"} <= set(row["curve"]["2"]) for name, row in longer.items() if name != "untrained")
     assert all(torch.load(other / "runs" / name / "checkpoint-2.pt", weights_only=True)["step"] == 2
                for name in longer if name != "untrained")
+    # the curve first: a lane's runs (n2 then n4) are all trained to the snapshot and scored there before any goes on
+    for first, then in (("n2", "n4"), ("n2-seed1", "n4-seed1")):
+        snapshot_scored = (other / "eval" / f"{then}-test-2" / "metrics.json").stat().st_mtime
+        assert snapshot_scored < (other / "runs" / first / "checkpoint.pt").stat().st_mtime, (first, then)
+        log = (other / "logs" / f"train-{first}.log").read_text()
+        assert "train.pause_at=2" in log and "trained 2 steps of 4 (train.pause_at" in log, log[-2000:]
     both = (report / "FITNESS.md").read_text()
     assert both.startswith(again.rstrip()) and "## Trained for 4 detector steps" in both
     assert both.count("<!-- fitness table-4steps -->") == 1 and "| detector steps |" in both

@@ -248,6 +248,32 @@ def test_snapshots_keep_the_checkpoint_of_their_steps(tiny_dataset, tmp_path):
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and "train.snapshots" in r.stderr, r.stderr
 
 
+def test_a_run_paused_and_resumed_is_the_run_never_paused(tiny_dataset, tmp_path):
+    """train.pause_at=1 of a 3-step schedule stops after step 1 (mid-epoch: 2 steps an epoch of
+    4 frames), keeping the schedule; --resume then ends with the uninterrupted run's checkpoint,
+    bit for bit (dropout's random stream is the checkpoint's, the loader draws from its own)."""
+    import torch
+
+    common = ["--config", str(TINY), "--data", str(tiny_dataset), "--no-progress", "train.frames=4",
+              "train.max_steps=3", "data.workers=1"]
+    r = _refmodel("train", *common, "--out", str(tmp_path / "whole"))
+    assert r.returncode == 0, r.stderr[-3000:]
+    r = _refmodel("train", *common, "--out", str(tmp_path / "paused"), "train.pause_at=1")
+    assert r.returncode == 0 and "trained 1 steps of 3 (train.pause_at" in r.stdout, (r.stdout, r.stderr[-3000:])
+    load = lambda p: torch.load(p / "checkpoint.pt", map_location="cpu", weights_only=True)  # noqa: E731
+    assert load(tmp_path / "paused")["step"] == 1
+    r = _refmodel("train", *common, "--out", str(tmp_path / "paused"), "--resume")
+    assert r.returncode == 0, r.stderr[-3000:]
+    whole, paused = load(tmp_path / "whole"), load(tmp_path / "paused")
+    assert paused["step"] == whole["step"] == 3
+    assert all(torch.equal(whole["model"][k], paused["model"][k]) for k in whole["model"])
+    moments = lambda s: [v for st in s["optimizer"]["state"].values() for v in st.values()]  # noqa: E731
+    assert all(torch.equal(a, b) for a, b in zip(moments(whole), moments(paused)))
+    rows = [{r["step"]: r["lr"] for r in map(json.loads, (tmp_path / d / "log.jsonl").read_text().splitlines())}
+            for d in ("whole", "paused")]
+    assert sorted(rows[1]) == [1, 3] and rows[1][3] == rows[0][3]  # a row at the pause; the schedule's learning rate
+
+
 def test_bad_input_is_one_line_and_exit_2(tmp_path, tiny_dataset):
     def run(*args):
         return subprocess.run([sys.executable, "-m", "refmodel", *args], cwd=REPO, capture_output=True, text=True)
