@@ -251,13 +251,15 @@ def test_snapshots_keep_the_checkpoint_of_their_steps(tiny_dataset, tmp_path):
 def test_a_run_paused_and_resumed_is_the_run_never_paused(tiny_dataset, tmp_path):
     """train.pause_at=1 of a 3-step schedule stops after step 1 (mid-epoch: 2 steps an epoch of
     4 frames), keeping the schedule; --resume then ends with the uninterrupted run's checkpoint,
-    bit for bit (dropout's random stream is the checkpoint's, the loader draws from its own)."""
+    bit for bit (dropout's random stream is the checkpoint's, the loader draws from its own), though
+    the uninterrupted run loads its frames in the training process and the paused one in a loader's."""
     import torch
 
     common = ["--config", str(TINY), "--data", str(tiny_dataset), "--no-progress", "train.frames=4",
-              "train.max_steps=3", "data.workers=1"]
-    r = _refmodel("train", *common, "--out", str(tmp_path / "whole"))
+              "train.max_steps=3"]
+    r = _refmodel("train", *common, "--out", str(tmp_path / "whole"), "data.workers=0")
     assert r.returncode == 0, r.stderr[-3000:]
+    common.append("data.workers=1")
     r = _refmodel("train", *common, "--out", str(tmp_path / "paused"), "train.pause_at=1")
     assert r.returncode == 0 and "trained 1 steps of 3 (train.pause_at" in r.stdout, (r.stdout, r.stderr[-3000:])
     load = lambda p: torch.load(p / "checkpoint.pt", map_location="cpu", weights_only=True)  # noqa: E731
