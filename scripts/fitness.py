@@ -632,7 +632,8 @@ def _row(name: str, r: dict) -> str:
 
 def _tables(table: dict, md: Path, plot: Path, sheet: Path, plan: Plan) -> None:
     """The table of this budget between its markers in ``md``; the rest of the file is kept
-    (a file without them gets the table and pictures at its end, a missing one is begun)."""
+    (a file without them gets the table and pictures at its end, a missing one is begun; a picture
+    made since, the predictions at the run's end, is linked under the table)."""
     head = ("| model | training frames | test part mAP@10 | @25 | @50 | @70 | @90 | shape F@80% | CD@5% | IoU@25% "
             "| State | OE | MD | type accuracy | test mAP@50, no mask (Ours-BG) | own training frames mAP@50 "
             "| mask IoU | detector steps | training wall time |")
@@ -645,16 +646,19 @@ def _tables(table: dict, md: Path, plot: Path, sheet: Path, plan: Plan) -> None:
     text = md.read_text() if md.exists() else ""
     start, end = f"<!-- fitness table{plan.tag} -->", f"<!-- /fitness table{plan.tag} -->"
     block = f"{start}\n{body}\n{end}"
-    pictures = f"![test mAP against training frames](images/{plot.name})\n\n![predictions](images/{sheet.name})\n"
+    pictures = [("test mAP against training frames", plot.name)]
+    if sheet.exists():  # the pictures come at the run's end: a report of a run under way links none
+        pictures.append(("predictions", sheet.name))
     if plan.snapshots:
-        pictures += f"\n![test mAP against detector steps](images/fitness{plan.tag}-curve.png)\n"
+        pictures.append(("test mAP against detector steps", f"fitness{plan.tag}-curve.png"))
     if start in text and end in text:
-        text = text[: text.index(start)] + block + text[text.index(end) + len(end):]
-    elif text:
-        budget = f"{plan.steps} detector steps" if plan.steps else "the model config's step budget"
-        text = f"{text.rstrip()}\n\n## Trained for {budget}\n\n{block}\n\n{pictures}"
+        new = "".join(f"\n\n![{alt}](images/{name})" for alt, name in pictures if f"(images/{name})" not in text)
+        text = text[: text.index(start)] + block + new + text[text.index(end) + len(end):]
     else:
-        text = f"# Consumer fitness\n\n{block}\n\n{pictures}"
+        links = "\n\n".join(f"![{alt}](images/{name})" for alt, name in pictures)
+        budget = f"{plan.steps} detector steps" if plan.steps else "the model config's step budget"
+        head = f"{text.rstrip()}\n\n## Trained for {budget}" if text else "# Consumer fitness"
+        text = f"{head}\n\n{block}\n\n{links}\n"
     md.write_text(text)
 
 

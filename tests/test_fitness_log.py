@@ -110,6 +110,29 @@ def test_the_learning_curve_reads_each_snapshots_test_scores_and_judges_the_clai
     assert fitness.score_labels(plan) == ("test", "test_bg", "train", "test-25", "test-50")
 
 
+def test_a_report_under_way_links_the_predictions_only_once_they_are_drawn(tmp_path):
+    """The run's section links its plots; the predictions sheet, drawn at the run's end, is linked
+    by the first report that finds it (under the table), and only once; text around is kept."""
+    plan = fitness.Plan([30, 120], steps=100, seeds=2, snapshots=(25,))
+    md, images = tmp_path / "FITNESS.md", tmp_path / "images"
+    images.mkdir()
+    md.write_text("# Notes\n")
+    plot, sheet = images / "fitness-100steps.png", images / "fitness-100steps-predictions.jpg"
+    table = {"untrained": _scored(0, 0.0), "n30": {**_scored(30, 0.02), "steps": 100}}
+    fitness._tables(table, md, plot, sheet, plan)
+    under_way = md.read_text()
+    assert "## Trained for 100 detector steps" in under_way and "(images/fitness-100steps.png)" in under_way
+    assert "(images/fitness-100steps-curve.png)" in under_way and "predictions.jpg" not in under_way
+    md.write_text(under_way + "\nmy words\n")
+    sheet.write_bytes(b"jpg")
+    for _ in range(2):
+        fitness._tables(table, md, plot, sheet, plan)
+    done = md.read_text()
+    assert done.count("(images/fitness-100steps-predictions.jpg)") == 1 and done.count("(images/fitness-100steps.png)") == 1
+    assert done.index("(images/fitness-100steps-predictions.jpg)") > done.index("<!-- /fitness table-100steps -->")
+    assert done.startswith("# Notes") and done.endswith("my words\n")
+
+
 def test_snapshots_must_be_steps_below_the_budget():
     import subprocess
 
