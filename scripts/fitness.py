@@ -587,19 +587,19 @@ def _complete(data: Path) -> bool:
 
 
 def write_report(table: dict, work: Path, report: Path, plan: Plan) -> list[Path]:
-    (report / "images").mkdir(parents=True, exist_ok=True)
+    images = report / "images"
+    images.mkdir(parents=True, exist_ok=True)
     md = report / "FITNESS.md"
-    plot = report / "images" / f"fitness{plan.tag}.png"
-    sheet = report / "images" / f"fitness{plan.tag}-predictions.jpg"
+    plot, sheet, curve = (images / f"fitness{plan.tag}{end}" for end in (".png", "-predictions.jpg", "-curve.png"))
     _plot(table, plot, plan)
     written = [md, plot]
     if plan.snapshots:
-        _plot_curve(table, report / "images" / f"fitness{plan.tag}-curve.png", plan)
-        written.append(report / "images" / f"fitness{plan.tag}-curve.png")
+        _plot_curve(table, curve, plan)
+        written.append(curve)
     if (work / "pred" / "vis" / "done").exists():
         _sheet(work / "pred" / "vis", sheet)
         written.append(sheet)
-    _tables(table, md, plot, sheet, plan)
+    _tables(table, md, plot, sheet, curve if plan.snapshots else None, plan)
     return written
 
 
@@ -630,7 +630,7 @@ def _row(name: str, r: dict) -> str:
     return f"| {name} | {r['frames']} | " + " | ".join(cells) + " |"
 
 
-def _tables(table: dict, md: Path, plot: Path, sheet: Path, plan: Plan) -> None:
+def _tables(table: dict, md: Path, plot: Path, sheet: Path, curve: Path | None, plan: Plan) -> None:
     """The table of this budget between its markers in ``md``; the rest of the file is kept
     (a file without them gets the table and pictures at its end, a missing one is begun; a picture
     made since, the predictions at the run's end, is linked under the table)."""
@@ -649,8 +649,8 @@ def _tables(table: dict, md: Path, plot: Path, sheet: Path, plan: Plan) -> None:
     pictures = [("test mAP against training frames", plot.name)]
     if sheet.exists():  # the pictures come at the run's end: a report of a run under way links none
         pictures.append(("predictions", sheet.name))
-    if plan.snapshots:
-        pictures.append(("test mAP against detector steps", f"fitness{plan.tag}-curve.png"))
+    if curve:
+        pictures.append(("test mAP against detector steps", curve.name))
     if start in text and end in text:
         new = "".join(f"\n\n![{alt}](images/{name})" for alt, name in pictures if f"(images/{name})" not in text)
         text = text[: text.index(start)] + block + new + text[text.index(end) + len(end):]

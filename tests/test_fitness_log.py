@@ -117,16 +117,16 @@ def test_a_report_under_way_links_the_predictions_only_once_they_are_drawn(tmp_p
     md, images = tmp_path / "FITNESS.md", tmp_path / "images"
     images.mkdir()
     md.write_text("# Notes\n")
-    plot, sheet = images / "fitness-100steps.png", images / "fitness-100steps-predictions.jpg"
+    plot, sheet, curve = (images / f"fitness-100steps{end}" for end in (".png", "-predictions.jpg", "-curve.png"))
     table = {"untrained": _scored(0, 0.0), "n30": {**_scored(30, 0.02), "steps": 100}}
-    fitness._tables(table, md, plot, sheet, plan)
+    fitness._tables(table, md, plot, sheet, curve, plan)
     under_way = md.read_text()
     assert "## Trained for 100 detector steps" in under_way and "(images/fitness-100steps.png)" in under_way
     assert "(images/fitness-100steps-curve.png)" in under_way and "predictions.jpg" not in under_way
     md.write_text(under_way + "\nmy words\n")
     sheet.write_bytes(b"jpg")
     for _ in range(2):
-        fitness._tables(table, md, plot, sheet, plan)
+        fitness._tables(table, md, plot, sheet, curve, plan)
     done = md.read_text()
     assert done.count("(images/fitness-100steps-predictions.jpg)") == 1 and done.count("(images/fitness-100steps.png)") == 1
     assert done.index("(images/fitness-100steps-predictions.jpg)") > done.index("<!-- /fitness table-100steps -->")
