@@ -461,6 +461,10 @@ def load_config(path: str | Path | None = None, overrides: list[str] | tuple = (
                 loaded = yaml.safe_load(p.read_text())
             except yaml.YAMLError as e:
                 raise ConfigError(f"config error: {p}: not valid YAML ({e.__class__.__name__})") from None
+            except UnicodeDecodeError:
+                raise ConfigError(f"config error: {p}: not UTF-8 text") from None
+            except OSError as e:
+                raise ConfigError(f"config error: {p}: cannot be read ({e.strerror})") from None
             if loaded is None:
                 loaded = {}
             if not isinstance(loaded, dict):

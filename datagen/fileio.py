@@ -149,8 +149,31 @@ def write_json(path: str | Path, data, indent: int | None = 1) -> None:
     write_text(path, json.dumps(data, indent=indent, default=_default))
 
 
+class JsonFileError(ValueError):
+    """A JSON file that cannot be used; ``reason`` says why, without the path."""
+
+    def __init__(self, path: Path, reason: str):
+        super().__init__(f"{path}: {reason}")
+        self.path, self.reason = path, reason
+
+
 def read_json(path: str | Path):
-    return json.loads(Path(path).read_text())
+    """A JSON file's content, or JsonFileError in one line: not UTF-8, or not valid JSON (where)."""
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except UnicodeDecodeError:
+        raise JsonFileError(path, "not UTF-8 text") from None
+    except json.JSONDecodeError as e:
+        raise JsonFileError(path, f"not valid JSON (line {e.lineno} column {e.colno}: {e.msg})") from None
+
+
+def read_json_object(path: str | Path) -> dict:
+    """``read_json`` of a file that must hold an object (JsonFileError if it does not)."""
+    d = read_json(path)
+    if not isinstance(d, dict):
+        raise JsonFileError(Path(path), f"expected a JSON object, found {type(d).__name__}")
+    return d
 
 
 def write_png(path: str | Path, array: np.ndarray) -> None:

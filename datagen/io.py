@@ -12,14 +12,14 @@ folders of their own (``refmodel``'s trainers), since they take nothing else of 
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from . import layout
-from .fileio import OutputLock, OutputLocked, read_depth_exr, read_json, read_png  # noqa: F401 (the lock: re-exported)
+from .fileio import OutputLock, OutputLocked  # noqa: F401 (the lock: re-exported)
+from .fileio import JsonFileError, read_depth_exr, read_json, read_json_object, read_png
 from .layout import DATASET_FILE, SPLITS
 from .geometry import backproject
 
@@ -148,7 +148,7 @@ class Dataset:
     def __init__(self, root: str | Path):
         self.root = Path(root)
         f = self.root / DATASET_FILE
-        self.info = read_json(f) if f.exists() else {}
+        self.info = read_json_object(f) if f.exists() else {}
 
     def scenes(self, split: str) -> list[Path]:
         return layout.scenes(self.root, split)
@@ -199,20 +199,33 @@ def camera_K(meta: dict) -> np.ndarray:
     return K
 
 
+class FrameError(ValueError):
+    """A frame whose files cannot be read, in one line naming the file and what is wrong."""
+
+
 def load_frame(path: str | Path, ref: FrameRef | None = None) -> Frame:
+    """One frame's images and labels; FrameError names the file that cannot be read."""
     path = Path(path)
-    meta = json.loads((path / "frame.json").read_text())
-    cam = meta["camera"]
+    try:
+        meta = read_json_object(path / "frame.json")
+        cam = meta["camera"]
+        labels = (camera_K(meta), np.asarray(cam["world_from_camera"], float),
+                  [FrameInstance.from_json(i) for i in meta["instances"]], [FramePart.from_json(p) for p in meta["parts"]])
+    except JsonFileError as e:
+        raise FrameError(str(e)) from None
+    except OSError as e:
+        raise FrameError(f"{path / 'frame.json'}: cannot be read ({e.strerror})") from None
+    except KeyError as e:
+        raise FrameError(f"{path / 'frame.json'}: field {e.args[0]!r} is missing") from None
+    except (TypeError, ValueError, AttributeError) as e:
+        raise FrameError(f"{path / 'frame.json'}: malformed ({e.__class__.__name__}: {e})") from None
     ref = ref or FrameRef(meta.get("split", ""), meta.get("scene", path.parent.name), meta.get("frame", path.name), path)
-    return Frame(
-        ref,
-        read_png(path / "rgb.png"),
-        read_depth_exr(path / "depth.exr"),
-        read_png(path / "instance.png"),
-        read_png(path / "part.png").astype(np.uint16),
-        camera_K(meta),
-        np.asarray(cam["world_from_camera"], float),
-        [FrameInstance.from_json(i) for i in meta["instances"]],
-        [FramePart.from_json(p) for p in meta["parts"]],
-        meta,
-    )
+    images = {}
+    for name, read in (("rgb.png", read_png), ("depth.exr", read_depth_exr), ("instance.png", read_png),
+                       ("part.png", read_png)):
+        try:
+            images[name] = read(path / name)
+        except (OSError, ValueError, RuntimeError) as e:
+            raise FrameError(f"{path / name}: cannot be read ({e.__class__.__name__}: {e})") from None
+    return Frame(ref, images["rgb.png"], images["depth.exr"], images["instance.png"],
+                 images["part.png"].astype(np.uint16), *labels, meta)

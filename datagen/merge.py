@@ -12,7 +12,7 @@ from pathlib import Path
 
 from .assets.library import resolve_manifest
 from .config import Config
-from .fileio import OutputLock, read_json
+from .fileio import JsonFileError, OutputLock, read_json_object
 from .layout import DATASET_FILE, SPLITS, iter_scenes
 from .record import (ConfigMismatch, hdr_pools, missing_categories, shard_of, write_dataset_json)
 
@@ -30,7 +30,10 @@ def merge(out: str | Path, shard_dirs: list[str | Path], cfg: Config | None = No
     for d in shard_dirs:
         if not (d / DATASET_FILE).is_file():
             raise FileNotFoundError(f"{d}: not a dataset folder (dataset.json is missing)")
-        metas.append(read_json(d / DATASET_FILE))
+        meta = read_json_object(d / DATASET_FILE)
+        if "config" not in meta:
+            raise JsonFileError(d / DATASET_FILE, "field 'config' is missing")
+        metas.append(meta)
     _same_configs(shard_dirs, metas)
     shards = check_shard_set(shard_dirs, metas, partial)
     cfg = cfg or load_config(data=metas[0]["config"])

@@ -9,9 +9,7 @@ dataset.json is record.py's; merging shards, merge.py's.
 """
 from __future__ import annotations
 
-import json
 import logging
-import os
 import shutil
 import sys
 import tempfile
@@ -24,7 +22,7 @@ from .assets.library import resolve_manifest
 from .config import Config
 from .executors import make_executor
 from .faults import mark_driver
-from .fileio import TMP_MARK, OutputLock, clean_dead_tmp, read_json
+from .fileio import TMP_MARK, JsonFileError, OutputLock, clean_dead_tmp, read_json
 from .job import SceneCheck, SceneResult, SceneWorker, StageSeconds, WorkerSetup
 from .layout import FRAME_FILES, SCENE_FILE, SPLITS, clean_stale_tmp, scene_dir
 from .record import (check_same_config, code_version, existing_scenes, hdr_pools, missing_categories,
@@ -45,7 +43,7 @@ def scene_complete(folder: Path) -> bool:
         return False
     try:
         spec = read_json(f)
-    except json.JSONDecodeError:
+    except JsonFileError:
         return False
     return all((folder / c["id"] / name).exists() for c in spec["cameras"] for name in FRAME_FILES)
 

@@ -21,7 +21,7 @@ from .assets.lighting import hdr_pool
 from .assets.manifest import Manifest
 from .config import Config
 from .faults import checkpoint
-from .fileio import read_json, write_json, write_text
+from .fileio import JsonFileError, read_json, read_json_object, write_json, write_text
 from .layout import DATASET_FILE, SCENE_FILE, SPLITS, TRAIN_LIST, VAL_LIST, frames, iter_scenes, scenes
 from .scene.sample import available_categories
 from .seeding import seed_sequence
@@ -69,8 +69,14 @@ def check_same_config(cfg: Config, out: Path, shard: tuple[int, int] | None) -> 
             log.warning("%s has scenes but no dataset.json: its config cannot be checked; resuming with the one given",
                         out)
         return
-    meta = read_json(f)
-    recorded = without_runtime_keys(load_config(data=meta["config"]).portable_json())
+    try:
+        meta = read_json_object(f)
+        config = meta["config"]
+    except (JsonFileError, KeyError) as e:
+        why = e.reason if isinstance(e, JsonFileError) else "field 'config' is missing"
+        raise JsonFileError(f, f"{why}, so the config of its scenes cannot be checked; remove it to resume "
+                               "with the config given, or choose a new --out") from None
+    recorded = without_runtime_keys(load_config(data=config).portable_json())
     diff = first_difference(recorded, cfg.identity_json())
     if diff is None and tuple(meta.get("shard") or ()) != tuple(shard or ()):
         diff = ("--shard", _shard_text(meta.get("shard")), _shard_text(shard))
@@ -161,8 +167,8 @@ def write_started(cfg: Config, out: Path, shard: tuple[int, int] | None, resume:
 
 def read_dataset_json(out: Path) -> dict:
     try:
-        return read_json(out / DATASET_FILE) if (out / DATASET_FILE).exists() else {}
-    except json.JSONDecodeError:
+        return read_json_object(out / DATASET_FILE) if (out / DATASET_FILE).exists() else {}
+    except JsonFileError:
         return {}
 
 

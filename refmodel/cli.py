@@ -117,8 +117,20 @@ def main(argv=None) -> int:
     try:
         return args.fn(args)
     except (ConfigError, DataError, PredictionError, CheckpointError, FileNotFoundError, OutputLocked) as e:
-        print(f"error: {e}" if not str(e).startswith("config error") else str(e), file=sys.stderr)
+        line = one_line(e)
+        print(line if line.startswith("config error") else f"error: {line}", file=sys.stderr)
         return EXIT_INPUT
+
+
+def one_line(e: Exception) -> str:
+    """An input error's message. One raised in a DataLoader worker reaches the trainer wrapped by
+    torch with the worker's traceback; its last line is the original "module.Error: message"."""
+    text = str(e).strip()
+    if "\n" not in text:
+        return text
+    last = text.splitlines()[-1]
+    prefix = f"{type(e).__module__}.{type(e).__qualname__}: "
+    return last.removeprefix(prefix)
 
 
 if __name__ == "__main__":

@@ -205,8 +205,17 @@ def _apply(data: dict, overrides) -> dict:
             node = node.setdefault(k, {})
             if not isinstance(node, dict):
                 raise ConfigError(f"config error: override {key!r}: '{k}' is not a section")
-        node[last] = yaml.safe_load(raw)
+        node[last] = _value(raw)
     return data
+
+
+def _value(text: str):
+    """An override's value read as YAML (`3`, `0.5`, `[1, 2]` get their types); text that is
+    not YAML stays a string, for validation to name the key it does not fit."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError:
+        return text
 
 
 def _validate(data: dict) -> RefConfig:
@@ -225,12 +234,16 @@ def load_ref_config(path: str | Path | None, overrides=()) -> RefConfig:
     data = {}
     if path is not None:
         p = Path(path)
-        if not p.is_file():
+        if not p.exists():
             raise ConfigError(f"config error: file {str(p)!r} does not exist")
         try:
             data = yaml.safe_load(p.read_text()) or {}
         except yaml.YAMLError as e:
             raise ConfigError(f"config error: {p}: not valid YAML ({e.__class__.__name__})") from None
+        except UnicodeDecodeError:
+            raise ConfigError(f"config error: {p}: not UTF-8 text") from None
+        except OSError as e:
+            raise ConfigError(f"config error: {p}: cannot be read ({e.strerror})") from None
         if not isinstance(data, dict):
             raise ConfigError(f"config error: {p}: top level must be a mapping")
     return _validate(_apply(data, overrides))

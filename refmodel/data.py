@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from datagen.io import Dataset, Frame, FrameRef, box_corners
+from datagen.io import Dataset, Frame, FrameError, FrameRef, box_corners
 
 from .augment import color_jitter, dexnet_depth_noise, noisy_mask, rigid_scale
 from .config import CATEGORIES, JOINT_TYPES, RefConfig
@@ -118,8 +118,8 @@ class FrameDataset(torch.utils.data.Dataset):
     def load(self, ref: FrameRef) -> Frame:
         try:
             return self.ds.load(ref)
-        except (OSError, KeyError, ValueError) as e:
-            raise DataError(f"{ref.path}: frame cannot be read ({e.__class__.__name__}: {e})") from None
+        except FrameError as e:
+            raise DataError(str(e)) from None
 
     def __getitem__(self, i: int) -> dict:
         d, aug = self.cfg.data, self.cfg.data.augment
@@ -231,8 +231,8 @@ class SegmentDataset(torch.utils.data.Dataset):
         rng = np.random.default_rng([self.cfg.seed, 1, self.epoch if self.train else 0, i])
         try:
             frame = self.ds.load(self.refs[i])
-        except (OSError, KeyError, ValueError) as e:
-            raise DataError(f"{self.refs[i].path}: frame cannot be read ({e.__class__.__name__}: {e})") from None
+        except FrameError as e:
+            raise DataError(str(e)) from None
         depth, rgb, fg = frame.depth, frame.rgb, (frame.instance > 0).astype(np.float32)
         if self.train and aug.depth_noise:
             depth = dexnet_depth_noise(depth, rng, aug.gamma_shape, aug.gp_sigma, aug.gp_rescale)

@@ -44,6 +44,20 @@ def test_hdr_folder_is_split_by_name_and_normalised(tmp_path, cache_dir):
         assert irradiance(img) * e.scale == pytest.approx(TARGET_IRRADIANCE, rel=0.05)
 
 
+def test_a_damaged_cached_hdr_scale_is_computed_again(tmp_path):
+    from datagen.assets.lighting import file_scale
+
+    f = tmp_path / "map.exr"
+    write_exr(f, {"RGB": (np.random.default_rng(2).random((16, 32, 3)) * 3).astype(np.float32)})
+    cache = tmp_path / "cache"
+    scale = file_scale(f, cache)
+    (side,) = (cache / "hdri" / "scales").glob("*.json")
+    for damage in (b'{"path": "map.exr", "sca', b"\xff\xfe", b"[]", b'{"scale": "x"}'):
+        side.write_bytes(damage)  # a run killed mid-write, before writes were atomic, or a disk error
+        assert file_scale(f, cache) == scale
+        assert json.loads(side.read_text())["scale"] == scale
+
+
 def _texture_library(root, n=10):
     colours = {}
     for k in range(n):

@@ -144,6 +144,10 @@ def _broken(tmp_path, mid, edit):
     ("unreadable mesh", lambda d: (d / "textured_objs" / "new-4.obj").write_bytes(b"\x00\xff garbage"), "new-4.obj"),
     ("zero axis", lambda d: (d / "mobility.urdf").write_text((d / "mobility.urdf").read_text().replace('<axis xyz="1 0 0"/>', '<axis xyz="0 0 0"/>')), "axis is zero"),
     ("no model_cat", lambda d: (d / "meta.json").write_text("{}"), "model_cat"),
+    ("meta.json not UTF-8", lambda d: (d / "meta.json").write_bytes(b'{"model_cat": "Caf\xe9"}'), "meta.json: not UTF-8"),
+    ("meta.json a list", lambda d: (d / "meta.json").write_text("[]"), "meta.json: expected a JSON object"),
+    ("semantics not UTF-8", lambda d: (d / "semantics.txt").write_bytes(b"link_0 hinge d\xf6r\n"), "semantics.txt: not UTF-8"),
+    ("URDF not UTF-8", lambda d: (d / "mobility.urdf").write_bytes(b"<robot name='\xff'><link name='x'/></robot>"), "mobility.urdf"),
     ("link without geometry", lambda d: (d / "mobility.urdf").write_text(_strip_visuals((d / "mobility.urdf").read_text(), "link_0")), "no visual geometry"),
 ])
 def test_bad_input_messages_name_model_and_problem(tmp_path, what, edit, message):

@@ -57,6 +57,21 @@ def test_debug_scene_fresh_and_stats(tmp_path, cache_dir, tiny_dataset):
     assert (tmp_path / "rep" / "report.html").exists() and (tmp_path / "rep" / "stats.json").exists()
 
 
+def test_a_broken_scene_json_is_one_line_in_debug_scene_and_a_failure_in_validate(tiny_dataset, tmp_path, cache_dir):
+    import shutil
+
+    data = tmp_path / "data"
+    shutil.copytree(tiny_dataset, data)
+    scene = sorted((data / "test").glob("*/scene.json"))[0]
+    d = json.loads(scene.read_text())
+    del d["instances"][0]["parts"]
+    scene.write_text(json.dumps(d))
+    r = run("debug-scene", str(scene.parent), "--out", str(tmp_path / "dbg"), cache=cache_dir)
+    assert r.returncode == 2 and r.stderr.strip() == f"error: {scene}: field 'parts' is missing"
+    r = run("validate", str(data), "--deep", "--no-progress", cache=cache_dir)
+    assert r.returncode == 1 and "field 'parts' is missing" in r.stdout and "Traceback" not in r.stderr
+
+
 def test_validate_exit_codes(tiny_dataset, tmp_path, cache_dir):
     assert run("validate", str(tiny_dataset), "--no-progress", cache=cache_dir).returncode == 0
     (tmp_path / "empty").mkdir()

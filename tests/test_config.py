@@ -1,4 +1,6 @@
 """Configs: validated on load, one-line errors naming key, value and what is allowed."""
+import json
+import re
 import subprocess
 import sys
 
@@ -63,13 +65,25 @@ def test_overrides_are_typed():
     assert cfg.render.samples == 3 and cfg.render.denoise is False and cfg.camera.distance == (1.5, 2.5)
 
 
-def test_missing_file_and_bad_yaml(tmp_path):
-    with pytest.raises(ConfigError, match="does not exist"):
-        load_config(tmp_path / "nope.yaml")
+@pytest.mark.parametrize("package", ["datagen", "refmodel"])
+def test_missing_file_and_bad_yaml(package, tmp_path):
+    """Both packages' config files: a file that cannot be used is one line naming it."""
+    from refmodel.config import ConfigError as RefConfigError
+    from refmodel.config import load_ref_config
+
+    load, error = {"datagen": (load_config, ConfigError), "refmodel": (load_ref_config, RefConfigError)}[package]
+    with pytest.raises(error, match="does not exist"):
+        load(tmp_path / "nope.yaml")
     bad = tmp_path / "bad.yaml"
     bad.write_text("seed: [1, 2\n")
-    with pytest.raises(ConfigError, match="not valid YAML"):
-        load_config(bad)
+    with pytest.raises(error, match="not valid YAML"):
+        load(bad)
+    latin = tmp_path / "latin.yaml"
+    latin.write_bytes("name: caf\u00e9\n".encode("latin-1"))
+    with pytest.raises(error, match="latin.yaml: not UTF-8 text"):
+        load(latin)
+    with pytest.raises(error, match="cannot be read"):
+        load(tmp_path)
 
 
 def test_cli_config_error_exits_2_and_writes_nothing(tmp_path):
@@ -80,3 +94,21 @@ def test_cli_config_error_exits_2_and_writes_nothing(tmp_path):
     assert "camera.per_scene = 11" in r.stderr and "less than or equal to 10" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     assert not out.exists()
+
+
+@pytest.mark.parametrize("content, message", [
+    (b'{"format": "caf\xe9"}', "not UTF-8 text"),
+    (b'{"format": "datagen-manifest', "not valid JSON (line 1 column"),
+    (b"[]", "expected a JSON object"),
+])
+def test_a_damaged_asset_manifest_is_one_line_naming_it(tmp_path, content, message):
+    from datagen.assets.manifest import FORMAT, Manifest
+    from datagen.assets.model import AssetError
+
+    f = tmp_path / "manifest.json"
+    f.write_bytes(content)
+    with pytest.raises(AssetError, match=re.escape(f"{f}: cannot read manifest ({message}")):
+        Manifest.read(f)
+    f.write_text(json.dumps({"format": FORMAT, "root": "."}))
+    with pytest.raises(AssetError, match=re.escape(f"{f}: field 'source' is missing")):
+        Manifest.read(f)

@@ -5,6 +5,7 @@ import shutil
 import signal
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -131,6 +132,34 @@ def test_validator_rejects_corrupted_copies(tiny_dataset, tmp_path):
     write_png(bad / frame / "part.png", part.astype(np.uint16))
     rep = validate(bad)
     assert not rep.ok and any("999" in str(e) for e in rep.errors)
+
+
+UNREADABLE_JSON = {"not UTF-8": (b'{"split": "caf\xe9"}', "not UTF-8 text"),
+                   "truncated": (b'{"split": "tes', "not valid JSON (line 1 column"),
+                   "a list": (b"[1, 2]", "expected a JSON object, found list")}
+
+
+@pytest.mark.parametrize("case", UNREADABLE_JSON)
+def test_unreadable_json_files_are_failures_of_validate_and_skipped_by_stats(case, tiny_dataset, tmp_path):
+    from datagen.report.stats import write_report
+
+    content, reason = UNREADABLE_JSON[case]
+    frame = sorted(tiny_dataset.glob("trainval/*/*/frame.json"))[0].parent.relative_to(tiny_dataset)
+    scene = sorted(tiny_dataset.glob("test/*/scene.json"))[0].parent.relative_to(tiny_dataset)
+    for name, file in (("frame", frame / "frame.json"), ("scene", scene / "scene.json"),
+                       ("dataset", Path("dataset.json"))):
+        bad = _copy(tiny_dataset, tmp_path / name)
+        (bad / file).write_bytes(content)
+        rep = validate(bad, deep=True)
+        assert not rep.ok and any(reason in str(e) and file.name in str(e) for e in rep.errors), (name, rep.errors)
+        if name == "dataset":
+            continue
+        _, skipped = write_report(bad, tmp_path / f"report-{name}")
+        assert len(skipped) == 1 and skipped[0].startswith(f"{bad / file}: {reason}")
+        stats = json.loads((tmp_path / f"report-{name}" / "stats.json").read_text())
+        left = 1 if name == "frame" else len(list((tiny_dataset / scene).glob("*/frame.json")))
+        assert sum(s["frames"] for s in stats["splits"].values()) == len(list(tiny_dataset.glob("*/*/*/frame.json"))) - left
+        assert stats["skipped"] == skipped and f"skipped {skipped[0]}" in stats["warnings"]
 
 
 def test_deep_validation_catches_wrong_labels(tiny_dataset, tmp_path):

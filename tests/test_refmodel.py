@@ -1,6 +1,7 @@
 """The reference model's pieces against independent computations, and training on real data."""
 import itertools
 import json
+import shutil
 import subprocess
 import sys
 
@@ -84,6 +85,8 @@ def test_config_errors_name_the_key():
         load_ref_config(TINY, ["model.dec_layers=0"])
     with pytest.raises(ConfigError, match="unknown key 'model.widht'"):
         load_ref_config(TINY, ["model.widht=3"])
+    with pytest.raises(ConfigError, match=r'train.max_steps = "\[1,"'):
+        load_ref_config(TINY, ["train.max_steps=[1,"])
 
 
 @pytest.fixture(scope="module")
@@ -286,3 +289,12 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, tiny_dataset):
     assert r.returncode == 2 and "split 'val' has no frames" in r.stderr
     r = run("train", "--config", str(TINY), "--data", str(tiny_dataset), "--out", str(tmp_path / "o"), "model.dec_lyers=2")
     assert r.returncode == 2 and "unknown key 'model.dec_lyers'" in r.stderr
+    broken = tmp_path / "broken"
+    shutil.copytree(tiny_dataset, broken)
+    frame = sorted(broken.glob("trainval/*/*/frame.json"))[0]
+    frame.write_text(frame.read_text()[:50])
+    for workers in (0, 1):  # a loader process's error reaches the trainer wrapped in its traceback
+        r = run("train", "--config", str(TINY), "--data", str(broken), "--out", str(tmp_path / f"b{workers}"),
+                f"data.workers={workers}", "train.max_steps=2", "--no-progress")
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith(f"error: {frame}: not valid JSON"), r.stderr

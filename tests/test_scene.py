@@ -143,6 +143,40 @@ def test_scene_json_round_trips_and_older_files_keep_the_render_they_had(test_co
     assert (r.world_map_resolution, r.sampling_pattern) == (0, "tabulated_sobol")
 
 
+BROKEN_SCENES = {
+    "not UTF-8": (lambda d: "{\"split\": \"caf\u00e9\"}".encode("latin-1"), "not UTF-8 text"),
+    "truncated": (lambda d: json.dumps(d)[:200].encode(), "not valid JSON (line 1 column"),
+    "no parts": (lambda d: _without(d, lambda x: x["instances"][0].pop("parts")), "field 'parts' is missing"),
+    "bad render": (lambda d: _without(d, lambda x: x["render"].update(samples="many")), "field 'render.samples'"),
+    "bad format": (lambda d: _without(d, lambda x: x.update(format="other/9")), "field 'format' is 'other/9'"),
+}
+
+
+def _without(d, edit):
+    d = json.loads(json.dumps(d))
+    edit(d)
+    return json.dumps(d).encode()
+
+
+@pytest.mark.parametrize("case", BROKEN_SCENES)
+def test_a_broken_scene_json_is_one_line_naming_the_file_and_field(case, test_config, manifest, cache_dir, tmp_path):
+    from datagen.roots import Roots
+    from datagen.scene.spec import SceneFileError, SceneSpec
+
+    pool = hdr_pool("test", None, 2, cache_dir, (16, 32))
+    spec = sample_scene(test_config, manifest, "test", 3, pool)
+    roots = Roots.from_env()
+    good = tmp_path / "good.json"
+    spec.write(good, roots)
+    assert SceneSpec.read(good, roots).to_json() == spec.to_json()
+    write, expected = BROKEN_SCENES[case]
+    bad = tmp_path / "scene.json"
+    bad.write_bytes(write(json.loads(good.read_text())))
+    with pytest.raises(SceneFileError) as err:
+        SceneSpec.read(bad, roots)
+    assert str(err.value).startswith(f"{bad}: ") and expected in str(err.value) and "\n" not in str(err.value)
+
+
 def _brute_force(geom, spec, cam, border=1.0):
     """Full-resolution count, written independently: one ray per pixel of the enlarged image."""
     T = np.asarray(cam.world_from_camera)

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..colour import cct_rgb
 from ..faults import checkpoint
-from ..fileio import file_sha256, read_exr_rgb, write_exr, write_text
+from ..fileio import file_sha256, read_exr_rgb, read_json_object, write_exr, write_json, write_text
 from ..seeding import rng as make_rng
 from .splits import split_of
 
@@ -92,14 +92,16 @@ def irradiance(img: np.ndarray) -> float:
 
 
 def file_scale(path: Path, cache_dir: Path) -> float:
-    """Strength factor that brings a user's HDR map to the same irradiance (cached per file)."""
-    import json
-
+    """Strength factor that brings a user's HDR map to the same irradiance (cached per file,
+    written atomically; a damaged entry is computed again)."""
     st = path.stat()
     key = hashlib.sha256(f"{path.resolve()}|{st.st_size}|{st.st_mtime_ns}".encode()).hexdigest()[:16]
     side = cache_dir / "hdri" / "scales" / f"{key}.json"
     if side.exists():
-        return float(json.loads(side.read_text())["scale"])
+        try:
+            return float(read_json_object(side)["scale"])
+        except (KeyError, TypeError, ValueError):  # JsonFileError is a ValueError
+            pass
     if path.suffix.lower() == ".exr":
         img = read_exr_rgb(path)
     else:
@@ -109,7 +111,7 @@ def file_scale(path: Path, cache_dir: Path) -> float:
     step = max(1, img.shape[0] // 256)
     scale = TARGET_IRRADIANCE / max(irradiance(img[::step, ::step]), 1e-6)
     side.parent.mkdir(parents=True, exist_ok=True)
-    side.write_text(json.dumps({"path": str(path), "scale": scale}))
+    write_json(side, {"path": str(path), "scale": scale})
     return scale
 
 
@@ -136,7 +138,7 @@ class HdrMap:
 
 def _whole(path: Path) -> bool:
     side = path.with_name(path.name + ".sha256")
-    return path.exists() and side.exists() and side.read_text().strip() == file_sha256(path)
+    return path.exists() and side.exists() and side.read_bytes().strip() == file_sha256(path).encode()
 
 
 def hdr_pool(split: str, hdr_dir: str | None, count: int, cache_dir: Path, resolution=(128, 256),

@@ -10,7 +10,6 @@ the split is deterministic, about 8:2, and disjoint.
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -18,7 +17,7 @@ from pathlib import Path
 
 from ..categories import CATEGORIES
 from ..config import FreezeConfig
-from ..fileio import write_json
+from ..fileio import JsonFileError, read_json_object, write_json
 from .splits import split_of
 from .loader import UnsupportedCategory, load_model
 from .model import AssetError
@@ -95,14 +94,21 @@ class Manifest:
     def read(cls, path: str | Path) -> "Manifest":
         path = Path(path)
         try:
-            d = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise AssetError(f"{path}: cannot read manifest ({e})") from None
+            d = read_json_object(path)
+        except OSError as e:
+            raise AssetError(f"{path}: cannot read manifest ({e.strerror})") from None
+        except JsonFileError as e:
+            raise AssetError(f"{path}: cannot read manifest ({e.reason})") from None
         if d.get("format") != FORMAT:
             raise AssetError(f"{path}: field 'format' is {d.get('format')!r}, expected {FORMAT!r}")
-        if not os.path.isabs(d["root"]):
-            d["root"] = os.path.abspath(path.parent / d["root"])
-        return cls.from_json(d)
+        try:
+            if not os.path.isabs(d["root"]):
+                d["root"] = os.path.abspath(path.parent / d["root"])
+            return cls.from_json(d)
+        except KeyError as e:
+            raise AssetError(f"{path}: field {e.args[0]!r} is missing") from None
+        except TypeError as e:
+            raise AssetError(f"{path}: a model entry is malformed ({e})") from None
 
     @classmethod
     def from_json(cls, d: dict) -> "Manifest":
@@ -200,7 +206,7 @@ def _category_of(model_dir: Path) -> str | None:
     from ..categories import PARTNET_TO_CATEGORY
 
     try:
-        return PARTNET_TO_CATEGORY.get(json.loads((model_dir / "meta.json").read_text()).get("model_cat"))
+        return PARTNET_TO_CATEGORY.get(read_json_object(model_dir / "meta.json").get("model_cat"))
     except (OSError, ValueError):
         return None
 

@@ -6,7 +6,6 @@ can be found and fixed or skipped.
 from __future__ import annotations
 
 import hashlib
-import json
 import os
 import warnings
 import xml.etree.ElementTree as ET
@@ -15,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..fileio import JsonFileError, read_json_object
 from .model import AssetError
 
 
@@ -35,9 +35,9 @@ def read_meta(model_dir: Path) -> dict:
     if not f.exists():
         raise AssetError(f"{f}: meta.json is missing")
     try:
-        meta = json.loads(f.read_text())
-    except json.JSONDecodeError as e:
-        raise AssetError(f"{f}: not valid JSON ({e.msg} at line {e.lineno})") from None
+        meta = read_json_object(f)
+    except JsonFileError as e:
+        raise AssetError(str(e)) from None
     if "model_cat" not in meta:
         raise AssetError(f"{f}: missing field 'model_cat'")
     return meta
@@ -47,14 +47,17 @@ def read_semantics(model_dir: Path) -> dict[str, tuple[str, str]]:
     """link name -> (joint kind, semantic label), e.g. 'link_0' -> ('hinge', 'door')."""
     f = model_dir / "semantics.txt"
     out = {}
-    if f.exists():
-        for n, line in enumerate(f.read_text().splitlines(), 1):
-            fields = line.split()
-            if not fields:
-                continue
-            if len(fields) < 3:
-                raise AssetError(f"{f}: line {n} should read '<link> <joint kind> <label>', got {line!r}")
-            out[fields[0]] = (fields[1], fields[2])
+    try:
+        text = f.read_text() if f.exists() else ""
+    except UnicodeDecodeError:
+        raise AssetError(f"{f}: not UTF-8 text") from None
+    for n, line in enumerate(text.splitlines(), 1):
+        fields = line.split()
+        if not fields:
+            continue
+        if len(fields) < 3:
+            raise AssetError(f"{f}: line {n} should read '<link> <joint kind> <label>', got {line!r}")
+        out[fields[0]] = (fields[1], fields[2])
     return out
 
 

@@ -235,10 +235,14 @@ def cmd_assets_preview(args) -> int:
 
 def cmd_debug_scene(args) -> int:
     from ..report.debug import debug_existing, debug_fresh
+    from ..scene.spec import SceneFileError
 
     scene_dir = args.scene_dir or args.scene
     if scene_dir:
-        paths = debug_existing(Path(scene_dir), Path(args.out))
+        try:
+            paths = debug_existing(Path(scene_dir), Path(args.out))
+        except SceneFileError as e:
+            raise UsageError(str(e)) from None
     else:
         cfg = _config(args)
         paths = debug_fresh(cfg, args.split, args.index, Path(args.out))
@@ -254,28 +258,41 @@ def cmd_stats(args) -> int:
     d = Path(args.dir)
     if not (d / DATASET_FILE).is_file() and not any((d / s).is_dir() for s in SPLITS):
         raise UsageError(f"{d}: not a dataset folder (no dataset.json, no trainval/ or test/)")
-    paths = write_report(d, Path(args.out))
+    paths, skipped = write_report(d, Path(args.out))
+    for w in skipped:
+        print(f"skipped {w}", file=sys.stderr)
     for p in paths:
         print(f"wrote {p}")
+    if skipped:
+        print(f"{len(skipped)} scenes or frames could not be read and are left out of the report "
+              "(stats.json: skipped)", file=sys.stderr)
     return 0
 
 
 def cmd_export(args) -> int:
+    from ..io import FrameError
+
     d = Path(args.data)
     if not (d / "dataset.json").is_file():
         raise UsageError(f"{d}: not a dataset folder (dataset.json is missing)")
+    try:
+        written = _export(args, d)
+    except FrameError as e:
+        raise UsageError(f"{e}; the export stopped there (datagen validate {d} lists every frame that cannot be read)") from None
+    for p in written:
+        print(f"wrote {p}")
+    return 0
+
+
+def _export(args, d: Path) -> list[Path]:
     if args.format == "coco":
         from ..formats.coco import export_coco
 
         levels = ("instance", "part") if args.level == "both" else (args.level,)
-        written = export_coco(d, args.out, args.split or ("train", "val", "test"), levels, args.ignored)
-    else:
-        from ..formats.opd import export_opd
+        return export_coco(d, args.out, args.split or ("train", "val", "test"), levels, args.ignored)
+    from ..formats.opd import export_opd
 
-        written = export_opd(d, args.out)
-    for p in written:
-        print(f"wrote {p}")
-    return 0
+    return export_opd(d, args.out)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -389,6 +406,7 @@ def main(argv=None) -> int:
     _quiet()
     from ..assets.model import AssetError
     from ..config import ConfigError
+    from ..fileio import JsonFileError
 
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
@@ -407,7 +425,7 @@ def main(argv=None) -> int:
     except AssetError as e:
         print(f"asset error: {e}", file=sys.stderr)
         return EXIT_CONFIG
-    except (UsageError, FileNotFoundError) as e:
+    except (UsageError, JsonFileError, FileNotFoundError) as e:
         print(f"error: {e}", file=sys.stderr)
         return EXIT_CONFIG
     except KeyboardInterrupt:  # a command without stop handling, or generate before it takes its signals

@@ -17,55 +17,98 @@ from pathlib import Path
 import numpy as np
 
 from ..categories import CATEGORIES
-from ..fileio import read_depth_exr, read_json, write_json
+from ..fileio import JsonFileError, read_depth_exr, read_json_object, write_json
 from ..layout import CHECK_FILE, SCENE_FILE, SPLITS, iter_scenes
 from ..layout import frames as frames_of
 
 
+FILE_ERRORS = (OSError, ValueError, KeyError, TypeError, AttributeError, IndexError, StopIteration, RuntimeError)
+
+
 def collect(root: Path) -> dict:
-    """Raw per-frame, per-instance and per-part records read from a dataset."""
-    frames, instances, parts, cameras = [], [], [], []
+    """Raw per-frame, per-instance and per-part records read from a dataset. A scene or frame
+    whose files cannot be read is left out and listed in ``skipped`` ("path: why")."""
+    raw = {"frames": [], "instances": [], "parts": [], "cameras": [], "skipped": []}
     depth_samples = []
     rng = np.random.default_rng(0)
     for split, sc in iter_scenes(root):
-        spec = read_json(sc / SCENE_FILE)
-        check = read_json(sc / CHECK_FILE)["frames"] if (sc / CHECK_FILE).exists() else {}
-        sizes = {}
-        for inst in spec["instances"]:
-            lo = np.min([np.asarray(p["box_closed"]["center"]) - np.asarray(p["box_closed"]["size"]) / 2 for p in inst["parts"]], 0)
-            hi = np.max([np.asarray(p["box_closed"]["center"]) + np.asarray(p["box_closed"]["size"]) / 2 for p in inst["parts"]], 0)
-            sizes[inst["id"]] = (hi - lo).tolist()
+        try:
+            sizes = _instance_sizes(read_json_object(sc / SCENE_FILE))
+        except FILE_ERRORS as e:
+            raw["skipped"].append(_why(sc / SCENE_FILE, e))
+            continue
+        try:
+            check = read_json_object(sc / CHECK_FILE)["frames"] if (sc / CHECK_FILE).exists() else {}
+        except FILE_ERRORS as e:
+            raw["skipped"].append(_why(sc / CHECK_FILE, e))
+            continue
         for fr in frames_of(sc):
-            meta = read_json(fr / "frame.json")
-            key = f"{split}/{sc.name}/{fr.name}"
-            frames.append({"key": key, "split": split, "instances": len(meta["instances"]),
-                           "non_ignored": sum(not i["ignored"] for i in meta["instances"]),
-                           "path": str(fr), "check": check[fr.name]["ok"] if fr.name in check else None})
-            T = np.asarray(meta["camera"]["world_from_camera"])
-            fwd = T[:3, 2]
-            targets = [np.asarray(p["box"]["center"]) for p in meta["parts"]]
-            dist = float(np.median([np.linalg.norm(t) for t in targets])) if targets else float("nan")
-            cameras.append({"key": key, "height": float(T[1, 3]), "distance": dist,
-                            "elevation_deg": float(np.degrees(np.arcsin(np.clip(-fwd[1], -1, 1))))})
-            for inst in meta["instances"]:
-                n_art = sum(1 for p in meta["parts"] if p["instance"] == inst["id"] and p["joint"]["type"] != "fixed")
-                instances.append({"key": key, "split": split, "category": inst["category"], "model": inst["model"],
-                                  "asset": inst["asset"], "ignored": inst["ignored"], "parts": n_art,
-                                  "visible_fraction": inst["visible_fraction"],
-                                  "truncated_fraction": inst["truncated_fraction"], "size": sizes[inst["id"]],
-                                  "scale": inst["scale"]})
-            for p in meta["parts"]:
-                inst = next(i for i in meta["instances"] if i["id"] == p["instance"])
-                j = p["joint"]
-                parts.append({"key": key, "split": split, "category": inst["category"], "type": j["type"],
-                              "state": j["state"], "state_max": j["state_max"],
-                              "axis_norm": float(np.linalg.norm(j["axis"])), "ignored": inst["ignored"]})
-            dep = read_depth_exr(fr / "depth.exr")
+            try:
+                rec = _frame_records(fr, f"{split}/{sc.name}/{fr.name}", split, sizes, check)
+            except FILE_ERRORS as e:
+                raw["skipped"].append(_why(fr / "frame.json", e))
+                continue
+            try:
+                dep = read_depth_exr(fr / "depth.exr")
+            except FILE_ERRORS as e:
+                raw["skipped"].append(_why(fr / "depth.exr", e))
+                continue
+            for k, v in rec.items():
+                raw[k] += v
             v = dep[dep > 0]
             if len(v):
                 depth_samples.append(rng.choice(v, size=min(2000, len(v)), replace=False))
-    return {"frames": frames, "instances": instances, "parts": parts, "cameras": cameras,
-            "depth": np.concatenate(depth_samples) if depth_samples else np.zeros(0)}
+    raw["depth"] = np.concatenate(depth_samples) if depth_samples else np.zeros(0)
+    return raw
+
+
+def _why(file: Path, e: Exception) -> str:
+    """One line: the file and what is wrong with it."""
+    if isinstance(e, JsonFileError):
+        return str(e)
+    if isinstance(e, KeyError):
+        return f"{file}: field {e.args[0]!r} is missing"
+    return f"{file}: cannot be read ({e.__class__.__name__}: {e})"
+
+
+def _instance_sizes(spec: dict) -> dict:
+    """Instance id -> its closed box's extent (the union of its parts' closed boxes)."""
+    sizes = {}
+    for inst in spec["instances"]:
+        boxes = [(np.asarray(p["box_closed"]["center"]), np.asarray(p["box_closed"]["size"])) for p in inst["parts"]]
+        lo = np.min([c - s / 2 for c, s in boxes], 0)
+        hi = np.max([c + s / 2 for c, s in boxes], 0)
+        sizes[inst["id"]] = (hi - lo).tolist()
+    return sizes
+
+
+def _frame_records(fr: Path, key: str, split: str, sizes: dict, check: dict) -> dict:
+    """One frame's rows of frames, cameras, instances and parts, from its frame.json."""
+    meta = read_json_object(fr / "frame.json")
+    frame = {"key": key, "split": split, "instances": len(meta["instances"]),
+             "non_ignored": sum(not i["ignored"] for i in meta["instances"]),
+             "path": str(fr), "check": check[fr.name]["ok"] if fr.name in check else None}
+    T = np.asarray(meta["camera"]["world_from_camera"])
+    fwd = T[:3, 2]
+    targets = [np.asarray(p["box"]["center"]) for p in meta["parts"]]
+    dist = float(np.median([np.linalg.norm(t) for t in targets])) if targets else float("nan")
+    camera = {"key": key, "height": float(T[1, 3]), "distance": dist,
+              "elevation_deg": float(np.degrees(np.arcsin(np.clip(-fwd[1], -1, 1))))}
+    instances, parts = [], []
+    for inst in meta["instances"]:
+        n_art = sum(1 for p in meta["parts"] if p["instance"] == inst["id"] and p["joint"]["type"] != "fixed")
+        instances.append({"key": key, "split": split, "category": inst["category"], "model": inst["model"],
+                          "asset": inst["asset"], "ignored": inst["ignored"], "parts": n_art,
+                          "visible_fraction": inst["visible_fraction"],
+                          "truncated_fraction": inst["truncated_fraction"], "size": sizes[inst["id"]],
+                          "scale": inst["scale"]})
+    for p in meta["parts"]:
+        inst = next(i for i in meta["instances"] if i["id"] == p["instance"])
+        j = p["joint"]
+        parts.append({"key": key, "split": split, "category": inst["category"], "type": j["type"],
+                      "state": j["state"], "state_max": j["state_max"],
+                      "axis_norm": float(np.linalg.norm(j["axis"])), "ignored": inst["ignored"]})
+    return {"frames": [frame], "cameras": [camera], "instances": instances, "parts": parts}
 
 
 def summarize(raw: dict) -> dict:
@@ -83,7 +126,7 @@ def summarize(raw: dict) -> dict:
             "instances_non_ignored": {s: sum(1 for i in ci if i["split"] == s and not i["ignored"]) for s in SPLITS},
             "models": {s: len({i["model"] for i in ci if i["split"] == s}) for s in SPLITS},
         }
-    warnings = []
+    warnings = [f"skipped {w}" for w in raw["skipped"]]
     model_splits = defaultdict(set)
     for i in inst:
         model_splits[i["model"]].add(i["split"])
@@ -121,6 +164,7 @@ def summarize(raw: dict) -> dict:
         "stretch": _stretch_summary(inst),
         "deep_check": {"frames_checked": sum(f["check"] is not None for f in frames),
                        "frames_failed": sorted(f["key"] for f in frames if f["check"] is False)},
+        "skipped": raw["skipped"],
         "warnings": warnings,
     }
 
@@ -208,7 +252,11 @@ def thumbnails(raw: dict, n: int = 12) -> list[tuple[str, str]]:
     pick = [frames[int(k)] for k in np.linspace(0, len(frames) - 1, min(n, len(frames)))] if frames else []
     out = []
     for f in pick:
-        im = Image.open(Path(f["path"]) / "rgb.png").convert("RGB")
+        try:
+            im = Image.open(Path(f["path"]) / "rgb.png").convert("RGB")
+        except FILE_ERRORS as e:
+            raw["skipped"].append(_why(Path(f["path"]) / "rgb.png", e) + " (its thumbnail)")
+            continue
         im.thumbnail((320, 180))
         buf = io.BytesIO()
         im.save(buf, format="JPEG", quality=80)
@@ -259,11 +307,13 @@ window.addEventListener("load", function () {{
 </script></body></html>"""
 
 
-def write_report(root: Path, out: Path) -> list[Path]:
+def write_report(root: Path, out: Path) -> tuple[list[Path], list[str]]:
+    """stats.json and report.html of a dataset; the files written and what was skipped."""
     raw = collect(root)
+    thumbs = thumbnails(raw)  # before the summary: a frame whose picture cannot be read is listed
     stats = summarize(raw)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / "stats.json", stats)
-    page = render_html(stats, plots(raw), thumbnails(raw), f"Dataset report: {root}")
+    page = render_html(stats, plots(raw), thumbs, f"Dataset report: {root}")
     (out / "report.html").write_text(page)
-    return [out / "stats.json", out / "report.html"]
+    return [out / "stats.json", out / "report.html"], raw["skipped"]

@@ -9,11 +9,13 @@ import json
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+from pydantic import ValidationError
+
 from ..articulation.instance import InstanceSpec
 from ..assets.lighting import HdrMap
 from ..assets.textures import MaterialSpec
 from ..config import RenderConfig
-from ..fileio import write_json
+from ..fileio import JsonFileError, read_json_object, write_json
 from ..roots import RootError, Roots
 from ..visibility.raycast import Visibility
 
@@ -25,6 +27,10 @@ READABLE_FORMATS = ("datagen-scene/1", SCENE_FORMAT)
 # then (Cycles' automatic world map, its tabulated Sobol sequence), so the file re-renders the same
 # frames. Keys whose default is Blender's own need no entry.
 RENDER_BEFORE_KEYS = {"world_map_resolution": 0, "sampling_pattern": "tabulated_sobol"}
+
+
+class SceneFileError(ValueError):
+    """A scene.json that cannot be read, in one line naming the file and what is wrong."""
 
 
 @dataclass
@@ -187,7 +193,7 @@ class SceneSpec:
     @classmethod
     def from_json(cls, d: dict) -> "SceneSpec":
         if d.get("format") not in READABLE_FORMATS:
-            raise ValueError(f"scene.json: field 'format' is {d.get('format')!r}, expected one of {READABLE_FORMATS}")
+            raise ValueError(f"field 'format' is {d.get('format')!r}, expected one of {READABLE_FORMATS}")
         return cls(d["split"], d["index"], d["seed"], d["attempt"], RoomSpec.from_json(d["room"]),
                    [InstanceSpec.from_json(i) for i in d["instances"]], [CameraSpec.from_json(c) for c in d["cameras"]],
                    {k: PartMaterials.from_json(v) for k, v in d.get("part_materials", {}).items()},
@@ -203,8 +209,13 @@ class SceneSpec:
     def read(cls, path: str | Path, roots: Roots, strict: bool = True) -> "SceneSpec":
         """A scene.json with its file references resolved against ``roots`` (format 1 holds
         absolute paths: kept as they are). ``strict`` False keeps a reference whose root is
-        not set here as it is, for readers that can do without the file."""
-        d = json.loads(Path(path).read_text())
+        not set here as it is, for readers that can do without the file. A file that is not a
+        scene raises SceneFileError naming the file and the field."""
+        path = Path(path)
+        try:
+            d = read_json_object(path)
+        except JsonFileError as e:
+            raise SceneFileError(str(e)) from None
 
         def resolve(ref):
             try:
@@ -214,7 +225,18 @@ class SceneSpec:
                     raise
                 return ref
 
-        return cls.from_json(map_files(d, resolve))
+        try:
+            return cls.from_json(map_files(d, resolve))
+        except RootError:
+            raise
+        except KeyError as e:
+            raise SceneFileError(f"{path}: field {e.args[0]!r} is missing") from None
+        except ValidationError as e:
+            err = e.errors()[0]
+            key = ".".join(str(k) for k in ("render", *err["loc"]))
+            raise SceneFileError(f"{path}: field {key!r}: {err['msg']}") from None
+        except (TypeError, ValueError, AttributeError, IndexError) as e:
+            raise SceneFileError(f"{path}: {e}") from None
 
 
 def map_files(d: dict, fn) -> dict:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fileio import read_depth_exr, read_png
+from ..fileio import JsonFileError, read_depth_exr, read_json_object, read_png
 from ..geometry import backproject, is_rotation, points_in_box
 from ..layout import DATASET_FILE, FRAME_FILES, LISTS, SCENE_FILE, iter_scenes
 from ..layout import frames as frames_of
@@ -150,9 +150,9 @@ def check_frame(frame_dir: Path, rep: Report, assets_dir: Path | None) -> dict |
             rep.fail(where, f"{name} is missing")
             return None
     try:
-        meta = json.loads((frame_dir / "frame.json").read_text())
-    except json.JSONDecodeError as e:
-        rep.fail(where, f"frame.json is not valid JSON ({e.msg})")
+        meta = read_json_object(frame_dir / "frame.json")
+    except JsonFileError as e:
+        rep.fail(where, f"frame.json: {e.reason}")
         return None
     if not check_frame_json(meta, where, rep):
         return None
@@ -207,9 +207,12 @@ def check_frame(frame_dir: Path, rep: Report, assets_dir: Path | None) -> dict |
 def check_asset(d: Path, rep: Report) -> None:
     where = str(d)
     try:
-        info = json.loads((d / "asset.json").read_text())
-    except (OSError, json.JSONDecodeError) as e:
+        info = read_json_object(d / "asset.json")
+    except OSError as e:
         rep.fail(where, f"asset.json unreadable ({e})")
+        return
+    except JsonFileError as e:
+        rep.fail(where, f"asset.json: {e.reason}")
         return
     for k in ("id", "category", "source", "split", "parts"):
         if k not in info:
@@ -251,11 +254,11 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
     from ..assets.model import AssetError
     from ..io import camera_K
     from ..scene.sample import scene_geometry
-    from ..scene.spec import SceneSpec
+    from ..scene.spec import SceneFileError, SceneSpec
 
     try:
         geom = scene_geometry(SceneSpec.read(scene_dir / SCENE_FILE, roots))
-    except (RootError, AssetError) as e:
+    except (RootError, AssetError, SceneFileError) as e:
         rep.fail(scene_dir, f"cannot ray-cast the scene for the deep checks: {e}")
         return
     for fr in frames:
@@ -384,9 +387,9 @@ def check_scene(sc: Path, rep: Report, assets_dir: Path | None, deep: bool, hfov
         rep.fail(sc, "scene.json is missing")
         return
     try:
-        spec = json.loads((sc / SCENE_FILE).read_text())
-    except json.JSONDecodeError as e:
-        rep.fail(sc, f"scene.json is not valid JSON ({e.msg})")
+        spec = read_json_object(sc / SCENE_FILE)
+    except JsonFileError as e:
+        rep.fail(sc, f"scene.json: {e.reason}")
         return
     if expected is not None:
         check_scene_identity(sc, spec, expected, rep)
@@ -404,6 +407,26 @@ def check_scene(sc: Path, rep: Report, assets_dir: Path | None, deep: bool, hfov
         deep_check(sc, good, rep, hfov_deg, roots or Roots.from_env(sc.parent.parent))
 
 
+def check_dataset_file(ds_file: Path, rep: Report) -> tuple[float | None, "Expected | None"]:
+    """dataset.json's keys; the camera's field of view and what every scene must carry."""
+    try:
+        ds = read_json_object(ds_file)
+    except JsonFileError as e:
+        rep.fail(ds_file, e.reason)
+        return None, None
+    for k in ("format", "config", "seed", "generator", "splits"):
+        if k not in ds:
+            rep.fail(ds_file, f"missing key '{k}'")
+    if ds.get("complete") is False:
+        rep.warnings.append(f"{ds_file}: the run that wrote it did not finish (complete: false); "
+                            "resume it to complete the dataset")
+    if "config" not in ds:
+        return None, None
+    camera = ds["config"].get("camera") if isinstance(ds["config"], dict) else None
+    hfov = camera.get("hfov_deg") if isinstance(camera, dict) else None
+    return hfov, Expected.of(ds, rep, ds_file)
+
+
 def validate(root: str | Path, deep: bool = False, progress: bool = False, roots: Roots | None = None) -> Report:
     """Check a dataset folder; the deep checks find the meshes through ``roots`` (default: the
     environment's, roots.py)."""
@@ -415,19 +438,7 @@ def validate(root: str | Path, deep: bool = False, progress: bool = False, roots
     if not ds_file.exists():
         rep.fail(root, "dataset.json is missing")
     else:
-        try:
-            ds = json.loads(ds_file.read_text())
-            for k in ("format", "config", "seed", "generator", "splits"):
-                if k not in ds:
-                    rep.fail(ds_file, f"missing key '{k}'")
-            hfov = ds.get("config", {}).get("camera", {}).get("hfov_deg")
-            if "config" in ds:
-                expected = Expected.of(ds, rep, ds_file)
-            if ds.get("complete") is False:
-                rep.warnings.append(f"{ds_file}: the run that wrote it did not finish (complete: false); "
-                                    "resume it to complete the dataset")
-        except json.JSONDecodeError as e:
-            rep.fail(ds_file, f"not valid JSON ({e.msg})")
+        hfov, expected = check_dataset_file(ds_file, rep)
     assets_dir = root / "assets"
     scenes = [sc for _, sc in iter_scenes(root)]
     it = scenes
