@@ -22,7 +22,7 @@ from .assets.library import resolve_manifest
 from .config import Config
 from .executors import make_executor
 from .faults import mark_driver
-from .fileio import TMP_MARK, JsonFileError, OutputLock, clean_dead_tmp, read_json
+from .fileio import TMP_MARK, JsonFileError, OutputLock, clean_dead_tmp, read_json_object
 from .job import SceneCheck, SceneResult, SceneWorker, StageSeconds, WorkerSetup
 from .layout import FRAME_FILES, SCENE_FILE, SPLITS, clean_stale_tmp, scene_dir
 from .record import (check_same_config, code_version, existing_scenes, hdr_pools, missing_categories,
@@ -37,15 +37,16 @@ class OutputExists(RuntimeError):
 
 
 def scene_complete(folder: Path) -> bool:
-    """A scene folder counts as done when its scene.json lists frames whose files all exist."""
+    """A scene folder counts as done when its scene.json lists frames whose files all exist (a
+    scene.json that cannot be read is a scene to make again)."""
     f = folder / SCENE_FILE
     if not f.exists():
         return False
     try:
-        spec = read_json(f)
-    except JsonFileError:
+        cameras = [c["id"] for c in read_json_object(f)["cameras"]]
+    except (JsonFileError, KeyError, TypeError):
         return False
-    return all((folder / c["id"] / name).exists() for c in spec["cameras"] for name in FRAME_FILES)
+    return all((folder / str(c) / name).exists() for c in cameras for name in FRAME_FILES)
 
 
 def generate_scene(cfg: Config, split: str, index: int, out: Path) -> Path:
@@ -77,6 +78,17 @@ def plan_jobs(cfg: Config, out: Path, splits: list[str], resume: bool, shard: tu
                 continue
             jobs.append((split, i))
     return jobs, done
+
+
+def remove_damaged_scenes(out: Path, jobs: list[tuple[str, int]]) -> None:
+    """Scene folders a resumed run is to make again are incomplete (a frame file deleted, a
+    scene.json damaged: a run never leaves one, scenes appear whole). They go before the new
+    copy is written, which would otherwise yield to the folder already there."""
+    for split, i in jobs:
+        d = scene_dir(out, split, i)
+        if d.exists():
+            log.warning("%s/%s is incomplete or damaged: made again", split, d.name)
+            shutil.rmtree(d)
 
 
 def clean_leftovers(out: Path) -> int:
@@ -204,6 +216,7 @@ def _generate(cfg: Config, out: Path, splits: list[str], opts: RunOptions) -> Ge
     pools = hdr_pools(cfg, splits)
     missing = missing_categories(cfg, man, splits)
     jobs, done = plan_jobs(cfg, out, splits, opts.resume, opts.shard)
+    remove_damaged_scenes(out, jobs)
     ex = make_executor(opts.executor, WorkerSetup(cfg, man, pools, out, opts.check, opts.verbose), workers,
                        opts.address)
     finished = False

@@ -162,6 +162,21 @@ def test_unreadable_json_files_are_failures_of_validate_and_skipped_by_stats(cas
         assert stats["skipped"] == skipped and f"skipped {skipped[0]}" in stats["warnings"]
 
 
+def test_resume_makes_a_damaged_scene_again_as_it_was(tiny_dataset, test_config, tmp_path):
+    """A scene folder damaged after its run (scene.json cut short, a frame file deleted) is
+    incomplete: --resume makes it again, the same files, where it used to keep the damage."""
+    out = _copy(tiny_dataset, tmp_path / "d")
+    cut = sorted(out.glob("trainval/*/scene.json"))[-1]
+    cut.write_text(cut.read_text()[:100])
+    lost = sorted(out.glob("test/*/*/depth.exr"))[0]
+    lost.unlink()
+    generate(test_config, out, RunOptions(progress=False, resume=True))
+    assert _frames(out) == _frames(tiny_dataset)
+    for f in (cut, lost):
+        assert f.read_bytes() == (tiny_dataset / f.relative_to(out)).read_bytes()
+    assert validate(out, deep=True).ok
+
+
 def test_deep_validation_catches_wrong_labels(tiny_dataset, tmp_path):
     bad = _copy(tiny_dataset, tmp_path / "deep")
     f = sorted(bad.glob("trainval/*/*/frame.json"))[0]
