@@ -101,7 +101,7 @@ def cmd_eval(args) -> int:
 
 def main(argv=None) -> int:
     warnings.filterwarnings("ignore", message=".*libvulkan.*")
-    from datagen.io import OutputLocked
+    from datagen.io import FrameError, OutputLocked
 
     from .config import ConfigError
     from .data import DataError
@@ -116,7 +116,7 @@ def main(argv=None) -> int:
         parser.error(f"unrecognized arguments: {' '.join(rest)}")
     try:
         return args.fn(args)
-    except (ConfigError, DataError, PredictionError, CheckpointError, FileNotFoundError, OutputLocked) as e:
+    except (ConfigError, DataError, FrameError, PredictionError, CheckpointError, FileNotFoundError, OutputLocked) as e:
         line = one_line(e)
         print(line if line.startswith("config error") else f"error: {line}", file=sys.stderr)
         return EXIT_INPUT

@@ -129,6 +129,13 @@ def test_the_oracle_scores_one_through_predict_and_eval(tiny_dataset, tmp_path):
     next(shifted.rglob("prediction.json")).unlink()
     r = _run("eval", "--data", str(tiny_dataset), "--pred", str(shifted), "--split", "trainval", "--out", str(tmp_path / "r3"))
     assert r.returncode == 2 and "is missing" in r.stderr
+    # so is a ground-truth frame that cannot be read
+    damaged = tmp_path / "damaged"
+    shutil.copytree(tiny_dataset, damaged)
+    frame = sorted(damaged.glob("trainval/*/*/frame.json"))[0]
+    frame.write_bytes(b"\xff")
+    r = _run("eval", "--data", str(damaged), "--pred", str(pred), "--split", "trainval", "--out", str(tmp_path / "r4"))
+    assert r.returncode == 2 and r.stderr.strip() == f"error: {frame}: not UTF-8 text", r.stderr[-2000:]
 
 
 def test_volume_iou_of_an_instance_of_many_parts_does_not_crash():
