@@ -168,6 +168,17 @@ def read_json(path: str | Path):
         raise JsonFileError(path, f"not valid JSON (line {e.lineno} column {e.colno}: {e.msg})") from None
 
 
+def read_problem(e: Exception) -> str:
+    """What is wrong with a file, from the error met reading it: one line, without the path."""
+    if isinstance(e, JsonFileError):
+        return e.reason
+    if isinstance(e, KeyError):
+        return f"field {e.args[0]!r} is missing"
+    if isinstance(e, OSError) and e.strerror:
+        return f"cannot be read ({e.strerror})"
+    return f"cannot be read ({e.__class__.__name__}: {e})"
+
+
 def read_json_object(path: str | Path) -> dict:
     """``read_json`` of a file that must hold an object (JsonFileError if it does not)."""
     d = read_json(path)

@@ -19,7 +19,7 @@ import numpy as np
 
 from . import layout
 from .fileio import OutputLock, OutputLocked  # noqa: F401 (the lock: re-exported)
-from .fileio import JsonFileError, read_depth_exr, read_json, read_json_object, read_png
+from .fileio import read_depth_exr, read_json, read_json_object, read_png, read_problem
 from .layout import DATASET_FILE, SPLITS
 from .geometry import backproject
 
@@ -211,14 +211,8 @@ def load_frame(path: str | Path, ref: FrameRef | None = None) -> Frame:
         cam = meta["camera"]
         labels = (camera_K(meta), np.asarray(cam["world_from_camera"], float),
                   [FrameInstance.from_json(i) for i in meta["instances"]], [FramePart.from_json(p) for p in meta["parts"]])
-    except JsonFileError as e:
-        raise FrameError(str(e)) from None
-    except OSError as e:
-        raise FrameError(f"{path / 'frame.json'}: cannot be read ({e.strerror})") from None
-    except KeyError as e:
-        raise FrameError(f"{path / 'frame.json'}: field {e.args[0]!r} is missing") from None
-    except (TypeError, ValueError, AttributeError) as e:
-        raise FrameError(f"{path / 'frame.json'}: malformed ({e.__class__.__name__}: {e})") from None
+    except (OSError, KeyError, TypeError, ValueError, AttributeError) as e:  # JsonFileError is a ValueError
+        raise FrameError(f"{path / 'frame.json'}: {read_problem(e)}") from None
     ref = ref or FrameRef(meta.get("split", ""), meta.get("scene", path.parent.name), meta.get("frame", path.name), path)
     images = {}
     for name, read in (("rgb.png", read_png), ("depth.exr", read_depth_exr), ("instance.png", read_png),
@@ -226,6 +220,6 @@ def load_frame(path: str | Path, ref: FrameRef | None = None) -> Frame:
         try:
             images[name] = read(path / name)
         except (OSError, ValueError, RuntimeError) as e:
-            raise FrameError(f"{path / name}: cannot be read ({e.__class__.__name__}: {e})") from None
+            raise FrameError(f"{path / name}: {read_problem(e)}") from None
     return Frame(ref, images["rgb.png"], images["depth.exr"], images["instance.png"],
                  images["part.png"].astype(np.uint16), *labels, meta)

@@ -21,7 +21,7 @@ from .assets.lighting import hdr_pool
 from .assets.manifest import Manifest
 from .config import Config
 from .faults import checkpoint
-from .fileio import JsonFileError, read_json, read_json_object, write_json, write_text
+from .fileio import JsonFileError, read_json, read_json_object, read_problem, write_json, write_text
 from .layout import DATASET_FILE, SCENE_FILE, SPLITS, TRAIN_LIST, VAL_LIST, frames, iter_scenes, scenes
 from .scene.sample import available_categories
 from .seeding import seed_sequence
@@ -73,8 +73,7 @@ def check_same_config(cfg: Config, out: Path, shard: tuple[int, int] | None) -> 
         meta = read_json_object(f)
         config = meta["config"]
     except (JsonFileError, KeyError) as e:
-        why = e.reason if isinstance(e, JsonFileError) else "field 'config' is missing"
-        raise JsonFileError(f, f"{why}, so the config of its scenes cannot be checked; remove it to resume "
+        raise JsonFileError(f, f"{read_problem(e)}, so the config of its scenes cannot be checked; remove it to resume "
                                "with the config given, or choose a new --out") from None
     recorded = without_runtime_keys(load_config(data=config).portable_json())
     diff = first_difference(recorded, cfg.identity_json())

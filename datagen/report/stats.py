@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from ..categories import CATEGORIES
-from ..fileio import JsonFileError, read_depth_exr, read_json_object, write_json
+from ..fileio import read_depth_exr, read_json_object, read_problem, write_json
 from ..layout import CHECK_FILE, SCENE_FILE, SPLITS, iter_scenes
 from ..layout import frames as frames_of
 
@@ -63,12 +63,7 @@ def collect(root: Path) -> dict:
 
 
 def _why(file: Path, e: Exception) -> str:
-    """One line: the file and what is wrong with it."""
-    if isinstance(e, JsonFileError):
-        return str(e)
-    if isinstance(e, KeyError):
-        return f"{file}: field {e.args[0]!r} is missing"
-    return f"{file}: cannot be read ({e.__class__.__name__}: {e})"
+    return f"{file}: {read_problem(e)}"
 
 
 def _instance_sizes(spec: dict) -> dict:

@@ -15,7 +15,7 @@ from ..articulation.instance import InstanceSpec
 from ..assets.lighting import HdrMap
 from ..assets.textures import MaterialSpec
 from ..config import RenderConfig
-from ..fileio import JsonFileError, read_json_object, write_json
+from ..fileio import JsonFileError, read_json_object, read_problem, write_json
 from ..roots import RootError, Roots
 from ..visibility.raycast import Visibility
 
@@ -230,7 +230,7 @@ class SceneSpec:
         except RootError:
             raise
         except KeyError as e:
-            raise SceneFileError(f"{path}: field {e.args[0]!r} is missing") from None
+            raise SceneFileError(f"{path}: {read_problem(e)}") from None
         except ValidationError as e:
             err = e.errors()[0]
             key = ".".join(str(k) for k in ("render", *err["loc"]))
