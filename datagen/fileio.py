@@ -149,12 +149,16 @@ def write_json(path: str | Path, data, indent: int | None = 1) -> None:
     write_text(path, json.dumps(data, indent=indent, default=_default))
 
 
-class JsonFileError(ValueError):
-    """A JSON file that cannot be used; ``reason`` says why, without the path."""
+class FileError(ValueError):
+    """A file that cannot be used; ``reason`` says why, without the path."""
 
     def __init__(self, path: Path, reason: str):
         super().__init__(f"{path}: {reason}")
         self.path, self.reason = path, reason
+
+
+class JsonFileError(FileError):
+    """A JSON file that cannot be used: not UTF-8, not JSON, not the shape it must have."""
 
 
 def read_json(path: str | Path):
@@ -170,7 +174,7 @@ def read_json(path: str | Path):
 
 def read_problem(e: Exception) -> str:
     """What is wrong with a file, from the error met reading it: one line, without the path."""
-    if isinstance(e, JsonFileError):
+    if isinstance(e, FileError):
         return e.reason
     if isinstance(e, KeyError):
         return f"field {e.args[0]!r} is missing"

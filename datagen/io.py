@@ -19,7 +19,7 @@ import numpy as np
 
 from . import layout
 from .fileio import OutputLock, OutputLocked  # noqa: F401 (the lock: re-exported)
-from .fileio import read_depth_exr, read_json, read_json_object, read_png, read_problem
+from .fileio import FileError, read_depth_exr, read_json, read_json_object, read_png, read_problem
 from .layout import DATASET_FILE, SPLITS
 from .geometry import backproject
 
@@ -168,11 +168,7 @@ class Dataset:
         f = self.root / layout.LISTS[name]
         if not f.exists():  # a dataset older than its lists: every trainval frame trains
             return self.frames("trainval") if name == "train" else []
-        out = []
-        for line in f.read_text().split():
-            split, scene, frame = line.split("/")
-            out.append(FrameRef(split, scene, frame, self.root / split / scene / frame))
-        return out
+        return [FrameRef(*entry.split("/"), self.root / entry) for entry in read_frame_list(f)]
 
     def load(self, ref: FrameRef | str | Path) -> Frame:
         return load_frame(ref.path if isinstance(ref, FrameRef) else Path(ref), ref if isinstance(ref, FrameRef) else None)
@@ -184,6 +180,23 @@ class Dataset:
         """A part's shape file: ``part.asset`` is ``<asset_id>/parts/<index>``."""
         asset_id, _, index = part.asset.split("/")
         return layout.asset_part_dir(self.root, asset_id, int(index)) / name
+
+
+def read_frame_list(path: Path) -> list[str]:
+    """A frame list's entries (train.txt, val.txt: ``<split>/<scene>/<frame>``, one a line);
+    FileError naming the line where one is not."""
+    try:
+        text = Path(path).read_text()
+    except UnicodeDecodeError:
+        raise FileError(path, "not UTF-8 text") from None
+    out = []
+    for n, line in enumerate(text.splitlines(), 1):
+        for entry in line.split():
+            split, *rest = entry.split("/")
+            if split not in SPLITS or len(rest) != 2 or not all(rest):
+                raise FileError(path, f"line {n}: {entry!r} is not <split>/<scene>/<frame>")
+            out.append(entry)
+    return out
 
 
 def camera_K(meta: dict) -> np.ndarray:

@@ -12,9 +12,9 @@ from pathlib import Path
 
 from .assets.library import resolve_manifest
 from .config import Config
-from .fileio import JsonFileError, OutputLock, read_json_object
+from .fileio import OutputLock, read_json_object
 from .layout import DATASET_FILE, SPLITS, iter_scenes
-from .record import (ConfigMismatch, hdr_pools, missing_categories, shard_of, write_dataset_json)
+from .record import ConfigMismatch, config_of, hdr_pools, missing_categories, shard_of, write_dataset_json
 
 
 def merge(out: str | Path, shard_dirs: list[str | Path], cfg: Config | None = None, partial: bool = False) -> dict:
@@ -22,21 +22,17 @@ def merge(out: str | Path, shard_dirs: list[str | Path], cfg: Config | None = No
     write its dataset.json as one run would have (``runs`` gathers the shards'). The shards must be
     one run's: one config, each i/N exactly once and finished (``partial``: what is there, the
     missing and unfinished shards recorded in dataset.json)."""
-    from .config import load_config
-
     out = Path(out)
     shard_dirs = [Path(d) for d in shard_dirs]
-    metas = []
+    metas, configs = [], []
     for d in shard_dirs:
         if not (d / DATASET_FILE).is_file():
             raise FileNotFoundError(f"{d}: not a dataset folder (dataset.json is missing)")
-        meta = read_json_object(d / DATASET_FILE)
-        if "config" not in meta:
-            raise JsonFileError(d / DATASET_FILE, "field 'config' is missing")
-        metas.append(meta)
-    _same_configs(shard_dirs, metas)
+        metas.append(read_json_object(d / DATASET_FILE))
+        configs.append(config_of(metas[-1], d / DATASET_FILE))
+    _same_configs(shard_dirs, configs)
     shards = check_shard_set(shard_dirs, metas, partial)
-    cfg = cfg or load_config(data=metas[0]["config"])
+    cfg = cfg or configs[0]
     out.mkdir(parents=True, exist_ok=True)
     with OutputLock(out):
         for d in shard_dirs:
@@ -59,10 +55,10 @@ def merge(out: str | Path, shard_dirs: list[str | Path], cfg: Config | None = No
     return data
 
 
-def _same_configs(dirs: list[Path], metas: list[dict]) -> None:
-    from .config import first_difference, load_config
+def _same_configs(dirs: list[Path], configs: list[Config]) -> None:
+    from .config import first_difference
 
-    ids = [load_config(data=m["config"]).identity_json() for m in metas]
+    ids = [c.identity_json() for c in configs]
     for d, ident in zip(dirs[1:], ids[1:]):
         diff = first_difference(ids[0], ident)
         if diff is not None:

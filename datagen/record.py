@@ -45,8 +45,26 @@ class ConfigMismatch(ValueError):
 
 
 def recorded_config(out: Path) -> dict | None:
-    """The config a dataset folder was made with (dataset.json), or None where it has none."""
-    return read_dataset_json(Path(out)).get("config")
+    """The config a dataset folder was made with (dataset.json), or None where it has none;
+    JsonFileError naming the file if it records one that does not load."""
+    meta = read_dataset_json(Path(out))
+    if "config" not in meta:
+        return None
+    config_of(meta, Path(out) / DATASET_FILE)
+    return meta["config"]
+
+
+def config_of(meta: dict, f: Path) -> Config:
+    """The config a dataset.json (``meta``, read from ``f``) records; JsonFileError naming the file
+    and the field where it has none or it does not load."""
+    from .config import ConfigError, load_config
+
+    if "config" not in meta:
+        raise JsonFileError(f, "field 'config' is missing")
+    try:
+        return load_config(data=meta["config"])
+    except ConfigError as e:
+        raise JsonFileError(f, f"field 'config': {str(e).removeprefix('config error: ')}") from None
 
 
 def recorded_shard(out: Path) -> tuple[int, int] | None:
@@ -61,7 +79,7 @@ def existing_scenes(out: Path) -> bool:
 def check_same_config(cfg: Config, out: Path, shard: tuple[int, int] | None) -> None:
     """Refuse to resume ``out`` with another config, seed or shard than it was made with (runtime
     keys, config.RUNTIME_KEYS, may differ); one line naming the first difference."""
-    from .config import first_difference, load_config, without_runtime_keys
+    from .config import first_difference, without_runtime_keys
 
     f = Path(out) / DATASET_FILE
     if not f.is_file():
@@ -71,11 +89,10 @@ def check_same_config(cfg: Config, out: Path, shard: tuple[int, int] | None) -> 
         return
     try:
         meta = read_json_object(f)
-        config = meta["config"]
-    except (JsonFileError, KeyError) as e:
+        recorded = without_runtime_keys(config_of(meta, f).portable_json())
+    except JsonFileError as e:
         raise JsonFileError(f, f"{read_problem(e)}, so the config of its scenes cannot be checked; remove it to resume "
                                "with the config given, or choose a new --out") from None
-    recorded = without_runtime_keys(load_config(data=config).portable_json())
     diff = first_difference(recorded, cfg.identity_json())
     if diff is None and tuple(meta.get("shard") or ()) != tuple(shard or ()):
         diff = ("--shard", _shard_text(meta.get("shard")), _shard_text(shard))

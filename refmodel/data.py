@@ -92,8 +92,10 @@ def open_split(root: str | Path, split: str, frames: int | None = None) -> tuple
     try:
         ds = Dataset(root)
         refs = ds.frames(split)
-    except (OSError, ValueError, KeyError) as e:
-        raise DataError(f"{root}: cannot be read ({e.__class__.__name__}: {e})") from None
+    except ValueError as e:  # datagen.io's: dataset.json or a frame list, named with what is wrong
+        raise DataError(str(e)) from None
+    except OSError as e:
+        raise DataError(f"{root}: cannot be read ({e.strerror or e})") from None
     refs = refs[:frames] if frames is not None else refs
     if not refs:
         raise DataError(f"{root}: split {split!r} has no frames")

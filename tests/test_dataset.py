@@ -162,6 +162,42 @@ def test_unreadable_json_files_are_failures_of_validate_and_skipped_by_stats(cas
         assert stats["skipped"] == skipped and f"skipped {skipped[0]}" in stats["warnings"]
 
 
+@pytest.mark.parametrize("content, reason", [(b"trainval/000000/00 test/x\n", "line 1: 'test/x' is not <split>/<scene>/<frame>"),
+                                             (b"\xfftrainval/000000/00\n", "not UTF-8 text")])
+def test_a_damaged_frame_list_names_its_file_and_line(content, reason, tiny_dataset, tmp_path, capsys):
+    from datagen.cli.main import main
+    from datagen.fileio import FileError
+
+    bad = _copy(tiny_dataset, tmp_path / "d")
+    (bad / "train.txt").write_bytes(content)
+    rep = validate(bad)
+    assert not rep.ok and [str(e) for e in rep.errors if "train.txt" in str(e)] == [f"{bad / 'train.txt'}: {reason}"]
+    with pytest.raises(FileError, match=f"^{bad / 'train.txt'}: {reason}$"):
+        Dataset(bad).frames("train")
+    assert main(["export", "coco", str(bad), "--out", str(tmp_path / "coco"), "--split", "train"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [f"error: {bad / 'train.txt'}: {reason}"]
+
+
+def test_a_recorded_config_that_does_not_load_is_one_line_naming_dataset_json(tiny_dataset, tmp_path, capsys):
+    """``generate --resume`` (with its own config or the recorded one) and ``merge`` read the
+    config dataset.json records: one that no longer loads names the file and field."""
+    from datagen.cli.main import main
+
+    bad = _copy(tiny_dataset, tmp_path / "d")
+    meta = json.loads((bad / "dataset.json").read_text())
+    meta["config"]["render"]["samples"] = "many"
+    (bad / "dataset.json").write_text(json.dumps(meta))
+    field = f"{bad / 'dataset.json'}: field 'config': render.samples = \"many\": Input should be a valid integer"
+    for argv in (["generate", "--out", str(bad), "--resume", "--no-progress"],
+                 ["generate", "--config", str(REPO / "configs" / "test.yaml"), "--out", str(bad), "--resume",
+                  "--no-progress"],
+                 ["merge", str(tmp_path / "m"), str(bad)]):
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith(f"error: {field}"), (argv, err)
+    assert not (tmp_path / "m").exists()
+
+
 def test_resume_makes_a_damaged_scene_again_as_it_was(tiny_dataset, test_config, tmp_path):
     """A scene folder damaged after its run (scene.json cut short, a frame file deleted) is
     incomplete: --resume makes it again, the same files, where it used to keep the damage."""

@@ -298,3 +298,9 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, tiny_dataset):
                 f"data.workers={workers}", "train.max_steps=2", "--no-progress")
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith(f"error: {frame}: not valid JSON"), r.stderr
+    listed = tmp_path / "listed"
+    shutil.copytree(tiny_dataset, listed)
+    (listed / "train.txt").write_text("trainval/000000/00\ntrainval/000000\n")
+    r = run("train", "--config", str(TINY), "--data", str(listed), "--out", str(tmp_path / "l"), "--no-progress")
+    assert r.returncode == 2 and r.stderr.strip() == (f"error: {listed / 'train.txt'}: line 2: 'trainval/000000' is not "
+                                                      "<split>/<scene>/<frame>"), r.stderr

@@ -406,7 +406,7 @@ def main(argv=None) -> int:
     _quiet()
     from ..assets.model import AssetError
     from ..config import ConfigError
-    from ..fileio import JsonFileError
+    from ..fileio import FileError
 
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
@@ -425,7 +425,7 @@ def main(argv=None) -> int:
     except AssetError as e:
         print(f"asset error: {e}", file=sys.stderr)
         return EXIT_CONFIG
-    except (UsageError, JsonFileError, FileNotFoundError) as e:
+    except (UsageError, FileError, FileNotFoundError) as e:  # FileError: a damaged JSON file or frame list
         print(f"error: {e}", file=sys.stderr)
         return EXIT_CONFIG
     except KeyboardInterrupt:  # a command without stop handling, or generate before it takes its signals

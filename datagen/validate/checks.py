@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fileio import JsonFileError, read_depth_exr, read_json_object, read_png
+from ..fileio import FileError, JsonFileError, read_depth_exr, read_json_object, read_png, read_problem
 from ..geometry import backproject, is_rotation, points_in_box
 from ..layout import DATASET_FILE, FRAME_FILES, LISTS, SCENE_FILE, iter_scenes
 from ..layout import frames as frames_of
@@ -314,7 +314,16 @@ def _in_box(meta: dict, depth, part, K, rep: "_FrameReport", where: str) -> list
 def check_lists(root: Path, rep: Report) -> None:
     """train.txt and val.txt, where present: disjoint, every line a trainval frame on disk, and
     together every trainval frame."""
-    lists = {name: (root / f).read_text().split() for name, f in LISTS.items() if (root / f).exists()}
+    from ..io import read_frame_list
+
+    lists = {}
+    for name, f in LISTS.items():
+        if (root / f).exists():
+            try:
+                lists[name] = read_frame_list(root / f)
+            except (FileError, OSError) as e:
+                rep.fail(root / f, read_problem(e))
+                return
     if not lists:
         return
     frames_on_disk = {f"trainval/{sc.name}/{fr.name}" for _, sc in iter_scenes(root, ("trainval",)) for fr in frames_of(sc)}
