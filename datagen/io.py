@@ -8,7 +8,8 @@
 The format is docs/FORMAT.md; where the files lie is ``datagen.layout``. The box contract
 (``BOX_CORNER_SIGNS``, ``box_corners``, ``BOX_EDGES``) is defined here, once, for the generator
 and every reader. ``OutputLock`` (from ``datagen.fileio``) is here for the consumers that write
-folders of their own (``refmodel``'s trainers), since they take nothing else of ``datagen``.
+folders of their own (``refmodel``'s trainers), since they take nothing else of ``datagen``;
+``FileError`` too, what a damaged occupancy.npz or frame list raises (``FrameError``: a frame).
 """
 from __future__ import annotations
 
@@ -18,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from . import layout
-from .fileio import OutputLock, OutputLocked  # noqa: F401 (the lock: re-exported)
-from .fileio import FileError, read_depth_exr, read_json, read_json_object, read_png, read_problem
+from .fileio import FileError, OutputLock, OutputLocked  # noqa: F401 (the lock and the file error: re-exported)
+from .fileio import read_depth_exr, read_json, read_json_object, read_png, read_problem
 from .layout import DATASET_FILE, SPLITS
 from .geometry import backproject
 
@@ -197,6 +198,34 @@ def read_frame_list(path: Path) -> list[str]:
                 raise FileError(path, f"line {n}: {entry!r} is not <split>/<scene>/<frame>")
             out.append(entry)
     return out
+
+
+@dataclass
+class Occupancy:
+    """A part's occupancy samples (docs/FORMAT.md, occupancy.npz), in normalized part space:
+    ``x_asset = loc + scale * points``. ``kind``: 0 uniform in the unit cube, 1 and 2 near the
+    surface (the first N/2, then N/4 each)."""
+
+    points: np.ndarray  # (N, 3) float16, as stored
+    occupied: np.ndarray  # (N,) bool
+    kind: np.ndarray  # (N,) uint8
+    loc: np.ndarray | None = None
+    scale: np.ndarray | None = None
+
+
+def load_occupancy(path: str | Path) -> Occupancy:
+    """A part's occupancy.npz; FileError naming it where it cannot be read (files written before
+    ``kind`` was stored get the sampler's order)."""
+    try:
+        with np.load(path) as z:
+            pts = z["points"]
+            n = int(z["count"]) if "count" in z else len(pts)
+            kind = z["kind"] if "kind" in z else np.repeat(np.arange(3, dtype=np.uint8),
+                                                           [n // 2, n // 4, n - n // 2 - n // 4])
+            return Occupancy(pts, np.unpackbits(z["occupancies"])[:n].astype(bool), kind,
+                             z["loc"] if "loc" in z else None, z["scale"] if "scale" in z else None)
+    except Exception as e:  # a damaged zip or array raises any of a dozen types
+        raise FileError(Path(path), read_problem(e)) from None
 
 
 def camera_K(meta: dict) -> np.ndarray:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from datagen.io import Dataset, Frame, FrameError, FrameRef, box_corners
+from datagen.io import Dataset, FileError, Frame, FrameError, FrameRef, box_corners, load_occupancy
 
 from .augment import color_jitter, dexnet_depth_noise, noisy_mask, rigid_scale
 from .config import CATEGORIES, JOINT_TYPES, RefConfig
@@ -30,11 +30,11 @@ class DataError(ValueError):
 
 @lru_cache(maxsize=512)
 def _occupancy(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    with np.load(path) as z:
-        n = int(z["count"]) if "count" in z else len(z["points"])
-        occ = np.unpackbits(z["occupancies"])[:n].astype(bool)
-        kind = z["kind"] if "kind" in z else np.repeat(np.arange(3, dtype=np.uint8), [n // 2, n // 4, n - n // 2 - n // 4])
-        return z["points"].astype(np.float32), occ, kind
+    try:
+        o = load_occupancy(path)
+    except FileError as e:
+        raise DataError(str(e)) from None
+    return o.points.astype(np.float32), o.occupied, o.kind
 
 
 def sample_occupancy(path: Path, n: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

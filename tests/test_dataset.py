@@ -133,6 +133,16 @@ def test_validator_rejects_corrupted_copies(tiny_dataset, tmp_path):
     rep = validate(bad)
     assert not rep.ok and any("999" in str(e) for e in rep.errors)
 
+    for name, parts in (("parts", 3), ("index", [{"faces": 10}])):  # a traceback in validate before
+        bad = _copy(tiny_dataset, tmp_path / name)
+        asset = sorted(bad.glob("assets/*/asset.json"))[0]
+        info = json.loads(asset.read_text())
+        info["parts"] = parts
+        asset.write_text(json.dumps(info))
+        rep = validate(bad)
+        assert [str(e) for e in rep.errors] == [f"{asset.parent}: asset.json: 'parts' is not a list of parts, "
+                                                "each with an integer 'index'"], rep.errors
+
 
 UNREADABLE_JSON = {"not UTF-8": (b'{"split": "caf\xe9"}', "not UTF-8 text"),
                    "truncated": (b'{"split": "tes', "not valid JSON (line 1 column"),

@@ -100,13 +100,14 @@ def _points_field_load(path: Path):
 
 
 def test_occupancy_networks_points_field_reads_our_samples(tiny_dataset):
-    from datagen.shape.occupancy import read_occupancy
+    from datagen.io import load_occupancy
 
     files = sorted(tiny_dataset.glob("assets/*/parts/*/occupancy.npz"))
     assert files
     for f in files:
         data = _points_field_load(f)
-        pts, occ = read_occupancy(f)
+        o = load_occupancy(f)
+        pts, occ = o.points, o.occupied
         assert data[None].shape == pts.shape and np.array_equal(data["occ"].astype(bool), occ)
         with np.load(f) as z:
             kind, n = z["kind"], int(z["count"])

@@ -1,6 +1,7 @@
 """The reference model's pieces against independent computations, and training on real data."""
 import itertools
 import json
+import re
 import shutil
 import subprocess
 import sys
@@ -298,6 +299,16 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, tiny_dataset):
                 f"data.workers={workers}", "train.max_steps=2", "--no-progress")
         lines = r.stderr.strip().splitlines()
         assert r.returncode == 2 and len(lines) == 1 and lines[0].startswith(f"error: {frame}: not valid JSON"), r.stderr
+    shapes = tmp_path / "shapes"
+    shutil.copytree(tiny_dataset, shapes)
+    for f in shapes.glob("assets/*/parts/*/occupancy.npz"):
+        f.write_bytes(f.read_bytes()[:100])
+    r = run("train", "--config", str(TINY), "--data", str(shapes), "--out", str(tmp_path / "s"), "data.workers=1",
+            "train.max_steps=2", "--no-progress")
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and re.fullmatch(
+        f"error: {re.escape(str(shapes))}/assets/[^/]+/parts/\\d+/occupancy.npz: cannot be read \\(BadZipFile: .*\\)",
+        lines[0]), r.stderr
     listed = tmp_path / "listed"
     shutil.copytree(tiny_dataset, listed)
     (listed / "train.txt").write_text("trainval/000000/00\ntrainval/000000\n")

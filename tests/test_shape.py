@@ -12,7 +12,8 @@ from datagen.categories import CATEGORIES
 from datagen.config import ShapeConfig
 from datagen.shape.compare import DIAG, surface_distance, visible_points
 from datagen.shape.cache import asset_parts, build_asset_shapes, part_pieces, to_normalized
-from datagen.shape.occupancy import OccupancySampler, read_occupancy
+from datagen.io import load_occupancy
+from datagen.shape.occupancy import OccupancySampler
 from datagen.shape.watertight import ShapeError, is_closed_volume, make_watertight
 
 from conftest import FIXTURE_IDS, FIXTURES, needs_fixtures
@@ -88,7 +89,8 @@ def test_occupancy_of_analytic_parts(tmp_path, cache_dir):
     shift = model.bounds()[0] - built.min(0)  # the loader re-centres into the canonical frame
     path = build_asset_shapes(model, False, SC, cache_dir)
     for p, solids in zip(asset_parts(model, False)[1:], (solids1, solids2)):
-        pts, occ = read_occupancy(path / "parts" / str(p.index) / "occupancy.npz")
+        o = load_occupancy(path / "parts" / str(p.index) / "occupancy.npz")
+        pts, occ = o.points, o.occupied
         assert pts.dtype == np.float16 and len(pts) == SC.occupancy_points
         x = pts.astype(np.float64) * p.box_size + p.box_center - shift  # back to the builder's frame
         truth = np.zeros(len(x), dtype=bool)
@@ -108,7 +110,7 @@ def test_sample_proportions_and_sigmas(cache_dir, procedural_models):
     model = procedural_models[CATEGORIES.index("refrigerator")]
     path = build_asset_shapes(model, False, SC, cache_dir)
     m = trimesh.load(path / "parts" / "1" / "watertight.ply", process=False)
-    pts, _ = read_occupancy(path / "parts" / "1" / "occupancy.npz")
+    pts = load_occupancy(path / "parts" / "1" / "occupancy.npz").points
     pts = pts.astype(np.float64)
     n = len(pts)
     uniform, wide, narrow = pts[: n // 2], pts[n // 2: 3 * n // 4], pts[3 * n // 4:]

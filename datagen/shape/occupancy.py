@@ -98,11 +98,3 @@ def write_occupancy(path: Path, points: np.ndarray, occ: np.ndarray, loc, scale,
                         loc=np.asarray(loc, np.float32), scale=np.asarray(scale, np.float32),
                         sigmas=np.asarray(sigmas, np.float32))
     write_bytes(path, buf.getvalue())
-
-
-def read_occupancy(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
-    with np.load(path) as z:
-        pts = z["points"]
-        n = int(z["count"]) if "count" in z else len(pts)
-        occ = np.unpackbits(z["occupancies"])[:n].astype(bool)
-    return pts, occ

@@ -208,16 +208,17 @@ def check_asset(d: Path, rep: Report) -> None:
     where = str(d)
     try:
         info = read_json_object(d / "asset.json")
-    except OSError as e:
-        rep.fail(where, f"asset.json unreadable ({e})")
-        return
-    except JsonFileError as e:
-        rep.fail(where, f"asset.json: {e.reason}")
+    except (OSError, JsonFileError) as e:
+        rep.fail(where, f"asset.json: {read_problem(e)}")
         return
     for k in ("id", "category", "source", "split", "parts"):
         if k not in info:
             rep.fail(where, f"asset.json: missing key '{k}'")
-    for p in info.get("parts", []):
+    parts = info.get("parts", [])
+    if not isinstance(parts, list) or not all(isinstance(p, dict) and isinstance(p.get("index"), int) for p in parts):
+        rep.fail(where, "asset.json: 'parts' is not a list of parts, each with an integer 'index'")
+        return
+    for p in parts:
         if "shape_error" in p:
             continue
         pd = d / "parts" / str(p["index"])
