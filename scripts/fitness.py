@@ -237,8 +237,10 @@ def parse(argv) -> argparse.Namespace:
                         "each lane's training time left) from its files, and exit: no step is run")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
-    if a.seeds < 1:
-        raise SystemExit(f"fitness: --seeds {a.seeds}: must be at least 1")
+    for name in ("steps", "seeds", "own_frames", "lanes"):
+        value = getattr(a, name)
+        if value is not None and value < 1:
+            raise SystemExit(f"fitness: --{name.replace('_', '-')} {value}: must be at least 1")
     try:
         a.snapshots = tuple(sorted({int(x) for x in a.snapshots.split(",") if x.strip()}))
     except ValueError:
@@ -252,9 +254,9 @@ def plan_of(a: argparse.Namespace) -> Plan:
     """The sizes, budgets and overrides the command line asks for."""
     plan = Plan.tiny() if a.tiny else Plan.full()
     plan.bg = not a.no_bg
-    if a.own_frames:
+    if a.own_frames is not None:
         plan.train_frames = a.own_frames
-    if a.steps:
+    if a.steps is not None:
         plan.steps = a.steps
         plan.model_overrides.append(f"train.max_steps={a.steps}")
     plan.seeds = a.seeds

@@ -133,11 +133,16 @@ def test_a_report_under_way_links_the_predictions_only_once_they_are_drawn(tmp_p
     assert done.startswith("# Notes") and done.endswith("my words\n")
 
 
-def test_snapshots_must_be_steps_below_the_budget():
+def test_snapshots_must_be_steps_below_the_budget_and_counts_at_least_1():
     import subprocess
 
-    for value, says in (("6000,x", "must be steps, comma-separated"), ("0", "must be at least 1"),
-                        ("100,450", "must be below the detector's budget (450 steps)")):
-        r = subprocess.run([sys.executable, str(REPO / "scripts" / "fitness.py"), "--snapshots", value, "--status"],
+    for option, value, says in (("--snapshots", "6000,x", "must be steps, comma-separated"),
+                                ("--snapshots", "0", "must be at least 1"),
+                                ("--snapshots", "100,450", "must be below the detector's budget (450 steps)"),
+                                ("--steps", "-5", "--steps -5: must be at least 1"),  # a traceback before
+                                ("--steps", "0", "--steps 0: must be at least 1"),  # the config's budget before
+                                ("--lanes", "0", "--lanes 0: must be at least 1"),
+                                ("--own-frames", "0", "--own-frames 0: must be at least 1")):
+        r = subprocess.run([sys.executable, str(REPO / "scripts" / "fitness.py"), option, value, "--status"],
                            cwd=REPO, capture_output=True, text=True)
         assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and says in r.stderr, r.stderr[-2000:]
