@@ -33,6 +33,13 @@ def cmd_train(args) -> int:
     return 0
 
 
+def frame_count(text: str) -> int:
+    """--frames: a count of at least 1 (a slice's -1 would silently leave out the last frame)."""
+    if not text.isdigit() or int(text) < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer of at least 1")
+    return int(text)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="refmodel", description="The paper's reference model on datagen datasets.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -60,7 +67,7 @@ def build_parser() -> argparse.ArgumentParser:
     pr.add_argument("--no-fusion", action="store_true",
                     help="the paper's 'w/o QO, PF, kIoU': one run of the training N_q queries, box NMS")
     pr.add_argument("--vis", action="store_true", help="a picture and a GLB per frame")
-    pr.add_argument("--frames", type=int, help="only the first N frames")
+    pr.add_argument("--frames", type=frame_count, help="only the first N frames")
     pr.add_argument("--no-progress", action="store_true")
     pr.set_defaults(fn=cmd_predict)
     e = sub.add_parser("eval", help="score predictions as the paper's tables")
@@ -68,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--pred", required=True)
     e.add_argument("--split", default="test")
     e.add_argument("--out", required=True)
-    e.add_argument("--frames", type=int)
+    e.add_argument("--frames", type=frame_count, help="only the first N frames")
     e.add_argument("--name", default="model", help="row label in the tables")
     e.set_defaults(fn=cmd_eval)
     return p

@@ -23,6 +23,21 @@ def test_help_lists_the_subcommands():
         assert cmd in r.stdout
 
 
+@pytest.mark.parametrize("argv, says", [
+    (("datagen", "generate", "--out", "o", "--scenes", "-1"), "argument --scenes: '-1': expected an integer of at least 0"),
+    (("datagen", "generate", "--out", "o", "--workers", "0"), "argument --workers: '0': expected an integer of at least 1"),
+    (("datagen", "assets", "build-shapes", "--limit", "-1"), "argument --limit: '-1': expected an integer of at least 1"),
+    (("datagen", "assets", "index", "--partnet-dir", "p", "--out", "o", "--test-fraction", "2"),
+     "argument --test-fraction: '2': expected a number in [0, 1]"),
+    (("refmodel", "eval", "--data", "d", "--pred", "p", "--out", "o", "--frames", "-1"),
+     "argument --frames: '-1': expected an integer of at least 1")])
+def test_a_count_out_of_range_is_a_usage_error(argv, says):
+    """--scenes -1 ended in pydantic's traceback; --limit -1 and --frames -1 sliced off the last
+    item; --workers 0 fell back to the config's: each is now argparse's usage error, exit 2."""
+    r = subprocess.run([sys.executable, "-m", *argv], capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].endswith(f"error: {says}"), r.stderr[-2000:]
+
+
 def test_build_procedural_and_shapes(tmp_path, cache_dir):
     r = run("assets", "build-procedural", "--count", "2", "--out", str(tmp_path / "lib"), cache=cache_dir)
     assert r.returncode == 0, r.stderr

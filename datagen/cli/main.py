@@ -295,6 +295,26 @@ def _export(args, d: Path) -> list[Path]:
     return export_opd(d, args.out)
 
 
+def at_least(minimum: int):
+    """An argparse type: an integer of at least ``minimum``, else argparse's one-line usage error."""
+    def parse(text: str) -> int:
+        if not text.lstrip("-").isdigit() or int(text) < minimum:
+            raise argparse.ArgumentTypeError(f"{text!r}: expected an integer of at least {minimum}")
+        return int(text)
+    return parse
+
+
+def fraction(text: str) -> float:
+    """An argparse type: a number in [0, 1]."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 <= value <= 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number in [0, 1]")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="datagen", description="Synthetic RGBD datasets of articulated objects.")
     sub = p.add_subparsers(dest="command", required=True)
@@ -311,14 +331,14 @@ def build_parser() -> argparse.ArgumentParser:
     g = sub.add_parser("generate", help="generate a dataset")
     cfg_args(g, default=None)
     g.add_argument("--out", required=True, help="output folder")
-    g.add_argument("--scenes", type=int, help="scenes per split (overrides the config)")
+    g.add_argument("--scenes", type=at_least(0), help="scenes per split (overrides the config)")
     g.add_argument("--split", action="append", choices=["trainval", "test"], help="only this split (repeatable)")
     g.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     g.add_argument("--check", action="store_true",
                    help="run validate --deep on every scene as it is written (check.json); exit 1 if a frame fails")
     g.add_argument("--executor", default="local", choices=["local", "ray"], help="where scenes run (default: %(default)s)")
     g.add_argument("--address", help="ray: a cluster to join (auto, or HOST:PORT); none starts a local one")
-    g.add_argument("--workers", type=int, help="worker processes (overrides the config's workers)")
+    g.add_argument("--workers", type=at_least(1), help="worker processes (overrides the config's workers)")
     g.add_argument("--shard", help="i/N: only the i-th of N disjoint scene sets (then datagen merge)")
     g.add_argument("--verbose", action="store_true", help="Blender's own output on the terminal, not in OUT/logs/")
     g.add_argument("--no-progress", action="store_true")
@@ -340,7 +360,7 @@ def build_parser() -> argparse.ArgumentParser:
     a = sub.add_parser("assets", help="asset library tools")
     asub = a.add_subparsers(dest="assets_command", required=True)
     b = asub.add_parser("build-procedural", help="write procedural models of all ten categories")
-    b.add_argument("--count", type=int, default=10, help="models per category")
+    b.add_argument("--count", type=at_least(1), default=10, help="models per category")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--out", required=True)
     b.set_defaults(fn=cmd_assets_build)
@@ -350,22 +370,22 @@ def build_parser() -> argparse.ArgumentParser:
     i.add_argument("--manifest", help="reference ids with their split (assets_manifest/partnet_mobility.json): "
                                       "kept, and the copy checked against them")
     i.add_argument("--out", required=True)
-    i.add_argument("--test-fraction", type=float, default=0.2)
+    i.add_argument("--test-fraction", type=fraction, default=0.2)
     i.add_argument("--textures", help="also list the texture sets of this folder")
     i.add_argument("--hdris", help="also list the HDR maps of this folder")
     i.add_argument("--relative", action="store_true", help="store the root relative to the manifest file")
     i.set_defaults(fn=cmd_assets_index)
     s = asub.add_parser("build-shapes", help="fill the shape cache for every asset of the configured source")
     cfg_args(s)
-    s.add_argument("--workers", type=int)
-    s.add_argument("--limit", type=int, help="only the first N assets")
+    s.add_argument("--workers", type=at_least(1))
+    s.add_argument("--limit", type=at_least(1), help="only the first N assets")
     s.add_argument("--keep-going", action="store_true", help="exit 0 even if some assets fail")
     s.set_defaults(fn=cmd_assets_shapes)
     pv = asub.add_parser("preview", help="contact sheet of every category, closed and opened")
     cfg_args(pv)
     pv.add_argument("--out", required=True)
-    pv.add_argument("--size", type=int, default=256, help="tile size in pixels")
-    pv.add_argument("--samples", type=int, default=16)
+    pv.add_argument("--size", type=at_least(8), default=256, help="tile size in pixels")
+    pv.add_argument("--samples", type=at_least(1), default=16)
     pv.add_argument("--manifest", help="every model of this manifest (e.g. datagen assets index --out), fronts marked")
     pv.add_argument("--all", action="store_true", help="every model of the source, not one per category")
     pv.set_defaults(fn=cmd_assets_preview)
@@ -375,7 +395,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("scene", nargs="?", help="an existing scene folder: DATA_DIR/<split>/<scene_id>")
     d.add_argument("--scene-dir", help="the same, as an option")
     d.add_argument("--split", default="trainval", choices=["trainval", "test"])
-    d.add_argument("--index", type=int, default=0, help="scene index for a fresh scene")
+    d.add_argument("--index", type=at_least(0), default=0, help="scene index for a fresh scene")
     d.add_argument("--out", required=True)
     d.set_defaults(fn=cmd_debug_scene)
 
