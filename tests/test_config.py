@@ -96,6 +96,34 @@ def test_cli_config_error_exits_2_and_writes_nothing(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.parametrize("case", ["hdr_dir a file", "partnet_dir a file", "partnet_dir empty", "partnet_dir broken"])
+def test_a_source_folder_that_cannot_be_used_is_one_line(tmp_path, case):
+    """A file given for a folder was a NotADirectoryError traceback (hdr_dir); a PartNet folder with
+    no usable model skipped every scene and exited 0 with an empty dataset."""
+    file, empty, broken = tmp_path / "f.txt", tmp_path / "empty", tmp_path / "broken"
+    file.write_text("x")
+    empty.mkdir()
+    (broken / "7").mkdir(parents=True)
+    (broken / "7" / "mobility.urdf").write_text("<robot")
+    (broken / "7" / "meta.json").write_text('{"model_cat": "Box"}')
+    overrides, says = {
+        "hdr_dir a file": ([f"lighting.hdr_dir={file}"], f"error: lighting.hdr_dir '{file}' is not a folder"),
+        "partnet_dir a file": ([f"assets.partnet_dir={file}"], f"asset error: {file}: not a folder"),
+        "partnet_dir empty": ([f"assets.partnet_dir={empty}"], f"asset error: {empty}: no usable PartNet-Mobility "
+                                                              "model (a model is a folder <id>/ with mobility.urdf"),
+        "partnet_dir broken": ([f"assets.partnet_dir={broken}"], f"asset error: {broken}: no usable PartNet-Mobility "
+                                                                f"model (1 skipped, the first: {broken / '7' / 'mobility.urdf'}: "
+                                                                "malformed URDF"),
+    }[case]
+    if "partnet" in case:
+        overrides.append("assets.source=partnet")
+    r = subprocess.run([sys.executable, "-m", "datagen", "generate", "--config", str(REPO / "configs" / "test.yaml"),
+                        "--out", str(tmp_path / "out"), "--no-progress", *overrides], capture_output=True, text=True,
+                       cwd=REPO)
+    assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].startswith(says), r.stderr[-2000:]
+    assert not list((tmp_path / "out").glob("*/*/scene.json"))
+
+
 @pytest.mark.parametrize("content, message", [
     (b'{"format": "caf\xe9"}', "not UTF-8 text"),
     (b'{"format": "datagen-manifest', "not valid JSON (line 1 column"),

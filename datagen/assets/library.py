@@ -69,8 +69,13 @@ def resolve_manifest(cfg: Config, progress: bool = True) -> Manifest:
         return Manifest.read(cfg.assets.manifest)
     root = partnet_dir(cfg)
     reference = Manifest.read(cfg.assets.reference) if cfg.assets.reference else None
-    return index_models(root, "partnet", cfg.assets.freeze, cfg.assets.test_fraction, progress=progress,
-                        rules=cfg.assets.rules, reference=reference)
+    man = index_models(root, "partnet", cfg.assets.freeze, cfg.assets.test_fraction, progress=progress,
+                       rules=cfg.assets.rules, reference=reference)
+    if not man.models:  # else every scene is skipped, and the run "succeeds" with no frame
+        why = (f"{len(man.skipped)} skipped, the first: {man.skipped[0]['reason']}" if man.skipped else
+               "a model is a folder <id>/ with mobility.urdf and meta.json")
+        raise AssetError(f"{root}: no usable PartNet-Mobility model ({why})")
+    return man
 
 
 @lru_cache(maxsize=64)

@@ -145,6 +145,8 @@ def hdr_pool(split: str, hdr_dir: str | None, count: int, cache_dir: Path, resol
              test_fraction: float = 0.2) -> list[HdrMap]:
     """The split's HDR maps, generating missing ones."""
     if hdr_dir:
+        if not Path(hdr_dir).expanduser().is_dir():
+            raise FileNotFoundError(f"lighting.hdr_dir {hdr_dir!r} is not a folder")
         files = sorted(p for p in Path(hdr_dir).expanduser().iterdir() if p.suffix.lower() in (".hdr", ".exr"))
         if not files:
             raise FileNotFoundError(f"lighting.hdr_dir {hdr_dir!r} holds no .hdr or .exr files")

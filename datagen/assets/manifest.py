@@ -151,7 +151,7 @@ def index_models(root: str | Path, source: str, freeze: FreezeConfig | None = No
 
     root = Path(os.path.abspath(root))
     if not root.is_dir():
-        raise AssetError(f"{root}: asset folder does not exist")
+        raise AssetError(f"{root}: {'not a folder' if root.exists() else 'asset folder does not exist'}")
     dirs = sorted((d for d in root.iterdir() if (d / "mobility.urdf").exists() or (d / "meta.json").exists()),
                   key=lambda d: (len(d.name), d.name))
     if progress:
