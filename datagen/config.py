@@ -359,8 +359,10 @@ class Config(_Strict):
         return self
 
     def resolved_cache_dir(self) -> Path:
-        d = self.cache_dir or os.environ.get("DATAGEN_CACHE") or "~/.cache/datagen"
-        return Path(d).expanduser()
+        d = Path(self.cache_dir or os.environ.get("DATAGEN_CACHE") or "~/.cache/datagen").expanduser()
+        if d.exists() and not d.is_dir():
+            raise ConfigError(f"config error: cache_dir {str(d)!r} is not a folder (cache_dir, --cache-dir or DATAGEN_CACHE)")
+        return d
 
     def to_json(self) -> dict:
         return json.loads(self.model_dump_json())

@@ -96,9 +96,10 @@ def test_cli_config_error_exits_2_and_writes_nothing(tmp_path):
     assert not out.exists()
 
 
-@pytest.mark.parametrize("case", ["hdr_dir a file", "partnet_dir a file", "partnet_dir empty", "partnet_dir broken"])
+@pytest.mark.parametrize("case", ["hdr_dir a file", "partnet_dir a file", "partnet_dir empty", "partnet_dir broken",
+                                  "cache_dir a file"])
 def test_a_source_folder_that_cannot_be_used_is_one_line(tmp_path, case):
-    """A file given for a folder was a NotADirectoryError traceback (hdr_dir); a PartNet folder with
+    """A file given for a folder was a NotADirectoryError traceback (hdr_dir, cache_dir); a PartNet folder with
     no usable model skipped every scene and exited 0 with an empty dataset."""
     file, empty, broken = tmp_path / "f.txt", tmp_path / "empty", tmp_path / "broken"
     file.write_text("x")
@@ -111,6 +112,7 @@ def test_a_source_folder_that_cannot_be_used_is_one_line(tmp_path, case):
         "partnet_dir a file": ([f"assets.partnet_dir={file}"], f"asset error: {file}: not a folder"),
         "partnet_dir empty": ([f"assets.partnet_dir={empty}"], f"asset error: {empty}: no usable PartNet-Mobility "
                                                               "model (a model is a folder <id>/ with mobility.urdf"),
+        "cache_dir a file": ([f"cache_dir={file}"], f"config error: cache_dir '{file}' is not a folder"),
         "partnet_dir broken": ([f"assets.partnet_dir={broken}"], f"asset error: {broken}: no usable PartNet-Mobility "
                                                                 f"model (1 skipped, the first: {broken / '7' / 'mobility.urdf'}: "
                                                                 "malformed URDF"),
