@@ -123,6 +123,11 @@ def read_checkpoint(path: str | Path, device="cpu") -> dict:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist")
+    with path.open("rb") as f:
+        pickled = f.read(1) == b"\x80"  # torch's legacy format: a pickle, protocol 2 or later
+    if not (zipfile.is_zipfile(path) or pickled):  # torch reads other bytes as pickle opcodes: "could run code"
+        raise CheckpointError(f"checkpoint {path}: truncated or not a checkpoint (not the zip archive torch.save "
+                              "writes)")
     try:
         with warnings.catch_warnings():  # torch's notes on odd files; the one line below says what is wrong
             warnings.simplefilter("ignore")

@@ -272,7 +272,7 @@ class _Planted:
 
 
 @pytest.mark.heavy
-@pytest.mark.parametrize("case", ["planted pickle", "corrupted", "truncated", "not a checkpoint"])
+@pytest.mark.parametrize("case", ["planted pickle", "corrupted", "truncated", "text", "not a checkpoint"])
 def test_a_bad_checkpoint_is_one_line_and_never_runs_code(case, tiny_dataset, one_step_run, tmp_path):
     bad, marker = tmp_path / "bad.pt", tmp_path / "code-ran"
     good = (one_step_run / "checkpoint.pt").read_bytes()
@@ -287,6 +287,9 @@ def test_a_bad_checkpoint_is_one_line_and_never_runs_code(case, tiny_dataset, on
     elif case == "truncated":
         bad.write_bytes(good[: len(good) // 2])
         needle = "truncated or not a checkpoint"
+    elif case == "text":  # read as pickle opcodes, it was refused as "could run code"
+        bad.write_text("x\n")
+        needle = "truncated or not a checkpoint (not the zip archive torch.save writes)"
     else:
         torch.save({"weights": torch.zeros(3)}, bad)
         needle = "not a refmodel checkpoint"
