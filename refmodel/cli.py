@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import errno
 import sys
 import warnings
 from pathlib import Path
@@ -126,6 +127,10 @@ def main(argv=None) -> int:
     except (ConfigError, DataError, FrameError, PredictionError, CheckpointError, FileNotFoundError, OutputLocked) as e:
         line = one_line(e)
         print(line if line.startswith("config error") else f"error: {line}", file=sys.stderr)
+        return EXIT_INPUT
+    except OSError as e:  # an --out the system refuses (a file where a folder must be, no permission)
+        why = "a file is where a folder must be" if e.errno in (errno.EEXIST, errno.ENOTDIR) else e.strerror or e
+        print(f"error: {e.filename or ''}: {why}", file=sys.stderr)
         return EXIT_INPUT
 
 

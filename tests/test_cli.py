@@ -38,6 +38,23 @@ def test_a_count_out_of_range_is_a_usage_error(argv, says):
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].endswith(f"error: {says}"), r.stderr[-2000:]
 
 
+def test_a_file_where_a_folder_must_be_is_one_line(tmp_path, tiny_dataset):
+    """An --out under a file was a NotADirectoryError traceback (generate, stats, refmodel train);
+    index's --textures/--hdris failed only after every model was indexed."""
+    f = tmp_path / "f"
+    f.write_text("x")
+    for argv, says in (
+            (("datagen", "generate", "--config", REPO / "configs" / "test.yaml", "--out", f / "o", "--no-progress"),
+             f"error: {f / 'o'}: a file is where a folder must be"),
+            (("datagen", "stats", tiny_dataset, "--out", f / "r"), f"error: {f / 'r'}: a file is where a folder must be"),
+            (("datagen", "assets", "index", "--partnet-dir", tmp_path, "--out", tmp_path / "i.json", "--hdris", f),
+             f"error: --hdris {f}: not a folder"),
+            (("refmodel", "train", "--config", REPO / "configs" / "model" / "cpu-tiny.yaml", "--data", tiny_dataset,
+              "--out", f / "t", "--no-progress"), f"error: {f / 't'}: a file is where a folder must be")):
+        r = subprocess.run([sys.executable, "-m", *map(str, argv)], capture_output=True, text=True, cwd=REPO)
+        assert r.returncode == 2 and r.stderr.strip().splitlines() == [says], (argv, r.stderr[-2000:])
+
+
 def test_build_procedural_and_shapes(tmp_path, cache_dir):
     r = run("assets", "build-procedural", "--count", "2", "--out", str(tmp_path / "lib"), cache=cache_dir)
     assert r.returncode == 0, r.stderr

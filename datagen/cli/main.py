@@ -172,6 +172,9 @@ def cmd_assets_index(args) -> int:
     from ..assets.manifest import Manifest, index_hdris, index_models, index_textures
 
     cfg = _config(args)
+    for option, folder in (("--textures", args.textures), ("--hdris", args.hdris)):
+        if folder and not Path(folder).is_dir():  # before the models' minutes of indexing
+            raise UsageError(f"{option} {folder}: not a folder")
     reference = Manifest.read(args.manifest) if args.manifest else None
     man = index_models(args.partnet_dir, "partnet", cfg.assets.freeze, args.test_fraction, progress=True,
                        rules=cfg.assets.rules, reference=reference)
@@ -447,6 +450,10 @@ def main(argv=None) -> int:
         return EXIT_CONFIG
     except (UsageError, FileError, FileNotFoundError) as e:  # FileError: a damaged JSON file or frame list
         print(f"error: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    except OSError as e:  # a path the system refuses (a file where a folder must be, no permission)
+        why = "a file is where a folder must be" if e.errno in (errno.EEXIST, errno.ENOTDIR) else e.strerror or e
+        print(f"error: {e.filename or ''}: {why}", file=sys.stderr)
         return EXIT_CONFIG
     except KeyboardInterrupt:  # a command without stop handling, or generate before it takes its signals
         print("stopped by SIGINT before it finished; run the same command again", file=sys.stderr)
