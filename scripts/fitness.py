@@ -476,15 +476,30 @@ def status(plan: Plan, work: Path, lanes: int, now: float) -> list[str]:
                   for label in score_labels(plan) if metrics_path(work, name, label).exists()]
         lines.append(f"{name:<12} {trained:>15} {pace:>7} {loss:>6}  {', '.join(scored) or '–'}")
     known = [p.seconds_per_step for p in state.values() if p.seconds_per_step]
+    paces = {}
     for i, lane in enumerate(lanes_of(runs, lanes), 1):
-        paces = [state[r.name].seconds_per_step for r in lane if state[r.name].seconds_per_step]
-        pace = paces[-1] if paces else (sum(known) / len(known) if known else None)
+        logged = [state[r.name].seconds_per_step for r in lane if state[r.name].seconds_per_step]
+        pace = paces[i] = logged[-1] if logged else (sum(known) / len(known) if known else None)
         left = sum(max(0, budget - state[r.name].step) for r in lane)
         when = [state[r.name].logged_at for r in lane if state[r.name].logged_at]
         ago = f", last logged {(now - max(when)) / 60:.0f} min ago" if when else ""
         hours = f", about {left * pace / 3600:.1f} h at {pace:.2f} s a step, then its scores" if pace and left else ""
         lines.append(f"lane {i} ({', '.join(r.name for r in lane)}): {left} steps left{hours}{ago}")
-    return lines
+    return lines + next_point(plan, runs, state, lanes, paces)
+
+
+def next_point(plan: Plan, runs: list[Run], state: dict, lanes: int, paces: dict) -> list[str]:
+    """The learning curve's next point (curve-first order: every model trains to a snapshot before
+    any goes on): which snapshot, and each lane's steps and time to it."""
+    ahead = [k for k in plan.snapshots if any(state[r.name].step < k for r in runs)]
+    if not ahead:
+        return []
+    k, parts = ahead[0], []
+    for i, lane in enumerate(lanes_of(runs, lanes), 1):
+        left = sum(max(0, k - state[r.name].step) for r in lane)
+        if left:
+            parts.append(f"lane {i} {left} steps" + (f" (about {left * paces[i] / 3600:.1f} h)" if paces[i] else ""))
+    return [f"next point of the curve, every model at {k} steps: {', '.join(parts)}, then their scores"]
 
 
 def done_steps(cfg, work: Path, runs: list[Run], labels: tuple[str, ...]) -> int:

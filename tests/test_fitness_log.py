@@ -89,6 +89,18 @@ def test_status_reads_each_detectors_steps_pace_and_loss_and_each_lanes_time_lef
     assert lines[-2] == "lane 1 (n30, n120-seed1): 160 steps left, about 0.1 h at 2.00 s a step, then its scores, " \
                         "last logged 2 min ago"
     assert lines[-1] == "lane 2 (n120): 100 steps left, about 0.1 h at 2.00 s a step, then its scores"
+    # with snapshots: the curve's next point, 25 steps (n30 passed it), each lane's steps to it
+    plan.snapshots = (25, 50)
+    lines = fitness.status(plan, tmp_path, lanes=2, now=p.logged_at + 120)
+    assert lines[-1] == ("next point of the curve, every model at 25 steps: lane 1 25 steps (about 0.0 h), "
+                         "lane 2 25 steps (about 0.0 h), then their scores")
+    (run / "log.jsonl").write_text(json.dumps({**_row(40, 0.5), "total": 9}) + "\n")
+    for other in ("n120", "n120-seed1"):
+        (tmp_path / "runs" / other).mkdir()
+        (tmp_path / "runs" / other / "log.jsonl").write_text(json.dumps({**_row(30, 0.5), "total": 9}) + "\n")
+    assert fitness.status(plan, tmp_path, lanes=2, now=p.logged_at)[-1] == (
+        "next point of the curve, every model at 50 steps: lane 1 30 steps (about 0.0 h), lane 2 20 steps "
+        "(about 0.0 h), then their scores")
 
 
 def test_the_learning_curve_reads_each_snapshots_test_scores_and_judges_the_claim_at_each(tmp_path):
