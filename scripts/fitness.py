@@ -608,8 +608,10 @@ def write_report(table: dict, work: Path, report: Path, plan: Plan) -> list[Path
     images.mkdir(parents=True, exist_ok=True)
     md = report / "FITNESS.md"
     plot, sheet, curve = (images / f"fitness{plan.tag}{end}" for end in (".png", "-predictions.jpg", "-curve.png"))
-    _plot(table, plot, plan)
-    written = [md, plot]
+    written = [md]
+    if any("test" in r for name, r in table.items() if name != "untrained"):  # else an empty plot, under way
+        _plot(table, plot, plan)
+        written.append(plot)
     if plan.snapshots:
         _plot_curve(table, curve, plan)
         written.append(curve)
@@ -663,8 +665,10 @@ def _tables(table: dict, md: Path, plot: Path, sheet: Path, curve: Path | None, 
     text = md.read_text() if md.exists() else ""
     start, end = f"<!-- fitness table{plan.tag} -->", f"<!-- /fitness table{plan.tag} -->"
     block = f"{start}\n{body}\n{end}"
-    pictures = [("test mAP against training frames", plot.name)]
-    if sheet.exists():  # the pictures come at the run's end: a report of a run under way links none
+    pictures = []  # each once it is drawn: the plot with a trained model's end scores, the sheet at the run's end
+    if plot.exists():
+        pictures.append(("test mAP against training frames", plot.name))
+    if sheet.exists():
         pictures.append(("predictions", sheet.name))
     if curve:
         pictures.append(("test mAP against detector steps", curve.name))

@@ -38,9 +38,9 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     r = subprocess.run([*cmd, "--report-only"], cwd=REPO, capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     partial = (report / "FITNESS.md").read_text()
-    assert "paper Table 1, Ours (reference only)" in partial and (report / "images" / "fitness.png").exists()
-    assert not (report / "images" / "fitness-predictions.jpg").exists() and not (work / "fitness.json").exists()
-    assert "fitness-predictions.jpg" not in partial  # no link to a picture not drawn yet
+    assert "paper Table 1, Ours (reference only)" in partial and not (work / "fitness.json").exists()
+    for pic in ("fitness.png", "fitness-predictions.jpg"):  # no trained model scored yet: neither is drawn or linked
+        assert not (report / "images" / pic).exists() and pic not in partial
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     table = json.loads((work / "fitness.json").read_text())
@@ -54,7 +54,7 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     md = (report / "FITNESS.md").read_text()
     assert md.count("\n| n") == 3 and "| untrained | 0 |" in md and "paper Table 1, Ours (reference only)" in md
     assert "**Claim** (test part mAP@50 rises" in md and "**Targets** of the 4-frame run" in md
-    assert md.count("(images/fitness-predictions.jpg)") == 1
+    assert md.count("(images/fitness-predictions.jpg)") == 1 and md.count("(images/fitness.png)") == 1
     for pic in ("fitness.png", "fitness-predictions.jpg"):
         with Image.open(report / "images" / pic) as im:
             assert im.width > 100 and im.height > 100

@@ -122,20 +122,23 @@ def test_the_learning_curve_reads_each_snapshots_test_scores_and_judges_the_clai
     assert fitness.score_labels(plan) == ("test", "test_bg", "train", "test-25", "test-50")
 
 
-def test_a_report_under_way_links_the_predictions_only_once_they_are_drawn(tmp_path):
-    """The run's section links its plots; the predictions sheet, drawn at the run's end, is linked
-    by the first report that finds it (under the table), and only once; text around is kept."""
+def test_a_report_under_way_links_each_picture_once_it_is_drawn(tmp_path):
+    """The run's section links its curve; the plot against training frames once a trained model has
+    its end scores (before, it would be empty), the predictions sheet at the run's end: each by the
+    first report that finds it (under the table), and only once; text around is kept."""
     plan = fitness.Plan([30, 120], steps=100, seeds=2, snapshots=(25,))
     md, images = tmp_path / "FITNESS.md", tmp_path / "images"
     images.mkdir()
     md.write_text("# Notes\n")
     plot, sheet, curve = (images / f"fitness-100steps{end}" for end in (".png", "-predictions.jpg", "-curve.png"))
-    table = {"untrained": _scored(0, 0.0), "n30": {**_scored(30, 0.02), "steps": 100}}
-    fitness._tables(table, md, plot, sheet, curve, plan)
+    table = {"untrained": _scored(0, 0.0), "n30": {"frames": 30, "curve": {"25": _scored(30, 0.01)["test"]}}}
+    assert fitness.write_report(table, tmp_path, tmp_path, plan) == [md, curve]
     under_way = md.read_text()
-    assert "## Trained for 100 detector steps" in under_way and "(images/fitness-100steps.png)" in under_way
+    assert "## Trained for 100 detector steps" in under_way and "(images/fitness-100steps.png)" not in under_way
     assert "(images/fitness-100steps-curve.png)" in under_way and "predictions.jpg" not in under_way
     md.write_text(under_way + "\nmy words\n")
+    table["n30"].update({**_scored(30, 0.02), "steps": 100})
+    assert fitness.write_report(table, tmp_path, tmp_path, plan) == [md, plot, curve]
     sheet.write_bytes(b"jpg")
     for _ in range(2):
         fitness._tables(table, md, plot, sheet, curve, plan)
