@@ -171,6 +171,10 @@ def main(argv=None) -> int:
     p.add_argument("--loader-config", default="cpu-small", help="the config whose data/model split is measured")
     p.add_argument("--loader-steps", type=int, default=6)
     a = p.parse_args(argv)
+    for name in {*a.configs, a.profile, a.loader_config} - {""}:
+        if not (REPO / "configs" / "model" / f"{name}.yaml").is_file():
+            p.error(f"no model config {name!r} (configs/model/{name}.yaml); choose from "
+                    + ", ".join(sorted(f.stem for f in (REPO / "configs" / "model").glob("*.yaml"))))
     import torch
 
     print(f"[model] torch {torch.__version__}, {torch.get_num_threads()} threads, "

@@ -57,3 +57,9 @@ def test_the_model_section_runs_at_tiny_size(tiny_dataset):
 def test_an_unknown_section_is_one_clear_error():
     r = _bench("rendr")
     assert r.returncode == 2 and "unknown section 'rendr'" in r.stderr
+
+
+def test_an_unknown_model_config_is_one_clear_error():
+    r = _bench("model", "--configs", "cpu-tiny", "cpu-smal")  # a ConfigError traceback before
+    assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].endswith(
+        "error: no model config 'cpu-smal' (configs/model/cpu-smal.yaml); choose from cpu-small, cpu-tiny, gpu, paper")
