@@ -32,6 +32,8 @@ import time
 import warnings
 from pathlib import Path
 
+from datagen.cli.main import at_least, fraction
+
 from .quality import SOURCES as QUALITY_SOURCES
 
 REPO = Path(__file__).resolve().parents[1]
@@ -365,35 +367,43 @@ def bench_scale(scenes: int, cache, config: str | None = None, base=(), workers=
 SECTIONS = ("scene", "render", "memory", "shapes", "scale", "quality")
 
 
+def scale(text: str) -> float:
+    """--quality-scale: a fraction of the config's image size, in (0, 1]."""
+    value = fraction(text)
+    if value == 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number in (0, 1]")
+    return value
+
+
 def main(argv=None) -> int:
     warnings.filterwarnings("ignore")
     p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__.split("\n\n")[0])
     p.add_argument("sections", nargs="*", default=list(SECTIONS), metavar="section",
                    help=f"some of {', '.join(SECTIONS)} (default: all)")
-    p.add_argument("--scenes", type=int, default=20, help="scene section: 4-instance scenes")
-    p.add_argument("--render-scenes", type=int, default=4, help="render section: scenes of the default config")
-    p.add_argument("--frames", type=int, default=200, help="memory section: frames in one worker")
+    p.add_argument("--scenes", type=at_least(1), default=20, help="scene section: 4-instance scenes")
+    p.add_argument("--render-scenes", type=at_least(1), default=4, help="render section: scenes of the default config")
+    p.add_argument("--frames", type=at_least(1), default=200, help="memory section: frames in one worker")
     p.add_argument("--all-methods", action="store_true", help="shapes: measure the alternatives on every part")
-    p.add_argument("--alt-parts", type=int, default=2, help="shapes: parts per source the alternatives run on")
+    p.add_argument("--alt-parts", type=at_least(1), default=2, help="shapes: parts per source the alternatives run on")
     p.add_argument("--methods", help="shapes: alternatives to measure instead of the default set, e.g. tsdf@256,flood_fill@96")
     p.add_argument("--full", action="store_true", help="memory: at the default config's size instead of tiny images")
     p.add_argument("--markdown", help="shapes: write the comparison table here")
-    p.add_argument("--scale-scenes", type=int, default=3, help="scale: scenes per executor and worker count")
+    p.add_argument("--scale-scenes", type=at_least(1), default=3, help="scale: scenes per executor and worker count")
     p.add_argument("--scale-config", help="scale: config to run (default: configs/default.yaml)")
-    p.add_argument("--scale-workers", type=int, nargs="+", default=[1, 2], help="scale: worker counts to run")
+    p.add_argument("--scale-workers", type=at_least(1), nargs="+", default=[1, 2], help="scale: worker counts to run")
     p.add_argument("--scale-executors", nargs="+", default=["local", "ray"], choices=["local", "ray"],
                    help="scale: executors to run")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="config overrides for every section, e.g. --set camera.width=64 (repeatable)")
-    p.add_argument("--quality-frames", type=int, default=3, help="quality: frames scored")
-    p.add_argument("--reference-samples", type=int, default=1024, help="quality: samples of the reference renders")
-    p.add_argument("--quality-scale", type=float, default=0.5,
+    p.add_argument("--quality-frames", type=at_least(1), default=3, help="quality: frames scored")
+    p.add_argument("--reference-samples", type=at_least(1), default=1024, help="quality: samples of the reference renders")
+    p.add_argument("--quality-scale", type=scale, default=0.5,
                    help="quality: image size relative to the config's (default half: a full-size reference takes "
                         "~10 min on 2 cores)")
     p.add_argument("--min-psnr", type=float, default=37.0, help="quality: the worst frame's PSNR the pick must reach")
     p.add_argument("--quality-table", help="quality: write the table (Markdown) here")
     p.add_argument("--quality-image", help="quality: save reference / chosen / cheapest crops here")
-    p.add_argument("--quality-cameras", type=int, default=1,
+    p.add_argument("--quality-cameras", type=at_least(1), default=1,
                    help="quality: cameras of each scene rendered for the seconds (camera 0 is scored)")
     p.add_argument("--quality-sources", nargs="+", default=list(QUALITY_SOURCES), choices=QUALITY_SOURCES,
                    help="quality: the models whose frames are scored (procedural, and the two fixture folders)")

@@ -21,6 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from datagen.cli.main import at_least
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -162,14 +164,14 @@ def predict_cost(data: Path, frames: int) -> dict:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks model", description=__doc__.split("\n\n")[0])
     p.add_argument("--configs", nargs="*", default=["cpu-tiny", "paper"])
-    p.add_argument("--batches", nargs="*", type=int, default=[1, 4])
-    p.add_argument("--steps", type=int, default=3)
+    p.add_argument("--batches", nargs="*", type=at_least(1), default=[1, 4])
+    p.add_argument("--steps", type=at_least(1), default=3)
     p.add_argument("--data", default=str(REPO / "data" / "default"))
-    p.add_argument("--frames", type=int, default=3, help="predict/eval: test frames")
+    p.add_argument("--frames", type=at_least(1), default=3, help="predict/eval: test frames")
     p.add_argument("--profile", default="cpu-small", help="the config whose step is profiled by stage ('' skips)")
-    p.add_argument("--profile-batch", type=int, default=4)
+    p.add_argument("--profile-batch", type=at_least(1), default=4)
     p.add_argument("--loader-config", default="cpu-small", help="the config whose data/model split is measured")
-    p.add_argument("--loader-steps", type=int, default=6)
+    p.add_argument("--loader-steps", type=at_least(1), default=6)
     a = p.parse_args(argv)
     for name in {*a.configs, a.profile, a.loader_config} - {""}:
         if not (REPO / "configs" / "model" / f"{name}.yaml").is_file():

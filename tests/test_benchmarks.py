@@ -59,7 +59,10 @@ def test_an_unknown_section_is_one_clear_error():
     assert r.returncode == 2 and "unknown section 'rendr'" in r.stderr
 
 
-def test_an_unknown_model_config_is_one_clear_error():
+def test_an_unknown_model_config_or_a_count_below_1_is_one_clear_error():
     r = _bench("model", "--configs", "cpu-tiny", "cpu-smal")  # a ConfigError traceback before
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].endswith(
         "error: no model config 'cpu-smal' (configs/model/cpu-smal.yaml); choose from cpu-small, cpu-tiny, gpu, paper")
+    r = _bench("scene", "--scenes", "0")  # a ZeroDivisionError traceback before
+    assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].endswith(
+        "error: argument --scenes: '0': expected an integer of at least 1"), r.stderr[-2000:]
