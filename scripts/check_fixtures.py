@@ -79,10 +79,18 @@ def main(argv=None) -> int:
     p.add_argument("--no-progress", action="store_true")
     p.add_argument("overrides", nargs="*", metavar="key.sub=value")
     a = p.parse_args(argv)
+    from datagen.config import ConfigError
+
+    try:
+        w, h = (int(x) for x in a.size.lower().split("x"))
+    except ValueError:
+        p.error(f"--size {a.size!r}: expected WxH, e.g. 320x180")
     out = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="datagen-fixtures-"))
-    w, h = (int(x) for x in a.size.lower().split("x"))
     print(f"work folder {out}")
-    return run(out, a.frames, (w, h), a.overrides, progress=not a.no_progress)
+    try:
+        return run(out, a.frames, (w, h), a.overrides, progress=not a.no_progress)
+    except ConfigError as e:  # --frames, --size or an override out of range: the config's one line
+        raise SystemExit(str(e)) from None
 
 
 if __name__ == "__main__":

@@ -63,3 +63,12 @@ def test_every_fixture_passes_deep_validation(tmp_path, cache_dir, capsys):
     text = capsys.readouterr().out
     assert rc == 0, text
     assert "20 models;" in text and "models in no frame" not in text
+
+
+@pytest.mark.parametrize("args, says", [(["--size", "320"], "--size '320': expected WxH, e.g. 320x180"),
+                                        (["--frames", "0"], "config error: camera.per_scene = 0")])
+def test_check_fixtures_bad_arguments_are_one_line(tmp_path, args, says):
+    """A traceback before: ValueError from unpacking --size, ConfigError from --frames 0."""
+    r = subprocess.run([sys.executable, str(REPO / "scripts" / "check_fixtures.py"), "--out", str(tmp_path), *args],
+                       capture_output=True, text=True, cwd=REPO)
+    assert r.returncode in (1, 2) and says in r.stderr.strip().splitlines()[-1] and "Traceback" not in r.stderr, r.stderr
