@@ -743,11 +743,15 @@ def verdict(table: dict) -> list[str]:
     ns = list(mean)
     steps = [mean[b] - mean[a] for a, b in zip(ns, ns[1:])]
     untrained = _test_map(table.get("untrained", {}))
-    holds = all(d > spread for d in steps) and untrained is not None and min(sizes[ns[-1]]) - untrained > spread
+    rises = all(d > spread for d in steps)
+    holds = rises and untrained is not None and min(sizes[ns[-1]]) - untrained > spread
+    word = f"{'holds' if holds else 'not shown'}**"
+    if rises and untrained is None:  # a run under way: the untrained model is scored with the end scores
+        word = "not judged yet** (the sizes rise; the untrained model is not scored yet)"
     each = "; ".join(f"{n} frames {_pct(mean[n], 2)}" + (f" ({', '.join(_pct(v, 2) for v in sizes[n])})" if len(sizes[n]) > 1 else "")
                      for n in ns)
     return [f"**Claim** (test part mAP@50 rises with the training frames, each step more than the widest spread of a "
-            f"size's seeds; the largest size above untrained by more than it): **{'holds' if holds else 'not shown'}**. "
+            f"size's seeds; the largest size above untrained by more than it): **{word}. "
             f"Percent, mean over seeds (each seed): {each}; steps {', '.join(f'{100 * d:+.2f}' for d in steps)}; "
             f"spread {_pct(spread, 2)}; untrained {_pct(untrained, 2)}.", "", targets(table, ns[-1])]
 

@@ -47,6 +47,10 @@ def test_the_claim_holds_only_where_each_step_beats_the_seeds_spread_and_the_lar
               "n480-seed1": _scored(480, 0.35, 0.12)}
     assert "**holds**" in fitness.verdict(strong)[0] and "**met**" in fitness.verdict(strong)[-1]
     assert "not judged yet" in fitness.verdict({**untrained, "n30": _scored(30, 0.1), "n120": _scored(120, 0.2)})[0]
+    # a run under way scores the untrained model at its end: rising sizes are not yet judged, falling ones are
+    assert "**not judged yet** (the sizes rise; the untrained model is not scored yet)" in fitness.verdict(
+        {k: v for k, v in strong.items() if k != "untrained"})[0]
+    assert "**not shown**" in fitness.verdict({k: v for k, v in falling.items() if k != "untrained"})[0]
 
 
 def test_seeds_give_every_size_its_seeds_and_one_seed_keeps_a_second_for_the_largest():
