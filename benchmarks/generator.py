@@ -32,7 +32,7 @@ import time
 import warnings
 from pathlib import Path
 
-from datagen.cli.main import at_least, fraction
+from datagen.cli.args import at_least, fraction
 
 from .quality import SOURCES as QUALITY_SOURCES
 

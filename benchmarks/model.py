@@ -21,7 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from datagen.cli.main import at_least
+from datagen.cli.args import at_least
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -10,6 +10,8 @@ import time
 import warnings
 from pathlib import Path
 
+from .args import at_least, fraction
+
 EXIT_CONFIG = 2
 EXIT_DISK = 3
 
@@ -296,26 +298,6 @@ def _export(args, d: Path) -> list[Path]:
     from ..formats.opd import export_opd
 
     return export_opd(d, args.out)
-
-
-def at_least(minimum: int):
-    """An argparse type: an integer of at least ``minimum``, else argparse's one-line usage error."""
-    def parse(text: str) -> int:
-        if not text.lstrip("-").isdigit() or int(text) < minimum:
-            raise argparse.ArgumentTypeError(f"{text!r}: expected an integer of at least {minimum}")
-        return int(text)
-    return parse
-
-
-def fraction(text: str) -> float:
-    """An argparse type: a number in [0, 1]."""
-    try:
-        value = float(text)
-    except ValueError:
-        value = -1.0
-    if not 0.0 <= value <= 1.0:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected a number in [0, 1]")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
