@@ -213,6 +213,11 @@ class Occupancy:
     scale: np.ndarray | None = None
 
 
+def occupancy_counts(n: int) -> list[int]:
+    """Samples per kind (uniform, wide, narrow) of an occupancy.npz of n, in the order they come."""
+    return [n // 2, n // 4, n - n // 2 - n // 4]
+
+
 def load_occupancy(path: str | Path) -> Occupancy:
     """A part's occupancy.npz; FileError naming it where it cannot be read (files written before
     ``kind`` was stored get the sampler's order)."""
@@ -220,8 +225,7 @@ def load_occupancy(path: str | Path) -> Occupancy:
         with np.load(path) as z:
             pts = z["points"]
             n = int(z["count"]) if "count" in z else len(pts)
-            kind = z["kind"] if "kind" in z else np.repeat(np.arange(3, dtype=np.uint8),
-                                                           [n // 2, n // 4, n - n // 2 - n // 4])
+            kind = z["kind"] if "kind" in z else np.repeat(np.arange(3, dtype=np.uint8), occupancy_counts(n))
             return Occupancy(pts, np.unpackbits(z["occupancies"])[:n].astype(bool), kind,
                              z["loc"] if "loc" in z else None, z["scale"] if "scale" in z else None)
     except Exception as e:  # a damaged zip or array raises any of a dozen types

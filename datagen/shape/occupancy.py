@@ -14,6 +14,7 @@ import numpy as np
 import trimesh
 
 from ..fileio import write_bytes
+from ..io import occupancy_counts
 from ..mesh import ray_intersector
 from ..native import prefer_blender_libraries
 from .watertight import ShapeError, is_closed_volume
@@ -70,7 +71,7 @@ class OccupancySampler:
     @staticmethod
     def counts(n: int) -> list[int]:
         """Points per kind (uniform, wide, narrow) of a sample of n, in the order they come."""
-        return [n // 2, n // 4, n - n // 2 - n // 4]
+        return occupancy_counts(n)
 
     @classmethod
     def kinds(cls, n: int) -> np.ndarray:
