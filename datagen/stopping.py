@@ -29,7 +29,7 @@ from pathlib import Path
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
 _PR_SET_PDEATHSIG = 1
 _spared: set[int] = set()  # children a second signal leaves alone (the folder watchers)
-_handlers: list = []  # the handler of the innermost stop_on_signals block
+_handlers: list = []  # (handler, the signals it governs) of the innermost stop_on_signals block
 _deferring: list = []  # the handler of the deferred block in force, if any
 
 
@@ -72,6 +72,12 @@ def kill_children() -> None:
                 pass
 
 
+def governed(handlers: dict) -> tuple[int, ...]:
+    """The stop signals a handler may take over: those not ignored (``handlers``: each signal's
+    handler now, from ``signal.getsignal``)."""
+    return tuple(s for s in STOP_SIGNALS if handlers[s] is not signal.SIG_IGN)
+
+
 def _exit_at_once(signum: int) -> None:
     """A second stop signal: the children killed, this process gone, no unwinding."""
     kill_children()
@@ -80,7 +86,8 @@ def _exit_at_once(signum: int) -> None:
 
 @contextmanager
 def stop_on_signals():
-    """Within the block, a stop signal raises ``Stopped``; a second one kills the children and exits."""
+    """Within the block, a stop signal raises ``Stopped``; a second one kills the children and exits.
+    A signal ignored on entry stays ignored (``nohup``'s SIGHUP, a worker's SIGINT)."""
     previous = {s: signal.getsignal(s) for s in STOP_SIGNALS}
     first: list[int] = []
 
@@ -90,7 +97,7 @@ def stop_on_signals():
         first.append(signum)
         raise Stopped(signum)
 
-    _handlers.append(handler)
+    _handlers.append((handler, governed(previous)))
     reclaim_signals()
     try:
         yield
@@ -123,15 +130,16 @@ def deferred():
         _deferring.pop()
         reclaim_signals()
     if noted:
-        _handlers[-1](noted[0], None)
+        _handlers[-1][0](noted[0], None)
 
 
 def reclaim_signals() -> None:
     """Install the stop handler again: a native library (Ray's core worker) may have replaced it
     below Python, where ``signal.getsignal`` does not see it."""
     if _handlers:
-        for s in STOP_SIGNALS:
-            signal.signal(s, (_deferring or _handlers)[-1])
+        handler, signals = _handlers[-1]
+        for s in signals:
+            signal.signal(s, (_deferring or [handler])[-1])
 
 
 def as_worker() -> None:

@@ -78,7 +78,8 @@ class TrainingStopped(Exception):
 @contextmanager
 def stop_requests():
     """A list that a stop signal appends to, for the loop to end after its step; a second signal
-    exits at once (the last checkpoint, written atomically, stays whole)."""
+    exits at once (the last checkpoint, written atomically, stays whole). A signal ignored on
+    entry stays ignored (``nohup``'s SIGHUP, the SIGINT of a fitness lane, which its driver stops)."""
     asked: list[int] = []
 
     def handler(signum, frame):
@@ -88,7 +89,8 @@ def stop_requests():
 
     previous = {s: signal.getsignal(s) for s in STOP_SIGNALS}
     for s in STOP_SIGNALS:
-        signal.signal(s, handler)
+        if previous[s] is not signal.SIG_IGN:
+            signal.signal(s, handler)
     try:
         yield asked
     finally:
@@ -376,6 +378,8 @@ def fit(task: Task, cfg: RefConfig, out: Path, name: str, resume: bool, progress
                     raise DataError(f"epoch {epoch} gave no batch ({len(task.dataset)} frames)")
         finally:
             run.close()
+    if asked:  # it came after the loop's last look (the last checkpoint's writing): the run is whole, and stopped
+        raise TrainingStopped(asked[0], step, ckpt)
     return {"steps": step, "total": sched.total, "last": last, "checkpoint": str(ckpt), "main": procs.main}
 
 

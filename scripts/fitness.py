@@ -289,10 +289,16 @@ def main(argv=None) -> int:
             print(f"wrote {f}")
         return 0
     if a.only:
-        from datagen.stopping import as_worker
+        from datagen.stopping import Stopped, as_worker, stop_on_signals
 
-        as_worker()  # gone with the driver, even a SIGKILLed one
-        train_lane(Job(plan, work, data, Steps(work, 0, False)), [r for r in runs if r.name in a.only.split(",")])
+        as_worker()  # gone with the driver, even a SIGKILLed one; its SIGINT and SIGHUP are the driver's
+        mine = [r for r in runs if r.name in a.only.split(",")]
+        try:
+            with stop_on_signals():  # the driver's SIGTERM, whichever step it finds (a training takes it itself)
+                train_lane(Job(plan, work, data, Steps(work, 0, False)), mine)
+        except Stopped as e:
+            print(f"fitness: lane {a.only} stopped by {e.name}; run the same command to go on", file=sys.stderr)
+            return e.exit_code
         return 0
     from datagen.fileio import OutputLock, OutputLocked
 

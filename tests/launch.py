@@ -8,7 +8,10 @@ started (a pool worker, a Ray raylet or actor, a daemon of its own session). The
 waits up to GRACE seconds for them to end, kills any that did not, and writes REPORT (JSON):
 CMD's exit code, the command lines of the processes seen after it exited, how long they took
 to go (all, and each: the last moment it was seen), and those it had to kill. ``--signal`` sends SIG to CMD after SECONDS, or as soon as
-PATH (a glob) matches (a moment the product's own fault hooks do not choose).
+PATH (a glob) matches (a moment the product's own fault hooks do not choose). CMD starts with
+the stop signals at their defaults, as from a terminal, whatever this process inherited (a
+runner's ``nohup``, or a non-interactive shell's ``&``, which ignore SIGHUP or SIGINT, and an
+ignored signal stays ignored in the product).
 """
 from __future__ import annotations
 
@@ -58,6 +61,11 @@ def send_later(proc: subprocess.Popen, sig: int, after: str) -> None:
         proc.send_signal(sig)
 
 
+def default_stop_signals() -> None:
+    for s in (signal.SIGTERM, signal.SIGINT, signal.SIGHUP):
+        signal.signal(s, signal.SIG_DFL)
+
+
 def main(argv: list[str]) -> int:
     report, grace = Path(argv[0]), float(argv[1])
     sig, after = None, "0"
@@ -66,7 +74,7 @@ def main(argv: list[str]) -> int:
         sig, after, rest = getattr(signal, f"SIG{rest[1]}"), rest[3], rest[4:]
     cmd = rest[1:] if rest[0] == "--" else rest
     ctypes.CDLL(None, use_errno=True).prctl(PR_SET_CHILD_SUBREAPER, 1)
-    proc = subprocess.Popen(cmd)
+    proc = subprocess.Popen(cmd, preexec_fn=default_stop_signals)
     if sig is not None:
         threading.Thread(target=send_later, args=(proc, sig, after), daemon=True).start()
     rc = proc.wait()

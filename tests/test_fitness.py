@@ -25,7 +25,8 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     stopped = json.loads(report_file.read_text())
     assert stopped["rc"] == 143 and not stopped["killed"], (stopped, r.stderr[-3000:])
     assert "stopped (exit 143); run the same command to go on" in r.stderr and "failed" not in r.stderr, r.stderr[-3000:]
-    assert not (work / "fitness.json").exists()
+    assert not (work / "fitness.json").exists() and not list(work.glob("eval/*/metrics.json")), \
+        "a lane went on after the stop"  # each lane stopped, whichever step the signal found it in
     # where the stopped run stands, from its files
     r = subprocess.run([*cmd, "--status"], cwd=REPO, capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr[-3000:]

@@ -290,3 +290,61 @@ def test_a_stop_signal_in_a_deferred_block_is_raised_at_its_end_and_not_before()
     assert signal.getsignal(signal.SIGTERM) is before
     with deferred():  # outside stop_on_signals: nothing to defer
         assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_a_stop_signal_ignored_on_entry_stays_ignored():
+    """``nohup``'s SIGHUP, or a fitness lane's SIGINT (its driver stops it with SIGTERM): neither the
+    driver's stop handler nor the trainer's takes over a signal ignored when it is installed."""
+    import os
+    import signal
+
+    from datagen.stopping import Stopped, stop_on_signals
+    from refmodel.train import stop_requests
+
+    before = signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    try:
+        with stop_requests() as asked:
+            os.kill(os.getpid(), signal.SIGHUP)
+            assert asked == []
+            os.kill(os.getpid(), signal.SIGTERM)
+            assert asked == [signal.SIGTERM]
+        with pytest.raises(Stopped) as e:
+            with stop_on_signals():
+                os.kill(os.getpid(), signal.SIGHUP)
+                os.kill(os.getpid(), signal.SIGTERM)
+        assert e.value.name == "SIGTERM" and signal.getsignal(signal.SIGHUP) is signal.SIG_IGN
+    finally:
+        signal.signal(signal.SIGHUP, before)
+
+
+def test_a_stop_signal_while_the_last_checkpoint_is_written_still_stops_the_training(tiny_dataset, tmp_path):
+    """A signal after the loop's last look for one (the last checkpoint's writing) is not lost: the
+    run is whole, and training says it stopped. A fitness lane whose training took its driver's
+    SIGTERM there went on to score that model. The moment is picked by a profile hook on
+    ``save_checkpoint``'s return, as launch.py picks one by a file's appearing."""
+    import os
+    import signal
+
+    import torch
+
+    from refmodel.config import load_ref_config
+    from refmodel.train import TrainingStopped, train
+
+    cfg = load_ref_config(REPO / "configs" / "model" / "cpu-tiny.yaml",
+                          ["train.max_steps=1", "train.frames=2", "data.workers=0"])
+    before, sent = signal.getsignal(signal.SIGTERM), []
+
+    def at_return(frame, event, arg):
+        if event == "return" and frame.f_code.co_name == "save_checkpoint" and not sent:
+            sent.append(True)
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    sys.setprofile(at_return)
+    try:
+        with pytest.raises(TrainingStopped) as e:
+            train(cfg, tiny_dataset, tmp_path / "run", progress=False)
+    finally:
+        sys.setprofile(None)
+    assert sent and e.value.step == 1 and e.value.exit_code == 143
+    assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)["step"] == 1
+    assert signal.getsignal(signal.SIGTERM) is before
