@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import signal
 import sys
 import warnings
 from pathlib import Path
@@ -132,6 +133,9 @@ def main(argv=None) -> int:
         why = "a file is where a folder must be" if e.errno in (errno.EEXIST, errno.ENOTDIR) else e.strerror or e
         print(f"error: {e.filename or ''}: {why}", file=sys.stderr)
         return EXIT_INPUT
+    except KeyboardInterrupt:  # Ctrl-C in predict or eval (training takes it itself, at a step's end)
+        print("stopped by SIGINT before it finished; run the same command again", file=sys.stderr)
+        return 128 + signal.SIGINT
 
 
 def one_line(e: Exception) -> str:

@@ -348,3 +348,27 @@ def test_a_stop_signal_while_the_last_checkpoint_is_written_still_stops_the_trai
     assert sent and e.value.step == 1 and e.value.exit_code == 143
     assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)["step"] == 1
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_ctrl_c_in_refmodel_predict_is_one_line_and_the_same_command_then_predicts_every_frame(tiny_dataset,
+                                                                                                 tmp_path):
+    """SIGINT (Ctrl-C) while ``refmodel predict`` works through a split's frames: one line, exit 130,
+    no traceback; eval refuses the partial folder, and the same command then predicts it whole."""
+    ckpt, pred = tmp_path / "run", tmp_path / "pred"
+    r = subprocess.run([sys.executable, "-m", "refmodel", "train", "--config", REPO / "configs" / "model" / "cpu-tiny.yaml",
+                        "--data", tiny_dataset, "--out", ckpt, "--no-progress", "train.max_steps=1", "data.workers=0"],
+                       cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
+    args = ["predict", "--checkpoint", ckpt / "checkpoint.pt", "--data", tiny_dataset, "--split", "trainval",
+            "--mask", "gt", "--out", pred, "--no-progress"]
+    r, rep = launched(tmp_path, args, command=("refmodel",), signal_after=("INT", str(pred / "trainval" / "*" / "*")))
+    assert rep["rc"] == 130 and not rep["killed"], (rep, r.stderr[-2000:])
+    assert r.stderr.strip() == "stopped by SIGINT before it finished; run the same command again", r.stderr[-2000:]
+    evaluate = [sys.executable, "-m", "refmodel", "eval", "--data", tiny_dataset, "--pred", pred, "--split", "trainval",
+                "--out", tmp_path / "eval"]
+    r = subprocess.run(evaluate, cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 2 and "is missing (predict every frame of the split)" in r.stderr, r.stderr[-2000:]
+    r, rep = launched(tmp_path, args, command=("refmodel",))
+    assert rep["rc"] == 0, r.stderr[-2000:]
+    r = subprocess.run(evaluate, cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-2000:]
