@@ -288,26 +288,25 @@ def main(argv=None) -> int:
         for f in write_report(scores_so_far(plan, work, runs), work, Path(a.report), plan):
             print(f"wrote {f}")
         return 0
-    if a.only:
-        from datagen.stopping import Stopped, as_worker, stop_on_signals
-
-        as_worker()  # gone with the driver, even a SIGKILLed one; its SIGINT and SIGHUP are the driver's
-        mine = [r for r in runs if r.name in a.only.split(",")]
-        try:
-            with stop_on_signals():  # the driver's SIGTERM, whichever step it finds (a training takes it itself)
-                train_lane(Job(plan, work, data, Steps(work, 0, False)), mine)
-        except Stopped as e:
-            print(f"fitness: lane {a.only} stopped by {e.name}; run the same command to go on", file=sys.stderr)
-            return e.exit_code
-        return 0
     from datagen.fileio import OutputLock, OutputLocked
+    from datagen.stopping import Stopped, as_worker, stop_on_signals
 
     try:
-        with OutputLock(work, "fitness run", ".fitness.lock"):  # a second driver would train into the same folders
-            total = 1 + (5 + len(plan.snapshots)) * len(runs) + 1 + 3 + 1
+        if a.only:
+            as_worker()  # gone with the driver, even a SIGKILLed one; its SIGINT and SIGHUP are the driver's
+            mine = [r for r in runs if r.name in a.only.split(",")]
+            with stop_on_signals():  # the driver's SIGTERM, whichever step it finds (a training takes it itself)
+                train_lane(Job(plan, work, data, Steps(work, 0, False)), mine)
+            return 0
+        with OutputLock(work, "fitness run", ".fitness.lock"), stop_on_signals():  # the lock: a second driver
+            total = 1 + (5 + len(plan.snapshots)) * len(runs) + 1 + 3 + 1  # would train into the same folders
             return run_all(a, Job(plan, work, data, Steps(work, total, not a.no_progress)))
     except OutputLocked as e:
         raise SystemExit(f"fitness: {e}") from None
+    except Stopped as e:  # the lanes are stopped (in_lanes), each step keeps what it had done
+        print(f"fitness: {f'lane {a.only}' if a.only else 'run'} stopped by {e.name}; run the same command to go on",
+              file=sys.stderr)
+        return e.exit_code
 
 
 def run_all(a: argparse.Namespace, job: Job) -> int:
@@ -406,7 +405,6 @@ def in_lanes(a, runs: list[Run], job: Job) -> None:
             *(["--own-frames", str(a.own_frames)] if a.own_frames else []), "--seeds", str(a.seeds),
             *(["--snapshots", ",".join(map(str, a.snapshots))] if a.snapshots else [])]
     children = [subprocess.Popen([*base, "--only", names], env=env) for names in lanes]
-    signal.signal(signal.SIGTERM, lambda *_: sys.exit(128 + signal.SIGTERM))
     if steps.bar:
         steps.bar.set_postfix_str(f"{len(lanes)} lanes: {' | '.join(lanes)}", refresh=True)
     try:

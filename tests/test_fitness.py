@@ -17,14 +17,17 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     cmd = [sys.executable, str(REPO / "scripts" / "fitness.py"), "--tiny", "--work", str(work), "--report", str(report),
            "--no-progress"]
     env = {**__import__("os").environ, "DATAGEN_CACHE": str(cache_dir)}
-    # stopped once its training lanes run: the lanes stop with it, and the next run goes on
+    # Ctrl-C once its training lanes run: the driver stops its lanes (SIGTERM), and the next run goes on
     report_file = tmp_path / "launch.json"
-    launch = [sys.executable, str(REPO / "tests" / "launch.py"), str(report_file), "15", "--signal", "TERM",
+    launch = [sys.executable, str(REPO / "tests" / "launch.py"), str(report_file), "15", "--signal", "INT",
               "--after", str(work / "runs" / "n2" / "seg" / "*"), "--"]
     r = subprocess.run([*launch, *cmd], cwd=REPO, capture_output=True, text=True, env=env)
     stopped = json.loads(report_file.read_text())
-    assert stopped["rc"] == 143 and not stopped["killed"], (stopped, r.stderr[-3000:])
+    assert stopped["rc"] == 130 and not stopped["killed"], (stopped, r.stderr[-3000:])
     assert "stopped (exit 143); run the same command to go on" in r.stderr and "failed" not in r.stderr, r.stderr[-3000:]
+    assert r.stderr.strip().splitlines()[-1] == "fitness: run stopped by SIGINT; run the same command to go on", \
+        r.stderr[-3000:]
+    assert "Traceback" not in r.stderr, r.stderr[-3000:]
     assert not (work / "fitness.json").exists() and not list(work.glob("eval/*/metrics.json")), \
         "a lane went on after the stop"  # each lane stopped, whichever step the signal found it in
     # where the stopped run stands, from its files
