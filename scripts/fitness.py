@@ -298,8 +298,9 @@ def main(argv=None) -> int:
             with stop_on_signals():  # the driver's SIGTERM, whichever step it finds (a training takes it itself)
                 train_lane(Job(plan, work, data, Steps(work, 0, False)), mine)
             return 0
-        with OutputLock(work, "fitness run", ".fitness.lock"), stop_on_signals():  # the lock: a second driver
-            total = 1 + (5 + len(plan.snapshots)) * len(runs) + 1 + 3 + 1  # would train into the same folders
+        # the lock: a second driver would train into the same folders
+        with OutputLock(work, "fitness run", ".fitness.lock"), stop_on_signals():
+            total = 1 + (5 + len(plan.snapshots)) * len(runs) + 1 + 3 + 1
             return run_all(a, Job(plan, work, data, Steps(work, total, not a.no_progress)))
     except OutputLocked as e:
         raise SystemExit(f"fitness: {e}") from None
