@@ -41,6 +41,7 @@ PAPER_TABLE1 = {"Ours": {"fscore@80": 0.7477, "cd@5": 0.7739, "iou@25": 0.4135},
 
 
 SCORES = ("test", "test_bg", "train")  # the test split with the predicted mask, with none, its own frames
+SEG_SCORES = ("seg_test", "seg_train")  # --segment-only: the masks on the test split and on its own frames
 TARGETS = {"part mAP@50": 0.30, "shape mAP CD@5%": 0.10}  # issue 29's, for the largest run (fractions, as metrics.json)
 
 
@@ -57,8 +58,16 @@ class Run:
 
 
 def score_labels(plan: "Plan") -> tuple[str, ...]:
-    """A trained run's scores: ``SCORES``, then the test split at each snapshot (``test-6000``)."""
+    """A trained run's scores: ``SCORES``, then the test split at each snapshot (``test-6000``);
+    with --segment-only, ``SEG_SCORES``."""
+    if plan.segment_only:
+        return SEG_SCORES
     return SCORES + tuple(Scoring.snapshot(k).label for k in plan.snapshots)
+
+
+def headline(label: str) -> tuple[str, str]:
+    """Where a score's headline figure lies in its metrics.json: part mAP@50, or a mask score's IoU."""
+    return ("mask", "iou") if label in SEG_SCORES else ("part_map", "@50")
 
 
 def metrics_path(work: Path, name: str, label: str) -> Path:
@@ -80,6 +89,7 @@ class Plan:
     steps: int | None = None  # the detector's step budget where not the model config's
     seeds: int = 1  # seeds of every size; with 1, the largest still gets a second one
     snapshots: tuple[int, ...] = ()  # detector steps whose checkpoints are also scored on the test split
+    segment_only: bool = False  # the segmentation models alone, their masks scored (no detector)
 
     def runs(self) -> list[Run]:
         """Every size's seeds, the sizes in order; the lanes deal them round-robin."""
@@ -90,6 +100,14 @@ class Plan:
     def tag(self) -> str:
         """The report's names for this budget: "" for the config's, "-1500steps" for another."""
         return f"-{self.steps}steps" if self.steps else ""
+
+    def trained(self, work: Path, name: str) -> Path:
+        """The run folder of the model this plan trains last: the detector's, or the segmentation model's."""
+        return work / "runs" / name / ("seg" if self.segment_only else "")
+
+    def budget(self, cfg) -> int:
+        """The step budget of that model (``cfg``: the model config with the plan's overrides)."""
+        return cfg.segment.train.max_steps if self.segment_only else cfg.train.max_steps
 
     @classmethod
     def full(cls) -> "Plan":
@@ -227,6 +245,10 @@ def parse(argv) -> argparse.Namespace:
                    help="training runs at once, one thread each (two on 2 cores: torch's small ops gain little "
                         "from a second thread)")
     p.add_argument("--only", help=argparse.SUPPRESS)  # a lane: these runs' training and scores, nothing else
+    p.add_argument("--segment-only", action="store_true",
+                   help="train and score the foreground segmentation models only, every size and seed: the test "
+                        "split's mask IoU against the number of frames (predict --oracle: the parts are the ground "
+                        "truth's, the mask the model's), minutes where the detectors take hours")
     p.add_argument("--no-bg", action="store_true",
                    help="score the test split with the predicted mask only (Ours-BG shows – where not scored): "
                         "a weak model predicts parts all over the room without a mask, 3 to 5 times slower to score")
@@ -247,6 +269,8 @@ def parse(argv) -> argparse.Namespace:
         raise SystemExit(f"fitness: --snapshots {a.snapshots}: must be steps, comma-separated (6000,12000)") from None
     if any(k < 1 for k in a.snapshots):
         raise SystemExit(f"fitness: --snapshots {','.join(map(str, a.snapshots))}: steps must be at least 1")
+    if a.segment_only and (a.steps or a.snapshots or a.no_bg):
+        raise SystemExit("fitness: --steps, --snapshots and --no-bg are the detector's; --segment-only trains none")
     return a
 
 
@@ -260,6 +284,7 @@ def plan_of(a: argparse.Namespace) -> Plan:
         plan.steps = a.steps
         plan.model_overrides.append(f"train.max_steps={a.steps}")
     plan.seeds = a.seeds
+    plan.segment_only = a.segment_only
     if a.snapshots:
         plan.snapshots = a.snapshots
         plan.model_overrides.append(f"train.snapshots=[{','.join(map(str, a.snapshots))}]")
@@ -300,6 +325,9 @@ def main(argv=None) -> int:
             return 0
         # the lock: a second driver would train into the same folders
         with OutputLock(work, "fitness run", ".fitness.lock"), stop_on_signals():
+            if plan.segment_only:
+                total = 1 + 3 * len(runs) + 3
+                return run_segment(a, Job(plan, work, data, Steps(work, total, not a.no_progress)))
             total = 1 + (5 + len(plan.snapshots)) * len(runs) + 1 + 3 + 1
             return run_all(a, Job(plan, work, data, Steps(work, total, not a.no_progress)))
     except OutputLocked as e:
@@ -315,12 +343,8 @@ def run_all(a: argparse.Namespace, job: Job) -> int:
     scores, the untrained model's, the pictures, the report."""
     plan, work, data, steps = job.plan, job.work, job.data, job.steps
     runs = plan.runs()
-    steps.run("generate", [["datagen", "generate", "--config", DATA, "--out", data, "--resume", "--no-progress",
-                            *plan.data_overrides]], data / "dataset.json" if _complete(data) else None)
-    if a.lanes > 1:
-        in_lanes(a, runs, job)
+    scores = generate_and_train(a, job)
     largest = job.run_dir(Run(plan.sizes[-1]).name)
-    scores = train_lane(job, runs)
     untrained = job.run_dir("untrained")
     steps.run("untrained", [["refmodel", "train", "--config", MODEL, "--data", data, "--out", untrained,
                              "--no-progress", *plan.model_overrides, "train.max_steps=1", "train.lr=1e-12",
@@ -340,11 +364,41 @@ def run_all(a: argparse.Namespace, job: Job) -> int:
     return 0
 
 
+def generate_and_train(a: argparse.Namespace, job: Job) -> dict[str, dict]:
+    """The frames, then every run trained and scored (in lanes): the table's trained rows."""
+    data = job.data
+    job.steps.run("generate", [["datagen", "generate", "--config", DATA, "--out", data, "--resume", "--no-progress",
+                                *job.plan.data_overrides]], data / "dataset.json" if _complete(data) else None)
+    if a.lanes > 1:
+        in_lanes(a, job.plan.runs(), job)
+    return train_lane(job, job.plan.runs())
+
+
+def run_segment(a: argparse.Namespace, job: Job) -> int:
+    """--segment-only: the frames, every run's segmentation model and its mask scores, an untrained
+    one's, the report."""
+    scores = generate_and_train(a, job)
+    untrained = job.run_dir("untrained") / "seg"
+    job.steps.run("untrained-seg", [["refmodel", "train-seg", "--config", MODEL, "--data", job.data, "--out", untrained,
+                                     "--no-progress", *job.plan.model_overrides, "segment.train.max_steps=1",
+                                     "segment.train.lr=1e-12", "segment.train.min_lr=1e-12"]],
+                  untrained / "checkpoint.pt")
+    table = {"untrained": {"frames": 0, **_score_masks(job, "untrained", 0, untrained / "checkpoint.pt")}, **scores}
+    job.steps.close()
+    (job.work / "fitness-segment.json").write_text(json.dumps(table, indent=1))
+    for f in write_report(table, job.work, Path(a.report), job.plan):
+        print(f"wrote {f}")
+    return 0
+
+
 def train_lane(job: Job, runs: list[Run]) -> dict[str, dict]:
     """Runs trained and scored in turn. With --snapshots, the learning curve first: every run is
     trained to the first snapshot's step (``train.pause_at``, the schedule still the budget's) and
     that snapshot scored, then every run to the next, and so on; then each run to its budget and
-    its scores. So all sizes' points at a snapshot come before any model's end."""
+    its scores. So all sizes' points at a snapshot come before any model's end. With
+    --segment-only, each run's segmentation model and its mask scores."""
+    if job.plan.segment_only:
+        return {run.name: segment_and_score(job, run) for run in runs}
     for k in job.plan.snapshots:
         for run in runs:
             train_to(job, run, pause_at=k)
@@ -359,15 +413,35 @@ def train_to(job: Job, run: Run, pause_at: int | None = None) -> None:
 
     name, n, out = run.name, run.n, job.run_dir(run.name)
     cfg = load_ref_config(MODEL, job.plan.model_overrides)
-    common = ["--config", MODEL, "--data", job.data, "--no-progress", f"seed={run.seed}", *job.plan.model_overrides]
     counted = pause_at is None
-    job.steps.run(f"train-seg-{name}", [["refmodel", "train-seg", *common, "--out", out / "seg", "--resume",
-                                         f"segment.train.frames={n}"]],
-                  out / "seg" / "checkpoint.pt" if finished(out / "seg", cfg.segment.train.max_steps) else None, counted)
+    train_seg(job, run, counted)
     pause = [f"train.pause_at={pause_at}"] if pause_at else []
-    job.steps.run(f"train-{name}", [["refmodel", "train", *common, "--out", out, "--resume", f"train.frames={n}",
+    job.steps.run(f"train-{name}", [["refmodel", "train", *_common(job, run), "--out", out, "--resume", f"train.frames={n}",
                                      *pause]], out / "checkpoint.pt" if finished(out, pause_at or cfg.train.max_steps)
                   else None, counted)
+
+
+def train_seg(job: Job, run: Run, counted: bool = True) -> Path:
+    """A run's segmentation model on its first ``n`` frames; its checkpoint."""
+    from refmodel.config import load_ref_config
+
+    out = job.run_dir(run.name) / "seg"
+    cfg = load_ref_config(MODEL, job.plan.model_overrides)
+    job.steps.run(f"train-seg-{run.name}", [["refmodel", "train-seg", *_common(job, run), "--out", out, "--resume",
+                                             f"segment.train.frames={run.n}"]],
+                  out / "checkpoint.pt" if finished(out, cfg.segment.train.max_steps) else None, counted)
+    return out / "checkpoint.pt"
+
+
+def _common(job: Job, run: Run) -> list:
+    """Both trainings' arguments: the model config, the frames, the run's seed, the plan's overrides."""
+    return ["--config", MODEL, "--data", job.data, "--no-progress", f"seed={run.seed}", *job.plan.model_overrides]
+
+
+def segment_and_score(job: Job, run: Run) -> dict:
+    """--segment-only: a run's segmentation model and its masks' scores."""
+    seg = train_seg(job, run)
+    return {"frames": run.n, **_score_masks(job, run.name, run.n, seg), **training_stats(seg.parent)}
 
 
 def train_and_score(job: Job, run: Run) -> dict:
@@ -402,6 +476,7 @@ def in_lanes(a, runs: list[Run], job: Job) -> None:
     lanes = [",".join(r.name for r in lane) for lane in lanes_of(runs, a.lanes)]
     base = [sys.executable, __file__, "--work", str(work), "--report", str(a.report), "--no-progress",
             *(["--no-bg"] if a.no_bg else []), *(["--tiny"] if a.tiny else []),
+            *(["--segment-only"] if a.segment_only else []),
             *(["--data", a.data] if a.data else []), *(["--steps", str(a.steps)] if a.steps else []),
             *(["--own-frames", str(a.own_frames)] if a.own_frames else []), "--seeds", str(a.seeds),
             *(["--snapshots", ",".join(map(str, a.snapshots))] if a.snapshots else [])]
@@ -412,7 +487,7 @@ def in_lanes(a, runs: list[Run], job: Job) -> None:
         while any(c.poll() is None for c in children):
             if any(c.returncode not in (None, 0) for c in children):
                 break
-            steps.at(1 + done_steps(cfg, work, runs, score_labels(job.plan)))
+            steps.at(1 + done_steps(cfg, job.plan, work, runs))
             time.sleep(2 if a.tiny else 15)
     finally:
         for c in children:
@@ -467,17 +542,18 @@ def status(plan: Plan, work: Path, lanes: int, now: float) -> list[str]:
     steps of the budget, pace, loss and scores, and each lane's training time left at its pace."""
     from refmodel.config import load_ref_config
 
-    budget = load_ref_config(MODEL, plan.model_overrides).train.max_steps
+    budget = plan.budget(load_ref_config(MODEL, plan.model_overrides))
     runs = plan.runs()
-    state = {r.name: progress(work / "runs" / r.name) for r in runs}
-    lines = [f"fitness {work}: {len(runs)} detectors of {budget} steps in {min(lanes, len(runs))} lanes",
-             f"{'model':<12} {'steps':>15} {'s/step':>7} {'loss':>6}  scored (part mAP@50, %)"]
+    state = {r.name: progress(plan.trained(work, r.name)) for r in runs}
+    what, scored_as = ("segmentation models", "mask IoU") if plan.segment_only else ("detectors", "part mAP@50")
+    lines = [f"fitness {work}: {len(runs)} {what} of {budget} steps in {min(lanes, len(runs))} lanes",
+             f"{'model':<12} {'steps':>15} {'s/step':>7} {'loss':>6}  scored ({scored_as}, %)"]
     for name in ["untrained", *state]:
         p = state.get(name, Progress())
         trained = "–" if name == "untrained" else f"{p.step} / {budget}"
         pace = "–" if p.seconds_per_step is None else f"{p.seconds_per_step:.2f}"
         loss = "–" if p.loss is None else f"{p.loss:.1f}"
-        scored = [f"{label} {_pct(_at(json.loads(metrics_path(work, name, label).read_text()), 'part_map', '@50'), 2)}"
+        scored = [f"{label} {_pct(_at(json.loads(metrics_path(work, name, label).read_text()), *headline(label)), 2)}"
                   for label in score_labels(plan) if metrics_path(work, name, label).exists()]
         lines.append(f"{name:<12} {trained:>15} {pace:>7} {loss:>6}  {', '.join(scored) or '–'}")
     known = [p.seconds_per_step for p in state.values() if p.seconds_per_step]
@@ -507,13 +583,14 @@ def next_point(plan: Plan, runs: list[Run], state: dict, lanes: int, paces: dict
     return [f"next point of the curve, every model at {k} steps: {', '.join(parts)}, then their scores"]
 
 
-def done_steps(cfg, work: Path, runs: list[Run], labels: tuple[str, ...]) -> int:
+def done_steps(cfg, plan: Plan, work: Path, runs: list[Run]) -> int:
     """How many of the runs' steps are done (the progress bar of the lanes)."""
     count = 0
     for run in runs:
         out = work / "runs" / run.name
-        count += finished(out / "seg", cfg.segment.train.max_steps) + finished(out, cfg.train.max_steps)
-        count += sum(metrics_path(work, run.name, label).exists() for label in labels)
+        count += finished(out / "seg", cfg.segment.train.max_steps)
+        count += 0 if plan.segment_only else finished(out, cfg.train.max_steps)
+        count += sum(metrics_path(work, run.name, label).exists() for label in score_labels(plan))
     return count
 
 
@@ -525,15 +602,15 @@ def scores_so_far(plan: Plan, work: Path, runs: list[Run]) -> dict:
     table = {}
     for name, n in [("untrained", 0), *((r.name, r.n) for r in runs)]:
         row = {"frames": n}
-        for label in SCORES:
+        for label in SEG_SCORES if plan.segment_only else SCORES:
             if metrics_path(work, name, label).exists():
                 row[label] = json.loads(metrics_path(work, name, label).read_text())
         for k in plan.snapshots if n else ():
             done = metrics_path(work, name, Scoring.snapshot(k).label)
             if done.exists():
                 row.setdefault("curve", {})[str(k)] = json.loads(done.read_text())
-        if name != "untrained" and finished(work / "runs" / name, cfg.train.max_steps):
-            row.update(training_stats(work / "runs" / name))
+        if name != "untrained" and finished(plan.trained(work, name), plan.budget(cfg)):
+            row.update(training_stats(plan.trained(work, name)))
         if len(row) > 1:
             table[name] = row
     return table
@@ -573,6 +650,18 @@ def _score(job: Job, name: str, n: int, seg: Path) -> dict:
     return row
 
 
+def _score_masks(job: Job, name: str, n: int, seg: Path) -> dict:
+    """A segmentation model's masks on the test split and on its own first frames: ``refmodel
+    predict --oracle`` (the ground truth's parts, only the mask is the model's), then eval's mask IoU."""
+    row = {}
+    own = min(job.plan.train_frames, n) if n else job.plan.train_frames
+    for sc in (Scoring("seg_test", "test", "predicted"), Scoring("seg_train", "train", "predicted", own)):
+        done = metrics_path(job.work, name, sc.label)
+        job.steps.run(f"eval-{name}-{sc.label}", _predict_and_eval(job, name, sc, seg), done)
+        row[sc.label] = json.loads(done.read_text())
+    return row
+
+
 def _score_snapshot(job: Job, name: str, k: int, seg: Path, counted: bool = True) -> dict | None:
     """The test split's scores of a run's checkpoint at step ``k``; None where it was not kept
     (trained before --snapshots asked for it)."""
@@ -596,7 +685,8 @@ def _predict_and_eval(job: Job, name: str, sc: Scoring, seg: Path) -> list[list]
 
     ckpt = job.run_dir(name) / "checkpoint.pt"
     ckpt = snapshot_path(ckpt, sc.step) if sc.step else ckpt
-    return [["refmodel", "predict", "--checkpoint", ckpt, "--seg-checkpoint", seg,
+    model = ["--oracle"] if sc.label in SEG_SCORES else ["--checkpoint", ckpt]
+    return [["refmodel", "predict", *model, "--seg-checkpoint", seg,
              "--mask", sc.mask, "--data", data, "--split", split, "--out", pred, "--no-progress", *some,
              *job.plan.predict_overrides],
             ["refmodel", "eval", "--data", data, "--pred", pred, "--split", split, "--out", ev, "--name",
@@ -612,10 +702,13 @@ def write_report(table: dict, work: Path, report: Path, plan: Plan) -> list[Path
     images = report / "images"
     images.mkdir(parents=True, exist_ok=True)
     md = report / "FITNESS.md"
+    if plan.segment_only:
+        return write_segment_report(table, md, images / "fitness-segment.png")
     plot, sheet, curve = (images / f"fitness{plan.tag}{end}" for end in (".png", "-predictions.jpg", "-curve.png"))
     written = [md]
     if any("test" in r for name, r in table.items() if name != "untrained"):  # else an empty plot, under way
-        _plot(table, plot, plan)
+        _plot(table, plot, f"cpu-small: unseen test models and own frames{f', {plan.steps} steps' if plan.steps else ''}",
+              DETECTOR_SERIES)
         written.append(plot)
     if plan.snapshots:
         _plot_curve(table, curve, plan)
@@ -625,6 +718,43 @@ def write_report(table: dict, work: Path, report: Path, plan: Plan) -> list[Path
         written.append(sheet)
     _tables(table, md, plot, sheet, curve if plan.snapshots else None, plan)
     return written
+
+
+def write_segment_report(table: dict, md: Path, plot: Path) -> list[Path]:
+    """--segment-only's table, verdict and plot: the masks' scores of every model."""
+    head = ("| model | training frames | test mask IoU | precision | recall | own training frames mask IoU "
+            "| segmentation steps | training wall time |")
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    for name, r in table.items():
+        m = r.get("seg_test", {}).get("mask", {})
+        wall = f"{r['train_seconds'] / 60:.1f} min" if "train_seconds" in r else "–"
+        lines.append(f"| {name} | {r['frames']} | {_pct(m.get('iou'))} | {_pct(m.get('precision'))} "
+                     f"| {_pct(m.get('recall'))} | {_pct(_at(r, 'seg_train', 'mask', 'iou'))} "
+                     f"| {r.get('steps', 1 if name == 'untrained' else '–')} | {wall} |")
+    written = [md]
+    if any("seg_test" in r for name, r in table.items() if name != "untrained"):
+        _plot(table, plot, "the segmentation model: unseen test models and own frames", SEGMENT_SERIES, log=False)
+        written.append(plot)
+    body = "\n".join([*lines, "", *verdict(table, _seg_iou, "test mask IoU", with_targets=False)])
+    _put_block(md, "fitness segment table", body, [("mask IoU against training frames", plot)],
+               "## The segmentation model alone")
+    return written
+
+
+def _put_block(md: Path, marker: str, body: str, pictures: list[tuple[str, Path]], heading: str) -> None:
+    """``body`` between the markers in ``md``, the rest of the file kept; a file without them gets
+    ``heading``, the block and the pictures drawn so far at its end."""
+    text = md.read_text() if md.exists() else ""
+    start, end = f"<!-- {marker} -->", f"<!-- /{marker} -->"
+    block = f"{start}\n{body}\n{end}"
+    drawn = [(alt, f.name) for alt, f in pictures if f.exists()]
+    if start in text and end in text:
+        new = "".join(f"\n\n![{alt}](images/{name})" for alt, name in drawn if f"(images/{name})" not in text)
+        text = text[: text.index(start)] + block + new + text[text.index(end) + len(end):]
+    else:
+        links = "\n\n".join(f"![{alt}](images/{name})" for alt, name in drawn)
+        text = f"{text.rstrip()}\n\n{heading}\n\n{block}\n\n{links}\n" if text else f"# Consumer fitness\n\n{block}\n\n{links}\n"
+    md.write_text(text)
 
 
 def _pct(v, digits: int = 1) -> str:
@@ -667,25 +797,11 @@ def _tables(table: dict, md: Path, plot: Path, sheet: Path, curve: Path | None, 
         lines.append(f"| paper Table 1, {name} (reference only) | 20,000 | – | – | – | – | – | {_pct(ref['fscore@80'])} "
                      f"| {_pct(ref['cd@5'])} | {_pct(ref['iou@25'])} | – | – | – | – | – | – | – | – | – |")
     body = "\n".join([*lines, "", *verdict(table), *curve_lines(table, plan)])
-    text = md.read_text() if md.exists() else ""
-    start, end = f"<!-- fitness table{plan.tag} -->", f"<!-- /fitness table{plan.tag} -->"
-    block = f"{start}\n{body}\n{end}"
-    pictures = []  # each once it is drawn: the plot with a trained model's end scores, the sheet at the run's end
-    if plot.exists():
-        pictures.append(("test mAP against training frames", plot.name))
-    if sheet.exists():
-        pictures.append(("predictions", sheet.name))
-    if curve:
-        pictures.append(("test mAP against detector steps", curve.name))
-    if start in text and end in text:
-        new = "".join(f"\n\n![{alt}](images/{name})" for alt, name in pictures if f"(images/{name})" not in text)
-        text = text[: text.index(start)] + block + new + text[text.index(end) + len(end):]
-    else:
-        links = "\n\n".join(f"![{alt}](images/{name})" for alt, name in pictures)
-        budget = f"{plan.steps} detector steps" if plan.steps else "the model config's step budget"
-        head = f"{text.rstrip()}\n\n## Trained for {budget}" if text else "# Consumer fitness"
-        text = f"{head}\n\n{block}\n\n{links}\n"
-    md.write_text(text)
+    # each picture once it is drawn: the plot with a trained model's end scores, the sheet at the run's end
+    pictures = [("test mAP against training frames", plot), ("predictions", sheet)]
+    pictures += [("test mAP against detector steps", curve)] if curve else []
+    budget = f"{plan.steps} detector steps" if plan.steps else "the model config's step budget"
+    _put_block(md, f"fitness table{plan.tag}", body, pictures, f"## Trained for {budget}")
 
 
 def budget_of(table: dict, plan: Plan) -> int:
@@ -736,18 +852,22 @@ def _test_map(r: dict):
     return _at(r, "test", "part_map", "@50")
 
 
-def verdict(table: dict) -> list[str]:
-    """Whether the run shows issue 29's claim, in words: test part mAP@50 rises from each size to the
-    next by more than the widest spread of a size's seeds, and every seed of the largest size is
-    above untrained by more than that spread. Then the largest run's targets."""
-    sizes = by_size(table, _test_map)
+def _seg_iou(r: dict):
+    return _at(r, "seg_test", "mask", "iou")
+
+
+def verdict(table: dict, get=_test_map, what: str = "test part mAP@50", with_targets: bool = True) -> list[str]:
+    """Whether the run shows issue 29's claim, in words: ``get`` (test part mAP@50) rises from each
+    size to the next by more than the widest spread of a size's seeds, and every seed of the largest
+    size is above untrained by more than that spread. Then the largest run's targets."""
+    sizes = by_size(table, get)
     spreads = [max(v) - min(v) for v in sizes.values() if len(v) > 1]
     if len(sizes) < 2 or not spreads:
         return ["**Claim**: not judged yet: it needs two sizes scored and a size with two seeds."]
     spread, mean = max(spreads), {n: sum(v) / len(v) for n, v in sizes.items()}
     ns = list(mean)
     steps = [mean[b] - mean[a] for a, b in zip(ns, ns[1:])]
-    untrained = _test_map(table.get("untrained", {}))
+    untrained = get(table.get("untrained", {}))
     rises = all(d > spread for d in steps)
     holds = rises and untrained is not None and min(sizes[ns[-1]]) - untrained > spread
     word = f"{'holds' if holds else 'not shown'}**"
@@ -755,10 +875,11 @@ def verdict(table: dict) -> list[str]:
         word = "not judged yet** (the sizes rise; the untrained model is not scored yet)"
     each = "; ".join(f"{n} frames {_pct(mean[n], 2)}" + (f" ({', '.join(_pct(v, 2) for v in sizes[n])})" if len(sizes[n]) > 1 else "")
                      for n in ns)
-    return [f"**Claim** (test part mAP@50 rises with the training frames, each step more than the widest spread of a "
-            f"size's seeds; the largest size above untrained by more than it): **{word}. "
-            f"Percent, mean over seeds (each seed): {each}; steps {', '.join(f'{100 * d:+.2f}' for d in steps)}; "
-            f"spread {_pct(spread, 2)}; untrained {_pct(untrained, 2)}.", "", targets(table, ns[-1])]
+    claim = (f"**Claim** ({what} rises with the training frames, each step more than the widest spread of a "
+             f"size's seeds; the largest size above untrained by more than it): **{word}. "
+             f"Percent, mean over seeds (each seed): {each}; steps {', '.join(f'{100 * d:+.2f}' for d in steps)}; "
+             f"spread {_pct(spread, 2)}; untrained {_pct(untrained, 2)}.")
+    return [claim, "", targets(table, ns[-1])] if with_targets else [claim]
 
 
 def targets(table: dict, n: int) -> str:
@@ -771,17 +892,23 @@ def targets(table: dict, n: int) -> str:
     return f"**Targets** of the {n}-frame run: {'; '.join(cells)}: **{'met' if met else 'not met'}**."
 
 
-def _plot(table: dict, out: Path, plan: Plan) -> None:
+DETECTOR_SERIES = (("test part mAP@50", _test_map),
+                   ("test shape mAP CD@5%", lambda r: _at(r, "test", "shape_map", "cd@5")),
+                   ("test part mAP@50, no mask", lambda r: _at(r, "test_bg", "part_map", "@50")),
+                   ("own training frames part mAP@50", lambda r: _at(r, "train", "part_map", "@50")))
+SEGMENT_SERIES = (("test mask IoU", _seg_iou), ("own training frames mask IoU", lambda r: _at(r, "seg_train", "mask", "iou")))
+
+
+def _plot(table: dict, out: Path, title: str, series, log: bool = True) -> None:
+    """``series`` (label, value of a row) against the training frames: a line through each size's
+    mean over its seeds, an x each seed, untrained dotted."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(6, 3.6), dpi=120)
-    for label, get in (("test part mAP@50", _test_map),
-                       ("test shape mAP CD@5%", lambda r: _at(r, "test", "shape_map", "cd@5")),
-                       ("test part mAP@50, no mask", lambda r: _at(r, "test_bg", "part_map", "@50")),
-                       ("own training frames part mAP@50", lambda r: _at(r, "train", "part_map", "@50"))):
+    for label, get in series:
         sizes = by_size(table, get)
         line, = ax.plot(list(sizes), [100 * sum(v) / len(v) for v in sizes.values()], "o-", label=label)
         several = [(n, 100 * v) for n, vs in sizes.items() if len(vs) > 1 for v in vs]
@@ -789,16 +916,17 @@ def _plot(table: dict, out: Path, plan: Plan) -> None:
         if "untrained" in table and get(table["untrained"]) is not None:
             ax.axhline(100 * get(table["untrained"]), color=line.get_color(), ls=":", lw=1)
     ax.set_xscale("log")
-    ax.set_yscale("symlog", linthresh=1.0)  # the test's tenths of a percent beside the own frames' tens
-    ticks = [0, 0.5, 1, 3, 10, 30, 100]
-    ax.set_yticks(ticks, [str(t) for t in ticks])
+    if log:
+        ax.set_yscale("symlog", linthresh=1.0)  # the test's tenths of a percent beside the own frames' tens
+        ticks = [0, 0.5, 1, 3, 10, 30, 100]
+        ax.set_yticks(ticks, [str(t) for t in ticks])
     ax.set_ylim(0, 100)
     ns = sorted({r["frames"] for name, r in table.items() if name != "untrained"})
     ax.set_xticks(ns, [str(n) for n in ns])
     ax.minorticks_off()
     ax.set_xlabel("training frames (line: mean over seeds, x: each seed; dotted: untrained)")
     ax.set_ylabel("%")
-    ax.set_title(f"cpu-small: unseen test models and own frames{f', {plan.steps} steps' if plan.steps else ''}")
+    ax.set_title(title)
     ax.legend(fontsize=7)
     _save(fig, out)
 

@@ -1,4 +1,4 @@
-"""make fitness at tiny size: stopped in its lanes and resumed, every file it writes, its table, and a run that only reads them."""
+"""make fitness at tiny size: stopped in its lanes and resumed, every file it writes, its table, a run that only reads them, and the segmentation models alone."""
 import json
 import subprocess
 import sys
@@ -104,3 +104,27 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     assert (report / "images" / "fitness-4steps.png").exists() and (report / "images" / "fitness-4steps-predictions.jpg").exists()
     assert "| model | training frames | 2 steps | 4 steps |" in both and "\nAt 2 steps: **Claim**" in both
     assert "(images/fitness-4steps-curve.png)" in both and (report / "images" / "fitness-4steps-curve.png").exists()
+    # the segmentation models alone, two seeds a size, on the same frames: their masks scored, their own table and plot
+    seg = tmp_path / "seg"
+    seg_cmd = [*cmd[:4], str(seg), *cmd[5:], "--data", str(work / "data"), "--segment-only", "--seeds", "2"]
+    r = subprocess.run(seg_cmd, cwd=REPO, capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    masks = json.loads((seg / "fitness-segment.json").read_text())
+    assert list(masks) == ["untrained", "n2", "n2-seed1", "n4", "n4-seed1"]
+    for name, row in masks.items():
+        assert row["seg_test"]["mask"]["source"] == "predicted" and 0 <= row["seg_test"]["mask"]["iou"] <= 1, name
+        assert row["seg_train"]["frames"] == 2 and not (seg / "runs" / name / "checkpoint.pt").exists()
+    assert not (seg / "data").exists() and all((seg / "runs" / n / "seg" / "checkpoint.pt").exists() for n in masks)
+    final = (report / "FITNESS.md").read_text()
+    assert final.startswith(both.rstrip()) and "## The segmentation model alone" in final
+    assert final.count("<!-- fitness segment table -->") == 1 and "| n4-seed1 | 4 | " in final
+    assert "**Claim** (test mask IoU rises" in final and "(images/fitness-segment.png)" in final
+    with Image.open(report / "images" / "fitness-segment.png") as im:
+        assert im.width > 100 and im.height > 100
+    r = subprocess.run([*seg_cmd, "--status"], cwd=REPO, capture_output=True, text=True, env=env)
+    lines = r.stdout.splitlines()
+    assert lines[0].endswith(": 4 segmentation models of 3 steps in 2 lanes") and "mask IoU" in lines[1], lines
+    assert all(" 3 / 3 " in x and "seg_test " in x for x in lines[3:7]), lines
+    r = subprocess.run([*seg_cmd, "--steps", "4"], cwd=REPO, capture_output=True, text=True, env=env)
+    assert r.returncode != 0 and r.stderr.strip() == ("fitness: --steps, --snapshots and --no-bg are the detector's; "
+                                                      "--segment-only trains none"), r.stderr
