@@ -1,12 +1,21 @@
 """``python -m benchmarks [section ...]``: the generator's sections (scene, render, memory,
 shapes; benchmarks/generator.py), or ``model ...`` for the reference model (benchmarks/model.py)."""
+import signal
 import sys
 
-if sys.argv[1:2] == ["model"]:
-    from .model import main
 
-    sys.exit(main(sys.argv[2:]))
+def run() -> int:
+    if sys.argv[1:2] == ["model"]:
+        from .model import main
 
-from .generator import main
+        return main(sys.argv[2:])
+    from .generator import main
 
-sys.exit(main())
+    return main()
+
+
+try:
+    sys.exit(run())
+except KeyboardInterrupt:  # Ctrl-C: a measurement in the foreground keeps nothing that a rerun needs
+    print("benchmarks: stopped by SIGINT before its figures; run it again", file=sys.stderr)
+    sys.exit(128 + signal.SIGINT)

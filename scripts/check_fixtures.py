@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import tempfile
 import time
@@ -80,6 +81,7 @@ def main(argv=None) -> int:
     p.add_argument("overrides", nargs="*", metavar="key.sub=value")
     a = p.parse_args(argv)
     from datagen.config import ConfigError
+    from datagen.stopping import Stopped
 
     try:
         w, h = (int(x) for x in a.size.lower().split("x"))
@@ -91,6 +93,11 @@ def main(argv=None) -> int:
         return run(out, a.frames, (w, h), a.overrides, progress=not a.no_progress)
     except ConfigError as e:  # --frames, --size or an override out of range: the config's one line
         raise SystemExit(str(e)) from None
+    except (Stopped, KeyboardInterrupt) as e:  # a stop signal in generate (which takes them) or elsewhere (Ctrl-C)
+        stop = e if isinstance(e, Stopped) else Stopped(signal.SIGINT)
+        print(f"check_fixtures: stopped by {stop.name}; run it again to check (its frames so far are in {out})",
+              file=sys.stderr)
+        return stop.exit_code
 
 
 if __name__ == "__main__":

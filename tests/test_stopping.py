@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import REPO
+from conftest import REPO, needs_fixtures
 from test_scale import CONFIG, assert_same_dataset, datagen, no_leftovers
 
 pytestmark = pytest.mark.heavy
@@ -348,6 +348,31 @@ def test_a_stop_signal_while_the_last_checkpoint_is_written_still_stops_the_trai
     assert sent and e.value.step == 1 and e.value.exit_code == 143
     assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)["step"] == 1
     assert signal.getsignal(signal.SIGTERM) is before
+
+
+def test_ctrl_c_in_a_benchmark_is_one_line_not_a_traceback(tmp_path):
+    """SIGINT (Ctrl-C) while ``python -m benchmarks model`` measures: one line, exit 130, nothing left running."""
+    args = ["model", "--configs", "cpu-tiny", "--batches", "1", "--steps", "100000", "--profile", "",
+            "--data", tmp_path / "no-dataset"]
+    r, rep = launched(tmp_path, args, command=("benchmarks",), signal_after=("INT", "12"))
+    assert rep["rc"] == 130 and not rep["killed"] and not rep["seen"], (rep, r.stderr[-2000:])
+    assert r.stderr.strip() == "benchmarks: stopped by SIGINT before its figures; run it again", r.stderr[-2000:]
+
+
+@needs_fixtures
+def test_ctrl_c_in_the_fixture_check_is_one_line_and_leaves_nothing_running(tmp_path):
+    """SIGINT (Ctrl-C) once ``scripts/check_fixtures.py`` has written its first scene: generate takes it,
+    and the check ends in one line naming where its frames are, exit 130, every process gone."""
+    out = tmp_path / "check"
+    report = tmp_path / "launch.json"
+    cmd = [sys.executable, LAUNCH, str(report), "15", "--signal", "INT", "--after", str(out / "dataset" / "trainval" / "*"),
+           "--", sys.executable, str(REPO / "scripts" / "check_fixtures.py"), "--out", str(out), "--frames", "1",
+           "--size", "64x36", "--no-progress"]
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+    rep = json.loads(report.read_text())
+    assert rep["rc"] == 130 and not rep["killed"], (rep, r.stderr[-2000:])
+    assert "Traceback" not in r.stderr and r.stderr.strip().splitlines()[-1] == (
+        f"check_fixtures: stopped by SIGINT; run it again to check (its frames so far are in {out})"), r.stderr[-2000:]
 
 
 def test_ctrl_c_in_refmodel_predict_is_one_line_and_the_same_command_then_predicts_every_frame(tiny_dataset,
