@@ -233,7 +233,8 @@ def parse(argv) -> argparse.Namespace:
                                   "frames with another --steps")
     p.add_argument("--own-frames", type=int, help="how many of its own training frames each model is scored on "
                                                   "(default 60)")
-    p.add_argument("--steps", type=int, help="the detector's step budget (default: the model config's train.max_steps)")
+    p.add_argument("--steps", type=int, help="the detector's step budget (default: the model config's train.max_steps); "
+                                             "with --segment-only, the segmentation model's (segment.train.max_steps)")
     p.add_argument("--seeds", type=int, default=1,
                    help="seeds of every size (default 1: one, and a second for the largest); the claim's spread is "
                         "the widest of a size's seeds")
@@ -269,8 +270,8 @@ def parse(argv) -> argparse.Namespace:
         raise SystemExit(f"fitness: --snapshots {a.snapshots}: must be steps, comma-separated (6000,12000)") from None
     if any(k < 1 for k in a.snapshots):
         raise SystemExit(f"fitness: --snapshots {','.join(map(str, a.snapshots))}: steps must be at least 1")
-    if a.segment_only and (a.steps or a.snapshots or a.no_bg):
-        raise SystemExit("fitness: --steps, --snapshots and --no-bg are the detector's; --segment-only trains none")
+    if a.segment_only and (a.snapshots or a.no_bg):
+        raise SystemExit("fitness: --snapshots and --no-bg are the detector's; --segment-only trains none")
     return a
 
 
@@ -282,7 +283,7 @@ def plan_of(a: argparse.Namespace) -> Plan:
         plan.train_frames = a.own_frames
     if a.steps is not None:
         plan.steps = a.steps
-        plan.model_overrides.append(f"train.max_steps={a.steps}")
+        plan.model_overrides.append(f"{'segment.' if a.segment_only else ''}train.max_steps={a.steps}")
     plan.seeds = a.seeds
     plan.segment_only = a.segment_only
     if a.snapshots:
@@ -703,7 +704,7 @@ def write_report(table: dict, work: Path, report: Path, plan: Plan) -> list[Path
     images.mkdir(parents=True, exist_ok=True)
     md = report / "FITNESS.md"
     if plan.segment_only:
-        return write_segment_report(table, md, images / "fitness-segment.png")
+        return write_segment_report(table, md, images / f"fitness-segment{plan.tag}.png", plan)
     plot, sheet, curve = (images / f"fitness{plan.tag}{end}" for end in (".png", "-predictions.jpg", "-curve.png"))
     written = [md]
     if any("test" in r for name, r in table.items() if name != "untrained"):  # else an empty plot, under way
@@ -720,7 +721,7 @@ def write_report(table: dict, work: Path, report: Path, plan: Plan) -> list[Path
     return written
 
 
-def write_segment_report(table: dict, md: Path, plot: Path) -> list[Path]:
+def write_segment_report(table: dict, md: Path, plot: Path, plan: Plan) -> list[Path]:
     """--segment-only's table, verdict and plot: the masks' scores of every model."""
     head = ("| model | training frames | test mask IoU | precision | recall | own training frames mask IoU "
             "| segmentation steps | training wall time |")
@@ -733,11 +734,13 @@ def write_segment_report(table: dict, md: Path, plot: Path) -> list[Path]:
                      f"| {r.get('steps', 1 if name == 'untrained' else '–')} | {wall} |")
     written = [md]
     if any("seg_test" in r for name, r in table.items() if name != "untrained"):
-        _plot(table, plot, "the segmentation model: unseen test models and own frames", SEGMENT_SERIES, log=False)
+        budget = f", {plan.steps} steps" if plan.steps else ""
+        _plot(table, plot, f"the segmentation model: unseen test models and own frames{budget}", SEGMENT_SERIES,
+              log=False)
         written.append(plot)
     body = "\n".join([*lines, "", *verdict(table, _seg_iou, "test mask IoU", with_targets=False)])
-    _put_block(md, "fitness segment table", body, [("mask IoU against training frames", plot)],
-               "## The segmentation model alone")
+    _put_block(md, f"fitness segment table{plan.tag}", body, [("mask IoU against training frames", plot)],
+               f"## The segmentation model alone{f', {plan.steps} steps' if plan.steps else ''}")
     return written
 
 

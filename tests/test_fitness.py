@@ -125,6 +125,17 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     lines = r.stdout.splitlines()
     assert lines[0].endswith(": 4 segmentation models of 3 steps in 2 lanes") and "mask IoU" in lines[1], lines
     assert all(" 3 / 3 " in x and "seg_test " in x for x in lines[3:7]), lines
-    r = subprocess.run([*seg_cmd, "--steps", "4"], cwd=REPO, capture_output=True, text=True, env=env)
-    assert r.returncode != 0 and r.stderr.strip() == ("fitness: --steps, --snapshots and --no-bg are the detector's; "
+    r = subprocess.run([*seg_cmd, "--snapshots", "2"], cwd=REPO, capture_output=True, text=True, env=env)
+    assert r.returncode != 0 and r.stderr.strip() == ("fitness: --snapshots and --no-bg are the detector's; "
                                                       "--segment-only trains none"), r.stderr
+    # another segmentation budget: its own table and plot beside the first
+    seg4 = [*cmd[:4], str(tmp_path / "seg4"), *cmd[5:], "--data", str(work / "data"), "--segment-only", "--seeds", "2",
+            "--steps", "4"]
+    r = subprocess.run(seg4, cwd=REPO, capture_output=True, text=True, env=env)
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert [row.get("steps") for row in json.loads((tmp_path / "seg4" / "fitness-segment.json").read_text()).values()] \
+        == [None, 4, 4, 4, 4]
+    four = (report / "FITNESS.md").read_text()
+    assert four.startswith(final.rstrip()) and "## The segmentation model alone, 4 steps" in four
+    assert four.count("<!-- fitness segment table-4steps -->") == 1 and "(images/fitness-segment-4steps.png)" in four
+    assert (report / "images" / "fitness-segment-4steps.png").exists()
