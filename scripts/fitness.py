@@ -735,8 +735,7 @@ def write_segment_report(table: dict, md: Path, plot: Path, plan: Plan) -> list[
     written = [md]
     if any("seg_test" in r for name, r in table.items() if name != "untrained"):
         budget = f", {plan.steps} steps" if plan.steps else ""
-        _plot(table, plot, f"the segmentation model: unseen test models and own frames{budget}", SEGMENT_SERIES,
-              log=False)
+        _plot(table, plot, f"segmentation model{budget}: unseen test models, own frames", SEGMENT_SERIES, log=False)
         written.append(plot)
     body = "\n".join([*lines, "", *verdict(table, _seg_iou, "test mask IoU", with_targets=False)])
     _put_block(md, f"fitness segment table{plan.tag}", body, [("mask IoU against training frames", plot)],
@@ -929,7 +928,7 @@ def _plot(table: dict, out: Path, title: str, series, log: bool = True) -> None:
     ax.minorticks_off()
     ax.set_xlabel("training frames (line: mean over seeds, x: each seed; dotted: untrained)")
     ax.set_ylabel("%")
-    ax.set_title(title)
+    ax.set_title(title, fontsize=10)
     ax.legend(fontsize=7)
     _save(fig, out)
 
