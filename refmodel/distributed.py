@@ -10,6 +10,7 @@ torch's runs on GPUs only.
 from __future__ import annotations
 
 import os
+import time
 import warnings
 from dataclasses import dataclass
 
@@ -61,9 +62,14 @@ class Processes:
 
     def close(self) -> None:
         """Leave the group together (a process that leaves while another still writes its
-        checkpoint leaves that one waiting in the group's shutdown)."""
+        checkpoint leaves that one waiting in the group's shutdown). After the barrier, a pause
+        that lets go of the GIL: a gloo worker thread takes it to drop the barrier's work, and the
+        group's destructor joins those threads holding it. Without the pause, a rank can deadlock
+        there for good (seen in CI: the main thread in std::thread::join, a pt_gloo_runloop
+        thread in PyEval_AcquireThread)."""
         if self.world > 1 and dist.is_initialized():
             dist.barrier()
+            time.sleep(0.2)
             dist.destroy_process_group()
 
 

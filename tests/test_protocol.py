@@ -5,6 +5,7 @@ import pickle
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -176,14 +177,40 @@ def test_two_gloo_processes_and_accumulation_give_the_gradients_of_one_batch(tin
     assert rel(g["single"], g["single-eval"]) > 0.01  # batch norm's statistics matter: the test can fail
 
 
+def torchrun(args: list[str], timeout: float = 300) -> subprocess.CompletedProcess:
+    """``torchrun --standalone --nproc-per-node 2 ARGS``. One that does not end in ``timeout`` fails
+    the test with every rank's Python stacks (faulthandler, on SIGABRT), so a hang shows where it is."""
+    import os
+    import signal
+
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", *args]
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env={**os.environ, "PYTHONFAULTHANDLER": "1"})
+    try:
+        out, err = proc.communicate(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            try:
+                pid, ppid = int(stat.parent.name), int(stat.read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError):
+                continue
+            if ppid == proc.pid:
+                os.kill(pid, signal.SIGABRT)  # the rank's faulthandler writes its stacks to the shared stderr
+        try:
+            out, err = proc.communicate(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            out, err = proc.communicate()
+        pytest.fail(f"torchrun did not end in {timeout:.0f} s; its output and the ranks' stacks:\n{out[-2000:]}\n{err[-8000:]}")
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+
+
 @pytest.mark.heavy
 def test_torchrun_trains_two_processes_with_one_checkpoint_and_log(tiny_dataset, tmp_path):
     common = ["--config", TINY, "--data", tiny_dataset, "--no-progress", "train.split=trainval", "train.max_steps=2",
               "train.log_every=1", "model.enc_dropout=0", "model.dec_dropout=0", "model.mlp_dropout=0",
               "data.points=512", "data.shape_points=512"]
-    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2", "-m",
-                        "refmodel", "train", "--out", str(tmp_path / "two"), "train.batch=2", *map(str, common)],
-                       cwd=REPO, capture_output=True, text=True, timeout=600)
+    r = torchrun(["-m", "refmodel", "train", "--out", str(tmp_path / "two"), "train.batch=2", *map(str, common)])
     assert r.returncode == 0, r.stderr[-3000:]
     assert r.stdout.count("trained 2 steps") == 1  # the first process speaks for both
     r = refmodel("train", "--out", tmp_path / "one", "train.batch=4", *common)
