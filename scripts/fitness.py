@@ -732,14 +732,13 @@ def write_segment_report(table: dict, md: Path, plot: Path, plan: Plan) -> list[
         lines.append(f"| {name} | {r['frames']} | {_pct(m.get('iou'))} | {_pct(m.get('precision'))} "
                      f"| {_pct(m.get('recall'))} | {_pct(_at(r, 'seg_train', 'mask', 'iou'))} "
                      f"| {r.get('steps', 1 if name == 'untrained' else '–')} | {wall} |")
-    written = [md]
+    written, budget = [md], f", {plan.steps} steps" if plan.steps else ""
     if any("seg_test" in r for name, r in table.items() if name != "untrained"):
-        budget = f", {plan.steps} steps" if plan.steps else ""
         _plot(table, plot, f"segmentation model{budget}: unseen test models, own frames", SEGMENT_SERIES, log=False)
         written.append(plot)
     body = "\n".join([*lines, "", *verdict(table, _seg_iou, "test mask IoU", with_targets=False)])
     _put_block(md, f"fitness segment table{plan.tag}", body, [("mask IoU against training frames", plot)],
-               f"## The segmentation model alone{f', {plan.steps} steps' if plan.steps else ''}")
+               f"## The segmentation model alone{budget}")
     return written
 
 
