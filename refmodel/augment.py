@@ -2,7 +2,9 @@
 
 - depth noise in the style of Dex-Net 2.0: a multiplicative Gamma(k, 1/k) factor per image
   and correlated Gaussian noise (i.i.d. on a grid ``gp_rescale`` times coarser than the
-  image, upsampled bicubically), on pixels with depth only;
+  image, upsampled bicubically), on pixels with depth only. The factor scales every lifted
+  point about the camera centre (3.2% standard deviation: 13 cm at 4 m), so it is returned
+  and the targets are scaled with it (data.py); the correlated noise (millimetres) is not;
 - foreground-mask noise: border pixels displaced by a few pixels, then successive random
   dilations and erosions (as an inferred mask would be);
 - colour as 3DETR (from VoteNet's SUN RGB-D code): per-channel brightness and shift,
@@ -18,16 +20,18 @@ from scipy.spatial.transform import Rotation
 
 
 def dexnet_depth_noise(depth: np.ndarray, rng: np.random.Generator, gamma_shape: float, sigma: float,
-                       rescale: float) -> np.ndarray:
+                       rescale: float) -> tuple[np.ndarray, float]:
+    """The noised depth and its multiplicative factor (the map x -> factor x of the lifted cloud)."""
     valid = depth > 0
-    out = depth * rng.gamma(gamma_shape, 1.0 / gamma_shape)
+    factor = float(rng.gamma(gamma_shape, 1.0 / gamma_shape))
+    out = depth * factor
     if sigma > 0:
         H, W = depth.shape
         gh, gw = max(2, int(np.ceil(H / rescale))), max(2, int(np.ceil(W / rescale)))
         grid = rng.normal(0.0, sigma, (gh, gw))
         field = ndimage.zoom(grid, (H / gh, W / gw), order=3)[:H, :W]
         out = out + field
-    return np.where(valid, np.maximum(out, 1e-3), 0.0).astype(np.float32)
+    return np.where(valid, np.maximum(out, 1e-3), 0.0).astype(np.float32), factor
 
 
 def noisy_mask(mask: np.ndarray, rng: np.random.Generator, shift: int = 3, fraction: float = 0.5,

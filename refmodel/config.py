@@ -45,8 +45,8 @@ class DataConfig(_Strict):
     points: int = Field(32768, ge=64, description="N_P: points lifted from the RGBD frame")
     mask: Literal["predicted", "none", "gt"] = Field("predicted", description=(
         "the test cloud's foreground: the segmentation model's mask ('Ours'), every valid depth pixel ('Ours-BG'), "
-        "or the ground-truth mask of the non-ignored instances (an upper bound, never the paper's row); training "
-        "lifts the noised ground-truth mask for predicted and gt, the whole frame for none"))
+        "or the segmentation model's target, every object pixel (an upper bound, never the paper's row); training "
+        "lifts that target, noised, for predicted and gt, the whole frame for none"))
     occupancy_points: int = Field(128, ge=4, description="occupancy samples per part, drawn on the fly")
     shape_points: int = Field(512, ge=8, description="input points per part for the shape decoder")
     workers: int = Field(0, ge=0, le=64)

@@ -127,9 +127,9 @@ class FrameDataset(torch.utils.data.Dataset):
         d, aug = self.cfg.data, self.cfg.data.augment
         rng = np.random.default_rng([self.cfg.seed, self.epoch if self.train else 0, i])
         frame = self.load(self.refs[i])
-        depth = frame.depth
+        depth, factor = frame.depth, 1.0
         if self.train and aug.depth_noise:
-            depth = dexnet_depth_noise(depth, rng, aug.gamma_shape, aug.gp_sigma, aug.gp_rescale)
+            depth, factor = dexnet_depth_noise(depth, rng, aug.gamma_shape, aug.gp_sigma, aug.gp_rescale)
         mask = self.foreground(frame, i, rng)
         pts, pix = frame.lift(depth, mask)
         if len(pts) == 0:
@@ -139,7 +139,8 @@ class FrameDataset(torch.utils.data.Dataset):
         rgb = frame.rgb[pix[:, 0], pix[:, 1]].astype(np.float64) / 255.0
         if self.train and aug.color:
             rgb = color_jitter(rgb, rng)
-        t = frame_targets(frame)
+        # the depth factor scales the lifted cloud about the camera centre: the targets with it
+        _, t = transform(np.zeros((0, 3)), frame_targets(frame), np.eye(3), factor, np.zeros(3))
         if self.train:
             R, k = rigid_scale(rng, frame.up, aug.rotate_deg, aug.scale)
         else:
@@ -159,38 +160,41 @@ class FrameDataset(torch.utils.data.Dataset):
         t["occ_points"], t["occ"], t["has_occ"] = occ_pts, occ, has_occ
         return {"xyz": pts.astype(np.float32), "features": (rgb - 0.5).astype(np.float32), "targets": t,
                 "offset": pivot.astype(np.float32), "scale": np.float32(k), "rotation": R.astype(np.float32),
-                "index": i, "pixels": pix}
+                "depth_factor": np.float32(factor), "index": i, "pixels": pix}
 
 
     def foreground(self, frame: Frame, i: int, rng: np.random.Generator) -> np.ndarray | None:
-        """The pixels to lift (None: every valid depth pixel). Training: the ground-truth mask of
-        the non-ignored instances with the paper's mask noise (``none``: the whole frame); test:
+        """The pixels to lift (None: every valid depth pixel). Training: the segmentation model's
+        target (``object_mask``) with the paper's mask noise (``none``: the whole frame); test:
         ``test_mask``."""
         source = self.cfg.data.mask
         if source == "none":
             return None
         if self.train:
-            mask = ground_truth_mask(frame)
+            mask = object_mask(frame)
             return noisy_mask(mask, rng) if self.cfg.data.augment.mask_noise else mask
         if source == "predicted" and self.masks is None:
             raise DataError("data.mask is predicted but no segmentation model was given (--seg-checkpoint)")
         return test_mask(frame, source, self.masks(frame, self.refs[i]) if source == "predicted" else None)
 
 
-def ground_truth_mask(frame: Frame) -> np.ndarray:
-    """The pixels of the frame's non-ignored instances."""
-    return np.isin(frame.instance, [inst.id for inst in frame.instances if not inst.ignored])
+def object_mask(frame: Frame) -> np.ndarray:
+    """The one foreground: every object pixel, ignored (occluded or truncated) instances included.
+    The segmentation model is taught it, the detector trains on clouds lifted from it (noised), and
+    ``gt`` at test time is it: the detector meets at test what it was trained on, whichever mask
+    gives it. Parts of ignored instances are targets without a loss (criterion.py)."""
+    return frame.instance > 0
 
 
 def test_mask(frame: Frame, source: str, predicted: np.ndarray | None = None) -> np.ndarray:
     """The foreground a test cloud is lifted from: ``none`` every valid depth pixel, ``gt`` the
-    non-ignored instances' pixels (an upper bound: it also tells which instances are ignored),
-    ``predicted`` the segmentation model's mask."""
+    segmentation model's target (``object_mask``: a perfect segmentation model, the upper bound of
+    ``predicted``), ``predicted`` the segmentation model's mask."""
     if source == "none":
         return frame.depth > 0
     if source == "predicted":
         return predicted
-    return ground_truth_mask(frame)
+    return object_mask(frame)
 
 
 def collate(samples: list[dict]) -> dict:
@@ -216,8 +220,8 @@ def to_device(batch: dict, device) -> dict:
 
 class SegmentDataset(torch.utils.data.Dataset):
     """Frames for the segmentation model: the network input (RGB + depth with the paper's depth
-    noise in training, random horizontal flips) and its target, the foreground -- every object
-    pixel, ignored instances included -- as the fraction of each input pixel it covers."""
+    noise in training, random horizontal flips) and its target, ``object_mask`` (every object
+    pixel, ignored instances included), as the fraction of each input pixel it covers."""
 
     def __init__(self, root: str | Path, split: str, cfg: RefConfig, train: bool = True, frames: int | None = None):
         self.ds, self.refs = open_split(root, split, frames)
@@ -235,9 +239,9 @@ class SegmentDataset(torch.utils.data.Dataset):
             frame = self.ds.load(self.refs[i])
         except FrameError as e:
             raise DataError(str(e)) from None
-        depth, rgb, fg = frame.depth, frame.rgb, (frame.instance > 0).astype(np.float32)
+        depth, rgb, fg = frame.depth, frame.rgb, object_mask(frame).astype(np.float32)
         if self.train and aug.depth_noise:
-            depth = dexnet_depth_noise(depth, rng, aug.gamma_shape, aug.gp_sigma, aug.gp_rescale)
+            depth, _ = dexnet_depth_noise(depth, rng, aug.gamma_shape, aug.gp_sigma, aug.gp_rescale)
         if self.train and sc.flip and rng.random() < 0.5:
             depth, rgb, fg = depth[:, ::-1], rgb[:, ::-1], fg[:, ::-1]
         x = network_input(np.ascontiguousarray(rgb), np.ascontiguousarray(depth), sc)

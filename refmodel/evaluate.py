@@ -133,6 +133,8 @@ def mask_scores(ds, refs, pred_root: Path) -> dict | None:
     (every object pixel), pooled over the split's pixels; None where predict wrote no masks."""
     from PIL import Image
 
+    from .data import object_mask
+
     tp = fp = fn = 0
     for ref in refs:
         f = pred_root / frame_key(ref) / MASK_FILE
@@ -143,7 +145,7 @@ def mask_scores(ds, refs, pred_root: Path) -> dict | None:
                 pred = np.asarray(im) > 0
         except (OSError, ValueError) as e:
             raise PredictionError(f"{f}: not a readable PNG ({e.__class__.__name__})") from None
-        gt = ds.load(ref).instance > 0
+        gt = object_mask(ds.load(ref))
         if pred.shape != gt.shape:
             raise PredictionError(f"{f}: mask is {pred.shape[1]}x{pred.shape[0]}, the frame {gt.shape[1]}x{gt.shape[0]}")
         tp, fp, fn = tp + int((pred & gt).sum()), fp + int((pred & ~gt).sum()), fn + int((~pred & gt).sum())

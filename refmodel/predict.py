@@ -2,7 +2,7 @@
 
 The cloud of each frame is lifted from the foreground of ``data.mask``: the segmentation
 model's mask (``predicted``, the paper's "Ours"), every valid depth pixel (``none``,
-"Ours-BG") or the ground-truth mask of the non-ignored instances (``gt``, an upper bound).
+"Ours-BG") or the segmentation model's target, every object pixel (``gt``, an upper bound).
 Each frame folder gets ``prediction.json`` (which names the source), the part meshes and
 ``mask.png``, the mask used, which ``refmodel eval`` scores against the ground truth.
 ``oracle`` writes the ground truth itself (score 1, the dataset's own meshes): the self-check

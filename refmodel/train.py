@@ -211,8 +211,15 @@ class DetectorStep(nn.Module):
 
 
 def train(cfg: RefConfig, data: str | Path, out: str | Path, resume: bool = False, progress: bool = True) -> dict:
-    """The detector on a dataset's ``train.split`` frames."""
+    """The detector on a dataset's ``train.split`` frames; refused where the config's augmentation
+    moves the targets off their points (alignment.py) on its first frames."""
+    from . import alignment
+
     ds = FrameDataset(data, cfg.train.split, cfg, train=True, frames=cfg.train.frames)
+    found = alignment.check(ds, epochs=2, frames=4)
+    if found.share < alignment.REQUIRED:
+        raise DataError(f"config {cfg.name}: its augmentation (data.augment) moves the labels off their points: "
+                        f"{found}, under {100 * alignment.REQUIRED:.0f}% (refmodel/alignment.py); not trained")
     torch.manual_seed(cfg.seed)
     model = PartDetector(cfg.model)
     criterion = Criterion(cfg)
