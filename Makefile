@@ -46,12 +46,15 @@ preview: $(STAMP)
 check-fixtures: $(STAMP)
 	$(BIN)/python scripts/check_fixtures.py
 
-# the detector and the foreground segmentation model (the config's segment section)
+# the detector and the foreground segmentation model (the config's segment section), and the
+# paper's Ours-BG: a detector trained on the whole cloud (data.mask=none)
 train: $(STAMP)
 	$(BIN)/refmodel train --config configs/model/cpu-tiny.yaml --data $(OUT) --out $(RUN) $(TRAIN_ARGS)
 	$(BIN)/refmodel train-seg --config configs/model/cpu-tiny.yaml --data $(OUT) --out $(RUN)/seg $(TRAIN_ARGS)
+	$(BIN)/refmodel train --config configs/model/cpu-tiny.yaml --data $(OUT) --out $(RUN)/bg data.mask=none $(TRAIN_ARGS)
 
-# the test split with each mask source: predicted ('Ours'), none ('Ours-BG'), gt (the upper bound)
+# the test split with each mask source: predicted ('Ours'), none (the masked model without its
+# mask, an extra), gt (the upper bound); then Ours-BG, the model trained and tested without a mask
 eval: $(STAMP)
 	for m in predicted none gt; do \
 	  $(BIN)/refmodel predict --checkpoint $(RUN)/checkpoint.pt --data $(OUT) --split test --mask $$m \
@@ -59,6 +62,9 @@ eval: $(STAMP)
 	  $(BIN)/refmodel eval --data $(OUT) --pred $(RUN)/pred-$$m --split test --out $(RUN)/eval-$$m \
 	    --name "cpu-tiny, $$m" || exit 1; \
 	done
+	$(BIN)/refmodel predict --checkpoint $(RUN)/bg/checkpoint.pt --data $(OUT) --split test --mask none \
+	  --out $(RUN)/pred-bg $(EVAL_ARGS)
+	$(BIN)/refmodel eval --data $(OUT) --pred $(RUN)/pred-bg --split test --out $(RUN)/eval-bg --name "cpu-tiny Ours-BG"
 
 # consumer fitness (docs/FITNESS.md): generate configs/fitness.yaml, train cpu-small on 30 / 120 / 480 frames
 # (and a second seed) in two lanes, score every model on unseen test models; about 3 hours on 2 cores

@@ -2,8 +2,10 @@
 
 In: a dataset, a prediction folder of one of its splits. Out: ``metrics.json`` and
 ``metrics.md``: shape mAP (Table 1), part mAP with the precision of Table 3, the kinematic
-errors of parts matched at 70% (Table 2, OPD's rule), and the foreground mask the clouds were
-lifted from (its source, and its IoU, precision and recall against the ground-truth
+errors of parts matched at 70% (Table 2, OPD's rule), the part error taken apart (finding:
+class-agnostic part mAP and the recall of the proposals before and after fusion; naming: the
+category accuracy of those matches; grouping: the adjusted Rand index of their instances), and
+the foreground mask the clouds were lifted from (its source, and its IoU, precision and recall against the ground-truth
 foreground, every object pixel). Every prediction file is read and checked before anything
 is written (predictions.py): a bad one stops the run with one line.
 """
@@ -17,9 +19,10 @@ import numpy as np
 from datagen.io import box_corners
 
 from .config import CATEGORIES, JOINT_TYPES, MASK_SOURCES
-from .metrics import (FSCORE_DISTANCE, PART_THRESHOLDS, SHAPE_THRESHOLDS, chamfer_fscore, kinematic_errors,
-                      mean_corner_distance, per_category_ap)
-from .predictions import MASK_FILE, PREDICTION_FILE, PredictionError, frame_key, read_prediction
+from .metrics import (FSCORE_DISTANCE, PART_THRESHOLDS, SHAPE_THRESHOLDS, agnostic_ap, box_recall, category_accuracy,
+                      chamfer_fscore, grouping, kinematic_errors, mean_corner_distance, per_category_ap)
+from .predictions import (MASK_FILE, PREDICTION_FILE, PROPOSALS_FILE, PredictionError, frame_key, read_prediction,
+                          read_proposals)
 
 PART_RULE = ("mAP@t: a predicted part matches a ground-truth part when the mean distance of their 8 corresponding "
              "corners is at most t x the ground-truth part's diameter (its box diagonal); docs/REFMODEL.md")
@@ -107,14 +110,14 @@ def load_ground_truth(ds, refs) -> tuple[dict, dict]:
     return parts, instances
 
 
-def load_predictions(pred_root: Path, refs) -> tuple[dict, dict, str]:
+def load_predictions(pred_root: Path, refs) -> tuple[dict, dict, tuple[str, str]]:
     """frame -> predicted parts and frame -> predicted instances (camera frame), and the one mask
-    source the frames were predicted with."""
+    source the frames were predicted with and the one their model was trained on."""
     parts, instances, sources = {}, {}, set()
     for ref in refs:
         key = frame_key(ref)
-        ps, source = read_prediction(pred_root / key / PREDICTION_FILE)
-        sources.add(source)
+        ps, source, trained = read_prediction(pred_root / key / PREDICTION_FILE)
+        sources.add((source, trained))
         for p in ps:
             p["frame"] = key
         parts[key] = ps
@@ -123,8 +126,8 @@ def load_predictions(pred_root: Path, refs) -> tuple[dict, dict, str]:
                            "score": float(np.mean([p["score"] for p in ps if p["instance"] == i])),
                            "parts": [p for p in ps if p["instance"] == i]} for i in ids]
     if len(sources) > 1:
-        raise PredictionError(f"{pred_root}: frames predicted with different masks {sorted(sources)}; predict the "
-                              "split with one --mask")
+        raise PredictionError(f"{pred_root}: frames predicted with different masks (test, trained) {sorted(sources)}; "
+                              "predict the split with one --mask and one checkpoint")
     return parts, instances, sources.pop()
 
 
@@ -158,7 +161,7 @@ def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: in
 
     ds, refs = open_split(data, split, frames)
     gt_parts, gt_inst = load_ground_truth(ds, refs)
-    pr_parts, pr_inst, source = load_predictions(Path(pred), refs)
+    pr_parts, pr_inst, (source, trained) = load_predictions(Path(pred), refs)
     masks = mask_scores(ds, refs, Path(pred))
     rng = np.random.default_rng(0)
     for table in (gt_parts, pr_parts):
@@ -188,8 +191,7 @@ def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: in
 
     preds_i = [i for v in pr_inst.values() for i in v]
     results = {"frames": len(refs),
-               "mask": {"source": source, "label": MASK_SOURCES.get(source, "not recorded by the prediction files"),
-                        **(masks or {})},
+               "mask": {"source": source, "trained": trained, "label": mask_label(source, trained), **(masks or {})},
                "shape_map": {}, "shape_ap": {}, "part_map": {}, "part_ap": {}, "part_precision": {}}
     for name, (kind, thr) in SHAPE_THRESHOLDS.items():
         aps, mean, _, _ = per_category_ap(preds_i, gt_inst, CATEGORIES, shape_value(kind), thr, kind != "cd")
@@ -202,10 +204,48 @@ def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: in
         if name == "@70":
             pairs70 = pairs
     results["kinematics"] = kinematic_errors(pairs70)
+    results.update(decomposition(preds_p, gt_parts, Path(pred), refs))
     results["counts"] = {"gt_instances": sum(not i["ignore"] for v in gt_inst.values() for i in v),
                          "gt_parts": sum(not p["ignore"] for v in gt_parts.values() for p in v),
                          "pred_instances": len(preds_i), "pred_parts": len(preds_p)}
     return results
+
+
+def mask_label(source: str, trained: str) -> str:
+    """The row's name in the paper's terms: Ours-BG is a model trained and tested without a mask;
+    a masked model tested without one is an extra."""
+    if source == "none" and trained not in ("none", "unrecorded"):
+        return f"no mask, a model trained on the {trained} mask's clouds (an extra; the paper's Ours-BG trains without one)"
+    if source == "none" and trained == "none":
+        return "no mask, trained without one (the paper's 'Ours-BG')"
+    return MASK_SOURCES.get(source, "not recorded by the prediction files")
+
+
+def decomposition(preds: list[dict], gts: dict, pred_root: Path, refs) -> dict:
+    """The part error taken apart, at every threshold: finding (class-agnostic part mAP; recall of
+    the raw proposals, every query before fusion, and of the fused parts), naming (the category
+    accuracy of the class-agnostic matches) and grouping (instances of the matches at @50)."""
+    raw = {frame_key(r): read_proposals(pred_root / frame_key(r) / PROPOSALS_FILE) for r in refs}
+    has_raw = all(v is not None for v in raw.values())
+    fused = {f: np.stack([p["corners"] for p in ps]) if ps else np.zeros((0, 8, 3))
+             for f, ps in _by_frame(preds, gts).items()}
+    out = {"part_map_agnostic": {}, "category_accuracy": {}, "recall_raw": {} if has_raw else None, "recall_fused": {}}
+    for name, thr in PART_THRESHOLDS.items():
+        ap, pairs = agnostic_ap(preds, gts, mean_corner_distance, thr, False)
+        out["part_map_agnostic"][name], out["category_accuracy"][name] = ap, category_accuracy(pairs)
+        out["recall_fused"][name] = box_recall(fused, gts, thr)
+        if has_raw:
+            out["recall_raw"][name] = box_recall(raw, gts, thr)
+        if name == "@50":
+            out["grouping"] = grouping(pairs)
+    return out
+
+
+def _by_frame(preds: list[dict], gts: dict) -> dict:
+    out = {f: [] for f in gts}
+    for p in preds:
+        out.setdefault(p["frame"], []).append(p)
+    return out
 
 
 def _pct(v) -> str:
@@ -236,6 +276,7 @@ def markdown(r: dict, name: str = "model") -> str:
     def f(v, unit):
         return "–" if np.isnan(v) else f"{v:.2f}{unit}"
 
+    lines += decomposition_lines(r, name)
     lines += ["", "## Joint parameters of parts matched at 70% (paper Table 2, OPD's rule)", "",
               "State, OE and MD over matched articulated parts whose predicted joint type is the ground truth's "
               "(MD: revolute only); type accuracy over every matched part.", "",
@@ -245,6 +286,30 @@ def markdown(r: dict, name: str = "model") -> str:
               f"{r['frames']} frames; ground truth {r['counts']['gt_instances']} instances / {r['counts']['gt_parts']} parts "
               f"(not ignored); predicted {r['counts']['pred_instances']} instances / {r['counts']['pred_parts']} parts."]
     return "\n".join(lines) + "\n"
+
+
+def decomposition_lines(r: dict, name: str) -> list[str]:
+    """The table of finding, naming and grouping parts (metrics.json from before it has none)."""
+    if "part_map_agnostic" not in r:
+        return []
+    g, raw = r["grouping"], r["recall_raw"]
+    rows = [("class-agnostic mAP (finding parts)", r["part_map_agnostic"]),
+            ("category accuracy of those matches (naming)", r["category_accuracy"]),
+            ("recall of the raw proposals (every query, before fusion)", raw),
+            ("recall of the fused parts (any score)", r["recall_fused"])]
+    lines = ["", "## Where the part error is: finding, naming, grouping", "",
+             "Beside the per-category mAP above: every prediction matched to every ground-truth part, categories "
+             "ignored; the share of those matches with the right category; the recall of the boxes before and "
+             "after fusion.", "", "| " + name + " | " + " | ".join(PART_THRESHOLDS) + " |",
+             "|---|" + "---|" * len(PART_THRESHOLDS)]
+    lines += [f"| {label} | " + " | ".join(_pct(v.get(x)) if v is not None else "–" for x in PART_THRESHOLDS) + " |"
+              for label, v in rows]
+    ari = "–" if g["ari"] != g["ari"] else f"{g['ari']:.3f}"
+    lines += ["", f"Grouping of the parts matched at @50 (class-agnostic): adjusted Rand index {ari} over "
+                  f"{g['frames']} frames with two matched parts or more; they make {g['pred_instances_per_frame']:.2f} "
+                  f"predicted and {g['gt_instances_per_frame']:.2f} true instances a frame."
+              if g["frames"] else "Grouping: no frame has two parts matched at @50."]
+    return lines
 
 
 def write_report(r: dict, out: Path, name: str) -> str:

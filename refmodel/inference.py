@@ -41,21 +41,28 @@ def proposals(parts: dict, b: int) -> list[dict]:
 
 
 @torch.no_grad()
-def detect(model, batch: dict, cfg: RefConfig, generator: torch.Generator | None = None, fusion: bool | None = None):
-    """Fused parts of the single frame in ``batch`` (its centred frame)."""
+def detect(model, batch: dict, cfg: RefConfig, generator: torch.Generator | None = None, fusion: bool | None = None,
+           raw: list | None = None):
+    """Fused parts of the single frame in ``batch`` (its centred frame); ``raw``, where given,
+    receives every query of every run before any threshold, NMS or fusion (eval's proposal recall)."""
     ic = cfg.infer
     fusion = ic.fusion if fusion is None else fusion
     enc = model.encode(batch["xyz"], batch["features"])
     M = enc["xyz"].shape[1]
     if not fusion:  # the paper's baseline "w/o QO, PF, kIoU": one run of the training N_q
         queries = cfg.model.queries
-        props = [p for p in proposals(model.decode(enc, queries)["parts"], 0) if p["score"] > ic.objectness_threshold]
+        queried = proposals(model.decode(enc, queries)["parts"], 0)
+        if raw is not None:
+            raw.extend(queried)
+        props = [p for p in queried if p["score"] > ic.objectness_threshold]
         props = nms(props, box_iou, ic.iou_threshold)  # the same as thresholding after NMS
     else:
         runs = []
         for _ in range(ic.runs):
             start = torch.randint(0, M, (1,), generator=generator).to(enc["xyz"].device)
             runs.append(proposals(model.decode(enc, ic.queries, start)["parts"], 0))
+            if raw is not None:
+                raw.extend(runs[-1])
         props = kinematics_aware_fusion(runs, ic)
     tau_z = ic.group_threshold or 2 * cfg.loss.embed_margin
     groups = group_instances(props, tau_z)

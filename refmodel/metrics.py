@@ -148,3 +148,63 @@ def per_category_ap(preds: list[dict], gts: dict, categories, value, threshold: 
     valid = [v for v in aps.values() if not np.isnan(v)]
     precision = tps / (tps + fps) if tps + fps else float("nan")
     return aps, (float(np.mean(valid)) if valid else float("nan")), pairs, float(precision)
+
+
+# --- the error taken apart: finding parts, naming them, grouping them (beside the paper's metrics)
+
+def agnostic_ap(preds: list[dict], gts: dict, value, threshold: float, higher: bool):
+    """AP of every prediction against every ground truth, categories ignored (finding parts
+    alone), and its true-positive pairs."""
+    tp, fp, n_gt, pairs = greedy_match(preds, gts, value, threshold, higher)
+    return voc_ap(tp, fp, n_gt), pairs
+
+
+def category_accuracy(pairs) -> float:
+    """The share of matched (prediction, ground truth) pairs whose category is right (naming)."""
+    return float(np.mean([p["category"] == g["category"] for p, g in pairs])) if pairs else float("nan")
+
+
+def adjusted_rand_index(a, b) -> float:
+    """Hubert and Arabie's adjusted Rand index of two labelings of the same items: 1 for the same
+    partition, about 0 for a random one; 1 where both put everything in one group or each item alone."""
+    _, ia = np.unique(np.asarray(a), return_inverse=True)
+    _, ib = np.unique(np.asarray(b), return_inverse=True)
+    table = np.zeros((ia.max() + 1, ib.max() + 1))
+    np.add.at(table, (ia, ib), 1)
+    pairs = lambda x: (x * (x - 1) / 2).sum()  # noqa: E731
+    index, rows, cols, total = pairs(table), pairs(table.sum(1)), pairs(table.sum(0)), pairs(np.array([len(ia)]))
+    expected = rows * cols / total if total else 0.0
+    top = (rows + cols) / 2
+    return 1.0 if top == expected else float((index - expected) / (top - expected))
+
+
+def grouping(pairs) -> dict:
+    """How matched parts are grouped into instances: the adjusted Rand index of predicted against
+    true instances over each frame's matched parts, averaged over frames with two matched parts or
+    more, and the instances those parts make per frame, predicted and true."""
+    frames: dict = {}
+    for p, g in pairs:
+        frames.setdefault(p["frame"], []).append((p["instance"], g["instance"]))
+    scored = [v for v in frames.values() if len(v) >= 2]
+    mean = lambda xs: float(np.mean(xs)) if xs else float("nan")  # noqa: E731
+    return {"ari": mean([adjusted_rand_index([x for x, _ in v], [y for _, y in v]) for v in scored]),
+            "frames": len(scored),
+            "pred_instances_per_frame": mean([len({x for x, _ in v}) for v in scored]),
+            "gt_instances_per_frame": mean([len({y for _, y in v}) for v in scored])}
+
+
+def box_recall(corners_by_frame: dict, gts: dict, threshold: float) -> float:
+    """The share of non-ignored ground-truth parts that some box of their frame (any score)
+    matches: mean corner distance at most ``threshold`` x the part's diagonal."""
+    found = total = 0
+    for frame, gs in gts.items():
+        keep = [g for g in gs if not g["ignore"]]
+        total += len(keep)
+        boxes = corners_by_frame.get(frame)
+        if not keep or boxes is None or len(boxes) == 0:
+            continue
+        gc = np.stack([g["corners"] for g in keep])  # (G, 8, 3)
+        diag = np.array([np.linalg.norm(g["size"]) for g in keep])
+        d = np.linalg.norm(np.asarray(boxes)[:, None] - gc[None], axis=-1).mean(-1) / diag  # (P, G)
+        found += int((d <= threshold).any(0).sum())
+    return found / total if total else float("nan")

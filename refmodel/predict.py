@@ -3,8 +3,9 @@
 The cloud of each frame is lifted from the foreground of ``data.mask``: the segmentation
 model's mask (``predicted``, the paper's "Ours"), every valid depth pixel (``none``,
 "Ours-BG") or the segmentation model's target, every object pixel (``gt``, an upper bound).
-Each frame folder gets ``prediction.json`` (which names the source), the part meshes and
-``mask.png``, the mask used, which ``refmodel eval`` scores against the ground truth.
+Each frame folder gets ``prediction.json`` (which names the source), the part meshes,
+``mask.png``, the mask used, which ``refmodel eval`` scores against the ground truth, and
+``proposals.npz``, every query's box before fusion (eval's recall of the raw proposals).
 ``oracle`` writes the ground truth itself (score 1, the dataset's own meshes): the self-check
 of the evaluation path.
 """
@@ -19,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import JOINT_TYPES, RefConfig, with_overrides
-from .predictions import MASK_FILE, PredictionError, frame_key, part_record, write_prediction
+from .predictions import MASK_FILE, PredictionError, frame_key, part_record, write_prediction, write_proposals
 
 
 @dataclass(frozen=True)
@@ -50,17 +51,19 @@ def oracle_parts(ds, frame) -> list[tuple[dict, Path | None]]:
 
 
 def _models(opts: PredictOptions):
-    """The detector and its config (the oracle: none, the default config), the mask source,
-    and the segmentation model where the source is ``predicted``."""
+    """The detector and its config (the oracle: none, the default config), the segmentation model
+    where the mask source is ``predicted``, and the mask the detector was trained on."""
     from .train import load_detector, load_segmenter
 
     overrides = list(opts.overrides) + ([f"data.mask={opts.mask}"] if opts.mask else [])
     if opts.oracle:
         model, cfg = None, with_overrides(RefConfig(), overrides if opts.mask else ["data.mask=gt"])
+        trained = None
     else:
         if opts.checkpoint is None:
             raise PredictionError("predict needs --checkpoint (or --oracle)")
         model, cfg = load_detector(opts.checkpoint)
+        trained = cfg.data.mask
         cfg = with_overrides(cfg, overrides)
         if cfg.model != model.cfg:
             raise PredictionError(f"overrides {list(opts.overrides)} change the model; only data.* and infer.* may "
@@ -73,7 +76,7 @@ def _models(opts: PredictOptions):
             raise PredictionError(f"data.mask is predicted: pass --seg-checkpoint (refmodel train-seg; looked for "
                                   f"{seg_ckpt}), or --mask none / --mask gt")
         seg = load_segmenter(seg_ckpt)
-    return model, cfg, seg
+    return model, cfg, seg, trained
 
 
 def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOptions()) -> dict:
@@ -83,7 +86,7 @@ def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOpt
     from .segment import predict_mask
 
     out = Path(out)
-    model, cfg, seg = _models(opts)
+    model, cfg, seg, trained = _models(opts)
     source = cfg.data.mask
     used: dict[str, np.ndarray] = {}
 
@@ -115,7 +118,7 @@ def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOpt
             mask = test_mask(frame, source, used.pop(frame_key(ref), None))
         times.append(time.perf_counter() - t)
         _write_mask(fdir / MASK_FILE, mask)
-        write_prediction(fdir, frame_key(ref), records, source)
+        write_prediction(fdir, frame_key(ref), records, source, trained)
         if opts.vis:
             from .visualize import draw_prediction
 
@@ -137,9 +140,15 @@ def _oracle_records(ds, frame, fdir: Path) -> list[dict]:
 def _model_records(model, batch: dict, cfg: RefConfig, gen, fusion: bool | None, fdir: Path) -> list[dict]:
     from .inference import detect, part_meshes, to_camera
 
-    parts = detect(model, batch, cfg, gen, fusion)
+    raw: list[dict] = []
+    parts = detect(model, batch, cfg, gen, fusion, raw)
     part_meshes(model, batch, parts, cfg, gen)
-    parts = to_camera(parts, batch["offset"][0].numpy())
+    offset = batch["offset"][0].numpy()
+    parts = to_camera(parts, offset)
+    write_proposals(fdir, {"center": np.array([p["center"] for p in raw]).reshape(-1, 3) + offset,
+                           "rotation": np.array([p["rotation"] for p in raw]).reshape(-1, 3, 3),
+                           "size": np.array([p["size"] for p in raw]).reshape(-1, 3),
+                           "score": np.array([p["score"] for p in raw])})
     records = []
     for k, p in enumerate(parts):
         name = None

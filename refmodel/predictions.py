@@ -22,6 +22,7 @@ from .config import CATEGORIES, JOINT_TYPES, MASK_SOURCES
 PRED_FORMAT = "refmodel-prediction/1"
 PREDICTION_FILE = "prediction.json"
 MASK_FILE = "mask.png"  # the foreground the cloud was lifted from (predict writes it)
+PROPOSALS_FILE = "proposals.npz"  # every query's box before fusion (optional): eval's recall of the raw proposals
 
 
 class PredictionError(ValueError):
@@ -43,9 +44,13 @@ def part_record(p: dict, mesh_name: str | None) -> dict:
             "mesh": mesh_name}
 
 
-def write_prediction(folder: Path, key: str, records: list[dict], mask_source: str) -> None:
-    """prediction.json, written to a temporary name and renamed (never half a file)."""
+def write_prediction(folder: Path, key: str, records: list[dict], mask_source: str,
+                     trained_mask: str | None = None) -> None:
+    """prediction.json, written to a temporary name and renamed (never half a file). ``trained_mask``:
+    the foreground the model was trained on (its config's data.mask), where known."""
     data = {"format": PRED_FORMAT, "frame": key, "mask": mask_source, "parts": records}
+    if trained_mask is not None:
+        data["trained_mask"] = trained_mask
     tmp = folder / f".{PREDICTION_FILE}.tmp"
     tmp.write_text(json.dumps(data, indent=1))
     tmp.replace(folder / PREDICTION_FILE)
@@ -125,8 +130,9 @@ def _read_part(path: Path, k: int, record) -> dict:
             "mesh_path": path.parent / mesh if mesh else None}
 
 
-def read_prediction(path: Path) -> tuple[list[dict], str]:
-    """One frame's predicted parts (camera frame) and the mask source it records."""
+def read_prediction(path: Path) -> tuple[list[dict], str, str]:
+    """One frame's predicted parts (camera frame), the mask source it records and the one its
+    model was trained on ("unrecorded" where the file does not say)."""
     if not path.is_file():
         raise PredictionError(f"{path} is missing (predict every frame of the split)")
     try:
@@ -141,7 +147,36 @@ def read_prediction(path: Path) -> tuple[list[dict], str]:
         raise PredictionError(f"{path}: format is {json.dumps(d.get('format'))}, expected {json.dumps(PRED_FORMAT)}")
     if not isinstance(d.get("parts"), list):
         raise PredictionError(f"{path}: parts is missing or not a list")
-    mask = d.get("mask", "unrecorded")
-    if mask not in (*MASK_SOURCES, "unrecorded"):
-        raise PredictionError(f"{path}: mask is {json.dumps(mask)}, expected one of {list(MASK_SOURCES)}")
-    return [_read_part(path, k, r) for k, r in enumerate(d["parts"])], mask
+    mask, trained = d.get("mask", "unrecorded"), d.get("trained_mask", "unrecorded")
+    for key, value in (("mask", mask), ("trained_mask", trained)):
+        if value not in (*MASK_SOURCES, "unrecorded"):
+            raise PredictionError(f"{path}: {key} is {json.dumps(value)}, expected one of {list(MASK_SOURCES)}")
+    return [_read_part(path, k, r) for k, r in enumerate(d["parts"])], mask, trained
+
+
+def write_proposals(folder: Path, boxes: dict) -> None:
+    """The raw proposals' boxes (``center`` (P, 3), ``rotation`` (P, 3, 3), ``size`` (P, 3),
+    ``score`` (P,), camera frame) as proposals.npz, written whole or not at all."""
+    tmp = folder / f".{PROPOSALS_FILE}.tmp.npz"
+    np.savez_compressed(tmp, **{k: np.asarray(v, np.float32) for k, v in boxes.items()})
+    tmp.replace(folder / PROPOSALS_FILE)
+
+
+def read_proposals(path: Path) -> np.ndarray | None:
+    """The corners (P, 8, 3) of a frame's raw proposals, None where the file is absent (other
+    methods need not write it); PredictionError naming the file and key where it is damaged."""
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in ("center", "rotation", "size")}
+    except KeyError as e:
+        raise PredictionError(f"{path}: key {e} is missing") from None
+    except (OSError, ValueError) as e:
+        raise PredictionError(f"{path}: not a readable .npz ({e.__class__.__name__})") from None
+    n = len(arrays["center"])
+    for key, shape in (("center", (n, 3)), ("rotation", (n, 3, 3)), ("size", (n, 3))):
+        if arrays[key].shape != shape or not np.isfinite(arrays[key]).all():
+            raise PredictionError(f"{path}: {key} has shape {list(arrays[key].shape)} or a non-finite number, "
+                                  f"expected {list(shape)}")
+    return box_corners(arrays["center"], arrays["rotation"], arrays["size"])

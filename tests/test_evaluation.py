@@ -155,3 +155,49 @@ print(_volume_iou(many, shifted, 4000, np.random.default_rng(0)))
     assert r.returncode == 0, r.stderr[-2000:]
     same, shifted = map(float, r.stdout.split())
     assert same == 1.0 and shifted == pytest.approx(1 / 3, abs=0.03)
+
+
+def test_adjusted_rand_index_by_hand():
+    from refmodel.metrics import adjusted_rand_index as ari
+
+    assert ari([0, 0, 1, 1], [5, 5, 7, 7]) == 1.0  # the same partition, other names
+    assert ari([0, 0, 1, 1], [0, 1, 0, 1]) == pytest.approx(-0.5)  # sklearn's value for this pair
+    assert ari([1, 1, 1, 1], [0, 0, 1, 1]) == 0.0  # two objects in one instance
+    assert ari([1, 1], [1, 1]) == 1.0 and ari([1, 2, 3], [4, 5, 6]) == 1.0
+
+
+def _rewrite_predictions(pred, change):
+    for f in pred.rglob("prediction.json"):
+        d = json.loads(f.read_text())
+        for k, p in enumerate(d["parts"]):
+            change(k, p)
+        f.write_text(json.dumps(d))
+
+
+@pytest.mark.heavy
+def test_the_decomposition_tells_naming_and_grouping_from_finding(tiny_dataset, tmp_path):
+    """Perfect boxes with wrong categories: class-agnostic part mAP 100, per-category far less, category
+    accuracy 0; perfect boxes all in one instance: grouping below 1, finding untouched."""
+    from refmodel.config import CATEGORIES
+
+    oracle = tmp_path / "oracle"
+    assert _run("predict", "--oracle", "--data", str(tiny_dataset), "--split", "trainval", "--out", str(oracle),
+                "--no-progress").returncode == 0
+    runs = {}
+    for name, change in (("named", lambda k, p: p.update(category=CATEGORIES[(CATEGORIES.index(p["category"]) + 1)
+                                                                                % len(CATEGORIES)])),
+                         ("grouped", lambda k, p: p.update(instance=1))):
+        pred = tmp_path / name
+        shutil.copytree(oracle, pred)
+        _rewrite_predictions(pred, change)
+        r = _run("eval", "--data", str(tiny_dataset), "--pred", str(pred), "--split", "trainval", "--out",
+                 str(tmp_path / f"rep-{name}"))
+        assert r.returncode == 0, r.stderr[-2000:]
+        runs[name] = json.loads((tmp_path / f"rep-{name}" / "metrics.json").read_text())
+    named, grouped = runs["named"], runs["grouped"]
+    assert set(named["part_map_agnostic"].values()) == {1.0} and named["part_map"]["@50"] < 0.5
+    assert named["category_accuracy"]["@50"] == 0.0 and named["grouping"]["ari"] == 1.0
+    assert set(grouped["part_map_agnostic"].values()) == {1.0} and grouped["grouping"]["ari"] < 1.0
+    assert grouped["grouping"]["pred_instances_per_frame"] < grouped["grouping"]["gt_instances_per_frame"]
+    assert named["recall_raw"] is None and named["recall_fused"]["@10"] == 1.0  # the oracle writes no proposals
+    assert "Where the part error is" in (tmp_path / "rep-named" / "metrics.md").read_text()

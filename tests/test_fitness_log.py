@@ -6,7 +6,9 @@ import sys
 from conftest import REPO
 
 sys.path.insert(0, str(REPO / "scripts"))
-import fitness  # noqa: E402
+import fitness_lanes  # noqa: E402
+import fitness_plan  # noqa: E402
+import fitness_report  # noqa: E402
 
 
 def _row(step, rate, data_s=0.1):
@@ -18,9 +20,9 @@ def test_a_resume_drops_the_rows_of_the_steps_it_redoes_and_the_pause_in_them():
     # stopped at 45 after a long pause (10 steps in 1,000 s), resumed from the checkpoint at 20
     resumed = [_row(10, 1.0), _row(20, 1.0), _row(30, 1.0), _row(40, 0.01, 9.0),
                _row(30, 1.0), _row(40, 1.0), _row(50, 1.0), _row(60, 1.0)]
-    assert [r["step"] for r in fitness.kept_rows(resumed)] == [10, 20, 30, 40, 50, 60]
-    assert fitness.train_seconds(resumed) == fitness.train_seconds(plain) == 60.0
-    assert fitness.data_share(resumed) == fitness.data_share(plain)
+    assert [r["step"] for r in fitness_plan.kept_rows(resumed)] == [10, 20, 30, 40, 50, 60]
+    assert fitness_plan.train_seconds(resumed) == fitness_plan.train_seconds(plain) == 60.0
+    assert fitness_plan.data_share(resumed) == fitness_plan.data_share(plain)
 
 
 def _scored(frames, map50, cd5=0.0):
@@ -31,30 +33,30 @@ def test_the_claim_holds_only_where_each_step_beats_the_seeds_spread_and_the_lar
     untrained = {"untrained": _scored(0, 0.0)}
     rising = {**untrained, "n30": _scored(30, 0.01), "n120": _scored(120, 0.05),
               "n480": _scored(480, 0.12, 0.2), "n480-seed1": _scored(480, 0.10, 0.1)}
-    lines = fitness.verdict(rising)
+    lines = fitness_report.verdict(rising)
     assert "**holds**" in lines[0] and "480 frames 11.00 (12.00, 10.00)" in lines[0] and "spread 2.00" in lines[0]
     assert "**not met**" in lines[-1] and "reached 12.00%, 10.00%" in lines[-1]
     # a step no larger than the spread
-    assert "**not shown**" in fitness.verdict({**rising, "n120": _scored(120, 0.02)})[0]
+    assert "**not shown**" in fitness_report.verdict({**rising, "n120": _scored(120, 0.02)})[0]
     # the 1,500-step run of docs/FITNESS.md: falling with the frames
     falling = {**untrained, "n30": _scored(30, 0.0050), "n120": _scored(120, 0.0027),
                "n480": _scored(480, 0.0014), "n480-seed1": _scored(480, 0.0011)}
-    assert "**not shown**" in fitness.verdict(falling)[0] and "steps -0.23, -0.15" in fitness.verdict(falling)[0]
+    assert "**not shown**" in fitness_report.verdict(falling)[0] and "steps -0.23, -0.15" in fitness_report.verdict(falling)[0]
     # every seed a size, the widest spread counts; the targets met only by every seed of the largest
     wide = {**rising, "n30-seed1": _scored(30, 0.06), "n120-seed1": _scored(120, 0.05)}
-    assert "**not shown**" in fitness.verdict(wide)[0] and "spread 5.00" in fitness.verdict(wide)[0]
+    assert "**not shown**" in fitness_report.verdict(wide)[0] and "spread 5.00" in fitness_report.verdict(wide)[0]
     strong = {**untrained, "n30": _scored(30, 0.1), "n120": _scored(120, 0.2), "n480": _scored(480, 0.4, 0.2),
               "n480-seed1": _scored(480, 0.35, 0.12)}
-    assert "**holds**" in fitness.verdict(strong)[0] and "**met**" in fitness.verdict(strong)[-1]
-    assert "not judged yet" in fitness.verdict({**untrained, "n30": _scored(30, 0.1), "n120": _scored(120, 0.2)})[0]
+    assert "**holds**" in fitness_report.verdict(strong)[0] and "**met**" in fitness_report.verdict(strong)[-1]
+    assert "not judged yet" in fitness_report.verdict({**untrained, "n30": _scored(30, 0.1), "n120": _scored(120, 0.2)})[0]
     # a run under way scores the untrained model at its end: rising sizes are not yet judged, falling ones are
-    assert "**not judged yet** (the sizes rise; the untrained model is not scored yet)" in fitness.verdict(
+    assert "**not judged yet** (the sizes rise; the untrained model is not scored yet)" in fitness_report.verdict(
         {k: v for k, v in strong.items() if k != "untrained"})[0]
-    assert "**not shown**" in fitness.verdict({k: v for k, v in falling.items() if k != "untrained"})[0]
+    assert "**not shown**" in fitness_report.verdict({k: v for k, v in falling.items() if k != "untrained"})[0]
 
 
 def test_seeds_give_every_size_its_seeds_and_one_seed_keeps_a_second_for_the_largest():
-    plan = fitness.Plan([30, 120, 480])
+    plan = fitness_plan.Plan([30, 120, 480])
     assert [r.name for r in plan.runs()] == ["n30", "n120", "n480", "n480-seed1"]
     plan.seeds = 2
     assert [r.name for r in plan.runs()] == ["n30", "n30-seed1", "n120", "n120-seed1", "n480", "n480-seed1"]
@@ -76,7 +78,7 @@ def test_a_second_driver_on_the_same_work_folder_stops_at_once_with_one_line(tmp
 
 
 def test_status_reads_each_detectors_steps_pace_and_loss_and_each_lanes_time_left(tmp_path):
-    plan = fitness.Plan([30, 120], steps=100, model_overrides=["train.max_steps=100"])
+    plan = fitness_plan.Plan([30, 120], steps=100, model_overrides=["train.max_steps=100"])
     run = tmp_path / "runs" / "n30"
     run.mkdir(parents=True)
     # resumed from step 20 after a pause, and a line being written when it is read
@@ -84,9 +86,9 @@ def test_status_reads_each_detectors_steps_pace_and_loss_and_each_lanes_time_lef
     for r, loss in zip(rows, (50, 40, 99, 30, 20)):
         r["total"] = loss
     (run / "log.jsonl").write_text("\n".join(json.dumps(r) for r in rows) + '\n{"step": 5')
-    p = fitness.progress(run)
+    p = fitness_lanes.progress(run)
     assert (p.step, p.seconds_per_step, p.loss) == (40, 2.0, 35.0)
-    lines = fitness.status(plan, tmp_path, lanes=2, now=p.logged_at + 120)
+    lines = fitness_lanes.status(plan, tmp_path, lanes=2, now=p.logged_at + 120)
     assert lines[0].endswith(": 3 detectors of 100 steps in 2 lanes")
     assert lines[3].split() == ["n30", "40", "/", "100", "2.00", "35.0", "–"]
     # lane 1 at its own pace; lane 2, not started, at the pace known
@@ -95,57 +97,57 @@ def test_status_reads_each_detectors_steps_pace_and_loss_and_each_lanes_time_lef
     assert lines[-1] == "lane 2 (n120): 100 steps left, about 0.1 h at 2.00 s a step, then its scores"
     # with snapshots: the curve's next point, 25 steps (n30 passed it), each lane's steps to it
     plan.snapshots = (25, 50)
-    lines = fitness.status(plan, tmp_path, lanes=2, now=p.logged_at + 120)
+    lines = fitness_lanes.status(plan, tmp_path, lanes=2, now=p.logged_at + 120)
     assert lines[-1] == ("next point of the curve, every model at 25 steps: lane 1 25 steps (about 0.0 h), "
                          "lane 2 25 steps (about 0.0 h), then their scores")
     (run / "log.jsonl").write_text(json.dumps({**_row(40, 0.5), "total": 9}) + "\n")
     for other in ("n120", "n120-seed1"):
         (tmp_path / "runs" / other).mkdir()
         (tmp_path / "runs" / other / "log.jsonl").write_text(json.dumps({**_row(30, 0.5), "total": 9}) + "\n")
-    assert fitness.status(plan, tmp_path, lanes=2, now=p.logged_at)[-1] == (
+    assert fitness_lanes.status(plan, tmp_path, lanes=2, now=p.logged_at)[-1] == (
         "next point of the curve, every model at 50 steps: lane 1 30 steps (about 0.0 h), lane 2 20 steps "
         "(about 0.0 h), then their scores")
 
 
 def test_the_learning_curve_reads_each_snapshots_test_scores_and_judges_the_claim_at_each(tmp_path):
-    plan = fitness.Plan([30, 120], steps=100, seeds=2, snapshots=(25, 50))
+    plan = fitness_plan.Plan([30, 120], steps=100, seeds=2, snapshots=(25, 50))
     # at 25 steps 30 frames lead; by the end 120 frames do, each step more than the seeds' spread
     table = {"untrained": _scored(0, 0.0)}
     for name, n, early, late in (("n30", 30, 0.05, 0.02), ("n30-seed1", 30, 0.04, 0.03),
                                  ("n120", 120, 0.01, 0.10), ("n120-seed1", 120, 0.02, 0.11)):
         table[name] = {**_scored(n, late), "steps": 100, "curve": {"25": _scored(n, early)["test"]}}
-    lines = fitness.curve_lines(table, plan)
+    lines = fitness_report.curve_lines(table, plan)
     assert "| model | training frames | 25 steps | 50 steps | 100 steps |" in lines
     assert "| n30 | 30 | 5.00 / 0.00 | – | 2.00 / 0.00 |" in lines
     at = {k: next(x for x in lines if x.startswith(f"At {k} steps: ")) for k in (25, 50)}
     assert "**not shown**" in at[25] and "steps -3.00" in at[25]
     assert "not judged yet" in at[50]  # nothing scored there
-    assert "**holds**" in fitness.verdict(table)[0]
-    fitness._plot_curve(table, tmp_path / "curve.png", plan)
+    assert "**holds**" in fitness_report.verdict(table)[0]
+    fitness_report.plot_curve(table, tmp_path / "curve.png", plan)
     assert (tmp_path / "curve.png").stat().st_size > 10_000
-    assert fitness.score_labels(plan) == ("test", "test_bg", "train", "test-25", "test-50")
+    assert fitness_plan.score_labels(plan) == ("test", "test_bg", "train", "test-25", "test-50")
 
 
 def test_a_report_under_way_links_each_picture_once_it_is_drawn(tmp_path):
     """The run's section links its curve; the plot against training frames once a trained model has
     its end scores (before, it would be empty), the predictions sheet at the run's end: each by the
     first report that finds it (under the table), and only once; text around is kept."""
-    plan = fitness.Plan([30, 120], steps=100, seeds=2, snapshots=(25,))
+    plan = fitness_plan.Plan([30, 120], steps=100, seeds=2, snapshots=(25,))
     md, images = tmp_path / "FITNESS.md", tmp_path / "images"
     images.mkdir()
     md.write_text("# Notes\n")
     plot, sheet, curve = (images / f"fitness-100steps{end}" for end in (".png", "-predictions.jpg", "-curve.png"))
     table = {"untrained": _scored(0, 0.0), "n30": {"frames": 30, "curve": {"25": _scored(30, 0.01)["test"]}}}
-    assert fitness.write_report(table, tmp_path, tmp_path, plan) == [md, curve]
+    assert fitness_report.write_report(table, tmp_path, tmp_path, plan) == [md, curve]
     under_way = md.read_text()
     assert "## Trained for 100 detector steps" in under_way and "(images/fitness-100steps.png)" not in under_way
     assert "(images/fitness-100steps-curve.png)" in under_way and "predictions.jpg" not in under_way
     md.write_text(under_way + "\nmy words\n")
     table["n30"].update({**_scored(30, 0.02), "steps": 100})
-    assert fitness.write_report(table, tmp_path, tmp_path, plan) == [md, plot, curve]
+    assert fitness_report.write_report(table, tmp_path, tmp_path, plan) == [md, plot, curve]
     sheet.write_bytes(b"jpg")
     for _ in range(2):
-        fitness._tables(table, md, plot, sheet, curve, plan)
+        fitness_report.tables(table, md, plot, sheet, curve, plan)
     done = md.read_text()
     assert done.count("(images/fitness-100steps-predictions.jpg)") == 1 and done.count("(images/fitness-100steps.png)") == 1
     assert done.index("(images/fitness-100steps-predictions.jpg)") > done.index("<!-- /fitness table-100steps -->")

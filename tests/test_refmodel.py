@@ -213,6 +213,11 @@ def test_the_overfit_model_beats_an_untrained_one_on_its_frames(overfit_run, tin
     assert len(files) == 4 and all((f.parent / "prediction.png").exists() for f in files)
     parts = [p for f in files for p in json.loads(f.read_text())["parts"]]
     assert parts and all({"score", "category", "instance", "box", "joint", "mesh"} <= set(p) for p in parts)
+    # every query of the 3 runs before fusion, and their recall: fusion only ever drops boxes
+    with np.load(files[0].parent / "proposals.npz") as z:
+        assert z["center"].shape == (3 * 64, 3) and z["rotation"].shape == (3 * 64, 3, 3)
+    m = scores["overfit"]
+    assert all(m["recall_raw"][k] >= m["recall_fused"][k] for k in m["recall_raw"])
 
 
 @pytest.mark.heavy

@@ -1,0 +1,257 @@
+"""The fitness run's plan and bookkeeping: what to train (sizes, seeds, budgets, overrides), where
+each step's output lies (its presence marks the step done), and the runner of the steps.
+
+scripts/fitness.py is the driver; fitness_lanes.py trains, fitness_scoring.py scores,
+fitness_report.py writes FITNESS.md.
+"""
+from __future__ import annotations
+
+import json
+import sys
+from dataclasses import dataclass, field
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+MODEL = REPO / "configs" / "model" / "cpu-small.yaml"
+
+
+DATA = REPO / "configs" / "fitness.yaml"
+
+
+# the paper's Table 1 (SAPIEN models, 20,000 training frames, two A100s for days): a reference row, not this data
+PAPER_TABLE1 = {"Ours": {"fscore@80": 0.7477, "cd@5": 0.7739, "iou@25": 0.4135},
+                "Ours-BG": {"fscore@80": 0.7422, "cd@5": 0.7571, "iou@25": 0.4006}}
+
+
+SCORES = ("test", "test_bg", "train")  # the test split with the predicted mask, with none, its own frames
+
+
+SEG_SCORES = ("seg_test", "seg_train")  # --segment-only: the masks on the test split and on its own frames
+
+
+TARGETS = {"part mAP@50": 0.30, "shape mAP CD@5%": 0.10}  # issue 29's, for the largest run (fractions, as metrics.json)
+
+
+@dataclass(frozen=True)
+class Run:
+    """One detector to train: ``n`` training frames, a seed; seed 0 is named ``n<frames>``."""
+
+    n: int
+    seed: int = 0
+
+    @property
+    def name(self) -> str:
+        return f"n{self.n}" + (f"-seed{self.seed}" if self.seed else "")
+
+
+def score_labels(plan: "Plan") -> tuple[str, ...]:
+    """A trained run's scores: ``SCORES``, then the test split at each snapshot (``test-6000``);
+    with --segment-only, ``SEG_SCORES``."""
+    if plan.segment_only:
+        return SEG_SCORES
+    return SCORES + tuple(Scoring.snapshot(k).label for k in plan.snapshots)
+
+
+def headline(label: str) -> tuple[str, str]:
+    """Where a score's headline figure lies in its metrics.json: part mAP@50, or a mask score's IoU."""
+    return ("mask", "iou") if label in SEG_SCORES else ("part_map", "@50")
+
+
+def metrics_path(work: Path, name: str, label: str) -> Path:
+    """Where a run's score lies (its presence marks the step done)."""
+    return work / "eval" / f"{name}-{label}" / "metrics.json"
+
+
+@dataclass
+class Plan:
+    """Sizes, budgets and overrides of a run (full, or --tiny for the test suite)."""
+
+    sizes: list[int]
+    train_frames: int = 60  # own training frames scored
+    data_overrides: list[str] = field(default_factory=list)
+    model_overrides: list[str] = field(default_factory=list)
+    predict_overrides: list[str] = field(default_factory=list)
+    vis_frames: int = 4
+    bg: bool = True  # also score the test split with no mask (Ours-BG)
+    steps: int | None = None  # the detector's step budget where not the model config's
+    seeds: int = 1  # seeds of every size; with 1, the largest still gets a second one
+    snapshots: tuple[int, ...] = ()  # detector steps whose checkpoints are also scored on the test split
+    segment_only: bool = False  # the segmentation models alone, their masks scored (no detector)
+
+    def runs(self) -> list[Run]:
+        """Every size's seeds, the sizes in order; the lanes deal them round-robin."""
+        runs = [Run(n, s) for n in self.sizes for s in range(self.seeds)]
+        return runs + [Run(self.sizes[-1], 1)] if self.seeds == 1 else runs
+
+    @property
+    def tag(self) -> str:
+        """The report's names for this budget: "" for the config's, "-1500steps" for another."""
+        return f"-{self.steps}steps" if self.steps else ""
+
+    def trained(self, work: Path, name: str) -> Path:
+        """The run folder of the model this plan trains last: the detector's, or the segmentation model's."""
+        return work / "runs" / name / ("seg" if self.segment_only else "")
+
+    def budget(self, cfg) -> int:
+        """The step budget of that model (``cfg``: the model config with the plan's overrides)."""
+        return cfg.segment.train.max_steps if self.segment_only else cfg.train.max_steps
+
+    @classmethod
+    def full(cls) -> "Plan":
+        return cls([30, 120, 480])
+
+    @classmethod
+    def tiny(cls) -> "Plan":
+        return cls([2, 4], train_frames=2, vis_frames=1,
+                   data_overrides=["splits.trainval.scenes=2", "splits.test.scenes=1", "camera.per_scene=2",
+                                   "camera.width=96", "camera.height=54", "render.samples=1", "render.denoise=false",
+                                   "assets.procedural.per_category=3", "shape.resolution=32",
+                                   "shape.occupancy_points=2000", "lighting.pool.trainval=2", "lighting.pool.test=2",
+                                   "lighting.resolution=[16,32]", "visibility.min_pixels=4"],
+                   model_overrides=["train.max_steps=3", "train.log_every=1", "segment.train.max_steps=3",
+                                    "segment.train.log_every=1", "data.points=256", "data.workers=0"],
+                   predict_overrides=["infer.runs=1", "infer.mesh_resolution=8", "data.points=256"])
+
+
+class Steps:
+    """Runs each step's commands once, into its log, unless its output is already there."""
+
+    def __init__(self, work: Path, total: int, progress: bool):
+        self.work, self.logs = work, work / "logs"
+        self.logs.mkdir(parents=True, exist_ok=True)
+        self.bar = None
+        if progress:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=total, desc="fitness", unit="step", file=sys.stderr)
+
+    def run(self, name: str, commands: list[list], done: Path | None = None, counted: bool = True) -> None:
+        """``commands``: argument lists whose first item is ``datagen`` or ``refmodel``. A step run
+        ahead of its turn (``counted`` False: a run trained to a snapshot) is counted when its turn
+        comes and finds it done."""
+        import contextlib
+
+        from datagen.cli import main as datagen_main
+        from datagen.stopping import STOP_SIGNALS
+        from refmodel.cli import main as refmodel_main
+
+        mains = {"datagen": datagen_main, "refmodel": refmodel_main}
+        if self.bar:
+            self.bar.set_postfix_str(name, refresh=True)
+        if done is None or not done.exists():
+            log = self.logs / f"{name}.log"
+            for cmd in commands:
+                with open(log, "a") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+                    print("$", " ".join(map(str, cmd)), flush=True)
+                    rc = mains[cmd[0]]([str(c) for c in cmd[1:]])
+                if rc != 0:
+                    tail = log.read_text().strip().splitlines()[-1:]
+                    if rc in {128 + s for s in STOP_SIGNALS}:  # it took a stop signal, kept what it had done
+                        print(f"fitness: step {name} stopped (exit {rc}); run the same command to go on",
+                              file=sys.stderr)
+                        raise SystemExit(rc)
+                    raise SystemExit(f"fitness: step {name} failed (exit {rc}): {tail}; see {log}")
+        if self.bar and counted:
+            self.bar.update(1)
+
+    def at(self, n: int) -> None:
+        """Puts the bar at step ``n`` (the lanes' steps are done in other processes)."""
+        if self.bar and n != self.bar.n:
+            self.bar.n = n
+            self.bar.refresh()
+
+    def close(self) -> None:
+        if self.bar:
+            self.bar.close()
+
+
+@dataclass
+class Job:
+    """What each step of a fitness run needs: its plan, its folders, and the runner of its steps."""
+
+    plan: Plan
+    work: Path
+    data: Path
+    steps: Steps
+
+    def run_dir(self, name: str) -> Path:
+        return self.work / "runs" / name
+
+
+def finished(run: Path, steps: int) -> bool:
+    import torch
+
+    ckpt = run / "checkpoint.pt"
+    return ckpt.exists() and torch.load(ckpt, map_location="cpu", weights_only=True)["step"] >= steps
+
+
+def kept_rows(rows: list[dict]) -> list[dict]:
+    """log.jsonl's rows of the steps the checkpoint holds: a resumed run redoes the steps since its
+    checkpoint, so its first row drops the earlier rows of the steps it redoes (and the time
+    they took, a pause of the process included)."""
+    kept: list[dict] = []
+    for r in rows:
+        while kept and kept[-1]["step"] >= r["step"]:
+            kept.pop()
+        kept.append(r)
+    return kept
+
+
+def train_seconds(rows: list[dict]) -> float:
+    """Training wall time of the kept rows (steps between lines over their rate)."""
+    t, prev = 0.0, 0
+    for r in kept_rows(rows):
+        t += (r["step"] - prev) / r["steps_per_s"]
+        prev = r["step"]
+    return t
+
+
+def data_share(rows: list[dict]) -> dict:
+    rows = kept_rows(rows)[1:] or [{}]
+    mean = lambda k: sum(r.get(k, 0.0) for r in rows) / len(rows)  # noqa: E731
+    return {"data_s": mean("data_s"), "model_s": mean("model_s"), "data_share": mean("data_share")}
+
+
+def training_stats(run: Path) -> dict:
+    rows = [json.loads(x) for x in (run / "log.jsonl").read_text().splitlines()]
+    return {"train_seconds": train_seconds(rows), "steps": rows[-1]["step"], "loader": data_share(rows)}
+
+
+@dataclass(frozen=True)
+class Scoring:
+    """One of a model's scores: a split, its first ``frames`` (None: all), a mask source."""
+
+    label: str
+    split: str
+    mask: str
+    frames: int | None = None
+    step: int | None = None  # a snapshot's (train.snapshots); None: the run's last checkpoint
+
+    @classmethod
+    def snapshot(cls, step: int) -> "Scoring":
+        return cls(f"test-{step}", "test", "predicted", step=step)
+
+
+def complete(data: Path) -> bool:
+    f = data / "dataset.json"
+    return f.exists() and json.loads(f.read_text()).get("complete") is True
+
+
+def pct(v, digits: int = 1) -> str:
+    return "–" if v is None or v != v else f"{100 * v:.{digits}f}"
+
+
+def value_at(r: dict, *path):
+    """``r[path...]``, or None where the score is not there yet (a report of a run under way)."""
+    for key in path:
+        if not isinstance(r, dict) or key not in r:
+            return None
+        r = r[key]
+    return r
+
+
+def common_args(job: Job, run: Run) -> list:
+    """Both trainings' arguments: the model config, the frames, the run's seed, the plan's overrides."""
+    return ["--config", MODEL, "--data", job.data, "--no-progress", f"seed={run.seed}", *job.plan.model_overrides]

@@ -1,0 +1,94 @@
+"""The fitness run's scores: ``refmodel predict`` then ``refmodel eval`` of a model on a split with a
+mask source, each into its own folder (its metrics.json marks it done), and the table of what is
+scored so far.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from fitness_plan import (MODEL, SCORES, SEG_SCORES, Job, Plan, Run, Scoring, finished, metrics_path,
+                          training_stats)
+
+def scores_so_far(plan: Plan, work: Path, runs: list[Run]) -> dict:
+    """The table of what is scored so far: the rows with any score, their cells that are there."""
+    from refmodel.config import load_ref_config
+
+    cfg = load_ref_config(MODEL, plan.model_overrides)
+    table = {}
+    for name, n in [("untrained", 0), *((r.name, r.n) for r in runs)]:
+        row = {"frames": n}
+        for label in SEG_SCORES if plan.segment_only else SCORES:
+            if metrics_path(work, name, label).exists():
+                row[label] = json.loads(metrics_path(work, name, label).read_text())
+        for k in plan.snapshots if n else ():
+            done = metrics_path(work, name, Scoring.snapshot(k).label)
+            if done.exists():
+                row.setdefault("curve", {})[str(k)] = json.loads(done.read_text())
+        if name != "untrained" and finished(plan.trained(work, name), plan.budget(cfg)):
+            row.update(training_stats(plan.trained(work, name)))
+        if len(row) > 1:
+            table[name] = row
+    return table
+
+
+def score_run(job: Job, name: str, n: int, seg: Path) -> dict:
+    """A run's three scores: the test split with the predicted mask and with none, and its own frames."""
+    row = {"frames": n}
+    own = min(job.plan.train_frames, n) if n else job.plan.train_frames
+    for sc in (Scoring("test", "test", "predicted"), Scoring("test_bg", "test", "none"),
+               Scoring("train", "train", "predicted", own)):
+        done = metrics_path(job.work, name, sc.label)
+        if sc.label == "test_bg" and not job.plan.bg and not done.exists():
+            job.steps.run(f"eval-{name}-{sc.label}", [])  # not scored: the progress bar counts it
+            continue
+        job.steps.run(f"eval-{name}-{sc.label}", predict_and_eval(job, name, sc, seg), done)
+        row[sc.label] = json.loads(done.read_text())
+    for k in job.plan.snapshots if n else ():
+        scored = score_snapshot(job, name, k, seg)
+        if scored:
+            row.setdefault("curve", {})[str(k)] = scored
+    return row
+
+
+def score_masks(job: Job, name: str, n: int, seg: Path) -> dict:
+    """A segmentation model's masks on the test split and on its own first frames: ``refmodel
+    predict --oracle`` (the ground truth's parts, only the mask is the model's), then eval's mask IoU."""
+    row = {}
+    own = min(job.plan.train_frames, n) if n else job.plan.train_frames
+    for sc in (Scoring("seg_test", "test", "predicted"), Scoring("seg_train", "train", "predicted", own)):
+        done = metrics_path(job.work, name, sc.label)
+        job.steps.run(f"eval-{name}-{sc.label}", predict_and_eval(job, name, sc, seg), done)
+        row[sc.label] = json.loads(done.read_text())
+    return row
+
+
+def score_snapshot(job: Job, name: str, k: int, seg: Path, counted: bool = True) -> dict | None:
+    """The test split's scores of a run's checkpoint at step ``k``; None where it was not kept
+    (trained before --snapshots asked for it)."""
+    from refmodel.train import snapshot_path
+
+    sc = Scoring.snapshot(k)
+    done = metrics_path(job.work, name, sc.label)
+    if not done.exists() and not snapshot_path(job.run_dir(name) / "checkpoint.pt", k).exists():
+        job.steps.run(f"eval-{name}-{sc.label}", [], counted=counted)
+        return None
+    job.steps.run(f"eval-{name}-{sc.label}", predict_and_eval(job, name, sc, seg), done, counted)
+    return json.loads(done.read_text())
+
+
+def predict_and_eval(job: Job, name: str, sc: Scoring, seg: Path) -> list[list]:
+    """Predict the split (its first ``frames``) with a mask source, then eval."""
+    pred, ev = job.work / "pred" / f"{name}-{sc.label}", metrics_path(job.work, name, sc.label).parent
+    some = ["--frames", sc.frames] if sc.frames else []
+    data, split = job.data, sc.split
+    from refmodel.train import snapshot_path
+
+    ckpt = job.run_dir(name) / "checkpoint.pt"
+    ckpt = snapshot_path(ckpt, sc.step) if sc.step else ckpt
+    model = ["--oracle"] if sc.label in SEG_SCORES else ["--checkpoint", ckpt]
+    return [["refmodel", "predict", *model, "--seg-checkpoint", seg,
+             "--mask", sc.mask, "--data", data, "--split", split, "--out", pred, "--no-progress", *some,
+             *job.plan.predict_overrides],
+            ["refmodel", "eval", "--data", data, "--pred", pred, "--split", split, "--out", ev, "--name",
+             f"{name} {sc.label}", *some]]
