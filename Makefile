@@ -66,9 +66,10 @@ eval: $(STAMP)
 	  --out $(RUN)/pred-bg $(EVAL_ARGS)
 	$(BIN)/refmodel eval --data $(OUT) --pred $(RUN)/pred-bg --split test --out $(RUN)/eval-bg --name "cpu-tiny Ours-BG"
 
-# consumer fitness (docs/FITNESS.md): generate configs/fitness.yaml, train cpu-small on 30 / 120 / 480 frames
-# (and a second seed) in two lanes, score every model on unseen test models; about 3 hours on 2 cores
-# (1.5 with FITNESS_ARGS=--no-bg), resumable; FITNESS_ARGS=--status: where a run stands, from its files;
+# consumer fitness (docs/FITNESS.md): generate configs/fitness.yaml, train cpu-small on 30 / 120 / 480 stratified
+# frames (a second seed and an Ours-BG model of the largest) in two lanes, score every model on unseen test models,
+# val and its own frames; estimated 2.2 hours on 2 cores (refused over --budget-hours, 2.5), resumable;
+# FITNESS_ARGS=--status: where a run stands, from its files;
 # FITNESS_ARGS="--segment-only --seeds 3": the segmentation models alone, about 45 minutes with the frames
 fitness: $(STAMP)
 	$(BIN)/python scripts/fitness.py --work $(or $(FITNESS_WORK),runs/fitness) --report $(or $(FITNESS_REPORT),docs) $(FITNESS_ARGS)

@@ -14,7 +14,8 @@
 name: fitness
 seed: 0
 splits:
-  trainval: {scenes: 48}   # 480 frames: the experiment's 1x / 4x / 16x are their first 30 / 120 / 480
+  trainval: {scenes: 54, train_frames: 480}   # 540 frames: 480 in train.txt (the experiment's 1x / 4x / 16x are
+                           # the first 30 / 120 / 480 of its stratified order), 60 in val.txt: seen models, unseen views
   test: {scenes: 6}        # 60 frames of models, textures and HDR maps that trainval never uses
 workers: 1
 assets:

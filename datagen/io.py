@@ -169,7 +169,11 @@ class Dataset:
         f = self.root / layout.LISTS[name]
         if not f.exists():  # a dataset older than its lists: every trainval frame trains
             return self.frames("trainval") if name == "train" else []
-        return [FrameRef(*entry.split("/"), self.root / entry) for entry in read_frame_list(f)]
+        return self.from_list(f)
+
+    def from_list(self, path: str | Path) -> list[FrameRef]:
+        """The frames a list file names (train.txt's format, anywhere: a subset chosen elsewhere)."""
+        return [FrameRef(*entry.split("/"), self.root / entry) for entry in read_frame_list(Path(path))]
 
     def load(self, ref: FrameRef | str | Path) -> Frame:
         return load_frame(ref.path if isinstance(ref, FrameRef) else Path(ref), ref if isinstance(ref, FrameRef) else None)

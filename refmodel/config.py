@@ -127,7 +127,9 @@ class TrainConfig(_Strict):
         "--resume goes on from there as if never stopped"))
     log_every: int = Field(10, ge=1, description="steps")
     frames: Optional[int] = Field(None, ge=1, description="train on the first N frames only (overfit checks)")
-    split: str = Field("train", description="frames to train on: train (train.txt), trainval, val, test")
+    split: str = Field("train", description=(
+        "frames to train on: train (train.txt), trainval, val, test, or the path of a frame list in train.txt's "
+        "format (a .txt file; scripts/fitness.py trains its sizes on stratified lists)"))
     accumulate: int = Field(1, ge=1, le=1024, description=(
         "micro-batches per optimizer step: a step sees batch x processes (torchrun) x accumulate frames"))
 

@@ -85,17 +85,22 @@ def transform(points: np.ndarray, t: dict, R: np.ndarray, k: float, pivot: np.nd
 
 
 def open_split(root: str | Path, split: str, frames: int | None = None) -> tuple[Dataset, list[FrameRef]]:
-    """A dataset folder and the frames of one of its splits (the first ``frames``), or one line why not."""
+    """A dataset folder and the frames of one of its splits or lists (``train``, ``val``, or a list
+    file's path ending in .txt: a subset chosen elsewhere), the first ``frames``, or one line why not."""
     root = Path(root)
     if not (root / "dataset.json").is_file():
         raise DataError(f"{root}: not a dataset (dataset.json is missing)")
     try:
         ds = Dataset(root)
-        refs = ds.frames(split)
+        refs = ds.from_list(split) if split.endswith(".txt") else ds.frames(split)
+        missing = [r for r in refs if not r.path.is_dir()]
+        if missing:
+            raise DataError(f"{split}: names {missing[0].split}/{missing[0].scene}/{missing[0].frame}, which {root} "
+                            "does not hold")
     except ValueError as e:  # datagen.io's: dataset.json or a frame list, named with what is wrong
         raise DataError(str(e)) from None
     except OSError as e:
-        raise DataError(f"{root}: cannot be read ({e.strerror or e})") from None
+        raise DataError(f"{e.filename or root}: cannot be read ({e.strerror or e})") from None
     refs = refs[:frames] if frames is not None else refs
     if not refs:
         raise DataError(f"{root}: split {split!r} has no frames")

@@ -12,7 +12,9 @@ does, without a Python start per step), each step's output in WORK/logs/:
    step budget, plus a second seed for the largest (``--seeds N``: N seeds of every size); an
    untrained model beside them;
 3. ``refmodel predict`` + ``refmodel eval`` of every model on the test split with the
-   predicted mask ("Ours") and with none ("Ours-BG"), and on 60 of its own training frames;
+   predicted mask ("Ours"), on 30 of its own training frames and on 30 of val.txt's (seen models,
+   unseen views); the largest size's and the untrained model also without their mask (an extra),
+   and the largest size's Ours-BG (trained and tested without a mask, ``n480-bg``) beside them;
    with ``--snapshots 6000,12000``, also the checkpoints those steps of its schedule kept
    (``train.snapshots``) on the test split: a learning curve, with its own plot;
 4. WORK/fitness.json, REPORT/FITNESS.md's tables and the claim's verdict (test part mAP@50
@@ -35,7 +37,7 @@ import sys
 from pathlib import Path
 
 from fitness_lanes import generate_and_train, status, train_lane
-from fitness_plan import MODEL, REPO, Job, Plan, Run, Steps
+from fitness_plan import DATA, DAY_BUDGET_HOURS, MODEL, REPO, Job, Plan, Run, Steps, complete, estimate_hours
 from fitness_report import write_report
 from fitness_scoring import score_masks, score_run, scores_so_far
 
@@ -47,7 +49,7 @@ def parse(argv) -> argparse.Namespace:
     p.add_argument("--data", help="the generated frames (default WORK/data): another run's, to train the same "
                                   "frames with another --steps")
     p.add_argument("--own-frames", type=int, help="how many of its own training frames each model is scored on "
-                                                  "(default 60)")
+                                                  "(default 30; as many of val.txt's)")
     p.add_argument("--steps", type=int, help="the detector's step budget (default: the model config's train.max_steps); "
                                              "with --segment-only, the segmentation model's (segment.train.max_steps)")
     p.add_argument("--seeds", type=int, default=1,
@@ -73,6 +75,9 @@ def parse(argv) -> argparse.Namespace:
     p.add_argument("--status", action="store_true",
                    help="print where the run of these options stands (each detector's steps, pace, loss and scores; "
                         "each lane's training time left) from its files, and exit: no step is run")
+    p.add_argument("--budget-hours", type=float, default=DAY_BUDGET_HOURS,
+                   help=f"refuse a plan estimated to take longer (default {DAY_BUDGET_HOURS} h: a run begins and ends "
+                        "in one working day)")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     for name in ("steps", "seeds", "own_frames", "lanes"):
@@ -120,6 +125,8 @@ def main(argv=None) -> int:
         if max(plan.snapshots) >= budget:
             raise SystemExit(f"fitness: --snapshots {','.join(map(str, plan.snapshots))}: steps must be below the "
                              f"detector's budget ({budget} steps), whose last checkpoint is scored anyway")
+    if not (a.status or a.report_only or a.only):
+        over_budget(a, plan, data)
     if a.status:
         import time
 
@@ -152,6 +159,26 @@ def main(argv=None) -> int:
         print(f"fitness: {f'lane {a.only}' if a.only else 'run'} stopped by {e.name}; run the same command to go on",
               file=sys.stderr)
         return e.exit_code
+
+
+def over_budget(a: argparse.Namespace, plan: Plan, data: Path) -> None:
+    """Refuses, before anything starts, a plan whose estimate (``estimate_hours``) is over its day's
+    budget (--budget-hours): nothing in runs/ survives to the next day here."""
+    from datagen.config import load_config
+    from refmodel.config import load_ref_config
+
+    cfg = load_ref_config(MODEL, plan.model_overrides)
+    frames = 0
+    if not complete(data):
+        dc = load_config(DATA, plan.data_overrides)
+        frames = sum(s.scenes for s in dc.splits.values()) * dc.camera.per_scene
+    hours = estimate_hours(plan, cfg, a.lanes, frames)
+    if hours["total"] > a.budget_hours:
+        parts = ", ".join(f"{k} {v:.1f} h" for k, v in hours.items() if k != "total")
+        print(f"fitness: this plan needs about {hours['total']:.1f} h on 2 cores ({parts}), over its budget of "
+              f"{a.budget_hours:g} h: fewer --steps, --seeds or --own-frames, --no-bg, or --budget-hours H",
+              file=sys.stderr)
+        raise SystemExit(2)
 
 
 def run_all(a: argparse.Namespace, job: Job) -> int:

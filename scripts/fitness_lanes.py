@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fitness_plan import (DATA, MODEL, Job, Plan, Run, common_args, complete, finished, headline, kept_rows,
-                          metrics_path, pct, score_labels, training_stats, value_at)
+                          metrics_path, pct, score_labels, training_stats, value_at, write_train_list)
 from fitness_scoring import score_masks, score_run, score_snapshot
 
 DRIVER = Path(__file__).with_name("fitness.py")
@@ -21,6 +21,7 @@ def generate_and_train(a: argparse.Namespace, job: Job) -> dict[str, dict]:
     data = job.data
     job.steps.run("generate", [["datagen", "generate", "--config", DATA, "--out", data, "--resume", "--no-progress",
                                 *job.plan.data_overrides]], data / "dataset.json" if complete(data) else None)
+    write_train_list(data, job.train_list)
     if a.lanes > 1:
         in_lanes(a, job.plan.runs(), job)
     return train_lane(job, job.plan.runs())
@@ -37,7 +38,8 @@ def train_lane(job: Job, runs: list[Run]) -> dict[str, dict]:
     for k in job.plan.snapshots:
         for run in runs:
             train_to(job, run, pause_at=k)
-            score_snapshot(job, run.name, k, job.run_dir(run.name) / "seg" / "checkpoint.pt", counted=False)
+            if not run.bg:  # the curve is of the masked models
+                score_snapshot(job, run.name, k, job.run_dir(run.name) / "seg" / "checkpoint.pt", counted=False)
     return {run.name: train_and_score(job, run) for run in runs}
 
 
@@ -49,11 +51,12 @@ def train_to(job: Job, run: Run, pause_at: int | None = None) -> None:
     name, n, out = run.name, run.n, job.run_dir(run.name)
     cfg = load_ref_config(MODEL, job.plan.model_overrides)
     counted = pause_at is None
-    train_seg(job, run, counted)
-    pause = [f"train.pause_at={pause_at}"] if pause_at else []
-    job.steps.run(f"train-{name}", [["refmodel", "train", *common_args(job, run), "--out", out, "--resume", f"train.frames={n}",
-                                     *pause]], out / "checkpoint.pt" if finished(out, pause_at or cfg.train.max_steps)
-                  else None, counted)
+    if not run.bg:  # Ours-BG reads the whole cloud: no segmentation model
+        train_seg(job, run, counted)
+    extra = ([f"train.pause_at={pause_at}"] if pause_at else []) + (["data.mask=none"] if run.bg else [])
+    job.steps.run(f"train-{name}", [["refmodel", "train", *common_args(job, run), "--out", out, "--resume",
+                                     f"train.frames={n}", *extra]],
+                  out / "checkpoint.pt" if finished(out, pause_at or cfg.train.max_steps) else None, counted)
 
 
 def train_seg(job: Job, run: Run, counted: bool = True) -> Path:
@@ -79,7 +82,7 @@ def train_and_score(job: Job, run: Run) -> dict:
     the test split's at each snapshot too)."""
     train_to(job, run)
     out = job.run_dir(run.name)
-    row = score_run(job, run.name, run.n, out / "seg" / "checkpoint.pt")
+    row = score_run(job, run.name, run.n, out / "seg" / "checkpoint.pt", bg=run.bg)
     return {**row, **training_stats(out)}
 
 
@@ -213,7 +216,7 @@ def done_steps(cfg, plan: Plan, work: Path, runs: list[Run]) -> int:
     count = 0
     for run in runs:
         out = work / "runs" / run.name
-        count += finished(out / "seg", cfg.segment.train.max_steps)
+        count += 0 if run.bg else finished(out / "seg", cfg.segment.train.max_steps)
         count += 0 if plan.segment_only else finished(out, cfg.train.max_steps)
         count += sum(metrics_path(work, run.name, label).exists() for label in score_labels(plan))
     return count

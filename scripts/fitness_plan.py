@@ -12,38 +12,31 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-
-
 MODEL = REPO / "configs" / "model" / "cpu-small.yaml"
-
-
 DATA = REPO / "configs" / "fitness.yaml"
 
 
 # the paper's Table 1 (SAPIEN models, 20,000 training frames, two A100s for days): a reference row, not this data
 PAPER_TABLE1 = {"Ours": {"fscore@80": 0.7477, "cd@5": 0.7739, "iou@25": 0.4135},
                 "Ours-BG": {"fscore@80": 0.7422, "cd@5": 0.7571, "iou@25": 0.4006}}
-
-
-SCORES = ("test", "test_bg", "train")  # the test split with the predicted mask, with none, its own frames
-
-
+# the test split with the predicted mask, with none (for a masked model an extra), its own frames, val.txt's
+SCORES = ("test", "test_bg", "train", "val")
 SEG_SCORES = ("seg_test", "seg_train")  # --segment-only: the masks on the test split and on its own frames
-
-
 TARGETS = {"part mAP@50": 0.30, "shape mAP CD@5%": 0.10}  # issue 29's, for the largest run (fractions, as metrics.json)
 
 
 @dataclass(frozen=True)
 class Run:
-    """One detector to train: ``n`` training frames, a seed; seed 0 is named ``n<frames>``."""
+    """One detector to train: ``n`` training frames, a seed; seed 0 is named ``n<frames>``. ``bg``: the
+    paper's Ours-BG, trained and tested on the whole cloud (``data.mask=none``), no segmentation model."""
 
     n: int
     seed: int = 0
+    bg: bool = False
 
     @property
     def name(self) -> str:
-        return f"n{self.n}" + (f"-seed{self.seed}" if self.seed else "")
+        return f"n{self.n}" + (f"-seed{self.seed}" if self.seed else "") + ("-bg" if self.bg else "")
 
 
 def score_labels(plan: "Plan") -> tuple[str, ...]:
@@ -69,7 +62,7 @@ class Plan:
     """Sizes, budgets and overrides of a run (full, or --tiny for the test suite)."""
 
     sizes: list[int]
-    train_frames: int = 60  # own training frames scored
+    train_frames: int = 30  # own training frames scored, and val.txt's
     data_overrides: list[str] = field(default_factory=list)
     model_overrides: list[str] = field(default_factory=list)
     predict_overrides: list[str] = field(default_factory=list)
@@ -81,9 +74,11 @@ class Plan:
     segment_only: bool = False  # the segmentation models alone, their masks scored (no detector)
 
     def runs(self) -> list[Run]:
-        """Every size's seeds, the sizes in order; the lanes deal them round-robin."""
+        """Every size's seeds, the sizes in order, then the largest size's Ours-BG (with ``bg``, not
+        --segment-only); the lanes deal them round-robin."""
         runs = [Run(n, s) for n in self.sizes for s in range(self.seeds)]
-        return runs + [Run(self.sizes[-1], 1)] if self.seeds == 1 else runs
+        runs = runs + [Run(self.sizes[-1], 1)] if self.seeds == 1 else runs
+        return runs + [Run(self.sizes[-1], bg=True)] if self.bg and not self.segment_only else runs
 
     @property
     def tag(self) -> str:
@@ -179,6 +174,11 @@ class Job:
     def run_dir(self, name: str) -> Path:
         return self.work / "runs" / name
 
+    @property
+    def train_list(self) -> Path:
+        """The training frames of every size, stratified (its first n are size n's)."""
+        return self.work / "lists" / "train-stratified.txt"
+
 
 def finished(run: Path, steps: int) -> bool:
     import torch
@@ -253,5 +253,67 @@ def value_at(r: dict, *path):
 
 
 def common_args(job: Job, run: Run) -> list:
-    """Both trainings' arguments: the model config, the frames, the run's seed, the plan's overrides."""
-    return ["--config", MODEL, "--data", job.data, "--no-progress", f"seed={run.seed}", *job.plan.model_overrides]
+    """Both trainings' arguments: the model config, the frames (the stratified list's first ``n``),
+    the run's seed, the plan's overrides."""
+    listing = job.train_list
+    return ["--config", MODEL, "--data", job.data, "--no-progress", f"seed={run.seed}", f"train.split={listing}",
+            f"segment.train.split={listing}", *job.plan.model_overrides]
+
+
+def stratified_order(data: Path) -> list[str]:
+    """train.txt's frames in an order whose every prefix covers the categories as early as it can:
+    blocks, each of the frames (in train.txt's order) that add a category the block lacks, until the
+    block holds every category; then the next block. So the 30-frame set holds every trainval category."""
+    from datagen.io import Dataset
+
+    ds = Dataset(data)
+    left = [(r, {i.category for i in ds.load(r).instances}) for r in ds.frames("train")]
+    every, order = set().union(*(c for _, c in left)) if left else set(), []
+    while left:
+        seen, rest = set(), []
+        for ref, cats in left:
+            if (cats - seen) and seen != every:
+                order.append(ref)
+                seen |= cats
+            else:
+                rest.append((ref, cats))
+        if not seen:  # frames without instances: keep their order
+            order += [r for r, _ in rest]
+            break
+        left = rest
+    return [f"{r.split}/{r.scene}/{r.frame}" for r in order]
+
+
+def write_train_list(data: Path, path: Path) -> Path:
+    """The stratified list (``stratified_order``), written once (atomically) beside the run's files."""
+    if not path.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.tmp")
+        tmp.write_text("".join(k + "\n" for k in stratified_order(data)))
+        tmp.replace(path)
+    return path
+
+
+# seconds on this 2-core machine, from the runs FITNESS.md reports: a frame of configs/fitness.yaml generated; a
+# step in a one-thread lane of the segmentation model and of cpu-small's detector; a test frame predicted and scored
+# with a mask and without one (a weak model predicts parts all over the room: 3 to 5 times slower)
+PACE = {"generate": 2.1, "seg_step": 1.0, "det_step": 1.45, "score_masked": 3.0, "score_bg": 10.0}
+DAY_BUDGET_HOURS = 2.5  # a run begins and ends in one working day: runs/ does not survive to the next
+TEST_FRAMES = 60  # configs/fitness.yaml's test split
+
+
+def estimate_hours(plan: Plan, cfg, lanes: int, frames_to_generate: int) -> dict[str, float]:
+    """The plan's hours on 2 cores at ``PACE``: generation, training in ``lanes`` lanes, scoring."""
+    runs = plan.runs()
+    lanes = max(1, min(lanes, len(runs)))
+    seg = sum(0 if r.bg else cfg.segment.train.max_steps for r in runs) * PACE["seg_step"]
+    det = 0 if plan.segment_only else len(runs) * cfg.train.max_steps * PACE["det_step"]
+    test = TEST_FRAMES
+    masked = (len(runs) + 1) * (test + 2 * plan.train_frames) + len(plan.snapshots) * len(runs) * test
+    unmasked = [r for r in runs if r.bg or r.n == plan.sizes[-1]] + [Run(0)]  # plan.unmasked: the extra's models
+    bg = 0 if plan.segment_only or not plan.bg else len(unmasked) * test
+    score = masked * PACE["score_masked"] + bg * PACE["score_bg"]
+    hours = {"generate": frames_to_generate * PACE["generate"] / 3600, "train": (seg + det) / lanes / 3600,
+             "score": score / 3600}
+    hours["total"] = sum(hours.values())
+    return hours

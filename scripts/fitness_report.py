@@ -85,14 +85,15 @@ def tables(table: dict, md: Path, plot: Path, sheet: Path, curve: Path | None, p
     (a file without them gets the table and pictures at its end, a missing one is begun; a picture
     made since, the predictions at the run's end, is linked under the table)."""
     head = ("| model | training frames | test part mAP@10 | @25 | @50 | @70 | @90 | shape F@80% | CD@5% | IoU@25% "
-            "| State | OE | MD | type accuracy | test mAP@50, no mask (Ours-BG) | own training frames mAP@50 "
+            "| State | OE | MD | type accuracy | test mAP@50, this model without its mask (extra) | own training frames mAP@50 "
             "| mask IoU | detector steps | training wall time |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
-    lines += [_row(name, r) for name, r in table.items()]
+    lines += [_row(name + (" (Ours-BG: trained and tested without a mask)" if r.get("trained_mask") == "none" else ""),
+                   r) for name, r in table.items()]
     for name, ref in PAPER_TABLE1.items():
         lines.append(f"| paper Table 1, {name} (reference only) | 20,000 | – | – | – | – | – | {pct(ref['fscore@80'])} "
                      f"| {pct(ref['cd@5'])} | {pct(ref['iou@25'])} | – | – | – | – | – | – | – | – | – |")
-    body = "\n".join([*lines, "", *verdict(table), *curve_lines(table, plan)])
+    body = "\n".join([*lines, "", *decomposition_lines(table), "", *verdict(table), *curve_lines(table, plan)])
     # each picture once it is drawn: the plot with a trained model's end scores, the sheet at the run's end
     pictures = [("test mAP against training frames", plot), ("predictions", sheet)]
     pictures += [("test mAP against detector steps", curve)] if curve else []
@@ -135,11 +136,35 @@ def curve_lines(table: dict, plan: Plan) -> list[str]:
     return lines
 
 
+def decomposition_lines(table: dict) -> list[str]:
+    """Where the test part error is, at @50 (refmodel eval's decomposition): finding (class-agnostic
+    mAP, the recall of the raw proposals and of the fused parts), naming (category accuracy of the
+    matches), grouping (adjusted Rand index, instances a frame); then seen models in unseen views
+    (val.txt) and the model's own frames, class-agnostic."""
+    head = ("| model | test class-agnostic mAP@50 | category accuracy | grouping ARI | instances a frame (predicted / "
+            "true) | recall, raw proposals | recall, fused parts | val mAP@50 | val class-agnostic | own frames "
+            "class-agnostic |")
+    lines = ["Where the test error is, at @50, percent (refmodel eval's decomposition; docs/PREDICTIONS.md):", "",
+             head, "|" + "---|" * (head.count("|") - 1)]
+    for name, r in table.items():
+        g = value_at(r, "test", "grouping") or {}
+        ari = "–" if g.get("ari") is None or g["ari"] != g["ari"] else f"{g['ari']:.2f}"
+        inst = (f"{g['pred_instances_per_frame']:.1f} / {g['gt_instances_per_frame']:.1f}" if g.get("frames")
+                else "–")
+        cells = [pct(value_at(r, "test", "part_map_agnostic", "@50")), pct(value_at(r, "test", "category_accuracy", "@50")),
+                 ari, inst, pct(value_at(r, "test", "recall_raw", "@50")), pct(value_at(r, "test", "recall_fused", "@50")),
+                 pct(value_at(r, "val", "part_map", "@50")), pct(value_at(r, "val", "part_map_agnostic", "@50")),
+                 pct(value_at(r, "train", "part_map_agnostic", "@50"))]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def by_size(table: dict, get) -> dict[int, list[float]]:
-    """Each training size's values of ``get`` over its seeds (the trained rows scored so far), sizes in order."""
+    """Each training size's values of ``get`` over its seeds (the trained rows scored so far, Ours-BG
+    apart), sizes in order."""
     sizes: dict[int, list[float]] = {}
     for name, r in table.items():
-        if name != "untrained" and get(r) is not None:
+        if name != "untrained" and r.get("trained_mask") != "none" and get(r) is not None:
             sizes.setdefault(r["frames"], []).append(get(r))
     return dict(sorted(sizes.items()))
 
@@ -180,7 +205,7 @@ def verdict(table: dict, get=_test_map, what: str = "test part mAP@50", with_tar
 
 def targets(table: dict, n: int) -> str:
     """The issue's targets against every seed of the ``n``-frame run."""
-    rows = [r for name, r in table.items() if name != "untrained" and r["frames"] == n]
+    rows = [r for name, r in table.items() if name != "untrained" and r.get("trained_mask") != "none" and r["frames"] == n]
     reached = {"part mAP@50": [_test_map(r) for r in rows],
                "shape mAP CD@5%": [value_at(r, "test", "shape_map", "cd@5") for r in rows]}
     met = all(v is not None and v >= TARGETS[k] for k, vs in reached.items() for v in vs)
@@ -254,7 +279,7 @@ def plot_curve(table: dict, out: Path, plan: Plan) -> None:
         for k in points:
             step = at_snapshot(table, k) if k in plan.snapshots else table
             vs = [100 * _test_map(r) for name, r in step.items()
-                  if name != "untrained" and r["frames"] == n and _test_map(r) is not None]
+                  if name != "untrained" and r.get("trained_mask") != "none" and r["frames"] == n and _test_map(r) is not None]
             if vs:
                 xs.append(k)
                 means.append(sum(vs) / len(vs))

@@ -16,8 +16,8 @@ def scores_so_far(plan: Plan, work: Path, runs: list[Run]) -> dict:
 
     cfg = load_ref_config(MODEL, plan.model_overrides)
     table = {}
-    for name, n in [("untrained", 0), *((r.name, r.n) for r in runs)]:
-        row = {"frames": n}
+    for name, n, bg in [("untrained", 0, False), *((r.name, r.n, r.bg) for r in runs)]:
+        row = {"frames": n, "trained_mask": "none" if bg else "predicted"}
         for label in SEG_SCORES if plan.segment_only else SCORES:
             if metrics_path(work, name, label).exists():
                 row[label] = json.loads(metrics_path(work, name, label).read_text())
@@ -27,24 +27,36 @@ def scores_so_far(plan: Plan, work: Path, runs: list[Run]) -> dict:
                 row.setdefault("curve", {})[str(k)] = json.loads(done.read_text())
         if name != "untrained" and finished(plan.trained(work, name), plan.budget(cfg)):
             row.update(training_stats(plan.trained(work, name)))
-        if len(row) > 1:
+        if len(row) > 2:
             table[name] = row
     return table
 
 
-def score_run(job: Job, name: str, n: int, seg: Path) -> dict:
-    """A run's three scores: the test split with the predicted mask and with none, and its own frames."""
-    row = {"frames": n}
+def run_scorings(job: Job, n: int, bg: bool = False) -> tuple[Scoring, ...]:
+    """What a model is scored on: the test split with the predicted mask and with none, its own first
+    frames (of the stratified list) and val.txt's (seen models, unseen views; where the dataset has
+    them). Ours-BG (``bg``): the test split without a mask (its "test" row), its own frames, val's."""
     own = min(job.plan.train_frames, n) if n else job.plan.train_frames
-    for sc in (Scoring("test", "test", "predicted"), Scoring("test_bg", "test", "none"),
-               Scoring("train", "train", "predicted", own)):
+    mask = "none" if bg else "predicted"
+    tests = (Scoring("test", "test", "none"),) if bg else (Scoring("test", "test", "predicted"),
+                                                           Scoring("test_bg", "test", "none"))
+    val = (job.data / "val.txt").is_file() and (job.data / "val.txt").read_text().strip()
+    return (*tests, Scoring("train", str(job.train_list), mask, own),
+            *((Scoring("val", "val", mask, job.plan.train_frames),) if val else ()))
+
+
+def score_run(job: Job, name: str, n: int, seg: Path, bg: bool = False) -> dict:
+    """A run's scores (``run_scorings``), and with --snapshots the test split's at each snapshot."""
+    row = {"frames": n, "trained_mask": "none" if bg else "predicted"}
+    for sc in run_scorings(job, n, bg):
         done = metrics_path(job.work, name, sc.label)
-        if sc.label == "test_bg" and not job.plan.bg and not done.exists():
+        extra = n in (0, job.plan.sizes[-1])  # a masked model without its mask: the largest size's and untrained
+        if sc.label == "test_bg" and not (job.plan.bg and extra) and not done.exists():
             job.steps.run(f"eval-{name}-{sc.label}", [])  # not scored: the progress bar counts it
             continue
         job.steps.run(f"eval-{name}-{sc.label}", predict_and_eval(job, name, sc, seg), done)
         row[sc.label] = json.loads(done.read_text())
-    for k in job.plan.snapshots if n else ():
+    for k in job.plan.snapshots if n and not bg else ():
         scored = score_snapshot(job, name, k, seg)
         if scored:
             row.setdefault("curve", {})[str(k)] = scored
@@ -56,7 +68,7 @@ def score_masks(job: Job, name: str, n: int, seg: Path) -> dict:
     predict --oracle`` (the ground truth's parts, only the mask is the model's), then eval's mask IoU."""
     row = {}
     own = min(job.plan.train_frames, n) if n else job.plan.train_frames
-    for sc in (Scoring("seg_test", "test", "predicted"), Scoring("seg_train", "train", "predicted", own)):
+    for sc in (Scoring("seg_test", "test", "predicted"), Scoring("seg_train", str(job.train_list), "predicted", own)):
         done = metrics_path(job.work, name, sc.label)
         job.steps.run(f"eval-{name}-{sc.label}", predict_and_eval(job, name, sc, seg), done)
         row[sc.label] = json.loads(done.read_text())
@@ -87,7 +99,8 @@ def predict_and_eval(job: Job, name: str, sc: Scoring, seg: Path) -> list[list]:
     ckpt = job.run_dir(name) / "checkpoint.pt"
     ckpt = snapshot_path(ckpt, sc.step) if sc.step else ckpt
     model = ["--oracle"] if sc.label in SEG_SCORES else ["--checkpoint", ckpt]
-    return [["refmodel", "predict", *model, "--seg-checkpoint", seg,
+    seg_args = ["--seg-checkpoint", seg] if sc.mask == "predicted" else []
+    return [["refmodel", "predict", *model, *seg_args,
              "--mask", sc.mask, "--data", data, "--split", split, "--out", pred, "--no-progress", *some,
              *job.plan.predict_overrides],
             ["refmodel", "eval", "--data", data, "--pred", pred, "--split", split, "--out", ev, "--name",

@@ -34,9 +34,9 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     r = subprocess.run([*cmd, "--status"], cwd=REPO, capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     lines = r.stdout.splitlines()
-    assert lines[0].endswith(": 3 detectors of 3 steps in 2 lanes"), lines
-    assert [x.split()[0] for x in lines[2:6]] == ["untrained", "n2", "n4", "n4-seed1"], lines
-    assert lines[6].startswith("lane 1 (n2, n4-seed1): ") and lines[7].startswith("lane 2 (n4): "), lines
+    assert lines[0].endswith(": 4 detectors of 3 steps in 2 lanes"), lines
+    assert [x.split()[0] for x in lines[2:7]] == ["untrained", "n2", "n4", "n4-seed1", "n4-bg"], lines
+    assert lines[7].startswith("lane 1 (n2, n4-seed1): ") and lines[8].startswith("lane 2 (n4, n4-bg): "), lines
     assert not (work / "fitness.json").exists()
     # the report of a stopped run: what is scored so far, no step run
     r = subprocess.run([*cmd, "--report-only"], cwd=REPO, capture_output=True, text=True, env=env)
@@ -48,25 +48,33 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     table = json.loads((work / "fitness.json").read_text())
-    assert list(table) == ["untrained", "n2", "n4", "n4-seed1"]
+    assert list(table) == ["untrained", "n2", "n4", "n4-seed1", "n4-bg"]
     for name, row in table.items():
-        for label in ("test", "test_bg", "train"):
-            assert {"part_map", "shape_map", "kinematics", "mask"} <= set(row[label]), (name, label)
-        assert row["test"]["mask"]["source"] == "predicted" and row["test_bg"]["mask"]["source"] == "none"
+        for label in ("test", "train") if name in ("n4-bg", "n2") else ("test", "test_bg", "train"):
+            assert {"part_map", "shape_map", "kinematics", "mask", "part_map_agnostic", "grouping",
+                    "recall_raw"} <= set(row[label]), (name, label)
+        if name == "n4-bg":  # the paper's Ours-BG: trained and tested without a mask
+            assert row["test"]["mask"]["source"] == "none" and row["test"]["mask"]["trained"] == "none"
+            continue
+        assert row["test"]["mask"]["source"] == "predicted"
+        if name != "n2":  # the extra, a masked model without its mask: the largest size's and untrained only
+            assert row["test_bg"]["mask"]["source"] == "none" and row["test_bg"]["mask"]["trained"] == "predicted"
+            assert "an extra" in row["test_bg"]["mask"]["label"]
         if name != "untrained":
             assert row["train_seconds"] > 0 and 0 <= row["loader"]["data_share"] <= 1
     md = (report / "FITNESS.md").read_text()
-    assert md.count("\n| n") == 3 and "| untrained | 0 |" in md and "paper Table 1, Ours (reference only)" in md
+    assert md.count("\n| n") == 8 and "| untrained | 0 |" in md and "paper Table 1, Ours (reference only)" in md
+    assert "| n4-bg (Ours-BG: trained and tested without a mask) | 4 |" in md and "Where the test error is" in md
     assert "**Claim** (test part mAP@50 rises" in md and "**Targets** of the 4-frame run" in md
     assert md.count("(images/fitness-predictions.jpg)") == 1 and md.count("(images/fitness.png)") == 1
     for pic in ("fitness.png", "fitness-predictions.jpg"):
         with Image.open(report / "images" / pic) as im:
             assert im.width > 100 and im.height > 100
-    assert len(list((work / "logs").glob("*.log"))) == 21
+    assert len(list((work / "logs").glob("*.log"))) == 23
     r = subprocess.run([*cmd, "--status"], cwd=REPO, capture_output=True, text=True, env=env)
     lines = r.stdout.splitlines()
-    assert all(" 3 / 3 " in x and "test " in x and "train " in x for x in lines[3:6]), lines
-    assert "test " in lines[2] and all(": 0 steps left" in x for x in lines[6:]), lines
+    assert all(" 3 / 3 " in x and "test " in x and "train " in x for x in lines[3:7]), lines
+    assert "test " in lines[2] and all(": 0 steps left" in x for x in lines[7:]), lines
     # the text around the table is kept; a second run skips every step and writes the same table
     (report / "FITNESS.md").write_text("# My notes\n\n" + md + "\nmore notes\n")
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, env=env)

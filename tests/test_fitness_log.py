@@ -57,9 +57,11 @@ def test_the_claim_holds_only_where_each_step_beats_the_seeds_spread_and_the_lar
 
 def test_seeds_give_every_size_its_seeds_and_one_seed_keeps_a_second_for_the_largest():
     plan = fitness_plan.Plan([30, 120, 480])
-    assert [r.name for r in plan.runs()] == ["n30", "n120", "n480", "n480-seed1"]
+    assert [r.name for r in plan.runs()] == ["n30", "n120", "n480", "n480-seed1", "n480-bg"]
     plan.seeds = 2
-    assert [r.name for r in plan.runs()] == ["n30", "n30-seed1", "n120", "n120-seed1", "n480", "n480-seed1"]
+    assert [r.name for r in plan.runs()] == ["n30", "n30-seed1", "n120", "n120-seed1", "n480", "n480-seed1", "n480-bg"]
+    plan.bg = False  # --no-bg: no Ours-BG model either
+    assert [r.name for r in plan.runs()][-1] == "n480-seed1"
 
 
 def test_a_second_driver_on_the_same_work_folder_stops_at_once_with_one_line(tmp_path):
@@ -78,7 +80,7 @@ def test_a_second_driver_on_the_same_work_folder_stops_at_once_with_one_line(tmp
 
 
 def test_status_reads_each_detectors_steps_pace_and_loss_and_each_lanes_time_left(tmp_path):
-    plan = fitness_plan.Plan([30, 120], steps=100, model_overrides=["train.max_steps=100"])
+    plan = fitness_plan.Plan([30, 120], steps=100, model_overrides=["train.max_steps=100"], bg=False)
     run = tmp_path / "runs" / "n30"
     run.mkdir(parents=True)
     # resumed from step 20 after a pause, and a line being written when it is read
@@ -125,7 +127,7 @@ def test_the_learning_curve_reads_each_snapshots_test_scores_and_judges_the_clai
     assert "**holds**" in fitness_report.verdict(table)[0]
     fitness_report.plot_curve(table, tmp_path / "curve.png", plan)
     assert (tmp_path / "curve.png").stat().st_size > 10_000
-    assert fitness_plan.score_labels(plan) == ("test", "test_bg", "train", "test-25", "test-50")
+    assert fitness_plan.score_labels(plan) == ("test", "test_bg", "train", "val", "test-25", "test-50")
 
 
 def test_a_report_under_way_links_each_picture_once_it_is_drawn(tmp_path):
@@ -167,3 +169,29 @@ def test_snapshots_must_be_steps_below_the_budget_and_counts_at_least_1():
         r = subprocess.run([sys.executable, str(REPO / "scripts" / "fitness.py"), option, value, "--status"],
                            cwd=REPO, capture_output=True, text=True)
         assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and says in r.stderr, r.stderr[-2000:]
+
+
+def test_the_stratified_order_covers_every_category_before_train_txt_does(tiny_dataset):
+    from datagen.io import Dataset
+
+    ds = Dataset(tiny_dataset)
+    train = [f"{r.split}/{r.scene}/{r.frame}" for r in ds.frames("train")]
+    order = fitness_plan.stratified_order(tiny_dataset)
+    assert sorted(order) == sorted(train)  # the same frames, each once
+    cats = {f"{r.split}/{r.scene}/{r.frame}": {i.category for i in ds.load(r).instances} for r in ds.frames("train")}
+    every = set().union(*cats.values())
+
+    def covering(keys):  # the shortest prefix holding every category
+        return next(k for k in range(1, len(keys) + 1) if set().union(*(cats[x] for x in keys[:k])) == every)
+
+    assert covering(order) <= covering(train) and len(every) >= 3
+    assert fitness_plan.stratified_order(tiny_dataset) == order  # deterministic
+
+
+def test_a_plan_over_its_days_budget_is_refused_before_it_starts(tmp_path):
+    import subprocess
+
+    r = subprocess.run([sys.executable, str(REPO / "scripts" / "fitness.py"), "--work", str(tmp_path / "w"),
+                        "--steps", "24000", "--no-progress"], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr[-2000:]
+    assert "over its budget of 2.5 h" in r.stderr and not (tmp_path / "w").exists()
