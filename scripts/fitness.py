@@ -70,6 +70,9 @@ def parse(argv) -> argparse.Namespace:
     p.add_argument("--no-bg", action="store_true",
                    help="score the test split with the predicted mask only (Ours-BG shows – where not scored): "
                         "a weak model predicts parts all over the room without a mask, 3 to 5 times slower to score")
+    p.add_argument("--no-real", action="store_true",
+                   help="leave out the real-model split (the PartNet-Mobility fixtures of ../shared rendered with the "
+                        "fitness config's camera and lighting; absent without ../shared)")
     p.add_argument("--report-only", action="store_true",
                    help="write the report from the scores there are (a run stopped or under way): no step is run")
     p.add_argument("--status", action="store_true",
@@ -99,6 +102,7 @@ def plan_of(a: argparse.Namespace) -> Plan:
     """The sizes, budgets and overrides the command line asks for."""
     plan = Plan.tiny() if a.tiny else Plan.full()
     plan.bg = not a.no_bg
+    plan.real = plan.real and not a.no_real
     if a.own_frames is not None:
         plan.train_frames = a.own_frames
     if a.steps is not None:

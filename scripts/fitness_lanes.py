@@ -12,6 +12,7 @@ from pathlib import Path
 
 from fitness_plan import (DATA, MODEL, Job, Plan, Run, common_args, complete, finished, headline, kept_rows,
                           metrics_path, pct, score_labels, training_stats, value_at, write_train_list)
+from fitness_real import generate_real
 from fitness_scoring import score_masks, score_run, score_snapshot
 
 DRIVER = Path(__file__).with_name("fitness.py")
@@ -22,6 +23,7 @@ def generate_and_train(a: argparse.Namespace, job: Job) -> dict[str, dict]:
     job.steps.run("generate", [["datagen", "generate", "--config", DATA, "--out", data, "--resume", "--no-progress",
                                 *job.plan.data_overrides]], data / "dataset.json" if complete(data) else None)
     write_train_list(data, job.train_list)
+    generate_real(job)
     if a.lanes > 1:
         in_lanes(a, job.plan.runs(), job)
     return train_lane(job, job.plan.runs())
@@ -103,7 +105,7 @@ def in_lanes(a, runs: list[Run], job: Job) -> None:
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
     lanes = [",".join(r.name for r in lane) for lane in lanes_of(runs, a.lanes)]
     base = [sys.executable, str(DRIVER), "--work", str(work), "--report", str(a.report), "--no-progress",
-            *(["--no-bg"] if a.no_bg else []), *(["--tiny"] if a.tiny else []),
+            *(["--no-bg"] if a.no_bg else []), *(["--no-real"] if a.no_real else []), *(["--tiny"] if a.tiny else []),
             *(["--segment-only"] if a.segment_only else []),
             *(["--data", a.data] if a.data else []), *(["--steps", str(a.steps)] if a.steps else []),
             *(["--own-frames", str(a.own_frames)] if a.own_frames else []), "--seeds", str(a.seeds),

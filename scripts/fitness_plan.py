@@ -20,8 +20,8 @@ DATA = REPO / "configs" / "fitness.yaml"
 PAPER_TABLE1 = {"Ours": {"fscore@80": 0.7477, "cd@5": 0.7739, "iou@25": 0.4135},
                 "Ours-BG": {"fscore@80": 0.7422, "cd@5": 0.7571, "iou@25": 0.4006}}
 # the test split with the predicted mask, with none (for a masked model an extra), its own frames, val.txt's
-SCORES = ("test", "test_bg", "train", "val")
-SEG_SCORES = ("seg_test", "seg_train")  # --segment-only: the masks on the test split and on its own frames
+SCORES = ("test", "test_bg", "train", "val", "real")  # real: the PartNet-Mobility fixtures (fitness_real.py)
+SEG_SCORES = ("seg_test", "seg_train", "seg_real")  # --segment-only: the masks on the test split, its own frames, real
 TARGETS = {"part mAP@50": 0.30, "shape mAP CD@5%": 0.10}  # issue 29's, for the largest run (fractions, as metrics.json)
 
 
@@ -72,6 +72,9 @@ class Plan:
     seeds: int = 1  # seeds of every size; with 1, the largest still gets a second one
     snapshots: tuple[int, ...] = ()  # detector steps whose checkpoints are also scored on the test split
     segment_only: bool = False  # the segmentation models alone, their masks scored (no detector)
+    real: bool = True  # also score the real-model split (fitness_real.py), where ../shared has the fixtures
+    real_overrides: list[str] = field(default_factory=list)  # its data overrides beside data_overrides
+    real_models: int | None = None  # the first N fixtures only (None: all 20)
 
     def runs(self) -> list[Run]:
         """Every size's seeds, the sizes in order, then the largest size's Ours-BG (with ``bg``, not
@@ -99,12 +102,12 @@ class Plan:
 
     @classmethod
     def tiny(cls) -> "Plan":
-        return cls([2, 4], train_frames=2, vis_frames=1,
+        tiny_frames = ["camera.width=96", "camera.height=54", "render.samples=1", "render.denoise=false",
+                       "shape.resolution=32", "shape.occupancy_points=2000", "lighting.pool.trainval=2",
+                       "lighting.pool.test=2", "lighting.resolution=[16,32]", "visibility.min_pixels=4"]
+        return cls([2, 4], train_frames=2, vis_frames=1, real_overrides=["camera.per_scene=1", *tiny_frames], real_models=2,
                    data_overrides=["splits.trainval.scenes=2", "splits.test.scenes=1", "camera.per_scene=2",
-                                   "camera.width=96", "camera.height=54", "render.samples=1", "render.denoise=false",
-                                   "assets.procedural.per_category=3", "shape.resolution=32",
-                                   "shape.occupancy_points=2000", "lighting.pool.trainval=2", "lighting.pool.test=2",
-                                   "lighting.resolution=[16,32]", "visibility.min_pixels=4"],
+                                   "assets.procedural.per_category=3", *tiny_frames],
                    model_overrides=["train.max_steps=3", "train.log_every=1", "segment.train.max_steps=3",
                                     "segment.train.log_every=1", "data.points=256", "data.workers=0"],
                    predict_overrides=["infer.runs=1", "infer.mesh_resolution=8", "data.points=256"])
@@ -228,6 +231,7 @@ class Scoring:
     mask: str
     frames: int | None = None
     step: int | None = None  # a snapshot's (train.snapshots); None: the run's last checkpoint
+    data: str | None = None  # another dataset than the run's (the real-model split)
 
     @classmethod
     def snapshot(cls, step: int) -> "Scoring":
@@ -297,7 +301,8 @@ def write_train_list(data: Path, path: Path) -> Path:
 # seconds on this 2-core machine, from the runs FITNESS.md reports: a frame of configs/fitness.yaml generated; a
 # step in a one-thread lane of the segmentation model and of cpu-small's detector; a test frame predicted and scored
 # with a mask and without one (a weak model predicts parts all over the room: 3 to 5 times slower)
-PACE = {"generate": 2.1, "seg_step": 1.0, "det_step": 1.45, "score_masked": 3.0, "score_bg": 10.0}
+PACE = {"generate": 2.1, "generate_real": 6.0, "seg_step": 1.0, "det_step": 1.45, "score_masked": 3.0, "score_bg": 10.0}
+REAL_FRAMES = 60  # fitness_real.py's: 20 models, 3 cameras each (its generation is not skipped by --data)
 DAY_BUDGET_HOURS = 2.5  # a run begins and ends in one working day: runs/ does not survive to the next
 TEST_FRAMES = 60  # configs/fitness.yaml's test split
 
@@ -308,12 +313,14 @@ def estimate_hours(plan: Plan, cfg, lanes: int, frames_to_generate: int) -> dict
     lanes = max(1, min(lanes, len(runs)))
     seg = sum(0 if r.bg else cfg.segment.train.max_steps for r in runs) * PACE["seg_step"]
     det = 0 if plan.segment_only else len(runs) * cfg.train.max_steps * PACE["det_step"]
-    test = TEST_FRAMES
-    masked = (len(runs) + 1) * (test + 2 * plan.train_frames) + len(plan.snapshots) * len(runs) * test
+    test, real = TEST_FRAMES, TEST_FRAMES if plan.real and not plan.segment_only else 0  # the real split's 60
+    masked = (len(runs) + 1) * (test + 2 * plan.train_frames + real) + len(plan.snapshots) * len(runs) * test
     unmasked = [r for r in runs if r.bg or r.n == plan.sizes[-1]] + [Run(0)]  # plan.unmasked: the extra's models
     bg = 0 if plan.segment_only or not plan.bg else len(unmasked) * test
     score = masked * PACE["score_masked"] + bg * PACE["score_bg"]
-    hours = {"generate": frames_to_generate * PACE["generate"] / 3600, "train": (seg + det) / lanes / 3600,
+    real_generate = REAL_FRAMES * PACE["generate_real"] if plan.real else 0
+    hours = {"generate": (frames_to_generate * PACE["generate"] + real_generate) / 3600,
+             "train": (seg + det) / lanes / 3600,
              "score": score / 3600}
     hours["total"] = sum(hours.values())
     return hours

@@ -32,22 +32,42 @@ def write_report(table: dict, work: Path, report: Path, plan: Plan) -> list[Path
 def write_segment_report(table: dict, md: Path, plot: Path, plan: Plan) -> list[Path]:
     """--segment-only's table, verdict and plot: the masks' scores of every model."""
     head = ("| model | training frames | test mask IoU | precision | recall | own training frames mask IoU "
-            "| segmentation steps | training wall time |")
+            "| real models mask IoU | segmentation steps | training wall time |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     for name, r in table.items():
         m = r.get("seg_test", {}).get("mask", {})
         wall = f"{r['train_seconds'] / 60:.1f} min" if "train_seconds" in r else "–"
         lines.append(f"| {name} | {r['frames']} | {pct(m.get('iou'))} | {pct(m.get('precision'))} "
                      f"| {pct(m.get('recall'))} | {pct(value_at(r, 'seg_train', 'mask', 'iou'))} "
+                     f"| {pct(value_at(r, 'seg_real', 'mask', 'iou'))} "
                      f"| {r.get('steps', 1 if name == 'untrained' else '–')} | {wall} |")
     written, budget = [md], f", {plan.steps} steps" if plan.steps else ""
     if any("seg_test" in r for name, r in table.items() if name != "untrained"):
         _plot(table, plot, f"segmentation model{budget}: unseen test models, own frames", SEGMENT_SERIES, log=False)
         written.append(plot)
-    body = "\n".join([*lines, "", *verdict(table, _seg_iou, "test mask IoU", with_targets=False)])
+    body = "\n".join([*lines, "", *verdict(table, _seg_iou, "test mask IoU", with_targets=False), "",
+                      real_gap(table)])
     _put_block(md, f"fitness segment table{plan.tag}", body, [("mask IoU against training frames", plot)],
                f"## The segmentation model alone{budget}")
     return written
+
+
+def real_gap(table: dict, test: str = "seg_test", real: str = "seg_real") -> str:
+    """Issue 44's target for the real-model split: the largest size's segmentation masks on the real
+    models within 10 points of mask IoU of the procedural test split's (means over its seeds). The
+    masks' scores are ``test`` and ``real``'s (--segment-only's, or those of the detector's inputs)."""
+    largest = max((r["frames"] for r in table.values()), default=0)
+    rows = [r for name, r in table.items() if name != "untrained" and r["frames"] == largest
+            and r.get("trained_mask") != "none" and value_at(r, real, "mask", "iou") is not None
+            and value_at(r, test, "mask", "iou") is not None]
+    if not rows:
+        return "**Real models**: not scored (no real-model split: ../shared's fixtures absent, or not generated yet)."
+    on_real = sum(value_at(r, real, "mask", "iou") for r in rows) / len(rows)
+    on_test = sum(value_at(r, test, "mask", "iou") for r in rows) / len(rows)
+    word = "met" if on_test - on_real <= 0.10 + 1e-9 else "not met"
+    return (f"**Real models** ({largest} frames, mean of {len(rows)} seeds): mask IoU {pct(on_real)} on the 20 "
+            f"PartNet-Mobility models against {pct(on_test)} on the procedural test split, "
+            f"{100 * (on_real - on_test):+.1f} points (target: within 10): **{word}**.")
 
 
 def _put_block(md: Path, marker: str, body: str, pictures: list[tuple[str, Path]], heading: str) -> None:
@@ -93,7 +113,8 @@ def tables(table: dict, md: Path, plot: Path, sheet: Path, curve: Path | None, p
     for name, ref in PAPER_TABLE1.items():
         lines.append(f"| paper Table 1, {name} (reference only) | 20,000 | – | – | – | – | – | {pct(ref['fscore@80'])} "
                      f"| {pct(ref['cd@5'])} | {pct(ref['iou@25'])} | – | – | – | – | – | – | – | – | – |")
-    body = "\n".join([*lines, "", *decomposition_lines(table), "", *verdict(table), *curve_lines(table, plan)])
+    body = "\n".join([*lines, "", *decomposition_lines(table), "", real_gap(table, "test", "real"), "",
+                      *verdict(table), *curve_lines(table, plan)])
     # each picture once it is drawn: the plot with a trained model's end scores, the sheet at the run's end
     pictures = [("test mAP against training frames", plot), ("predictions", sheet)]
     pictures += [("test mAP against detector steps", curve)] if curve else []
@@ -143,7 +164,7 @@ def decomposition_lines(table: dict) -> list[str]:
     (val.txt) and the model's own frames, class-agnostic."""
     head = ("| model | test class-agnostic mAP@50 | category accuracy | grouping ARI | instances a frame (predicted / "
             "true) | recall, raw proposals | recall, fused parts | val mAP@50 | val class-agnostic | own frames "
-            "class-agnostic |")
+            "class-agnostic | real models mAP@50 | real class-agnostic | real mask IoU |")
     lines = ["Where the test error is, at @50, percent (refmodel eval's decomposition; docs/PREDICTIONS.md):", "",
              head, "|" + "---|" * (head.count("|") - 1)]
     for name, r in table.items():
@@ -154,7 +175,8 @@ def decomposition_lines(table: dict) -> list[str]:
         cells = [pct(value_at(r, "test", "part_map_agnostic", "@50")), pct(value_at(r, "test", "category_accuracy", "@50")),
                  ari, inst, pct(value_at(r, "test", "recall_raw", "@50")), pct(value_at(r, "test", "recall_fused", "@50")),
                  pct(value_at(r, "val", "part_map", "@50")), pct(value_at(r, "val", "part_map_agnostic", "@50")),
-                 pct(value_at(r, "train", "part_map_agnostic", "@50"))]
+                 pct(value_at(r, "train", "part_map_agnostic", "@50")), pct(value_at(r, "real", "part_map", "@50")),
+                 pct(value_at(r, "real", "part_map_agnostic", "@50")), pct(value_at(r, "real", "mask", "iou"))]
         lines.append(f"| {name} | " + " | ".join(cells) + " |")
     return lines
 

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from fitness_plan import (MODEL, SCORES, SEG_SCORES, Job, Plan, Run, Scoring, finished, metrics_path,
                           training_stats)
+from fitness_real import real_data, real_list
 
 def scores_so_far(plan: Plan, work: Path, runs: list[Run]) -> dict:
     """The table of what is scored so far: the rows with any score, their cells that are there."""
@@ -42,7 +43,13 @@ def run_scorings(job: Job, n: int, bg: bool = False) -> tuple[Scoring, ...]:
                                                            Scoring("test_bg", "test", "none"))
     val = (job.data / "val.txt").is_file() and (job.data / "val.txt").read_text().strip()
     return (*tests, Scoring("train", str(job.train_list), mask, own),
-            *((Scoring("val", "val", mask, job.plan.train_frames),) if val else ()))
+            *((Scoring("val", "val", mask, job.plan.train_frames),) if val else ()), *real_scoring(job, "real", mask))
+
+
+def real_scoring(job: Job, label: str, mask: str) -> tuple[Scoring, ...]:
+    """The real-model split's scoring (every frame of WORK/real), where it was generated."""
+    listing = real_list(job)
+    return (Scoring(label, str(listing), mask, data=str(real_data(job))),) if listing.exists() else ()
 
 
 def score_run(job: Job, name: str, n: int, seg: Path, bg: bool = False) -> dict:
@@ -68,7 +75,8 @@ def score_masks(job: Job, name: str, n: int, seg: Path) -> dict:
     predict --oracle`` (the ground truth's parts, only the mask is the model's), then eval's mask IoU."""
     row = {}
     own = min(job.plan.train_frames, n) if n else job.plan.train_frames
-    for sc in (Scoring("seg_test", "test", "predicted"), Scoring("seg_train", str(job.train_list), "predicted", own)):
+    for sc in (Scoring("seg_test", "test", "predicted"), Scoring("seg_train", str(job.train_list), "predicted", own),
+               *real_scoring(job, "seg_real", "predicted")):
         done = metrics_path(job.work, name, sc.label)
         job.steps.run(f"eval-{name}-{sc.label}", predict_and_eval(job, name, sc, seg), done)
         row[sc.label] = json.loads(done.read_text())
@@ -93,7 +101,7 @@ def predict_and_eval(job: Job, name: str, sc: Scoring, seg: Path) -> list[list]:
     """Predict the split (its first ``frames``) with a mask source, then eval."""
     pred, ev = job.work / "pred" / f"{name}-{sc.label}", metrics_path(job.work, name, sc.label).parent
     some = ["--frames", sc.frames] if sc.frames else []
-    data, split = job.data, sc.split
+    data, split = sc.data or job.data, sc.split
     from refmodel.train import snapshot_path
 
     ckpt = job.run_dir(name) / "checkpoint.pt"

@@ -7,7 +7,7 @@ import pytest
 import torch
 from PIL import Image
 
-from conftest import REPO
+from conftest import FIXTURES, REPO
 
 pytestmark = pytest.mark.heavy
 
@@ -49,6 +49,10 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     assert r.returncode == 0, r.stderr[-3000:]
     table = json.loads((work / "fitness.json").read_text())
     assert list(table) == ["untrained", "n2", "n4", "n4-seed1", "n4-bg"]
+    if FIXTURES.is_dir():  # the real-model split: 2 of the 20 fixtures at this size, a frame each, scored by every model
+        real = sorted((work / "lists" / "real.txt").read_text().split())
+        assert len(real) == 2 and sorted((work / "real-models").iterdir())[0].name == sorted(FIXTURES.iterdir())[0].name
+        assert all(row["real"]["frames"] == 2 and "part_map_agnostic" in row["real"] for row in table.values())
     for name, row in table.items():
         for label in ("test", "train") if name in ("n4-bg", "n2") else ("test", "test_bg", "train"):
             assert {"part_map", "shape_map", "kinematics", "mask", "part_map_agnostic", "grouping",
@@ -70,7 +74,7 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     for pic in ("fitness.png", "fitness-predictions.jpg"):
         with Image.open(report / "images" / pic) as im:
             assert im.width > 100 and im.height > 100
-    assert len(list((work / "logs").glob("*.log"))) == 23
+    assert len(list((work / "logs").glob("*.log"))) == 23 + (6 if FIXTURES.is_dir() else 0)  # the real split: its generation, a score a model
     r = subprocess.run([*cmd, "--status"], cwd=REPO, capture_output=True, text=True, env=env)
     lines = r.stdout.splitlines()
     assert all(" 3 / 3 " in x and "test " in x and "train " in x for x in lines[3:7]), lines
@@ -121,6 +125,7 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     assert list(masks) == ["untrained", "n2", "n2-seed1", "n4", "n4-seed1"]
     for name, row in masks.items():
         assert row["seg_test"]["mask"]["source"] == "predicted" and 0 <= row["seg_test"]["mask"]["iou"] <= 1, name
+        assert not FIXTURES.is_dir() or 0 <= row["seg_real"]["mask"]["iou"] <= 1, name
         assert row["seg_train"]["frames"] == 2 and not (seg / "runs" / name / "checkpoint.pt").exists()
     assert not (seg / "data").exists() and all((seg / "runs" / n / "seg" / "checkpoint.pt").exists() for n in masks)
     final = (report / "FITNESS.md").read_text()

@@ -127,7 +127,7 @@ def test_the_learning_curve_reads_each_snapshots_test_scores_and_judges_the_clai
     assert "**holds**" in fitness_report.verdict(table)[0]
     fitness_report.plot_curve(table, tmp_path / "curve.png", plan)
     assert (tmp_path / "curve.png").stat().st_size > 10_000
-    assert fitness_plan.score_labels(plan) == ("test", "test_bg", "train", "val", "test-25", "test-50")
+    assert fitness_plan.score_labels(plan) == ("test", "test_bg", "train", "val", "real", "test-25", "test-50")
 
 
 def test_a_report_under_way_links_each_picture_once_it_is_drawn(tmp_path):
@@ -195,3 +195,18 @@ def test_a_plan_over_its_days_budget_is_refused_before_it_starts(tmp_path):
                         "--steps", "24000", "--no-progress"], cwd=REPO, capture_output=True, text=True)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr[-2000:]
     assert "over its budget of 2.5 h" in r.stderr and not (tmp_path / "w").exists()
+
+
+def test_the_real_models_verdict_reads_the_largest_sizes_masks_on_both_splits():
+    def row(n, test, real, trained="predicted"):
+        return {"frames": n, "trained_mask": trained, "seg_test": {"mask": {"iou": test}},
+                "seg_real": {"mask": {"iou": real}}}
+
+    table = {"untrained": row(0, 0.1, 0.1), "n30": row(30, 0.5, 0.1), "n480": row(480, 0.80, 0.74),
+             "n480-seed1": row(480, 0.84, 0.70), "n480-bg": row(480, 0.1, 0.0, "none")}
+    line = fitness_report.real_gap(table)
+    assert "mask IoU 72.0 on the 20 PartNet-Mobility models against 82.0" in line and "-10.0 points" in line
+    assert "**met**" in line and "mean of 2 seeds" in line  # Ours-BG is not a seed of the largest size
+    table["n480"] = row(480, 0.80, 0.60)
+    assert "**not met**" in fitness_report.real_gap(table)
+    assert "not scored" in fitness_report.real_gap({"n30": {"frames": 30}})
