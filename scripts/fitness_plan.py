@@ -298,10 +298,13 @@ def write_train_list(data: Path, path: Path) -> Path:
     return path
 
 
-# seconds on this 2-core machine, from the runs FITNESS.md reports: a frame of configs/fitness.yaml generated; a
-# step in a one-thread lane of the segmentation model and of cpu-small's detector; a test frame predicted and scored
-# with a mask and without one (a weak model predicts parts all over the room: 3 to 5 times slower)
-PACE = {"generate": 2.1, "generate_real": 6.0, "seg_step": 1.0, "det_step": 1.45, "score_masked": 3.0, "score_bg": 10.0}
+# seconds on this 2-core machine, one lane, from the runs FITNESS.md reports: a frame of configs/fitness.yaml
+# generated (1,008 s for 480); a real-model frame (their shapes: 1,180 s for 60 beside two lanes); a step in a
+# one-thread lane of the segmentation model and of cpu-small's detector; a test frame predicted and scored with a
+# mask and without one (measured 2026-12-21 on 450-step models, which predict 30 parts a frame with a mask, 86
+# without, for 5 true ones: 27 to 30 s a frame beside a second lane and a test run, 37 s without a mask)
+PACE = {"generate": 2.1, "generate_real": 10.0, "seg_step": 1.0, "det_step": 1.45, "score_masked": 15.0,
+        "score_bg": 20.0}
 REAL_FRAMES = 60  # fitness_real.py's: 20 models, 3 cameras each (its generation is not skipped by --data)
 DAY_BUDGET_HOURS = 2.5  # a run begins and ends in one working day: runs/ does not survive to the next
 TEST_FRAMES = 60  # configs/fitness.yaml's test split
@@ -321,6 +324,6 @@ def estimate_hours(plan: Plan, cfg, lanes: int, frames_to_generate: int) -> dict
     real_generate = REAL_FRAMES * PACE["generate_real"] if plan.real else 0
     hours = {"generate": (frames_to_generate * PACE["generate"] + real_generate) / 3600,
              "train": (seg + det) / lanes / 3600,
-             "score": score / 3600}
+             "score": score / lanes / 3600}  # each lane scores its own models
     hours["total"] = sum(hours.values())
     return hours
