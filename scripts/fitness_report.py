@@ -61,7 +61,7 @@ def real_gap(table: dict, test: str = "seg_test", real: str = "seg_real") -> str
             and r.get("trained_mask") != "none" and value_at(r, real, "mask", "iou") is not None
             and value_at(r, test, "mask", "iou") is not None]
     if not rows:
-        return "**Real models**: not scored (no real-model split: ../shared's fixtures absent, or not generated yet)."
+        return "**Real models**: not scored yet (no real-model scores of the largest size: ../shared's fixtures absent, or not reached)."
     on_real = sum(value_at(r, real, "mask", "iou") for r in rows) / len(rows)
     on_test = sum(value_at(r, test, "mask", "iou") for r in rows) / len(rows)
     word = "met" if on_test - on_real <= 0.10 + 1e-9 else "not met"

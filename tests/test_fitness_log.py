@@ -209,4 +209,4 @@ def test_the_real_models_verdict_reads_the_largest_sizes_masks_on_both_splits():
     assert "**met**" in line and "mean of 2 seeds" in line  # Ours-BG is not a seed of the largest size
     table["n480"] = row(480, 0.80, 0.60)
     assert "**not met**" in fitness_report.real_gap(table)
-    assert "not scored" in fitness_report.real_gap({"n30": {"frames": 30}})
+    assert "not scored yet" in fitness_report.real_gap({"n30": {"frames": 30}})
