@@ -93,14 +93,13 @@ def open_split(root: str | Path, split: str, frames: int | None = None) -> tuple
     try:
         ds = Dataset(root)
         refs = ds.from_list(split) if split.endswith(".txt") else ds.frames(split)
-        missing = [r for r in refs if not r.path.is_dir()]
-        if missing:
-            raise DataError(f"{split}: names {missing[0].split}/{missing[0].scene}/{missing[0].frame}, which {root} "
-                            "does not hold")
     except ValueError as e:  # datagen.io's: dataset.json or a frame list, named with what is wrong
         raise DataError(str(e)) from None
     except OSError as e:
         raise DataError(f"{e.filename or root}: cannot be read ({e.strerror or e})") from None
+    missing = next((r for r in refs if not r.path.is_dir()), None)  # a frame list naming frames not there
+    if missing:
+        raise DataError(f"{split}: names {missing.split}/{missing.scene}/{missing.frame}, which {root} does not hold")
     refs = refs[:frames] if frames is not None else refs
     if not refs:
         raise DataError(f"{root}: split {split!r} has no frames")
@@ -165,7 +164,7 @@ class FrameDataset(torch.utils.data.Dataset):
         t["occ_points"], t["occ"], t["has_occ"] = occ_pts, occ, has_occ
         return {"xyz": pts.astype(np.float32), "features": (rgb - 0.5).astype(np.float32), "targets": t,
                 "offset": pivot.astype(np.float32), "scale": np.float32(k), "rotation": R.astype(np.float32),
-                "depth_factor": np.float32(factor), "index": i, "pixels": pix}
+                "index": i, "pixels": pix}
 
 
     def foreground(self, frame: Frame, i: int, rng: np.random.Generator) -> np.ndarray | None:

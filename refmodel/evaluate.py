@@ -204,7 +204,7 @@ def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: in
         if name == "@70":
             pairs70 = pairs
     results["kinematics"] = kinematic_errors(pairs70)
-    results.update(decomposition(preds_p, gt_parts, Path(pred), refs))
+    results.update(decomposition(pr_parts, gt_parts, Path(pred), refs))
     results["counts"] = {"gt_instances": sum(not i["ignore"] for v in gt_inst.values() for i in v),
                          "gt_parts": sum(not p["ignore"] for v in gt_parts.values() for p in v),
                          "pred_instances": len(preds_i), "pred_parts": len(preds_p)}
@@ -221,14 +221,14 @@ def mask_label(source: str, trained: str) -> str:
     return MASK_SOURCES.get(source, "not recorded by the prediction files")
 
 
-def decomposition(preds: list[dict], gts: dict, pred_root: Path, refs) -> dict:
-    """The part error taken apart, at every threshold: finding (class-agnostic part mAP; recall of
+def decomposition(pred_parts: dict, gts: dict, pred_root: Path, refs) -> dict:
+    """The part error taken apart (``pred_parts``: frame -> predicted parts), at every threshold: finding (class-agnostic part mAP; recall of
     the raw proposals, every query before fusion, and of the fused parts), naming (the category
     accuracy of the class-agnostic matches) and grouping (instances of the matches at @50)."""
     raw = {frame_key(r): read_proposals(pred_root / frame_key(r) / PROPOSALS_FILE) for r in refs}
     has_raw = all(v is not None for v in raw.values())
-    fused = {f: np.stack([p["corners"] for p in ps]) if ps else np.zeros((0, 8, 3))
-             for f, ps in _by_frame(preds, gts).items()}
+    preds = [p for ps in pred_parts.values() for p in ps]
+    fused = {f: np.stack([p["corners"] for p in ps]) if ps else np.zeros((0, 8, 3)) for f, ps in pred_parts.items()}
     out = {"part_map_agnostic": {}, "category_accuracy": {}, "recall_raw": {} if has_raw else None, "recall_fused": {}}
     for name, thr in PART_THRESHOLDS.items():
         ap, pairs = agnostic_ap(preds, gts, mean_corner_distance, thr, False)
@@ -238,13 +238,6 @@ def decomposition(preds: list[dict], gts: dict, pred_root: Path, refs) -> dict:
             out["recall_raw"][name] = box_recall(raw, gts, thr)
         if name == "@50":
             out["grouping"] = grouping(pairs)
-    return out
-
-
-def _by_frame(preds: list[dict], gts: dict) -> dict:
-    out = {f: [] for f in gts}
-    for p in preds:
-        out.setdefault(p["frame"], []).append(p)
     return out
 
 

@@ -288,13 +288,18 @@ def stratified_order(data: Path) -> list[str]:
     return [f"{r.split}/{r.scene}/{r.frame}" for r in order]
 
 
+def write_list(path: Path, keys) -> None:
+    """A frame list (train.txt's format) written whole or not at all."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text("".join(k + "\n" for k in keys))
+    tmp.replace(path)
+
+
 def write_train_list(data: Path, path: Path) -> Path:
-    """The stratified list (``stratified_order``), written once (atomically) beside the run's files."""
+    """The stratified list (``stratified_order``), written once beside the run's files."""
     if not path.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(f".{path.name}.tmp")
-        tmp.write_text("".join(k + "\n" for k in stratified_order(data)))
-        tmp.replace(path)
+        write_list(path, stratified_order(data))
     return path
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from check_fixtures import FIXTURE_DIRS
-from fitness_plan import DATA, Job, complete
+from fitness_plan import DATA, Job, complete, write_list
 
 CAMERAS = 3  # a scene: 20 models, 60 frames, as many as the procedural test split
 
@@ -66,7 +66,5 @@ def generate_real(job: Job) -> Path | None:
         from datagen.io import Dataset
 
         frames = Dataset(data).frames()  # both splits: every model is unseen by the procedural training
-        tmp = listing.with_name(f".{listing.name}.tmp")
-        tmp.write_text("".join(f"{r.split}/{r.scene}/{r.frame}\n" for r in frames))
-        tmp.replace(listing)
+        write_list(listing, (f"{r.split}/{r.scene}/{r.frame}" for r in frames))
     return data
