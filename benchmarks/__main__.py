@@ -1,5 +1,6 @@
 """``python -m benchmarks [section ...]``: the generator's sections (scene, render, memory,
-shapes; benchmarks/generator.py), or ``model ...`` for the reference model (benchmarks/model.py)."""
+shapes; benchmarks/generator.py), ``model ...`` for the reference model's step (benchmarks/model.py),
+or ``learning ...`` for its wall time to a training loss under two settings (benchmarks/learning.py)."""
 import signal
 import sys
 
@@ -7,6 +8,10 @@ import sys
 def run() -> int:
     if sys.argv[1:2] == ["model"]:
         from .model import main
+
+        return main(sys.argv[2:])
+    if sys.argv[1:2] == ["learning"]:
+        from .learning import main
 
         return main(sys.argv[2:])
     from .generator import main

@@ -193,6 +193,8 @@ def generate(cfg: Config, out: str | Path, opts: RunOptions = RunOptions()) -> G
         check_same_config(cfg, out, opts.shard)
     elif existing_scenes(out):
         raise OutputExists(f"{out} already holds scenes; pass --resume to continue it or choose a new --out")
+    else:
+        refuse_foreign_files(out)
     out.mkdir(parents=True, exist_ok=True)
     mark_driver()
     with stop_on_signals(), OutputLock(out):
@@ -207,6 +209,17 @@ def generate(cfg: Config, out: str | Path, opts: RunOptions = RunOptions()) -> G
         finally:  # a run stopped by an error (a full disk) or a signal leaves no half-written scene either
             clean_leftovers(out)
             clean_dead_tmp(stop=end_holders)  # the temp folders of pool workers, which end without atexit
+
+
+def refuse_foreign_files(out: Path) -> None:
+    """A new dataset goes into an empty or new folder (or an earlier dataset's, which has its
+    dataset.json): files of something else beside it would mix with the frames."""
+    if not out.is_dir() or (out / "dataset.json").is_file():
+        return
+    other = sorted(p.name for p in out.iterdir())
+    if other:
+        raise OutputExists(f"{out} is not a dataset and holds other files ({', '.join(other[:3])}"
+                           f"{', ...' if len(other) > 3 else ''}); choose an empty or new --out")
 
 
 def _generate(cfg: Config, out: Path, splits: list[str], opts: RunOptions) -> GenerateResult:

@@ -114,6 +114,8 @@ class TrainConfig(_Strict):
     lr: float = Field(9e-4, gt=0)
     min_lr: float = Field(1e-6, ge=0)
     warmup_epochs: float = Field(9.0, ge=0)
+    warmup_steps: Optional[int] = Field(None, ge=0, description=(
+        "warm-up length in steps, whatever the number of frames (overrides warmup_epochs)"))
     weight_decay: float = Field(0.1, ge=0)
     grad_clip: float = Field(0.1, gt=0)
     amp: Literal["auto", "on", "off"] = "auto"

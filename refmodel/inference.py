@@ -51,7 +51,7 @@ def detect(model, batch: dict, cfg: RefConfig, generator: torch.Generator | None
     M = enc["xyz"].shape[1]
     if not fusion:  # the paper's baseline "w/o QO, PF, kIoU": one run of the training N_q
         queries = cfg.model.queries
-        queried = proposals(model.decode(enc, queries)["parts"], 0)
+        queried = proposals(model.decode(enc, queries, last_only=True)["parts"], 0)
         if raw is not None:
             raw.extend(queried)
         props = [p for p in queried if p["score"] > ic.objectness_threshold]
@@ -60,7 +60,7 @@ def detect(model, batch: dict, cfg: RefConfig, generator: torch.Generator | None
         runs = []
         for _ in range(ic.runs):
             start = torch.randint(0, M, (1,), generator=generator).to(enc["xyz"].device)
-            runs.append(proposals(model.decode(enc, ic.queries, start)["parts"], 0))
+            runs.append(proposals(model.decode(enc, ic.queries, start, last_only=True)["parts"], 0))
             if raw is not None:
                 raw.extend(runs[-1])
         props = kinematics_aware_fusion(runs, ic)

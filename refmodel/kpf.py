@@ -92,12 +92,22 @@ def intersection_volume(a: ConvexHull, b: ConvexHull) -> float:
         return 0.0
 
 
-def hull_iou(pa: np.ndarray, pb: np.ndarray, a: ConvexHull | None = None, b: ConvexHull | None = None) -> float:
-    if np.any(pa.max(0) < pb.min(0)) or np.any(pb.max(0) < pa.min(0)):
+def hull_iou(pa: np.ndarray, pb: np.ndarray, a: ConvexHull | None = None, b: ConvexHull | None = None,
+             above: float | None = None) -> float:
+    """IoU of the hulls of two point sets. With ``above``, a pair whose IoU cannot exceed it gets
+    an upper bound (at most ``above``) instead of the exact value: a threshold test (NMS, fusion)
+    decides the same and skips most exact intersections."""
+    lo, hi = np.maximum(pa.min(0), pb.min(0)), np.minimum(pa.max(0), pb.max(0))
+    if np.any(hi < lo):
         return 0.0  # their bounding boxes do not even touch
     a, b = a or hull(pa), b or hull(pb)
     if a is None or b is None:
         return 0.0
+    if above is not None:  # the intersection lies in both hulls and in the overlap of their bounding boxes
+        bound = min(a.volume, b.volume, float(np.prod(hi - lo)))
+        bound = bound / max(a.volume + b.volume - bound, 1e-12)
+        if bound <= above:
+            return bound
     inter = intersection_volume(a, b)
     return inter / max(a.volume + b.volume - inter, 1e-12)
 
@@ -112,20 +122,22 @@ def _cached(p: dict, kind: str):
     return p[key]
 
 
-def box_iou(p: dict, q: dict) -> float:
+def box_iou(p: dict, q: dict, above: float | None = None) -> float:
     (pa, a), (pb, b) = _cached(p, "box"), _cached(q, "box")
-    return 0.0 if a is None or b is None else hull_iou(pa, pb, a, b)
+    return 0.0 if a is None or b is None else hull_iou(pa, pb, a, b, above)
 
 
-def kiou(p: dict, q: dict) -> float:
+def kiou(p: dict, q: dict, above: float | None = None) -> float:
     (pa, a), (pb, b) = _cached(p, "traj"), _cached(q, "traj")
-    return 0.0 if a is None or b is None else hull_iou(pa, pb, a, b)
+    return 0.0 if a is None or b is None else hull_iou(pa, pb, a, b, above)
 
 
 def nms(props: list[dict], overlap, threshold: float) -> list[dict]:
+    """Greedy by score: a proposal is kept unless it overlaps a kept one by more than ``threshold``
+    (``overlap(p, q, above)``: box_iou or kiou)."""
     keep = []
     for p in sorted(props, key=lambda p: -p["score"]):
-        if all(overlap(p, k) <= threshold for k in keep):
+        if all(overlap(p, k, threshold) <= threshold for k in keep):
             keep.append(p)
     return keep
 
@@ -151,7 +163,7 @@ def part_fusion(props: list[dict], T: float, tau_kiou: float, tau_scaled: float)
     fused, clusters = [], []
     for p in sorted(props, key=lambda p: -p["score"]):
         for n, f in enumerate(fused):
-            if kiou(p, f) > tau_kiou:
+            if kiou(p, f, tau_kiou) > tau_kiou:
                 clusters[n].append(p)
                 fused[n] = fuse(clusters[n])
                 break

@@ -38,12 +38,14 @@ class PartDetector(nn.Module):
         enc_xyz, enc_feat = self.encoder(xyz, features)
         return {"xyz": enc_xyz, "features": enc_feat, "pos": self.embed(enc_xyz, lo, hi), "lo": lo, "hi": hi}
 
-    def decode(self, enc: dict, queries: int, start: torch.Tensor | None = None, refine_all: bool = False) -> dict:
+    def decode(self, enc: dict, queries: int, start: torch.Tensor | None = None, refine_all: bool = False,
+               last_only: bool = False) -> dict:
         """Parts of ``queries`` queries placed by FPS over the encoder's points (from ``start``).
 
         ``layers[k]`` holds the decoder layer's ``parts`` and, for the last layer (every layer
         with ``refine_all``, as in training), the refiner's ``refined`` parts; ``parts`` of the
-        output is what inference uses: the last layer, refined."""
+        output is what inference uses: the last layer, refined. ``last_only`` (inference) runs the
+        heads of the last layer alone: the others' serve the auxiliary losses of training."""
         q_idx = furthest_point_sample(enc["xyz"], queries, start)
         q_xyz = gather(enc["xyz"], q_idx)
         q_pos = self.query_proj(self.embed(q_xyz, enc["lo"], enc["hi"]))
@@ -51,6 +53,8 @@ class PartDetector(nn.Module):
             feats = self.decoder(torch.zeros_like(q_pos), enc["features"], q_pos, enc["pos"])
         layers = []
         for k, f in enumerate(feats):
+            if last_only and k < len(feats) - 1:
+                continue
             with record_function("heads"):
                 raw = self.heads(f)
                 layer = {"parts": decode_parts(raw, q_xyz)}

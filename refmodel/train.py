@@ -285,7 +285,8 @@ class Schedule:
         per_step = tc.batch * world * tc.accumulate
         per_epoch = max(1, frames // per_step)
         total = tc.max_steps or tc.epochs * per_epoch
-        return cls(per_step, per_epoch, total, min(int(tc.warmup_epochs * per_epoch), total // 2))
+        warmup = tc.warmup_steps if tc.warmup_steps is not None else int(tc.warmup_epochs * per_epoch)
+        return cls(per_step, per_epoch, total, min(warmup, total // 2))
 
 
 def _resume(task: Task, opt, ckpt: Path, given: dict, device) -> dict:

@@ -37,7 +37,8 @@ import sys
 from pathlib import Path
 
 from fitness_lanes import generate_and_train, status, train_lane
-from fitness_plan import DATA, DAY_BUDGET_HOURS, MODEL, REPO, Job, Plan, Run, Steps, complete, estimate_hours
+from fitness_plan import (DATA, DAY_BUDGET_HOURS, MODEL, REPO, SCORES, Job, Plan, Run, Steps, complete,
+                          estimate_hours)
 from fitness_report import write_report
 from fitness_scoring import score_masks, score_run, scores_so_far
 
@@ -155,7 +156,7 @@ def main(argv=None) -> int:
             if plan.segment_only:
                 total = 1 + 3 * len(runs) + 3
                 return run_segment(a, Job(plan, work, data, Steps(work, total, not a.no_progress)))
-            total = 1 + (5 + len(plan.snapshots)) * len(runs) + 1 + 3 + 1
+            total = 1 + (len(SCORES) + len(plan.snapshots)) * len(runs) + 1 + len(SCORES) + 1
             return run_all(a, Job(plan, work, data, Steps(work, total, not a.no_progress)))
     except OutputLocked as e:
         raise SystemExit(f"fitness: {e}") from None
@@ -195,7 +196,7 @@ def run_all(a: argparse.Namespace, job: Job) -> int:
     steps.run("untrained", [["refmodel", "train", "--config", MODEL, "--data", data, "--out", untrained,
                              "--no-progress", *plan.model_overrides, "train.max_steps=1", "train.lr=1e-12",
                              "train.min_lr=1e-12"]], untrained / "checkpoint.pt")
-    table = {"untrained": score_run(job, "untrained", 0, largest / "seg" / "checkpoint.pt"), **scores}
+    table = {"untrained": score_run(job, "untrained", 0, largest / "seg" / "checkpoint.pt", extras=False), **scores}
     vis = work / "pred" / "vis"
     steps.run("vis", [["refmodel", "predict", "--checkpoint", largest / "checkpoint.pt", "--seg-checkpoint",
                        largest / "seg" / "checkpoint.pt", "--data", data, "--split", "test", "--frames",
@@ -227,5 +228,18 @@ def run_segment(a: argparse.Namespace, job: Job) -> int:
     return 0
 
 
+def quiet_on_closed_pipe(run) -> int:
+    """``fitness.py --status | head``: a reader that closed the pipe ends the output, not a traceback."""
+    import os
+
+    try:
+        rc = run()
+        sys.stdout.flush()
+        return rc
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # the interpreter's own flush at exit
+        return 0
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(quiet_on_closed_pipe(main))

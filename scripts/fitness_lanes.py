@@ -84,7 +84,7 @@ def train_and_score(job: Job, run: Run) -> dict:
     the test split's at each snapshot too)."""
     train_to(job, run)
     out = job.run_dir(run.name)
-    row = score_run(job, run.name, run.n, out / "seg" / "checkpoint.pt", bg=run.bg)
+    row = score_run(job, run.name, run.n, out / "seg" / "checkpoint.pt", bg=run.bg, extras=run.seed == 0)
     return {**row, **training_stats(out)}
 
 

@@ -315,20 +315,32 @@ DAY_BUDGET_HOURS = 2.5  # a run begins and ends in one working day: runs/ does n
 TEST_FRAMES = 60  # configs/fitness.yaml's test split
 
 
+def scored_frames(plan: Plan) -> dict[str, int]:
+    """Frames each lane-scored kind of scoring predicts (fitness_scoring.run_scorings): every
+    seed-0 model on the test split, its own frames, val's and the real split; a second seed on the
+    test split alone; the largest masked model also without its mask; the snapshots on the test split."""
+    full = TEST_FRAMES + 2 * plan.train_frames + (REAL_FRAMES if plan.real and not plan.segment_only else 0)
+    out = {"masked": 0, "unmasked": 0}
+    for r in plan.runs():
+        frames = full if r.seed == 0 else TEST_FRAMES
+        out["unmasked" if r.bg else "masked"] += frames + (0 if r.bg else len(plan.snapshots) * TEST_FRAMES)
+        if plan.bg and not plan.segment_only and not r.bg and r.seed == 0 and r.n == plan.sizes[-1]:
+            out["unmasked"] += TEST_FRAMES
+    return out
+
+
 def estimate_hours(plan: Plan, cfg, lanes: int, frames_to_generate: int) -> dict[str, float]:
-    """The plan's hours on 2 cores at ``PACE``: generation, training in ``lanes`` lanes, scoring."""
+    """The plan's hours on 2 cores at ``PACE``: generation, training in ``lanes`` lanes, scoring (in
+    the lanes; the untrained model's test split after them, in one process)."""
     runs = plan.runs()
     lanes = max(1, min(lanes, len(runs)))
     seg = sum(0 if r.bg else cfg.segment.train.max_steps for r in runs) * PACE["seg_step"]
     det = 0 if plan.segment_only else len(runs) * cfg.train.max_steps * PACE["det_step"]
-    test, real = TEST_FRAMES, TEST_FRAMES if plan.real and not plan.segment_only else 0  # the real split's 60
-    masked = (len(runs) + 1) * (test + 2 * plan.train_frames + real) + len(plan.snapshots) * len(runs) * test
-    unmasked = [r for r in runs if r.bg or r.n == plan.sizes[-1]] + [Run(0)]  # plan.unmasked: the extra's models
-    bg = 0 if plan.segment_only or not plan.bg else len(unmasked) * test
-    score = masked * PACE["score_masked"] + bg * PACE["score_bg"]
+    n = scored_frames(plan)
+    score = n["masked"] * PACE["score_masked"] + n["unmasked"] * PACE["score_bg"]
     real_generate = REAL_FRAMES * PACE["generate_real"] if plan.real else 0
     hours = {"generate": (frames_to_generate * PACE["generate"] + real_generate) / 3600,
              "train": (seg + det) / lanes / 3600,
-             "score": score / lanes / 3600}  # each lane scores its own models
+             "score": (score / lanes + TEST_FRAMES * PACE["score_masked"]) / 3600}  # each lane scores its own models
     hours["total"] = sum(hours.values())
     return hours

@@ -33,12 +33,16 @@ def scores_so_far(plan: Plan, work: Path, runs: list[Run]) -> dict:
     return table
 
 
-def run_scorings(job: Job, n: int, bg: bool = False) -> tuple[Scoring, ...]:
+def run_scorings(job: Job, n: int, bg: bool = False, extras: bool = True) -> tuple[Scoring, ...]:
     """What a model is scored on: the test split with the predicted mask and with none, its own first
     frames (of the stratified list) and val.txt's (seen models, unseen views; where the dataset has
-    them). Ours-BG (``bg``): the test split without a mask (its "test" row), its own frames, val's."""
+    them), the real-model split. Ours-BG (``bg``): the test split without a mask (its "test" row), its
+    own frames, val's, real. Without ``extras`` (the untrained model, a second seed: what they are
+    there for is the test split), the test split with the model's own mask alone."""
     own = min(job.plan.train_frames, n) if n else job.plan.train_frames
     mask = "none" if bg else "predicted"
+    if not extras:
+        return (Scoring("test", "test", mask),)
     tests = (Scoring("test", "test", "none"),) if bg else (Scoring("test", "test", "predicted"),
                                                            Scoring("test_bg", "test", "none"))
     val = (job.data / "val.txt").is_file() and (job.data / "val.txt").read_text().strip()
@@ -52,12 +56,15 @@ def real_scoring(job: Job, label: str, mask: str) -> tuple[Scoring, ...]:
     return (Scoring(label, str(listing), mask, data=str(real_data(job))),) if listing.exists() else ()
 
 
-def score_run(job: Job, name: str, n: int, seg: Path, bg: bool = False) -> dict:
+def score_run(job: Job, name: str, n: int, seg: Path, bg: bool = False, extras: bool = True) -> dict:
     """A run's scores (``run_scorings``), and with --snapshots the test split's at each snapshot."""
     row = {"frames": n, "trained_mask": "none" if bg else "predicted"}
-    for sc in run_scorings(job, n, bg):
+    scorings = run_scorings(job, n, bg, extras)
+    for label in set(SCORES) - {sc.label for sc in scorings}:
+        job.steps.run(f"eval-{name}-{label}", [])  # not scored: the progress bar counts it
+    for sc in scorings:
         done = metrics_path(job.work, name, sc.label)
-        extra = n in (0, job.plan.sizes[-1])  # a masked model without its mask: the largest size's and untrained
+        extra = n == job.plan.sizes[-1]  # a masked model without its mask: the largest size's
         if sc.label == "test_bg" and not (job.plan.bg and extra) and not done.exists():
             job.steps.run(f"eval-{name}-{sc.label}", [])  # not scored: the progress bar counts it
             continue

@@ -66,3 +66,15 @@ def test_an_unknown_model_config_or_a_count_below_1_is_one_clear_error():
     r = _bench("scene", "--scenes", "0")  # a ZeroDivisionError traceback before
     assert r.returncode == 2 and r.stderr.strip().splitlines()[-1].endswith(
         "error: argument --scenes: '0': expected an integer of at least 1"), r.stderr[-2000:]
+
+
+def test_the_learning_section_trains_both_settings_and_prints_the_ratio(tiny_dataset, tmp_path):
+    r = _bench("learning", "--data", tiny_dataset, "--config", "cpu-tiny", "--frames", "4", "--log-every", "1",
+               "--window", "1", "--baseline", "train.max_steps=3 data.workers=0",
+               "--candidate", "train.max_steps=3 data.workers=0 train.lr=2e-3 train.warmup_steps=1",
+               "--out", tmp_path / "runs")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "[learning] baseline: 3 steps" in r.stdout and "[learning] candidate: 3 steps" in r.stdout, r.stdout
+    assert "reaches it at step 3" in r.stdout.split("[learning] baseline:", 1)[1].splitlines()[0]
+    for run in ("baseline", "candidate"):
+        assert len((tmp_path / "runs" / run / "log.jsonl").read_text().splitlines()) == 3

@@ -55,6 +55,18 @@ def test_a_file_where_a_folder_must_be_is_one_line(tmp_path, tiny_dataset):
         assert r.returncode == 2 and r.stderr.strip().splitlines() == [says], (argv, r.stderr[-2000:])
 
 
+def test_generate_into_a_folder_of_other_files_refuses_and_writes_nothing(tmp_path):
+    """It wrote its scenes beside whatever the folder held."""
+    out = tmp_path / "papers"
+    out.mkdir()
+    (out / "notes.txt").write_text("mine")
+    r = subprocess.run([sys.executable, "-m", "datagen", "generate", "--config", str(REPO / "configs" / "test.yaml"),
+                        "--out", str(out), "--no-progress"], capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        f"error: {out} is not a dataset and holds other files (notes.txt); choose an empty or new --out"], r.stderr[-2000:]
+    assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
+
+
 def test_build_procedural_and_shapes(tmp_path, cache_dir):
     r = run("assets", "build-procedural", "--count", "2", "--out", str(tmp_path / "lib"), cache=cache_dir)
     assert r.returncode == 0, r.stderr

@@ -144,6 +144,24 @@ def test_validator_rejects_corrupted_copies(tiny_dataset, tmp_path):
                                                 "each with an integer 'index'"], rep.errors
 
 
+def test_validate_cross_checks_each_instance_against_its_exported_asset(tiny_dataset, tmp_path):
+    """scene.json's model, category and flip are its asset's, and a test model never sits in a
+    trainval scene (asset.json's split is the manifest's)."""
+    assert validate(tiny_dataset).ok
+    scene = sorted(tiny_dataset.glob("trainval/*/scene.json"))[0].relative_to(tiny_dataset)
+    ins = json.loads((tiny_dataset / scene).read_text())["instances"][0]
+    for key, value in (("split", "test"), ("model", "someone-else"), ("flip", not ins["flip"])):
+        bad = _copy(tiny_dataset, tmp_path / key)
+        asset = bad / "assets" / ins["asset"] / "asset.json"
+        info = json.loads(asset.read_text())
+        info[key] = value
+        asset.write_text(json.dumps(info))
+        rep = validate(bad)
+        want = (f"{bad / scene.parent}: instance {ins['id']}: asset {ins['asset']!r}: asset.json's {key} is "
+                f"{json.dumps(value)}, the scene's")
+        assert not rep.ok and any(str(e).startswith(want) for e in rep.errors), (key, rep.errors[:3])
+
+
 UNREADABLE_JSON = {"not UTF-8": (b'{"split": "caf\xe9"}', "not UTF-8 text"),
                    "truncated": (b'{"split": "tes', "not valid JSON (line 1 column"),
                    "a list": (b"[1, 2]", "expected a JSON object, found list")}

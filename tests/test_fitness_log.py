@@ -171,6 +171,17 @@ def test_snapshots_must_be_steps_below_the_budget_and_counts_at_least_1():
         assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and says in r.stderr, r.stderr[-2000:]
 
 
+def test_status_into_a_closed_pipe_ends_without_a_traceback(tmp_path):
+    """``fitness.py --status | head``: the reader gone before the lines come."""
+    import subprocess
+
+    p = subprocess.Popen([sys.executable, str(REPO / "scripts" / "fitness.py"), "--work", str(tmp_path / "w"),
+                          "--status"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p.stdout.close()  # long before the interpreter has imported the driver and printed anything
+    err = p.stderr.read()
+    assert p.wait() == 0 and "Traceback" not in err and "BrokenPipe" not in err, err[-2000:]
+
+
 def test_the_stratified_order_covers_every_category_before_train_txt_does(tiny_dataset):
     from datagen.io import Dataset
 

@@ -90,6 +90,15 @@ def test_config_errors_name_the_key():
         load_ref_config(TINY, ["train.max_steps=[1,"])
 
 
+def test_warm_up_in_steps_holds_whatever_the_number_of_frames():
+    from refmodel.train import Schedule
+
+    by_epoch = load_ref_config(TINY, ["train.batch=4", "train.max_steps=450", "train.warmup_epochs=1"]).train
+    assert [Schedule.of(n, by_epoch, 1).warmup for n in (30, 480, 4000)] == [7, 120, 225]  # at most half the run
+    fixed = load_ref_config(TINY, ["train.batch=4", "train.max_steps=450", "train.warmup_steps=20"]).train
+    assert [Schedule.of(n, fixed, 1).warmup for n in (30, 480, 4000)] == [20, 20, 20]
+
+
 @pytest.fixture(scope="module")
 def tiny_cfg():
     return load_ref_config(TINY)

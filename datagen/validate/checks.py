@@ -385,6 +385,23 @@ def check_scene_identity(sc: Path, spec: dict, exp: Expected, rep: Report) -> No
                  + (f" (and {len(differ) - 1} more keys)" if len(differ) > 1 else ""))
 
 
+def check_scene_assets(sc: Path, spec: dict, assets_dir: Path, rep: Report) -> None:
+    """Each instance's asset is the exported one of its model: asset.json's model, category and
+    flip are the instance's, and its split (the manifest's, where the model was assigned) is the
+    scene's, so no test model appears in a trainval scene."""
+    for ins in spec.get("instances", []):
+        where = f"{sc}: instance {ins.get('id')}"
+        try:
+            info = read_json_object(assets_dir / str(ins.get("asset")) / "asset.json")
+        except (OSError, JsonFileError):
+            continue  # a missing asset.json is the frames' failure (check_frame), an unreadable one check_asset's
+        for key, want in (("model", ins.get("model")), ("category", ins.get("category")), ("flip", ins.get("flip")),
+                          ("split", spec.get("split"))):
+            if key in info and info[key] != want:
+                rep.fail(where, f"asset {ins.get('asset')!r}: asset.json's {key} is {json.dumps(info.get(key))}, "
+                                f"the scene's {json.dumps(want)}")
+
+
 def check_scene(sc: Path, rep: Report, assets_dir: Path | None, deep: bool, hfov_deg: float | None,
                 roots: Roots | None = None, expected: Expected | None = None) -> None:
     """One scene folder's frames (and, with ``deep``, its labels against the ray cast).
@@ -403,6 +420,8 @@ def check_scene(sc: Path, rep: Report, assets_dir: Path | None, deep: bool, hfov
         return
     if expected is not None:
         check_scene_identity(sc, spec, expected, rep)
+    if assets_dir is not None:
+        check_scene_assets(sc, spec, assets_dir, rep)
     listed = {c["id"] for c in spec.get("cameras", [])}
     present = {f.name for f in sc.iterdir() if f.is_dir()}
     if listed != present:
