@@ -47,30 +47,40 @@ def _targets(batch: int, parts: int, occ: int, rng):
     return out
 
 
-def step_cost(name: str, batch: int, steps: int, parts: int = 6) -> dict:
+def training_step(cfg, batch: int, parts: int = 6):
+    """One training step of ``cfg``'s detector on a synthetic batch, as a callable (the model,
+    optimizer and batch made once), and the model."""
     import torch
 
-    from refmodel.config import load_ref_config
     from refmodel.criterion import Criterion
-    from refmodel.model import PartDetector, parameter_counts
+    from refmodel.model import PartDetector
 
-    cfg = load_ref_config(REPO / "configs" / "model" / f"{name}.yaml")
     torch.manual_seed(0)
     model = PartDetector(cfg.model)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
     crit = Criterion(cfg)
     rng = torch.Generator().manual_seed(0)
     n = cfg.data.points
-    batch_data = {"xyz": torch.randn(batch, n, 3, generator=rng), "features": torch.rand(batch, n, 3, generator=rng) - 0.5,
-                  "targets": _targets(batch, parts, cfg.data.occupancy_points, rng)}
-    times = []
-    for k in range(steps + 1):
-        t = time.perf_counter()
-        out = model(batch_data["xyz"], batch_data["features"], refine_all=True)
-        loss, _ = crit(model, out, batch_data)
+    b = {"xyz": torch.randn(batch, n, 3, generator=rng), "features": torch.rand(batch, n, 3, generator=rng) - 0.5,
+         "targets": _targets(batch, parts, cfg.data.occupancy_points, rng)}
+
+    def step():
+        loss, _ = crit(model, model(b["xyz"], b["features"], refine_all=True), b)
         opt.zero_grad()
         loss.backward()
         opt.step()
+    return step, model
+
+
+def step_cost(name: str, batch: int, steps: int, parts: int = 6) -> dict:
+    from refmodel.config import load_ref_config
+    from refmodel.model import parameter_counts
+
+    step, model = training_step(load_ref_config(REPO / "configs" / "model" / f"{name}.yaml"), batch, parts)
+    times = []
+    for k in range(steps + 1):
+        t = time.perf_counter()
+        step()
         if k:  # the first step warms up allocators
             times.append(time.perf_counter() - t)
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024

@@ -342,6 +342,16 @@ class Config(_Strict):
     materials: MaterialsConfig = MaterialsConfig()
     lighting: LightingConfig = LightingConfig()
     shape: ShapeConfig = ShapeConfig()
+    maps: list[Literal["normal", "npcs", "naocs"]] = Field(default_factory=list, description=(
+        "per-pixel maps a frame also gets (docs/FORMAT.md): normal.exr (surface normals, camera frame), "
+        "npcs.exr (normalized part space), naocs.exr (normalized object space at the closed state)"))
+
+    @field_validator("maps")
+    @classmethod
+    def _maps(cls, v):
+        if len(set(v)) != len(v):
+            raise ValueError(f"a map named twice in {v}")
+        return v
 
     @field_validator("splits")
     @classmethod

@@ -246,6 +246,22 @@ def read_depth_exr(path: str | Path) -> np.ndarray:
     return np.asarray(ch[name], dtype=np.float32)
 
 
+MAP_CHANNELS = ("X", "Y", "Z")  # a map's three components (normal.exr, npcs.exr, naocs.exr)
+
+
+def write_map_exr(path: str | Path, xyz: np.ndarray) -> None:
+    """An HxWx3 map as three float32 channels named X, Y, Z."""
+    write_exr(path, {c: xyz[..., k] for k, c in enumerate(MAP_CHANNELS)})
+
+
+def read_map_exr(path: str | Path) -> np.ndarray:
+    ch = read_exr(path)
+    missing = [c for c in MAP_CHANNELS if c not in ch]
+    if missing:
+        raise ValueError(f"{path}: no channels {missing} (has {sorted(ch)})")
+    return np.stack([np.asarray(ch[c], np.float32) for c in MAP_CHANNELS], -1)
+
+
 def read_exr_rgb(path: str | Path) -> np.ndarray:
     ch = read_exr(path)
     for key in ("RGB", "RGBA"):

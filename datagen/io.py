@@ -21,7 +21,7 @@ import numpy as np
 from . import layout
 from .fileio import FileError, OutputLock, OutputLocked  # noqa: F401 (the lock and the file error: re-exported)
 from .fileio import read_depth_exr, read_json, read_json_object, read_png, read_problem
-from .layout import DATASET_FILE, SPLITS
+from .layout import DATASET_FILE, MAP_NAMES, SPLITS
 from .geometry import backproject
 
 # A box (c, R, s): corner k is c + R diag(s) BOX_CORNER_SIGNS[k], the signs in binary xyz order
@@ -132,6 +132,22 @@ class Frame:
             valid &= mask
         v, u = np.nonzero(valid)
         return backproject(depth, self.K)[v, u], np.stack([v, u], 1)
+
+    def map(self, name: str) -> np.ndarray:
+        """A per-pixel map of the frame (config ``maps``, docs/FORMAT.md): ``normal`` (unit normals),
+        ``npcs`` or ``naocs``, HxWx3 float32 in the camera frame or the named space, 0 off the
+        objects. FrameError where the frame has none (its dataset was made without it)."""
+        from .fileio import read_map_exr
+
+        path = self.ref.path / f"{name}.exr"
+        if name not in MAP_NAMES:
+            raise FrameError(f"{path}: no map {name!r}; the maps are {', '.join(MAP_NAMES)}")
+        if not path.is_file():
+            raise FrameError(f"{path}: missing (the dataset was generated without maps: [{name}])")
+        try:
+            return read_map_exr(path)
+        except (OSError, ValueError, RuntimeError) as e:
+            raise FrameError(f"{path}: {read_problem(e)}") from None
 
     @property
     def up(self) -> np.ndarray:

@@ -151,7 +151,8 @@ class SceneWorker:
 
         if self.session is None:
             with native_output(self.log_file):
-                self.session = BlenderSession(self.cfg.render.device, self.cfg.render.threads, self.out)
+                self.session = BlenderSession(self.cfg.render.device, self.cfg.render.threads, self.out,
+                                              normals="normal" in self.cfg.maps)
         return self.session
 
     def render_scene(self, spec: SceneSpec, res: SceneResult) -> None:
@@ -169,7 +170,8 @@ class SceneWorker:
                 fr = session.render(cam)
             res.seconds.render += fr.render_seconds
             t = time.perf_counter()
-            write_frame(tmp / cam.id, spec, cam, fr.rgb, fr.depth, fr.part, self.cfg.render.depth_mm_png)
+            write_frame(tmp / cam.id, spec, cam, fr.rgb, fr.depth, fr.part, self.cfg.render.depth_mm_png,
+                        tuple(self.cfg.maps), fr.normal)
             res.seconds.export += time.perf_counter() - t
             res.frames += 1
         spec.write(tmp / SCENE_FILE, self.roots)

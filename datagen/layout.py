@@ -20,6 +20,7 @@ DATASET_FILE = "dataset.json"
 SCENE_FILE = "scene.json"
 CHECK_FILE = "check.json"  # generate --check: the scene's deep validation
 FRAME_FILES = ("rgb.png", "depth.exr", "instance.png", "part.png", "frame.json")
+MAP_NAMES = ("normal", "npcs", "naocs")  # optional per-frame maps, <name>.exr (config maps)
 ASSETS_DIR = "assets"
 TRAIN_LIST, VAL_LIST = "train.txt", "val.txt"  # trainval frames for training and for validation
 LISTS = {"train": TRAIN_LIST, "val": VAL_LIST}

@@ -58,7 +58,7 @@ def _instance_geometry(parts: list[dict], n_surface: int, faces: int, rng) -> di
     if len(union.faces) > faces:
         from .inference import decimate
 
-        union = decimate(union, faces)
+        union = decimate(union, faces, closed=False)  # its surface is sampled, its inside never tested
     pts, _ = trimesh.sample.sample_surface(union, n_surface, seed=int(rng.integers(2**31)))
     allv = np.concatenate([m.vertices for m in meshes])
     out.update(points=pts, lo=allv.min(0), hi=allv.max(0))

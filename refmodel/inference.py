@@ -16,7 +16,7 @@ import numpy as np
 import torch
 
 from .config import CATEGORIES, RefConfig
-from .kpf import box_iou, group_instances, kinematics_aware_fusion, nms
+from .kpf import group_instances, kinematics_aware_fusion, nms
 
 LOGIT_OF = lambda p: float(np.log(p / (1 - p)))  # noqa: E731
 
@@ -55,7 +55,7 @@ def detect(model, batch: dict, cfg: RefConfig, generator: torch.Generator | None
         if raw is not None:
             raw.extend(queried)
         props = [p for p in queried if p["score"] > ic.objectness_threshold]
-        props = nms(props, box_iou, ic.iou_threshold)  # the same as thresholding after NMS
+        props = nms(props, "box", ic.iou_threshold)  # the same as thresholding after NMS
     else:
         runs = []
         for _ in range(ic.runs):
@@ -112,13 +112,19 @@ def part_meshes(model, batch: dict, parts: list[dict], cfg: RefConfig, generator
         p["mesh"] = decimate(mesh, ic.part_faces)
 
 
-def decimate(mesh, faces: int):
-    """Quadric edge collapse (pymeshlab) to at most ``faces`` faces."""
-    import pymeshlab
+def decimate(mesh, faces: int, closed: bool = True):
+    """Quadric decimation to at most ``faces`` faces. A mesh that must stay a closed volume (a part,
+    whose inside the volumetric IoU tests) goes through pymeshlab's topology-preserving edge
+    collapse; one that is only sampled on its surface (an instance's union) through
+    fast-simplification's, a tenth of the time, which may leave seams open."""
     import trimesh
 
     if len(mesh.faces) <= faces:
         return mesh
+    if not closed:
+        return mesh.simplify_quadric_decimation(face_count=int(faces))
+    import pymeshlab
+
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(mesh.vertices, mesh.faces))
     ms.meshing_decimation_quadric_edge_collapse(targetfacenum=int(faces), preservetopology=True, planarquadric=True)

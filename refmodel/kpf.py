@@ -132,13 +132,32 @@ def kiou(p: dict, q: dict, above: float | None = None) -> float:
     return 0.0 if a is None or b is None else hull_iou(pa, pb, a, b, above)
 
 
-def nms(props: list[dict], overlap, threshold: float) -> list[dict]:
-    """Greedy by score: a proposal is kept unless it overlaps a kept one by more than ``threshold``
-    (``overlap(p, q, above)``: box_iou or kiou)."""
-    keep = []
+def _extent(p: dict, kind: str) -> tuple[np.ndarray, np.ndarray, float]:
+    """The bounding box (low, high corner) and hull volume of the proposal's box or trajectory (0
+    for a flat one, whose overlaps are 0)."""
+    key = f"_{kind}_extent"
+    if key not in p:
+        pts, h = _cached(p, kind)
+        p[key] = (pts.min(0), pts.max(0), h.volume if h is not None else 0.0)
+    return p[key]
+
+
+def nms(props: list[dict], kind: str, threshold: float) -> list[dict]:
+    """Greedy by score: a proposal is kept unless it overlaps a kept one by more than ``threshold``,
+    by box IoU (``kind`` "box") or kIoU ("traj"). The bound of ``hull_iou`` is taken against every
+    kept proposal at once, so the exact overlap is computed only where the bound exceeds it."""
+    overlap = box_iou if kind == "box" else kiou
+    keep: list[dict] = []
+    lo, hi, vol = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
     for p in sorted(props, key=lambda p: -p["score"]):
-        if all(overlap(p, k, threshold) <= threshold for k in keep):
-            keep.append(p)
+        plo, phi, pv = _extent(p, kind)
+        inter = np.clip(np.minimum(hi, phi) - np.maximum(lo, plo), 0, None).prod(1)
+        bound = np.minimum(np.minimum(inter, vol), pv)
+        bound = bound / np.maximum(vol + pv - bound, 1e-12)
+        if any(overlap(p, keep[i], threshold) > threshold for i in np.nonzero(bound > threshold)[0]):
+            continue
+        keep.append(p)
+        lo, hi, vol = np.vstack([lo, plo]), np.vstack([hi, phi]), np.append(vol, pv)
     return keep
 
 
@@ -191,8 +210,8 @@ def kinematics_aware_fusion(runs: list[list[dict]], cfg) -> list[dict]:
         # thresholding first gives the same result as after NMS (a proposal is only ever
         # suppressed by a higher-scored one) and leaves NMS far fewer pairs
         props = [p for p in props if p["score"] > cfg.objectness_threshold]
-        props = nms(props, box_iou, cfg.iou_threshold)
-        gathered += nms(props, kiou, cfg.iou_threshold)
+        props = nms(props, "box", cfg.iou_threshold)
+        gathered += nms(props, "traj", cfg.iou_threshold)
     X, T = gathered, float(len(runs))
     for _ in range(cfg.fusion_rounds):
         new = part_fusion(X, T, cfg.kiou_threshold, cfg.scaled_threshold)

@@ -23,16 +23,19 @@ REPO = Path(__file__).resolve().parents[1]
 FIXTURE_DIRS = [REPO.parent / "shared" / "fixtures" / d for d in ("partnet_mobility", "partnet_mobility_more")]
 
 
-def link_fixtures(dst: Path) -> list[str]:
+def link_fixtures(dst: Path, limit: int | None = None) -> list[str]:
+    """The fixtures of both folders (the first ``limit`` of them, by folder and id) linked into
+    ``dst``; the ids linked now."""
     dst.mkdir(parents=True, exist_ok=True)
-    ids = []
     for folder in FIXTURE_DIRS:
         if not folder.is_dir():
             raise SystemExit(f"fixtures not found at {folder} (../shared is absent)")
-        for d in sorted(folder.iterdir()):
-            if (d / "mobility.urdf").exists() and not (dst / d.name).exists():
-                (dst / d.name).symlink_to(d.resolve())
-                ids.append(d.name)
+    models = [d for folder in FIXTURE_DIRS for d in sorted(folder.iterdir()) if (d / "mobility.urdf").exists()]
+    ids = []
+    for d in models[:limit]:
+        if not (dst / d.name).exists():
+            (dst / d.name).symlink_to(d.resolve())
+            ids.append(d.name)
     return ids
 
 

@@ -50,7 +50,7 @@ def parse(argv) -> argparse.Namespace:
     p.add_argument("--data", help="the generated frames (default WORK/data): another run's, to train the same "
                                   "frames with another --steps")
     p.add_argument("--own-frames", type=int, help="how many of its own training frames each model is scored on "
-                                                  "(default 30; as many of val.txt's)")
+                                                  "(default 15; as many of val.txt's)")
     p.add_argument("--steps", type=int, help="the detector's step budget (default: the model config's train.max_steps); "
                                              "with --segment-only, the segmentation model's (segment.train.max_steps)")
     p.add_argument("--seeds", type=int, default=1,
@@ -71,6 +71,9 @@ def parse(argv) -> argparse.Namespace:
     p.add_argument("--no-bg", action="store_true",
                    help="score the test split with the predicted mask only (Ours-BG shows – where not scored): "
                         "a weak model predicts parts all over the room without a mask, 3 to 5 times slower to score")
+    p.add_argument("--extra-bg", action="store_true",
+                   help="also score the largest masked model on the test split without its mask (an extra beside "
+                        "Ours-BG, which is trained without one)")
     p.add_argument("--no-real", action="store_true",
                    help="leave out the real-model split (the PartNet-Mobility fixtures of ../shared rendered with the "
                         "fitness config's camera and lighting; absent without ../shared)")
@@ -103,6 +106,7 @@ def plan_of(a: argparse.Namespace) -> Plan:
     """The sizes, budgets and overrides the command line asks for."""
     plan = Plan.tiny() if a.tiny else Plan.full()
     plan.bg = not a.no_bg
+    plan.extra_bg = a.extra_bg and not a.no_bg
     plan.real = plan.real and not a.no_real
     if a.own_frames is not None:
         plan.train_frames = a.own_frames

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from fitness_plan import (DATA, MODEL, Job, Plan, Run, common_args, complete, finished, headline, kept_rows,
-                          metrics_path, pct, score_labels, training_stats, value_at, write_train_list)
+                          lanes_of, metrics_path, pct, score_labels, training_stats, value_at, write_train_list)
 from fitness_real import generate_real
 from fitness_scoring import score_masks, score_run, score_snapshot
 
@@ -103,9 +103,10 @@ def in_lanes(a, runs: list[Run], job: Job) -> None:
     steps, work = job.steps, job.work
     cfg = load_ref_config(MODEL, job.plan.model_overrides)
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    lanes = [",".join(r.name for r in lane) for lane in lanes_of(runs, a.lanes)]
+    lanes = [",".join(r.name for r in lane) for lane in lanes_of(job.plan, cfg, a.lanes)]
     base = [sys.executable, str(DRIVER), "--work", str(work), "--report", str(a.report), "--no-progress",
-            *(["--no-bg"] if a.no_bg else []), *(["--no-real"] if a.no_real else []), *(["--tiny"] if a.tiny else []),
+            *(["--no-bg"] if a.no_bg else []), *(["--extra-bg"] if a.extra_bg else []),
+            *(["--no-real"] if a.no_real else []), *(["--tiny"] if a.tiny else []),
             *(["--segment-only"] if a.segment_only else []),
             *(["--data", a.data] if a.data else []), *(["--steps", str(a.steps)] if a.steps else []),
             *(["--own-frames", str(a.own_frames)] if a.own_frames else []), "--seeds", str(a.seeds),
@@ -129,11 +130,6 @@ def in_lanes(a, runs: list[Run], job: Job) -> None:
     failed = [names for names, c in zip(lanes, children) if c.returncode != 0]
     if failed:
         raise SystemExit(f"fitness: the lane of {', '.join(failed)} failed; see {work / 'logs'}")
-
-
-def lanes_of(runs: list[Run], lanes: int) -> list[list[Run]]:
-    """The runs each lane trains in turn, dealt round-robin (so the seeds of a size run side by side)."""
-    return [runs[i::lanes] for i in range(min(lanes, len(runs)))]
 
 
 @dataclass
@@ -172,8 +168,8 @@ def status(plan: Plan, work: Path, lanes: int, now: float) -> list[str]:
     steps of the budget, pace, loss and scores, and each lane's training time left at its pace."""
     from refmodel.config import load_ref_config
 
-    budget = plan.budget(load_ref_config(MODEL, plan.model_overrides))
-    runs = plan.runs()
+    cfg = load_ref_config(MODEL, plan.model_overrides)
+    budget, runs, dealt = plan.budget(cfg), plan.runs(), lanes_of(plan, cfg, lanes)
     state = {r.name: progress(plan.trained(work, r.name)) for r in runs}
     what, scored_as = ("segmentation models", "mask IoU") if plan.segment_only else ("detectors", "part mAP@50")
     lines = [f"fitness {work}: {len(runs)} {what} of {budget} steps in {min(lanes, len(runs))} lanes",
@@ -188,7 +184,7 @@ def status(plan: Plan, work: Path, lanes: int, now: float) -> list[str]:
         lines.append(f"{name:<12} {trained:>15} {pace:>7} {loss:>6}  {', '.join(scored) or '–'}")
     known = [p.seconds_per_step for p in state.values() if p.seconds_per_step]
     paces = {}
-    for i, lane in enumerate(lanes_of(runs, lanes), 1):
+    for i, lane in enumerate(dealt, 1):
         logged = [state[r.name].seconds_per_step for r in lane if state[r.name].seconds_per_step]
         pace = paces[i] = logged[-1] if logged else (sum(known) / len(known) if known else None)
         left = sum(max(0, budget - state[r.name].step) for r in lane)
@@ -196,17 +192,17 @@ def status(plan: Plan, work: Path, lanes: int, now: float) -> list[str]:
         ago = f", last logged {(now - max(when)) / 60:.0f} min ago" if when else ""
         hours = f", about {left * pace / 3600:.1f} h at {pace:.2f} s a step, then its scores" if pace and left else ""
         lines.append(f"lane {i} ({', '.join(r.name for r in lane)}): {left} steps left{hours}{ago}")
-    return lines + next_point(plan, runs, state, lanes, paces)
+    return lines + next_point(plan, runs, state, dealt, paces)
 
 
-def next_point(plan: Plan, runs: list[Run], state: dict, lanes: int, paces: dict) -> list[str]:
+def next_point(plan: Plan, runs: list[Run], state: dict, dealt: list[list[Run]], paces: dict) -> list[str]:
     """The learning curve's next point (curve-first order: every model trains to a snapshot before
     any goes on): which snapshot, and each lane's steps and time to it."""
     ahead = [k for k in plan.snapshots if any(state[r.name].step < k for r in runs)]
     if not ahead:
         return []
     k, parts = ahead[0], []
-    for i, lane in enumerate(lanes_of(runs, lanes), 1):
+    for i, lane in enumerate(dealt, 1):
         left = sum(max(0, k - state[r.name].step) for r in lane)
         if left:
             parts.append(f"lane {i} {left} steps" + (f" (about {left * paces[i] / 3600:.1f} h)" if paces[i] else ""))

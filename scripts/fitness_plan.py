@@ -22,7 +22,9 @@ PAPER_TABLE1 = {"Ours": {"fscore@80": 0.7477, "cd@5": 0.7739, "iou@25": 0.4135},
 # the test split with the predicted mask, with none (for a masked model an extra), its own frames, val.txt's
 SCORES = ("test", "test_bg", "train", "val", "real")  # real: the PartNet-Mobility fixtures (fitness_real.py)
 SEG_SCORES = ("seg_test", "seg_train", "seg_real")  # --segment-only: the masks on the test split, its own frames, real
-TARGETS = {"part mAP@50": 0.30, "shape mAP CD@5%": 0.10}  # issue 29's, for the largest run (fractions, as metrics.json)
+# issue 44's, for the largest run with the predicted mask on unseen test models: where each lies in
+# metrics.json and its least value (fractions)
+TARGETS = {"class-agnostic part mAP@50": (("part_map_agnostic", "@50"), 0.20), "part mAP@50": (("part_map", "@50"), 0.10)}
 
 
 @dataclass(frozen=True)
@@ -62,12 +64,13 @@ class Plan:
     """Sizes, budgets and overrides of a run (full, or --tiny for the test suite)."""
 
     sizes: list[int]
-    train_frames: int = 30  # own training frames scored, and val.txt's
+    train_frames: int = 15  # own training frames scored, and val.txt's
     data_overrides: list[str] = field(default_factory=list)
     model_overrides: list[str] = field(default_factory=list)
     predict_overrides: list[str] = field(default_factory=list)
     vis_frames: int = 4
-    bg: bool = True  # also score the test split with no mask (Ours-BG)
+    bg: bool = True  # also train and score the paper's Ours-BG (no mask in training and at test)
+    extra_bg: bool = False  # also score the largest masked model without its mask (an extra)
     steps: int | None = None  # the detector's step budget where not the model config's
     seeds: int = 1  # seeds of every size; with 1, the largest still gets a second one
     snapshots: tuple[int, ...] = ()  # detector steps whose checkpoints are also scored on the test split
@@ -308,39 +311,60 @@ def write_train_list(data: Path, path: Path) -> Path:
 # one-thread lane of the segmentation model and of cpu-small's detector; a test frame predicted and scored with a
 # mask and without one (measured 2026-12-21 on 450-step models, which predict 30 parts a frame with a mask, 86
 # without, for 5 true ones: 27 to 30 s a frame beside a second lane and a test run, 37 s without a mask)
-PACE = {"generate": 2.1, "generate_real": 10.0, "seg_step": 1.0, "det_step": 1.45, "score_masked": 15.0,
-        "score_bg": 20.0}
+PACE = {"generate": 1.6, "generate_real": 7.0, "seg_step": 1.0, "det_step": 1.0, "score_masked": 15.0,
+        "score_bg": 25.0}
 REAL_FRAMES = 60  # fitness_real.py's: 20 models, 3 cameras each (its generation is not skipped by --data)
 DAY_BUDGET_HOURS = 2.5  # a run begins and ends in one working day: runs/ does not survive to the next
 TEST_FRAMES = 60  # configs/fitness.yaml's test split
 
 
-def scored_frames(plan: Plan) -> dict[str, int]:
-    """Frames each lane-scored kind of scoring predicts (fitness_scoring.run_scorings): every
-    seed-0 model on the test split, its own frames, val's and the real split; a second seed on the
-    test split alone; the largest masked model also without its mask; the snapshots on the test split."""
-    full = TEST_FRAMES + 2 * plan.train_frames + (REAL_FRAMES if plan.real and not plan.segment_only else 0)
+def scored_frames(plan: Plan, run: Run) -> dict[str, int]:
+    """Frames a run's scorings predict (fitness_scoring.run_scorings), with and without a mask: a
+    seed-0 model on the test split, its own frames and val's, the largest size's also on the real
+    split; a second seed on the test split alone; with extra_bg the largest masked model also
+    without its mask; the snapshots on the test split."""
+    real = REAL_FRAMES if plan.real and not plan.segment_only else 0
+    largest = run.n == plan.sizes[-1]
+    frames = TEST_FRAMES + 2 * plan.train_frames + (real if largest else 0) if run.seed == 0 else TEST_FRAMES
     out = {"masked": 0, "unmasked": 0}
-    for r in plan.runs():
-        frames = full if r.seed == 0 else TEST_FRAMES
-        out["unmasked" if r.bg else "masked"] += frames + (0 if r.bg else len(plan.snapshots) * TEST_FRAMES)
-        if plan.bg and not plan.segment_only and not r.bg and r.seed == 0 and r.n == plan.sizes[-1]:
-            out["unmasked"] += TEST_FRAMES
+    out["unmasked" if run.bg else "masked"] += frames + (0 if run.bg else len(plan.snapshots) * TEST_FRAMES)
+    if plan.extra_bg and not plan.segment_only and not run.bg and run.seed == 0 and largest:
+        out["unmasked"] += TEST_FRAMES
     return out
 
 
-def estimate_hours(plan: Plan, cfg, lanes: int, frames_to_generate: int) -> dict[str, float]:
-    """The plan's hours on 2 cores at ``PACE``: generation, training in ``lanes`` lanes, scoring (in
-    the lanes; the untrained model's test split after them, in one process)."""
+def run_seconds(plan: Plan, cfg, run: Run) -> float:
+    """A run's seconds in its lane at ``PACE``: its segmentation model, its detector, its scores."""
+    seg = 0 if run.bg else cfg.segment.train.max_steps * PACE["seg_step"]
+    det = 0 if plan.segment_only else cfg.train.max_steps * PACE["det_step"]
+    n = scored_frames(plan, run)
+    return seg + det + n["masked"] * PACE["score_masked"] + n["unmasked"] * PACE["score_bg"]
+
+
+def lanes_of(plan: Plan, cfg, lanes: int) -> list[list[Run]]:
+    """The runs each lane trains in turn: the longest first, each to the lane with the fewest seconds
+    so far (``run_seconds``), so the lanes end together; within a lane in the plan's order."""
     runs = plan.runs()
-    lanes = max(1, min(lanes, len(runs)))
-    seg = sum(0 if r.bg else cfg.segment.train.max_steps for r in runs) * PACE["seg_step"]
-    det = 0 if plan.segment_only else len(runs) * cfg.train.max_steps * PACE["det_step"]
-    n = scored_frames(plan)
-    score = n["masked"] * PACE["score_masked"] + n["unmasked"] * PACE["score_bg"]
+    load = [0.0] * max(1, min(lanes, len(runs)))
+    dealt: list[list[Run]] = [[] for _ in load]
+    for r in sorted(runs, key=lambda r: -run_seconds(plan, cfg, r)):
+        i = load.index(min(load))
+        dealt[i].append(r)
+        load[i] += run_seconds(plan, cfg, r)
+    return [sorted(lane, key=runs.index) for lane in dealt]
+
+
+def estimate_hours(plan: Plan, cfg, lanes: int, frames_to_generate: int) -> dict[str, float]:
+    """The plan's hours on 2 cores at ``PACE``: generation, then the longest lane's training and
+    scores (``lanes_of``), then the untrained model's test split, in one process."""
+    dealt = lanes_of(plan, cfg, lanes)
     real_generate = REAL_FRAMES * PACE["generate_real"] if plan.real else 0
+    seconds = [sum(run_seconds(plan, cfg, r) for r in lane) for lane in dealt]
+    longest = dealt[seconds.index(max(seconds))]
+    train = sum((0 if r.bg else cfg.segment.train.max_steps * PACE["seg_step"])
+                + (0 if plan.segment_only else cfg.train.max_steps * PACE["det_step"]) for r in longest)
     hours = {"generate": (frames_to_generate * PACE["generate"] + real_generate) / 3600,
-             "train": (seg + det) / lanes / 3600,
-             "score": (score / lanes + TEST_FRAMES * PACE["score_masked"]) / 3600}  # each lane scores its own models
+             "train": train / 3600,  # the longest lane's
+             "score": (max(seconds) - train + TEST_FRAMES * PACE["score_masked"]) / 3600}
     hours["total"] = sum(hours.values())
     return hours

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from check_fixtures import FIXTURE_DIRS
+from check_fixtures import FIXTURE_DIRS, link_fixtures
 from fitness_plan import DATA, Job, complete, write_list
 
 CAMERAS = 3  # a scene: 20 models, 60 frames, as many as the procedural test split
@@ -23,15 +23,6 @@ def available() -> bool:
 def real_data(job: Job) -> Path:
     """Beside the procedural frames (WORK/real; a run on another's frames, --data, reuses its real ones)."""
     return job.data.parent / "real"
-
-
-def link_models(dst: Path, limit: int | None) -> None:
-    """The fixtures of both folders (the first ``limit`` of them, by folder and id) linked into ``dst``."""
-    models = [d for folder in FIXTURE_DIRS for d in sorted(folder.iterdir()) if (d / "mobility.urdf").exists()]
-    dst.mkdir(parents=True, exist_ok=True)
-    for d in models[:limit]:
-        if not (dst / d.name).exists():
-            (dst / d.name).symlink_to(d.resolve())
 
 
 def real_list(job: Job) -> Path:
@@ -55,7 +46,7 @@ def generate_real(job: Job) -> Path | None:
         job.steps.run("generate-real", [], data / "dataset.json")
     else:
         models = data.with_name("real-models")
-        link_models(models, job.plan.real_models)
+        link_fixtures(models, job.plan.real_models)
         over = overrides(models) + job.plan.real_overrides
         man = resolve_manifest(load_config(DATA, over), progress=False)
         counts = [f"splits.{s}.scenes={sum(m.split == s for m in man.models)}" for s in ("trainval", "test")]

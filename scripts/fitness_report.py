@@ -140,7 +140,7 @@ def curve_lines(table: dict, plan: Plan) -> list[str]:
     if not plan.snapshots:
         return []
     cols = [*plan.snapshots, budget_of(table, plan)]
-    lines = ["", "Learning curve: test part mAP@50 / shape mAP CD@5%, percent, at snapshots of the same runs "
+    lines = ["", "Learning curve: test part mAP@50 / class-agnostic part mAP@50, percent, at snapshots of the same runs "
                  "(`--snapshots`; the cosine schedule's learning rate is not yet at its floor there, so a snapshot is "
                  "not a model trained for that budget) and at the end.", "",
              "| model | training frames | " + " | ".join(f"{k} steps" if k else "the end" for k in cols) + " |",
@@ -149,7 +149,7 @@ def curve_lines(table: dict, plan: Plan) -> list[str]:
         if name == "untrained":
             continue
         tests = [r.get("curve", {}).get(str(k)) for k in plan.snapshots] + [r.get("test")]
-        cells = [f"{pct(value_at(t, 'part_map', '@50'), 2)} / {pct(value_at(t, 'shape_map', 'cd@5'), 2)}" if t else "–"
+        cells = [f"{pct(value_at(t, 'part_map', '@50'), 2)} / {pct(value_at(t, 'part_map_agnostic', '@50'), 2)}" if t else "–"
                  for t in tests]
         lines.append(f"| {name} | {r['frames']} | " + " | ".join(cells) + " |")
     for k in plan.snapshots:
@@ -228,17 +228,17 @@ def verdict(table: dict, get=_test_map, what: str = "test part mAP@50", with_tar
 def targets(table: dict, n: int) -> str:
     """The issue's targets against every seed of the ``n``-frame run."""
     rows = [r for name, r in table.items() if name != "untrained" and r.get("trained_mask") != "none" and r["frames"] == n]
-    reached = {"part mAP@50": [_test_map(r) for r in rows],
-               "shape mAP CD@5%": [value_at(r, "test", "shape_map", "cd@5") for r in rows]}
-    met = all(v is not None and v >= TARGETS[k] for k, vs in reached.items() for v in vs)
-    cells = [f"{k} ≥ {100 * TARGETS[k]:.0f}% (reached {', '.join(pct(v, 2) + '%' for v in vs)})" for k, vs in reached.items()]
+    reached = {k: [value_at(r, "test", *path) for r in rows] for k, (path, _) in TARGETS.items()}
+    met = all(v is not None and v >= TARGETS[k][1] for k, vs in reached.items() for v in vs)
+    cells = [f"{k} ≥ {100 * TARGETS[k][1]:.0f}% (reached {', '.join(pct(v, 2) + '%' for v in vs)})"
+             for k, vs in reached.items()]
     return f"**Targets** of the {n}-frame run: {'; '.join(cells)}: **{'met' if met else 'not met'}**."
 
 
 DETECTOR_SERIES = (("test part mAP@50", _test_map),
-                   ("test shape mAP CD@5%", lambda r: value_at(r, "test", "shape_map", "cd@5")),
-                   ("test part mAP@50, no mask", lambda r: value_at(r, "test_bg", "part_map", "@50")),
-                   ("own training frames part mAP@50", lambda r: value_at(r, "train", "part_map", "@50")))
+                   ("test class-agnostic part mAP@50", lambda r: value_at(r, "test", "part_map_agnostic", "@50")),
+                   ("val (seen models, unseen views) class-agnostic", lambda r: value_at(r, "val", "part_map_agnostic", "@50")),
+                   ("own training frames class-agnostic", lambda r: value_at(r, "train", "part_map_agnostic", "@50")))
 
 
 SEGMENT_SERIES = (("test mask IoU", _seg_iou), ("own training frames mask IoU", lambda r: value_at(r, "seg_train", "mask", "iou")))

@@ -34,20 +34,23 @@ def scores_so_far(plan: Plan, work: Path, runs: list[Run]) -> dict:
 
 
 def run_scorings(job: Job, n: int, bg: bool = False, extras: bool = True) -> tuple[Scoring, ...]:
-    """What a model is scored on: the test split with the predicted mask and with none, its own first
-    frames (of the stratified list) and val.txt's (seen models, unseen views; where the dataset has
-    them), the real-model split. Ours-BG (``bg``): the test split without a mask (its "test" row), its
-    own frames, val's, real. Without ``extras`` (the untrained model, a second seed: what they are
-    there for is the test split), the test split with the model's own mask alone."""
-    own = min(job.plan.train_frames, n) if n else job.plan.train_frames
+    """What a model is scored on: the test split with the predicted mask (with --extra-bg, the
+    largest size's also with none), its own first frames (of the stratified list) and val.txt's
+    (seen models, unseen views; where the dataset has them), and for the largest size the
+    real-model split. Ours-BG (``bg``): the same without a mask. Without ``extras`` (the untrained
+    model, a second seed: what they are there for is the test split), the test split alone."""
+    plan = job.plan
+    own = min(plan.train_frames, n) if n else plan.train_frames
     mask = "none" if bg else "predicted"
     if not extras:
         return (Scoring("test", "test", mask),)
-    tests = (Scoring("test", "test", "none"),) if bg else (Scoring("test", "test", "predicted"),
-                                                           Scoring("test_bg", "test", "none"))
+    largest = n == plan.sizes[-1]
+    tests = (Scoring("test", "test", mask),) + ((Scoring("test_bg", "test", "none"),)
+                                                if plan.extra_bg and largest and not bg else ())
     val = (job.data / "val.txt").is_file() and (job.data / "val.txt").read_text().strip()
     return (*tests, Scoring("train", str(job.train_list), mask, own),
-            *((Scoring("val", "val", mask, job.plan.train_frames),) if val else ()), *real_scoring(job, "real", mask))
+            *((Scoring("val", "val", mask, plan.train_frames),) if val else ()),
+            *(real_scoring(job, "real", mask) if largest else ()))
 
 
 def real_scoring(job: Job, label: str, mask: str) -> tuple[Scoring, ...]:
@@ -64,10 +67,6 @@ def score_run(job: Job, name: str, n: int, seg: Path, bg: bool = False, extras: 
         job.steps.run(f"eval-{name}-{label}", [])  # not scored: the progress bar counts it
     for sc in scorings:
         done = metrics_path(job.work, name, sc.label)
-        extra = n == job.plan.sizes[-1]  # a masked model without its mask: the largest size's
-        if sc.label == "test_bg" and not (job.plan.bg and extra) and not done.exists():
-            job.steps.run(f"eval-{name}-{sc.label}", [])  # not scored: the progress bar counts it
-            continue
         job.steps.run(f"eval-{name}-{sc.label}", predict_and_eval(job, name, sc, seg), done)
         row[sc.label] = json.loads(done.read_text())
     for k in job.plan.snapshots if n and not bg else ():

@@ -36,7 +36,8 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     lines = r.stdout.splitlines()
     assert lines[0].endswith(": 4 detectors of 3 steps in 2 lanes"), lines
     assert [x.split()[0] for x in lines[2:7]] == ["untrained", "n2", "n4", "n4-seed1", "n4-bg"], lines
-    assert lines[7].startswith("lane 1 (n2, n4-seed1): ") and lines[8].startswith("lane 2 (n4, n4-bg): "), lines
+    # dealt by their estimated seconds (Ours-BG's unmasked scores are the slowest), so the lanes end together
+    assert lines[7].startswith("lane 1 (n4-bg): ") and lines[8].startswith("lane 2 (n2, n4, n4-seed1): "), lines
     assert not (work / "fitness.json").exists()
     # the report of a stopped run: what is scored so far, no step run
     r = subprocess.run([*cmd, "--report-only"], cwd=REPO, capture_output=True, text=True, env=env)
@@ -49,21 +50,23 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     assert r.returncode == 0, r.stderr[-3000:]
     table = json.loads((work / "fitness.json").read_text())
     assert list(table) == ["untrained", "n2", "n4", "n4-seed1", "n4-bg"]
-    if FIXTURES.is_dir():  # the real-model split: 2 of the 20 fixtures at this size, a frame each, scored by every model
+    if FIXTURES.is_dir():  # the real-model split: 2 of the 20 fixtures at this size, a frame each, scored by the largest size
         real = sorted((work / "lists" / "real.txt").read_text().split())
         assert len(real) == 2 and sorted((work / "real-models").iterdir())[0].name == sorted(FIXTURES.iterdir())[0].name
-        assert all(row["real"]["frames"] == 2 and "part_map_agnostic" in row["real"] for row in table.values())
+        assert [name for name, row in table.items() if "real" in row] == ["n4", "n4-bg"]
+        assert all(table[n]["real"]["frames"] == 2 and "part_map_agnostic" in table[n]["real"] for n in ("n4", "n4-bg"))
+    # the untrained model and a second seed are there for the test split alone; no extra without --extra-bg
+    scores = {"test", "test_bg", "train", "val", "real"}
+    assert all(set(table[n]) & scores == {"test"} for n in ("untrained", "n4-seed1")), table["n4-seed1"].keys()
+    assert not any("test_bg" in row for row in table.values())
     for name, row in table.items():
-        for label in ("test", "train") if name in ("n4-bg", "n2") else ("test", "test_bg", "train"):
+        for label in ("test",) if name in ("untrained", "n4-seed1") else ("test", "train"):
             assert {"part_map", "shape_map", "kinematics", "mask", "part_map_agnostic", "grouping",
                     "recall_raw"} <= set(row[label]), (name, label)
         if name == "n4-bg":  # the paper's Ours-BG: trained and tested without a mask
             assert row["test"]["mask"]["source"] == "none" and row["test"]["mask"]["trained"] == "none"
             continue
         assert row["test"]["mask"]["source"] == "predicted"
-        if name != "n2":  # the extra, a masked model without its mask: the largest size's and untrained only
-            assert row["test_bg"]["mask"]["source"] == "none" and row["test_bg"]["mask"]["trained"] == "predicted"
-            assert "an extra" in row["test_bg"]["mask"]["label"]
         if name != "untrained":
             assert row["train_seconds"] > 0 and 0 <= row["loader"]["data_share"] <= 1
     md = (report / "FITNESS.md").read_text()
@@ -74,10 +77,11 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     for pic in ("fitness.png", "fitness-predictions.jpg"):
         with Image.open(report / "images" / pic) as im:
             assert im.width > 100 and im.height > 100
-    assert len(list((work / "logs").glob("*.log"))) == 23 + (6 if FIXTURES.is_dir() else 0)  # the real split: its generation, a score a model
+    # the real split: its generation, the largest masked model's score and Ours-BG's
+    assert len(list((work / "logs").glob("*.log"))) == 18 + (3 if FIXTURES.is_dir() else 0)
     r = subprocess.run([*cmd, "--status"], cwd=REPO, capture_output=True, text=True, env=env)
     lines = r.stdout.splitlines()
-    assert all(" 3 / 3 " in x and "test " in x and "train " in x for x in lines[3:7]), lines
+    assert all(" 3 / 3 " in x and "test " in x and ("train " in x) == ("seed1" not in x) for x in lines[3:7]), lines
     assert "test " in lines[2] and all(": 0 steps left" in x for x in lines[7:]), lines
     # the text around the table is kept; a second run skips every step and writes the same table
     (report / "FITNESS.md").write_text("# My notes\n\n" + md + "\nmore notes\n")
@@ -99,7 +103,8 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     longer = json.loads((other / "fitness.json").read_text())
     assert list(longer) == ["untrained", "n2", "n2-seed1", "n4", "n4-seed1"]
     assert [row.get("steps") for row in longer.values()] == [None, 4, 4, 4, 4]
-    assert all(row["train"]["frames"] == 1 and "test_bg" not in row for row in longer.values())
+    assert all(row["train"]["frames"] == 1 for name, row in longer.items() if name in ("n2", "n4"))
+    assert not any("train" in row or "test_bg" in row for name, row in longer.items() if name not in ("n2", "n4"))
     assert "curve" not in longer["untrained"] and all(
         {"part_map", "shape_map"} <= set(row["curve"]["2"]) for name, row in longer.items() if name != "untrained")
     assert all(torch.load(other / "runs" / name / "checkpoint-2.pt", weights_only=True)["step"] == 2

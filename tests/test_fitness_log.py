@@ -25,8 +25,8 @@ def test_a_resume_drops_the_rows_of_the_steps_it_redoes_and_the_pause_in_them():
     assert fitness_plan.data_share(resumed) == fitness_plan.data_share(plain)
 
 
-def _scored(frames, map50, cd5=0.0):
-    return {"frames": frames, "test": {"part_map": {"@50": map50}, "shape_map": {"cd@5": cd5}}}
+def _scored(frames, map50, agnostic50=0.0):
+    return {"frames": frames, "test": {"part_map": {"@50": map50}, "part_map_agnostic": {"@50": agnostic50}}}
 
 
 def test_the_claim_holds_only_where_each_step_beats_the_seeds_spread_and_the_largest_beats_untrained():
@@ -46,7 +46,7 @@ def test_the_claim_holds_only_where_each_step_beats_the_seeds_spread_and_the_lar
     wide = {**rising, "n30-seed1": _scored(30, 0.06), "n120-seed1": _scored(120, 0.05)}
     assert "**not shown**" in fitness_report.verdict(wide)[0] and "spread 5.00" in fitness_report.verdict(wide)[0]
     strong = {**untrained, "n30": _scored(30, 0.1), "n120": _scored(120, 0.2), "n480": _scored(480, 0.4, 0.2),
-              "n480-seed1": _scored(480, 0.35, 0.12)}
+              "n480-seed1": _scored(480, 0.35, 0.25)}
     assert "**holds**" in fitness_report.verdict(strong)[0] and "**met**" in fitness_report.verdict(strong)[-1]
     assert "not judged yet" in fitness_report.verdict({**untrained, "n30": _scored(30, 0.1), "n120": _scored(120, 0.2)})[0]
     # a run under way scores the untrained model at its end: rising sizes are not yet judged, falling ones are
@@ -93,10 +93,11 @@ def test_status_reads_each_detectors_steps_pace_and_loss_and_each_lanes_time_lef
     lines = fitness_lanes.status(plan, tmp_path, lanes=2, now=p.logged_at + 120)
     assert lines[0].endswith(": 3 detectors of 100 steps in 2 lanes")
     assert lines[3].split() == ["n30", "40", "/", "100", "2.00", "35.0", "–"]
-    # lane 1 at its own pace; lane 2, not started, at the pace known
-    assert lines[-2] == "lane 1 (n30, n120-seed1): 160 steps left, about 0.1 h at 2.00 s a step, then its scores, " \
+    # dealt by estimated seconds (n120 also scores the real split); lane 2 at its own pace, lane 1, not
+    # started, at the pace known
+    assert lines[-2] == "lane 1 (n120): 100 steps left, about 0.1 h at 2.00 s a step, then its scores"
+    assert lines[-1] == "lane 2 (n30, n120-seed1): 160 steps left, about 0.1 h at 2.00 s a step, then its scores, " \
                         "last logged 2 min ago"
-    assert lines[-1] == "lane 2 (n120): 100 steps left, about 0.1 h at 2.00 s a step, then its scores"
     # with snapshots: the curve's next point, 25 steps (n30 passed it), each lane's steps to it
     plan.snapshots = (25, 50)
     lines = fitness_lanes.status(plan, tmp_path, lanes=2, now=p.logged_at + 120)
@@ -107,7 +108,7 @@ def test_status_reads_each_detectors_steps_pace_and_loss_and_each_lanes_time_lef
         (tmp_path / "runs" / other).mkdir()
         (tmp_path / "runs" / other / "log.jsonl").write_text(json.dumps({**_row(30, 0.5), "total": 9}) + "\n")
     assert fitness_lanes.status(plan, tmp_path, lanes=2, now=p.logged_at)[-1] == (
-        "next point of the curve, every model at 50 steps: lane 1 30 steps (about 0.0 h), lane 2 20 steps "
+        "next point of the curve, every model at 50 steps: lane 1 20 steps (about 0.0 h), lane 2 30 steps "
         "(about 0.0 h), then their scores")
 
 
@@ -221,3 +222,20 @@ def test_the_real_models_verdict_reads_the_largest_sizes_masks_on_both_splits():
     table["n480"] = row(480, 0.80, 0.60)
     assert "**not met**" in fitness_report.real_gap(table)
     assert "not scored yet" in fitness_report.real_gap({"n30": {"frames": 30}})
+
+
+def test_lanes_are_dealt_by_their_estimated_seconds_and_the_default_plan_fits_its_day():
+    from refmodel.config import load_ref_config
+
+    cfg = load_ref_config(fitness_plan.MODEL)
+    plan = fitness_plan.Plan.full()
+    lanes = fitness_plan.lanes_of(plan, cfg, 2)
+    assert sorted(r.name for lane in lanes for r in lane) == sorted(r.name for r in plan.runs())  # each run once
+    assert all(lane == sorted(lane, key=plan.runs().index) for lane in lanes)  # in the plan's order within a lane
+    seconds = [sum(fitness_plan.run_seconds(plan, cfg, r) for r in lane) for lane in lanes]
+    longest_run = max(fitness_plan.run_seconds(plan, cfg, r) for r in plan.runs())
+    assert max(seconds) - min(seconds) <= longest_run
+    # round-robin put Ours-BG, the slowest to score, beside the largest masked model
+    assert [r.name for r in lanes[0]] == ["n120", "n480-bg"]
+    hours = fitness_plan.estimate_hours(plan, cfg, 2, 540)
+    assert hours["total"] <= fitness_plan.DAY_BUDGET_HOURS, hours  # `make fitness` runs without --budget-hours

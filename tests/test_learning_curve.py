@@ -2,7 +2,7 @@
 step rates, the smoothed loss, the first row at the target."""
 import json
 
-from benchmarks.learning import curve, smoothed, time_to
+from benchmarks.learning import curve, final_loss, smoothed, time_to
 
 
 def _log(tmp_path, rows):
@@ -25,3 +25,10 @@ def test_the_target_is_met_by_the_smoothed_loss_not_one_lucky_row():
     assert [round(p[2], 3) for p in s] == [10.0, 7.0, 6.0, 6.5, 5.0]
     assert time_to(s, 5.0) == (50, 5.0)
     assert time_to(s, 4.0) is None
+
+
+def test_the_loss_compared_is_the_last_decoder_layers_whatever_the_depth():
+    deep = {"total": 10.0, "layer0/rotation": 3.0, "layer0/category": 2.0, "layer1/rotation": 1.0,
+            "layer1/category": 4.0, "rotation": 4.0, "category": 6.0, "steps_per_s": 1.0}
+    assert final_loss(deep) == 5.0
+    assert final_loss({"total": 7.5, "steps_per_s": 1.0}) == 7.5  # a log without per-layer terms

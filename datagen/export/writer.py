@@ -13,25 +13,32 @@ from pathlib import Path
 import numpy as np
 
 from ..faults import checkpoint
-from ..fileio import write_depth_exr, write_json, write_png
+from ..fileio import write_depth_exr, write_json, write_map_exr, write_png
 from ..scene.spec import SceneSpec
 from .frame import frame_record, instance_mask
 from .images import linear_to_srgb8
+from .maps import coordinate_maps
 
 
 
 def write_frame(frame_dir: Path, spec: SceneSpec, cam, rgb: np.ndarray, depth: np.ndarray, part: np.ndarray,
-                depth_mm_png: bool = False) -> dict:
+                depth_mm_png: bool = False, maps: tuple[str, ...] = (), normal: np.ndarray | None = None) -> dict:
+    """The frame's files; ``maps`` (config ``maps``) adds normal.exr (``normal``, the render's)
+    and the coordinate maps computed here from the depth and labels."""
     frame_dir.mkdir(parents=True, exist_ok=True)
     part16 = part.astype(np.uint16)
+    rec = frame_record(spec, cam, part16)
     files = [("rgb.png", write_png, linear_to_srgb8(rgb)), ("depth.exr", write_depth_exr, depth),
              ("instance.png", write_png, instance_mask(spec, part16)), ("part.png", write_png, part16)]
     if depth_mm_png:
         files.append(("depth_mm.png", write_png, np.clip(np.round(depth * 1000.0), 0, 65535).astype(np.uint16)))
+    if "normal" in maps:
+        files.append(("normal.exr", write_map_exr, normal))
+    coords = coordinate_maps(depth, np.asarray(cam.K), part16, rec, maps)
+    files += [(f"{name}.exr", write_map_exr, coords[name]) for name in ("npcs", "naocs") if name in coords]
     for name, write, data in files:
         write(frame_dir / name, data)
         checkpoint("frame_file")
-    rec = frame_record(spec, cam, part16)
     write_json(frame_dir / "frame.json", rec)
     checkpoint("frame_file")
     return rec

@@ -42,6 +42,7 @@ BLENDER_FROM_WORLD = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 
 PLACEMENT_TOLERANCE = 1e-5
 COMBINED, DEPTH, INDEX = "ViewLayer.Combined", "ViewLayer.Depth.Z", "ViewLayer.Object Index.X"
 ALBEDO, NORMAL = "ViewLayer.Denoising Albedo", "ViewLayer.Denoising Normal."  # Cycles' guide passes
+SURFACE_NORMAL = "ViewLayer.Normal."  # Cycles' normal pass (world space, Blender's axes), for maps: [normal]
 
 
 @dataclass
@@ -51,6 +52,7 @@ class RenderedFrame:
     depth: np.ndarray  # HxW float32 z-depth in metres, 0 where nothing was hit
     part: np.ndarray  # HxW int32 part id, 0 = background / room
     render_seconds: float
+    normal: np.ndarray | None = None  # HxWx3 float32 unit normals, OpenCV camera frame, facing the camera; 0 off-hit
 
 
 def select_device(preference: str = "auto") -> str:
@@ -79,9 +81,11 @@ def select_device(preference: str = "auto") -> str:
 class BlenderSession:
     """One worker's Blender: reset per scene so memory stays flat over many scenes."""
 
-    def __init__(self, device: str = "auto", threads: int = 0, tmp_root: Path | None = None):
+    def __init__(self, device: str = "auto", threads: int = 0, tmp_root: Path | None = None, normals: bool = False):
         """``tmp_root``: where the render's scratch folder goes (the output folder, so a killed
-        worker's files are cleaned with the rest of its leftovers); else the system temp."""
+        worker's files are cleaned with the rest of its leftovers); else the system temp.
+        ``normals``: also render Cycles' normal pass (``RenderedFrame.normal``)."""
+        self.normals = normals
         self.device_pref = device
         self.threads = threads
         self.device = None
@@ -144,6 +148,7 @@ class BlenderSession:
         vl = scene.view_layers[0]
         vl.use_pass_z = True
         vl.use_pass_object_index = True
+        vl.use_pass_normal = self.normals
         vl.pass_alpha_threshold = 0.0
         vl.cycles.denoising_store_passes = self.guide_quality is not None
         s = scene.render.image_settings
@@ -298,13 +303,29 @@ class BlenderSession:
                           self.denoise_quality, self.guide_quality, self.threads)
             seconds += time.perf_counter() - t  # counted as Cycles' own denoiser is
         hit = depth < 1e9
+        normal = camera_normals(ch, cam, hit) if self.normals else None
         return RenderedFrame(cam.id, rgb, np.where(hit, depth, 0.0).astype(np.float32),
-                             np.rint(index).astype(np.int32), seconds)
+                             np.rint(index).astype(np.int32), seconds, normal)
 
     def close(self) -> None:
         import shutil
 
         shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+def camera_normals(ch: dict, cam: CameraSpec, hit: np.ndarray) -> np.ndarray:
+    """Cycles' normal pass in the OpenCV camera frame, unit length, turned to face the camera
+    (a back face seen through an open edge), 0 where nothing was hit."""
+    n_blender = np.stack([ch[SURFACE_NORMAL + a] for a in "XYZ"], -1).astype(np.float64)
+    camera_from_blender = np.asarray(cam.world_from_camera)[:3, :3].T @ BLENDER_FROM_WORLD[:3, :3].T
+    n = n_blender @ camera_from_blender.T
+    H, W = hit.shape
+    v, u = np.mgrid[0:H, 0:W]
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(np.asarray(cam.K)).T
+    n = np.where(((n * rays).sum(-1) > 0)[..., None], -n, n)
+    length = np.linalg.norm(n, axis=-1, keepdims=True)
+    n = np.where(length > 1e-9, n / np.maximum(length, 1e-9), 0.0)
+    return np.where(hit[..., None], n, 0.0).astype(np.float32)
 
 
 def _import_mesh(path: str, mesh_matrix: np.ndarray):

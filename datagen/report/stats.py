@@ -82,7 +82,8 @@ def _frame_records(fr: Path, key: str, split: str, sizes: dict, check: dict) -> 
     meta = read_json_object(fr / "frame.json")
     frame = {"key": key, "split": split, "instances": len(meta["instances"]),
              "non_ignored": sum(not i["ignored"] for i in meta["instances"]),
-             "path": str(fr), "check": check[fr.name]["ok"] if fr.name in check else None}
+             "path": str(fr), "check": check[fr.name]["ok"] if fr.name in check else None,
+             "bytes": {f.name: f.stat().st_size for f in fr.iterdir() if f.is_file()}}
     T = np.asarray(meta["camera"]["world_from_camera"])
     fwd = T[:3, 2]
     targets = [np.asarray(p["box"]["center"]) for p in meta["parts"]]
@@ -157,11 +158,23 @@ def summarize(raw: dict) -> dict:
         "joint_types": dict(sorted(Counter(p["type"] for p in parts).items())),
         "ignored_instances": sum(1 for i in inst if i["ignored"]),
         "stretch": _stretch_summary(inst),
+        "file_sizes": _file_sizes(frames),
         "deep_check": {"frames_checked": sum(f["check"] is not None for f in frames),
                        "frames_failed": sorted(f["key"] for f in frames if f["check"] is False)},
         "skipped": raw["skipped"],
         "warnings": warnings,
     }
+
+
+def _file_sizes(frames: list[dict]) -> dict:
+    """Per file name of a frame folder: in how many frames, the mean and total size (the optional
+    maps and depth_mm.png show what they cost on disk)."""
+    sizes = defaultdict(list)
+    for f in frames:
+        for name, n in f.get("bytes", {}).items():
+            sizes[name].append(n)
+    return {name: {"frames": len(v), "mean_kb": round(sum(v) / len(v) / 1024, 1), "total_mb": round(sum(v) / 2**20, 2)}
+            for name, v in sorted(sizes.items())}
 
 
 def _stretch_summary(inst: list[dict]) -> dict:
@@ -273,6 +286,8 @@ def render_html(stats: dict, figs: dict[str, str], thumbs, title: str) -> str:
     splits = "".join(f"<tr><td>{s}</td><td>{v['scenes']}</td><td>{v['frames']}</td><td>{v['instances']}</td><td>{v['parts']}</td></tr>"
                      for s, v in stats["splits"].items())
     warn = "".join(f"<li>{e(w)}</li>" for w in stats["warnings"][:200]) or "<li>none</li>"
+    files = "".join(f"<tr><td>{e(k)}</td><td>{v['frames']}</td><td>{v['mean_kb']}</td><td>{v['total_mb']}</td></tr>"
+                    for k, v in stats["file_sizes"].items())
     figs_html = "".join(f"<h3>{e(k)}</h3><img alt='{e(k)}' src='data:image/png;base64,{v}'>" for k, v in figs.items())
     grid = "".join(f"<figure><img alt='{e(k)}' src='data:image/jpeg;base64,{v}'><figcaption>{e(k)}</figcaption></figure>"
                    for k, v in thumbs)
@@ -290,6 +305,7 @@ img{{max-width:100%}}.grid{{display:flex;flex-wrap:wrap;gap:8px}}figure{{margin:
 {''.join(rows)}</table>
 <p>validate --deep at generation (<code>generate --check</code>): {stats['deep_check']['frames_checked']} frames checked,
 {len(stats['deep_check']['frames_failed'])} failed.</p>
+<h2>Files of a frame</h2><table><tr><th>file</th><th>frames</th><th>mean KB</th><th>total MB</th></tr>{files}</table>
 <h2>Warnings</h2><ul class="warn">{warn}</ul>
 <h2>Distributions</h2>{figs_html}
 <h2>Sample frames</h2><div class="grid">{grid}</div>

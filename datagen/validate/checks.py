@@ -257,8 +257,11 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
     from ..scene.sample import scene_geometry
     from ..scene.spec import SceneFileError, SceneSpec
 
+    from .maps import check_maps
+
     try:
-        geom = scene_geometry(SceneSpec.read(scene_dir / SCENE_FILE, roots))
+        spec = SceneSpec.read(scene_dir / SCENE_FILE, roots)
+        geom = scene_geometry(spec)
     except (RootError, AssetError, SceneFileError) as e:
         rep.fail(scene_dir, f"cannot ray-cast the scene for the deep checks: {e}")
         return
@@ -289,6 +292,7 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
             frep.fail(where, f"part mask agrees with ray-cast part ids on {agree * 100:.2f}% of object pixels (< 99%)",
                       check="part_agreement", value=agree, limit=0.99)
         inside = _in_box(meta, depth, part, K, frep, where)
+        check_maps(scene_dir / meta["frame"], meta, depth, part, spec, frep, where)
         rep.deep.append(FrameCheck(f"{meta['split']}/{meta['scene']}/{meta['frame']}", med_mm, agree,
                                    min(inside) if inside else None))
 
