@@ -170,8 +170,8 @@ class SceneWorker:
                 fr = session.render(cam)
             res.seconds.render += fr.render_seconds
             t = time.perf_counter()
-            write_frame(tmp / cam.id, spec, cam, fr.rgb, fr.depth, fr.part, self.cfg.render.depth_mm_png,
-                        tuple(self.cfg.maps), fr.normal)
+            write_frame(tmp / cam.id, spec, cam, fr.rgb, fr.depth, fr.part, depth_mm_png=self.cfg.render.depth_mm_png,
+                        maps=tuple(self.cfg.maps), normal=fr.normal)
             res.seconds.export += time.perf_counter() - t
             res.frames += 1
         spec.write(tmp / SCENE_FILE, self.roots)

@@ -80,6 +80,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--frames", type=frame_count, help="only the first N frames")
     e.add_argument("--name", default="model", help="row label in the tables")
     e.set_defaults(fn=cmd_eval)
+    v = sub.add_parser("view", help="predictions beside the ground truth as a Rerun recording (.rrd)")
+    v.add_argument("pred", help="a predictions folder (refmodel predict --out)")
+    v.add_argument("--data", required=True)
+    v.add_argument("--split", default="test")
+    v.add_argument("--out", required=True, help="the .rrd file")
+    v.add_argument("--frames", type=frame_count, help="only the first N frames")
+    v.set_defaults(fn=cmd_view)
     return p
 
 
@@ -105,6 +112,14 @@ def cmd_eval(args) -> int:
     r["seconds_per_frame"] = (time.perf_counter() - t) / max(r["frames"], 1)
     print(write_report(r, Path(args.out), args.name))
     print(f"wrote {Path(args.out) / 'metrics.json'} and {Path(args.out) / 'metrics.md'}")
+    return 0
+
+
+def cmd_view(args) -> int:
+    from .view import write_recording
+
+    n = write_recording(args.pred, args.data, args.out, args.split, args.frames)
+    print(f"wrote {args.out}: {n} frames, predictions beside the ground truth (rerun {args.out} opens it)")
     return 0
 
 

@@ -274,6 +274,21 @@ def cmd_stats(args) -> int:
     return 0
 
 
+def cmd_view(args) -> int:
+    from ..report.view import ViewError, write_recording
+
+    try:
+        n = write_recording(args.dir, args.out, args.split, args.scene, args.frames, progress=not args.no_progress)
+    except ViewError as e:
+        raise UsageError(str(e)) from None
+    print(f"wrote {args.out}: {n} frames (rerun {args.out} opens it)")
+    if args.open:
+        import subprocess
+
+        subprocess.Popen([sys.executable, "-m", "rerun", str(args.out)])
+    return 0
+
+
 def cmd_export(args) -> int:
     from ..io import FrameError
 
@@ -404,6 +419,17 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("dir")
     st.add_argument("--out", required=True)
     st.set_defaults(fn=cmd_stats)
+
+    vw = sub.add_parser("view", help="a dataset's frames as a Rerun recording: cameras, images, masks, cloud, "
+                                     "part boxes, joint axes, part meshes")
+    vw.add_argument("dir")
+    vw.add_argument("--out", required=True, help="the .rrd file")
+    vw.add_argument("--split", choices=["trainval", "test"])
+    vw.add_argument("--scene", type=at_least(0), help="one scene, by its index")
+    vw.add_argument("--frames", type=at_least(1), help="the first N frames only")
+    vw.add_argument("--open", action="store_true", help="start the Rerun viewer on it")
+    vw.add_argument("--no-progress", action="store_true")
+    vw.set_defaults(fn=cmd_view)
     return p
 
 
@@ -415,7 +441,7 @@ def main(argv=None) -> int:
 
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)
-    if getattr(args, "scene", None) and "=" in args.scene and not Path(args.scene).exists():
+    if isinstance(getattr(args, "scene", None), str) and "=" in args.scene and not Path(args.scene).exists():
         extra.insert(0, args.scene)  # debug-scene's optional positional took an override
         args.scene = None
     args.overrides = [x for x in extra if "=" in x and not x.startswith("-")]

@@ -21,7 +21,7 @@ from .maps import coordinate_maps
 
 
 
-def write_frame(frame_dir: Path, spec: SceneSpec, cam, rgb: np.ndarray, depth: np.ndarray, part: np.ndarray,
+def write_frame(frame_dir: Path, spec: SceneSpec, cam, rgb: np.ndarray, depth: np.ndarray, part: np.ndarray, *,
                 depth_mm_png: bool = False, maps: tuple[str, ...] = (), normal: np.ndarray | None = None) -> dict:
     """The frame's files; ``maps`` (config ``maps``) adds normal.exr (``normal``, the render's)
     and the coordinate maps computed here from the depth and labels."""

@@ -10,6 +10,7 @@ one that wrote it:
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -24,8 +25,20 @@ COORD_MEDIAN_MM = 1.0
 NPCS_RIM = 0.02  # slack on [-0.5, 0.5]^3 (normalized units) for points on the box's faces
 
 
+@dataclass
+class _Frame:
+    """What the checks read of a frame: frame.json, its depth and part mask, K, its scene's SceneSpec."""
+
+    meta: dict
+    depth: np.ndarray
+    part: np.ndarray
+    K: np.ndarray
+    spec: object
+
+
 def check_maps(frame_dir: Path, meta: dict, depth: np.ndarray, part: np.ndarray, spec, rep, where: str) -> None:
     """Every map the frame has; ``spec``: its scene's SceneSpec, ``rep``: a _FrameReport."""
+    fr = _Frame(meta, depth, part, np.asarray(meta["camera"]["K"], float), spec)
     for name in MAP_NAMES:
         path = frame_dir / f"{name}.exr"
         if not path.exists():
@@ -38,8 +51,7 @@ def check_maps(frame_dir: Path, meta: dict, depth: np.ndarray, part: np.ndarray,
         if m.shape != depth.shape + (3,) or not np.all(np.isfinite(m)):
             rep.fail(where, f"{name}.exr has shape {m.shape} or non-finite values, expected {depth.shape + (3,)}")
             continue
-        K = np.asarray(meta["camera"]["K"], float)
-        {"normal": _normal, "npcs": _npcs, "naocs": _naocs}[name](m, meta, depth, part, K, spec, rep, where)
+        {"normal": _normal, "npcs": _npcs, "naocs": _naocs}[name](m, fr, rep, where)
 
 
 def depth_normals(depth: np.ndarray, K: np.ndarray, surface: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -68,7 +80,8 @@ def depth_normals(depth: np.ndarray, K: np.ndarray, surface: np.ndarray) -> tupl
     return out, mask
 
 
-def _normal(m, meta, depth, part, K, spec, rep, where) -> None:
+def _normal(m, fr: _Frame, rep, where) -> None:
+    depth, part, K = fr.depth, fr.part, fr.K
     hit = depth > 0
     length = np.linalg.norm(m, axis=-1)
     if np.any(np.abs(length[hit] - 1) > 1e-3) or np.any(m[~hit] != 0):
@@ -85,11 +98,12 @@ def _normal(m, meta, depth, part, K, spec, rep, where) -> None:
                  check="normal_median_deg", value=med, limit=NORMAL_MEDIAN_DEG)
 
 
-def _coordinates(name: str, m, depth, part, K, parts: list[dict], route, rep, where) -> None:
+def _coordinates(name: str, m, fr: _Frame, route, rep, where) -> None:
     """Each part's pixels against ``route(part_record, points) -> (expected values, metres a unit)``."""
-    X = backproject(depth, K)
+    depth, part = fr.depth, fr.part
+    X = backproject(depth, fr.K)
     errors, outside = [], 0
-    for p in parts:
+    for p in fr.meta["parts"]:
         sel = (part == p["id"]) & (depth > 0)
         if not sel.any():
             continue
@@ -108,18 +122,18 @@ def _coordinates(name: str, m, depth, part, K, parts: list[dict], route, rep, wh
                      check=f"{name}_median_mm", value=med, limit=COORD_MEDIAN_MM)
 
 
-def _npcs(m, meta, depth, part, K, spec, rep, where) -> None:
+def _npcs(m, fr: _Frame, rep, where) -> None:
     def closed_box(p, X):
         return to_box(closing(X, p["joint"]), p["box_closed"]), np.asarray(p["box"]["size"], float)
 
-    _coordinates("npcs", m, depth, part, K, meta["parts"], closed_box, rep, where)
+    _coordinates("npcs", m, fr, closed_box, rep, where)
 
 
-def _naocs(m, meta, depth, part, K, spec, rep, where) -> None:
-    world_from_camera = np.asarray(meta["camera"]["world_from_camera"], float)
-    by_id = {i.id: i for i in spec.instances}
+def _naocs(m, fr: _Frame, rep, where) -> None:
+    world_from_camera = np.asarray(fr.meta["camera"]["world_from_camera"], float)
+    by_id = {i.id: i for i in fr.spec.instances}
     frames = {}
-    for inst in spec.instances:
+    for inst in fr.spec.instances:
         lo = np.min([np.asarray(q.box_center) - np.asarray(q.box_size) / 2 for q in inst.parts], 0)
         hi = np.max([np.asarray(q.box_center) + np.asarray(q.box_size) / 2 for q in inst.parts], 0)
         object_from_camera = np.linalg.inv(inst.world_from_object()) @ world_from_camera
@@ -133,4 +147,4 @@ def _naocs(m, meta, depth, part, K, spec, rep, where) -> None:
         Xo = X @ closed[:3, :3].T + closed[:3, 3]
         return (Xo - centre) / diag, diag
 
-    _coordinates("naocs", m, depth, part, K, meta["parts"], object_space, rep, where)
+    _coordinates("naocs", m, fr, object_space, rep, where)
