@@ -1,6 +1,7 @@
 """``python -m benchmarks [section ...]``: the generator's sections (scene, render, memory,
 shapes; benchmarks/generator.py), ``model ...`` for the reference model's step (benchmarks/model.py),
-or ``learning ...`` for its wall time to a training loss under two settings (benchmarks/learning.py)."""
+``learning ...`` for its wall time to a training loss under two settings (benchmarks/learning.py),
+``maps ...`` for what the optional per-frame maps cost a frame (benchmarks/maps.py)."""
 import signal
 import sys
 
@@ -12,6 +13,10 @@ def run() -> int:
         return main(sys.argv[2:])
     if sys.argv[1:2] == ["learning"]:
         from .learning import main
+
+        return main(sys.argv[2:])
+    if sys.argv[1:2] == ["maps"]:
+        from .maps import main
 
         return main(sys.argv[2:])
     from .generator import main

@@ -12,6 +12,7 @@ is written (predictions.py): a bad one stops the run with one line.
 from __future__ import annotations
 
 import json
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -86,6 +87,42 @@ def _volume_iou(a: dict, b: dict, n: int, rng) -> float:
     ia, ib = _inside(a["meshes"], pts), _inside(b["meshes"], pts)
     union = (ia | ib).sum()
     return float((ia & ib).sum() / union) if union else 0.0
+
+
+@dataclass(frozen=True)
+class ShapeSampling:
+    """Surface samples an instance, volume samples a pair, and the faces an instance's union keeps."""
+
+    surface: int = 10000
+    volume: int = 100000
+    faces: int = 10000
+
+
+def shape_values(gt_inst: dict, pr_inst: dict, sampling: ShapeSampling) -> dict:
+    """(id(pred instance), id(true instance)) -> {cd, fscore, iou} for every pair of one frame,
+    a frame at a time: its part meshes are placed, scored and let go before the next frame's
+    (all frames' at once held 12 GB for a weak model's 30 undecimated part meshes a frame)."""
+    rng = np.random.default_rng(0)
+    out = {}
+    for key, gts in gt_inst.items():
+        preds = pr_inst.get(key, [])
+        for ins in gts + preds:
+            for p in ins["parts"]:
+                p["mesh_world"] = _placed(p["mesh_path"], p["center"], p["rotation"], p["size"]) if p["mesh_path"] else None
+        geo = {id(ins): _instance_geometry(ins["parts"], sampling.surface, sampling.faces, rng) for ins in gts + preds}
+        for p in preds:
+            for g in gts:
+                a, b = geo[id(p)], geo[id(g)]
+                if a["points"] is None or b["points"] is None:
+                    out[(id(p), id(g))] = {"cd": float("inf"), "fscore": 0.0, "iou": 0.0}
+                    continue
+                diag = float(np.linalg.norm(b["hi"] - b["lo"]))
+                cd, f = chamfer_fscore(a["points"], b["points"], FSCORE_DISTANCE * diag)
+                out[(id(p), id(g))] = {"cd": cd / diag, "fscore": f, "iou": _volume_iou(a, b, sampling.volume, rng)}
+        for ins in gts + preds:
+            for p in ins["parts"]:
+                p.pop("mesh_world", None)
+    return out
 
 
 def load_ground_truth(ds, refs) -> tuple[dict, dict]:
@@ -163,30 +200,11 @@ def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: in
     gt_parts, gt_inst = load_ground_truth(ds, refs)
     pr_parts, pr_inst, (source, trained) = load_predictions(Path(pred), refs)
     masks = mask_scores(ds, refs, Path(pred))
-    rng = np.random.default_rng(0)
-    for table in (gt_parts, pr_parts):
-        for ps in table.values():
-            for p in ps:
-                p["mesh_world"] = _placed(p["mesh_path"], p["center"], p["rotation"], p["size"]) if p["mesh_path"] else None
-    geo = {}
-    it = list(gt_inst.values()) + list(pr_inst.values())
-    for insts in it:
-        for ins in insts:
-            geo[id(ins)] = _instance_geometry(ins["parts"], n_surface, faces, rng)
-    cache = {}
+    cache = shape_values(gt_inst, pr_inst, ShapeSampling(n_surface, n_volume, faces))
 
     def shape_value(kind):
         def value(p, g):
-            k = (id(p), id(g))
-            if k not in cache:
-                a, b = geo[id(p)], geo[id(g)]
-                if a["points"] is None or b["points"] is None:
-                    cache[k] = {"cd": float("inf"), "fscore": 0.0, "iou": 0.0}
-                else:
-                    diag = float(np.linalg.norm(b["hi"] - b["lo"]))
-                    cd, f = chamfer_fscore(a["points"], b["points"], FSCORE_DISTANCE * diag)
-                    cache[k] = {"cd": cd / diag, "fscore": f, "iou": _volume_iou(a, b, n_volume, rng)}
-            return cache[k][kind]
+            return cache[(id(p), id(g))][kind]
         return value
 
     preds_i = [i for v in pr_inst.values() for i in v]

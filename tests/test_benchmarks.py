@@ -78,3 +78,9 @@ def test_the_learning_section_trains_both_settings_and_prints_the_ratio(tiny_dat
     assert "reaches it at step 3" in r.stdout.split("[learning] baseline:", 1)[1].splitlines()[0]
     for run in ("baseline", "candidate"):
         assert len((tmp_path / "runs" / run / "log.jsonl").read_text().splitlines()) == 3
+
+
+def test_the_maps_section_times_the_normal_pass_and_the_maps(tiny_dataset):
+    r = _bench("maps", "--data", tiny_dataset, "--rounds", "1")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "without the normal pass" in r.stdout and "the three maps computed and written" in r.stdout, r.stdout

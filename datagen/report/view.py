@@ -78,7 +78,7 @@ def log_axes(rec, path: str, joints: list, colours: list, world: np.ndarray) -> 
     moving = [(j, c) for j, c in zip(joints, colours) if j.type != "fixed"]
     rec.log(path, rr.Arrows3D(origins=[R @ j.origin + world[:3, 3] for j, _ in moving],
                               vectors=[R @ j.axis * AXIS_LENGTH for j, _ in moving],
-                              colors=[c for _, c in moving], labels=[j.type for j, _ in moving]))
+                              colors=[c for _, c in moving]))
 
 
 def log_mesh(rec, path: str, mesh_file: Path, box, colour_: np.ndarray, world: np.ndarray) -> None:

@@ -21,6 +21,7 @@ from ..geometry import backproject
 from ..layout import MAP_NAMES
 
 NORMAL_MEDIAN_DEG = 2.0
+NORMAL_NONE = 0.005  # the share of valid-depth pixels that may have no normal
 COORD_MEDIAN_MM = 1.0
 NPCS_RIM = 0.02  # slack on [-0.5, 0.5]^3 (normalized units) for points on the box's faces
 
@@ -84,8 +85,10 @@ def _normal(m, fr: _Frame, rep, where) -> None:
     depth, part, K = fr.depth, fr.part, fr.K
     hit = depth > 0
     length = np.linalg.norm(m, axis=-1)
-    if np.any(np.abs(length[hit] - 1) > 1e-3) or np.any(m[~hit] != 0):
-        rep.fail(where, "normal.exr: normals are not unit length where depth is valid, or not 0 elsewhere")
+    none = hit & (length == 0)  # Cycles' pass had no normal there (degenerate faces of real CAD)
+    if np.any(np.abs(length[hit & ~none] - 1) > 1e-3) or np.any(m[~hit] != 0) or none.sum() > NORMAL_NONE * hit.sum():
+        rep.fail(where, f"normal.exr: normals are not unit length where depth is valid (but for at most "
+                        f"{NORMAL_NONE:.1%} without one), or not 0 elsewhere")
         return
     nd, smooth = depth_normals(depth, K, part.astype(np.int64))
     if smooth.sum() < 50:
