@@ -68,8 +68,8 @@ eval: $(STAMP)
 
 # consumer fitness (docs/FITNESS.md): generate configs/fitness.yaml, train cpu-small on 30 / 120 / 480 stratified
 # frames (a second seed and an Ours-BG model of the largest) in two lanes, score every model on unseen test models,
-# val, its own frames and the real models; estimated 4.1 hours on 2 cores at the scoring pace measured on 2026-12-21,
-# so refused over --budget-hours (2.5) until scoring is faster (FITNESS_ARGS="--budget-hours 4.5"), resumable;
+# val and its own frames, the largest also on the real models; estimated 2.48 hours on 2 cores with its frames, under
+# --budget-hours (2.5, a plan over it is refused before it starts), resumable;
 # FITNESS_ARGS=--status: where a run stands, from its files;
 # FITNESS_ARGS="--segment-only --seeds 3": the segmentation models alone, about 45 minutes with the frames
 fitness: $(STAMP)
