@@ -86,6 +86,7 @@ def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOpt
     from .segment import predict_mask
 
     out = Path(out)
+    (out / DONE_FILE).unlink(missing_ok=True)  # predicted again: not done until every frame is
     model, cfg, seg, trained = _models(opts)
     source = cfg.data.mask
     used: dict[str, np.ndarray] = {}
@@ -123,7 +124,20 @@ def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOpt
             from .visualize import draw_prediction
 
             draw_prediction(frame, records, fdir)
-    return {"frames": len(ds), "seconds_per_frame": float(np.mean(times)) if times else 0.0, "mask": source}
+    done = {"frames": len(ds), "seconds_per_frame": float(np.mean(times)) if times else 0.0, "mask": source}
+    write_done(out, done)
+    return done
+
+
+DONE_FILE = "predicted.json"  # written last: every frame of the split is predicted (a resumed fitness run skips it)
+
+
+def write_done(out: Path, summary: dict) -> None:
+    import json
+
+    tmp = out / f".{DONE_FILE}.tmp"
+    tmp.write_text(json.dumps(summary))
+    tmp.replace(out / DONE_FILE)
 
 
 def _oracle_records(ds, frame, fdir: Path) -> list[dict]:

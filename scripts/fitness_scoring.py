@@ -114,8 +114,12 @@ def predict_and_eval(job: Job, name: str, sc: Scoring, seg: Path) -> list[list]:
     ckpt = snapshot_path(ckpt, sc.step) if sc.step else ckpt
     model = ["--oracle"] if sc.label in SEG_SCORES else ["--checkpoint", ckpt]
     seg_args = ["--seg-checkpoint", seg] if sc.mask == "predicted" else []
-    return [["refmodel", "predict", *model, *seg_args,
-             "--mask", sc.mask, "--data", data, "--split", split, "--out", pred, "--no-progress", *some,
-             *job.plan.predict_overrides],
-            ["refmodel", "eval", "--data", data, "--pred", pred, "--split", split, "--out", ev, "--name",
-             f"{name} {sc.label}", *some]]
+    from refmodel.predict import DONE_FILE
+
+    predict = [["refmodel", "predict", *model, *seg_args,
+                "--mask", sc.mask, "--data", data, "--split", split, "--out", pred, "--no-progress", *some,
+                *job.plan.predict_overrides]]
+    # a run stopped in eval goes on with eval: its predictions are all there
+    return ([] if (pred / DONE_FILE).is_file() else predict) + [
+        ["refmodel", "eval", "--data", data, "--pred", pred, "--split", split, "--out", ev, "--name",
+         f"{name} {sc.label}", *some]]

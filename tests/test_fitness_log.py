@@ -9,6 +9,7 @@ sys.path.insert(0, str(REPO / "scripts"))
 import fitness_lanes  # noqa: E402
 import fitness_plan  # noqa: E402
 import fitness_report  # noqa: E402
+import fitness_scoring  # noqa: E402
 
 
 def _row(step, rate, data_s=0.1):
@@ -239,3 +240,17 @@ def test_lanes_are_dealt_by_their_estimated_seconds_and_the_default_plan_fits_it
     assert [r.name for r in lanes[0]] == ["n120", "n480-bg"]
     hours = fitness_plan.estimate_hours(plan, cfg, 2, 540)
     assert hours["total"] <= fitness_plan.DAY_BUDGET_HOURS, hours  # `make fitness` runs without --budget-hours
+
+
+def test_a_scoring_stopped_in_eval_goes_on_with_eval_alone(tmp_path):
+    """predict writes predicted.json last; a scoring whose predictions are all there only evaluates."""
+    plan = fitness_plan.Plan.tiny()
+    job = fitness_plan.Job(plan, tmp_path, tmp_path / "data", fitness_plan.Steps(tmp_path, 1, False))
+    sc = fitness_plan.Scoring("test", "test", "predicted")
+    first = fitness_scoring.predict_and_eval(job, "n2", sc, tmp_path / "seg.pt")
+    assert [c[:2] for c in first] == [["refmodel", "predict"], ["refmodel", "eval"]]
+    pred = tmp_path / "pred" / "n2-test"
+    pred.mkdir(parents=True)
+    (pred / "predicted.json").write_text("{}")
+    again = fitness_scoring.predict_and_eval(job, "n2", sc, tmp_path / "seg.pt")
+    assert [c[:2] for c in again] == [["refmodel", "eval"]] and again[0] == first[1]

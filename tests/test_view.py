@@ -1,5 +1,6 @@
 """``datagen view`` and ``refmodel view``: recordings read back with rerun's own reader
 (rerun.chunk.RrdReader), their entities and counts checked against the dataset and predictions."""
+import json
 import subprocess
 import sys
 from collections import defaultdict
@@ -64,6 +65,7 @@ def test_a_prediction_recording_holds_the_ground_truth_and_the_predictions(tiny_
     pred = tmp_path / "pred"
     r = _run("refmodel", "predict", "--oracle", "--data", tiny_dataset, "--split", "test", "--out", pred, "--no-progress")
     assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads((pred / "predicted.json").read_text())["frames"] == len(list(pred.rglob("prediction.json")))
     out = tmp_path / "pred.rrd"
     r = _run("refmodel", "view", pred, "--data", tiny_dataset, "--out", out)
     assert r.returncode == 0, r.stderr[-2000:]
