@@ -99,8 +99,8 @@ class ShapeSampling:
 
 
 def shape_values(gt_inst: dict, pr_inst: dict, sampling: ShapeSampling) -> dict:
-    """(id(pred instance), id(true instance)) -> {cd, fscore, iou} for every pair of one frame,
-    a frame at a time: its part meshes are placed, scored and let go before the next frame's
+    """(id(pred instance), id(true instance)) -> {cd, fscore, iou} for every pair of one frame and
+    one category (the pairs per-category AP compares), a frame at a time: its part meshes are placed, scored and let go before the next frame's
     (all frames' at once held 12 GB for a weak model's 30 undecimated part meshes a frame)."""
     rng = np.random.default_rng(0)
     out = {}
@@ -111,7 +111,7 @@ def shape_values(gt_inst: dict, pr_inst: dict, sampling: ShapeSampling) -> dict:
                 p["mesh_world"] = _placed(p["mesh_path"], p["center"], p["rotation"], p["size"]) if p["mesh_path"] else None
         geo = {id(ins): _instance_geometry(ins["parts"], sampling.surface, sampling.faces, rng) for ins in gts + preds}
         for p in preds:
-            for g in gts:
+            for g in (g for g in gts if g["category"] == p["category"]):
                 a, b = geo[id(p)], geo[id(g)]
                 if a["points"] is None or b["points"] is None:
                     out[(id(p), id(g))] = {"cd": float("inf"), "fscore": 0.0, "iou": 0.0}

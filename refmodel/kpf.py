@@ -92,6 +92,14 @@ def intersection_volume(a: ConvexHull, b: ConvexHull) -> float:
         return 0.0
 
 
+def iou_bound(lo_a, hi_a, vol_a, lo_b, hi_b, vol_b):
+    """An upper bound on the IoU of two convex bodies (arrays broadcast): their intersection lies in
+    both and in the overlap of their bounding boxes, so it is at most the least of those volumes."""
+    inter = np.minimum(np.minimum(np.clip(np.minimum(hi_a, hi_b) - np.maximum(lo_a, lo_b), 0, None).prod(-1),
+                                  vol_a), vol_b)
+    return inter / np.maximum(vol_a + vol_b - inter, 1e-12)
+
+
 def hull_iou(pa: np.ndarray, pb: np.ndarray, a: ConvexHull | None = None, b: ConvexHull | None = None,
              above: float | None = None) -> float:
     """IoU of the hulls of two point sets. With ``above``, a pair whose IoU cannot exceed it gets
@@ -103,9 +111,8 @@ def hull_iou(pa: np.ndarray, pb: np.ndarray, a: ConvexHull | None = None, b: Con
     a, b = a or hull(pa), b or hull(pb)
     if a is None or b is None:
         return 0.0
-    if above is not None:  # the intersection lies in both hulls and in the overlap of their bounding boxes
-        bound = min(a.volume, b.volume, float(np.prod(hi - lo)))
-        bound = bound / max(a.volume + b.volume - bound, 1e-12)
+    if above is not None:
+        bound = float(iou_bound(pa.min(0), pa.max(0), a.volume, pb.min(0), pb.max(0), b.volume))
         if bound <= above:
             return bound
     inter = intersection_volume(a, b)
@@ -151,9 +158,7 @@ def nms(props: list[dict], kind: str, threshold: float) -> list[dict]:
     lo, hi, vol = np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0)
     for p in sorted(props, key=lambda p: -p["score"]):
         plo, phi, pv = _extent(p, kind)
-        inter = np.clip(np.minimum(hi, phi) - np.maximum(lo, plo), 0, None).prod(1)
-        bound = np.minimum(np.minimum(inter, vol), pv)
-        bound = bound / np.maximum(vol + pv - bound, 1e-12)
+        bound = iou_bound(lo, hi, vol, plo, phi, pv)
         if any(overlap(p, keep[i], threshold) > threshold for i in np.nonzero(bound > threshold)[0]):
             continue
         keep.append(p)
