@@ -18,6 +18,7 @@ splits:
                            # the first 30 / 120 / 480 of its stratified order), 60 in val.txt: seen models, unseen views
   test: {scenes: 6}        # 60 frames of models, textures and HDR maps that trainval never uses
 workers: 1
+maps: []                   # the reference model reads none of them (and a run before they were a default reads so)
 assets:
   source: procedural
   procedural: {per_category: 10, seed: 0}   # 8 trainval and 2 test models per category

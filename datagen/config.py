@@ -321,6 +321,11 @@ class ShapeConfig(_Strict):
 RUNTIME_KEYS = ("workers", "cache_dir", "render.device", "render.threads")
 RENDER_RUNTIME_KEYS = tuple(k.split(".", 1)[1] for k in RUNTIME_KEYS if k.startswith("render."))
 
+# Keys whose default changed after datasets were written without them: absent from a dataset's
+# recorded config, each reads as the value those datasets were made with (``as_recorded``), so an
+# old dataset validates and resumes as it was made.
+RECORDED_DEFAULTS = {"maps": []}
+
 PATH_KEYS = ("cache_dir", "assets.partnet_dir", "assets.manifest", "assets.reference", "materials.library",
              "lighting.hdr_dir")
 
@@ -342,8 +347,9 @@ class Config(_Strict):
     materials: MaterialsConfig = MaterialsConfig()
     lighting: LightingConfig = LightingConfig()
     shape: ShapeConfig = ShapeConfig()
-    maps: list[Literal["normal", "npcs", "naocs"]] = Field(default_factory=list, description=(
-        "per-pixel maps a frame also gets (docs/FORMAT.md): normal.exr (surface normals, camera frame), "
+    maps: list[Literal["normal", "npcs", "naocs"]] = Field(
+        default_factory=lambda: ["normal", "npcs", "naocs"], description=(
+        "per-pixel maps a frame gets (docs/FORMAT.md; [] for none): normal.exr (surface normals, camera frame), "
         "npcs.exr (normalized part space), naocs.exr (normalized object space at the closed state)"))
 
     @field_validator("maps")
@@ -459,6 +465,11 @@ def apply_override(data: dict, dotted: str) -> None:
             raise ConfigError(f"config error: override {key!r}: '{p}' is not a section")
         node = node[p]
     node[parts[-1]] = parse_value(raw)
+
+
+def as_recorded(d: dict) -> dict:
+    """A dataset's recorded config (dataset.json) with ``RECORDED_DEFAULTS`` filled in where absent."""
+    return {**json.loads(json.dumps(RECORDED_DEFAULTS)), **d} if isinstance(d, dict) else d
 
 
 def load_config(path: str | Path | None = None, overrides: list[str] | tuple = (), data: dict | None = None) -> Config:

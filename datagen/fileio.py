@@ -211,12 +211,13 @@ def read_png(path: str | Path) -> np.ndarray:
         return np.array(im)
 
 
-def write_exr(path: str | Path, channels: dict[str, np.ndarray]) -> None:
-    """A scanline, ZIP-compressed float32 OpenEXR file of named channels (``RGB`` for colour)."""
+def write_exr(path: str | Path, channels: dict[str, np.ndarray], dtype=np.float32) -> None:
+    """A scanline, ZIP-compressed OpenEXR file of named channels (``RGB`` for colour), float32 or
+    (``dtype`` float16) half."""
     import OpenEXR
 
     header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
-    data = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in channels.items()}
+    data = {k: np.ascontiguousarray(v, dtype=dtype) for k, v in channels.items()}
     with atomic_path(path) as tmp, OpenEXR.File(header, data) as f:
         f.write(str(tmp))
 
@@ -249,9 +250,9 @@ def read_depth_exr(path: str | Path) -> np.ndarray:
 MAP_CHANNELS = ("X", "Y", "Z")  # a map's three components (normal.exr, npcs.exr, naocs.exr)
 
 
-def write_map_exr(path: str | Path, xyz: np.ndarray) -> None:
-    """An HxWx3 map as three float32 channels named X, Y, Z."""
-    write_exr(path, {c: xyz[..., k] for k, c in enumerate(MAP_CHANNELS)})
+def write_map_exr(path: str | Path, xyz: np.ndarray, dtype=np.float32) -> None:
+    """An HxWx3 map as three channels named X, Y, Z, float32 or (``dtype`` float16) half."""
+    write_exr(path, {c: xyz[..., k] for k, c in enumerate(MAP_CHANNELS)}, dtype)
 
 
 def read_map_exr(path: str | Path) -> np.ndarray:

@@ -21,6 +21,9 @@ SCENE_FILE = "scene.json"
 CHECK_FILE = "check.json"  # generate --check: the scene's deep validation
 FRAME_FILES = ("rgb.png", "depth.exr", "instance.png", "part.png", "frame.json")
 MAP_NAMES = ("normal", "npcs", "naocs")  # optional per-frame maps, <name>.exr (config maps)
+# each map's channel type: a unit normal needs no float32 (half's 1e-3 is 0.06 degrees; half the disk),
+# the coordinate maps keep it (half would be 0.25 mm on a metre-long part)
+MAP_DTYPES = {"normal": "float16", "npcs": "float32", "naocs": "float32"}
 ASSETS_DIR = "assets"
 TRAIN_LIST, VAL_LIST = "train.txt", "val.txt"  # trainval frames for training and for validation
 LISTS = {"train": TRAIN_LIST, "val": VAL_LIST}

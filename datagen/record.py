@@ -50,19 +50,21 @@ def recorded_config(out: Path) -> dict | None:
     meta = read_dataset_json(Path(out))
     if "config" not in meta:
         return None
+    from .config import as_recorded
+
     config_of(meta, Path(out) / DATASET_FILE)
-    return meta["config"]
+    return as_recorded(meta["config"])
 
 
 def config_of(meta: dict, f: Path) -> Config:
     """The config a dataset.json (``meta``, read from ``f``) records; JsonFileError naming the file
     and the field where it has none or it does not load."""
-    from .config import ConfigError, load_config
+    from .config import ConfigError, as_recorded, load_config
 
     if "config" not in meta:
         raise JsonFileError(f, "field 'config' is missing")
     try:
-        return load_config(data=meta["config"])
+        return load_config(data=as_recorded(meta["config"]))
     except ConfigError as e:
         raise JsonFileError(f, f"field 'config': {str(e).removeprefix('config error: ')}") from None
 

@@ -1,5 +1,6 @@
-"""The optional per-frame maps (config ``maps``): written by real renders, read through
-``datagen.io``, proven by ``validate --deep``'s other routes, and each check able to fail."""
+"""The per-frame maps (config ``maps``, all three by default): written by real renders, read
+through ``datagen.io``, proven by ``validate --deep``'s other routes, each check able to fail; a
+dataset without them (``maps=[]``, or one recorded before the key) is the same but for their files."""
 import json
 import shutil
 import subprocess
@@ -13,7 +14,7 @@ from datagen.validate.maps import NPCS_RIM
 
 pytestmark = pytest.mark.heavy
 
-ALL = ["maps=[normal,npcs,naocs]"]
+NONE = ["maps=[]"]
 
 
 def _generate(out, cache_dir, *over):
@@ -26,11 +27,16 @@ def _generate(out, cache_dir, *over):
 
 
 @pytest.fixture(scope="module")
-def mapped(tmp_path_factory, cache_dir):
-    return _generate(tmp_path_factory.mktemp("maps") / "ds", cache_dir, *ALL)
+def mapped(tiny_dataset):
+    return tiny_dataset  # configs/test.yaml leaves maps at its default, all three
 
 
-def test_maps_are_written_read_and_pass_the_deep_checks(mapped, tiny_dataset):
+@pytest.fixture(scope="module")
+def plain(tmp_path_factory, cache_dir):
+    return _generate(tmp_path_factory.mktemp("plain") / "ds", cache_dir, *NONE)
+
+
+def test_maps_are_written_read_and_pass_the_deep_checks(mapped, plain):
     from datagen.io import Dataset, FrameError
     from datagen.validate.checks import validate
 
@@ -42,15 +48,16 @@ def test_maps_are_written_read_and_pass_the_deep_checks(mapped, tiny_dataset):
         obj, hit = f.part > 0, f.depth > 0
         n, npcs, naocs = f.map("normal"), f.map("npcs"), f.map("naocs")
         length = np.linalg.norm(n[hit], axis=-1)
-        assert np.allclose(length[length > 0], 1, atol=1e-4) and (length == 0).mean() < 0.005 and not n[~hit].any()
+        assert ref.path.joinpath("normal.exr").is_file() and np.allclose(length[length > 0], 1, atol=2e-3) and (length == 0).mean() < 0.005 and not n[~hit].any()
         assert (np.abs(npcs[obj]) <= 0.5 + NPCS_RIM).all() and not npcs[~obj].any()
         assert (np.abs(naocs[obj]) <= 0.5 + NPCS_RIM).all() and not naocs[~obj].any()  # inside the unit-diagonal box
         # the same frames as without maps: a map adds files, it changes none
-        plain = tiny_dataset / ref.split / ref.scene / ref.frame
+        same = plain / ref.split / ref.scene / ref.frame
         for name in ("rgb.png", "depth.exr", "part.png", "frame.json"):
-            assert (plain / name).read_bytes() == (ref.path / name).read_bytes(), name
+            assert (same / name).read_bytes() == (ref.path / name).read_bytes(), name
+        assert not any((same / f"{m}.exr").exists() for m in ("normal", "npcs", "naocs"))
     with pytest.raises(FrameError, match="generated without maps"):
-        Dataset(tiny_dataset).load(Dataset(tiny_dataset).frames()[0]).map("npcs")
+        Dataset(plain).load(Dataset(plain).frames()[0]).map("npcs")
 
 
 @pytest.mark.parametrize("name, corrupt, says", [
@@ -71,6 +78,25 @@ def test_each_map_check_catches_a_wrong_map(mapped, tmp_path, name, corrupt, say
     assert not rep.ok and any(says in str(e) for e in rep.errors), [str(e) for e in rep.errors[:3]]
 
 
+def test_a_dataset_recorded_before_the_maps_key_validates_and_resumes_as_made(plain, tmp_path):
+    """Maps became a default after datasets were written without the key: absent, it reads as []."""
+    from datagen.record import recorded_config
+    from datagen.validate.checks import validate
+
+    old = tmp_path / "old"
+    shutil.copytree(plain, old)
+    meta = json.loads((old / "dataset.json").read_text())
+    del meta["config"]["maps"]
+    (old / "dataset.json").write_text(json.dumps(meta))
+    assert recorded_config(old)["maps"] == []
+    rep = validate(old, deep=False)
+    assert rep.ok, rep.errors[:3]
+    r = subprocess.run([sys.executable, "-m", "datagen", "generate", "--out", str(old), "--resume", "--no-progress"],
+                       capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert not [f for f in old.glob("*/*/*/*.exr") if f.stem in ("normal", "npcs", "naocs")]
+
+
 def test_an_unknown_map_is_one_line_and_nothing_written(tmp_path):
     r = subprocess.run([sys.executable, "-m", "datagen", "generate", "--config", str(REPO / "configs" / "test.yaml"),
                         "--out", str(tmp_path / "o"), "--no-progress", "maps=[normal,curvature]"],
@@ -84,7 +110,7 @@ def test_an_unknown_map_is_one_line_and_nothing_written(tmp_path):
 def test_maps_of_real_models_resized_anisotropically_pass_the_deep_checks(tmp_path, cache_dir):
     from datagen.validate.checks import validate
 
-    out = _generate(tmp_path / "real", cache_dir, *ALL, "assets.source=partnet", f"assets.partnet_dir={FIXTURES}",
+    out = _generate(tmp_path / "real", cache_dir, "assets.source=partnet", f"assets.partnet_dir={FIXTURES}",
                     "splits.trainval.scenes=2", "splits.test.scenes=1")
     from datagen.roots import Roots
 

@@ -8,12 +8,14 @@ from __future__ import annotations
 
 import os
 import shutil
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
 from ..faults import checkpoint
 from ..fileio import write_depth_exr, write_json, write_map_exr, write_png
+from ..layout import MAP_DTYPES, MAP_NAMES
 from ..scene.spec import SceneSpec
 from .frame import frame_record, instance_mask
 from .images import linear_to_srgb8
@@ -32,10 +34,10 @@ def write_frame(frame_dir: Path, spec: SceneSpec, cam, rgb: np.ndarray, depth: n
              ("instance.png", write_png, instance_mask(spec, part16)), ("part.png", write_png, part16)]
     if depth_mm_png:
         files.append(("depth_mm.png", write_png, np.clip(np.round(depth * 1000.0), 0, 65535).astype(np.uint16)))
-    if "normal" in maps:
-        files.append(("normal.exr", write_map_exr, normal))
-    coords = coordinate_maps(depth, np.asarray(cam.K), part16, rec, maps)
-    files += [(f"{name}.exr", write_map_exr, coords[name]) for name in ("npcs", "naocs") if name in coords]
+    computed = {**coordinate_maps(depth, np.asarray(cam.K), part16, rec, maps),
+                **({"normal": normal} if "normal" in maps else {})}
+    files += [(f"{name}.exr", partial(write_map_exr, dtype=MAP_DTYPES[name]), computed[name])
+              for name in MAP_NAMES if name in computed]
     for name, write, data in files:
         write(frame_dir / name, data)
         checkpoint("frame_file")

@@ -352,10 +352,10 @@ class Expected:
 
     @classmethod
     def of(cls, ds: dict, rep: Report, where) -> "Expected | None":
-        from ..config import ConfigError, load_config
+        from ..config import ConfigError, as_recorded, load_config
 
         try:
-            cfg = load_config(data=ds["config"])
+            cfg = load_config(data=as_recorded(ds["config"]))
         except ConfigError as e:
             rep.warnings.append(f"{where}: its config does not load here ({e}); scenes not checked against it")
             return None

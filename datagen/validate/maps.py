@@ -86,7 +86,8 @@ def _normal(m, fr: _Frame, rep, where) -> None:
     hit = depth > 0
     length = np.linalg.norm(m, axis=-1)
     none = hit & (length == 0)  # Cycles' pass had no normal there (degenerate faces of real CAD)
-    if np.any(np.abs(length[hit & ~none] - 1) > 1e-3) or np.any(m[~hit] != 0) or none.sum() > NORMAL_NONE * hit.sum():
+    # half floats (layout.MAP_DTYPES) round each component by up to 2^-11 of it
+    if np.any(np.abs(length[hit & ~none] - 1) > 2e-3) or np.any(m[~hit] != 0) or none.sum() > NORMAL_NONE * hit.sum():
         rep.fail(where, f"normal.exr: normals are not unit length where depth is valid (but for at most "
                         f"{NORMAL_NONE:.1%} without one), or not 0 elsewhere")
         return
