@@ -321,10 +321,16 @@ class ShapeConfig(_Strict):
 RUNTIME_KEYS = ("workers", "cache_dir", "render.device", "render.threads")
 RENDER_RUNTIME_KEYS = tuple(k.split(".", 1)[1] for k in RUNTIME_KEYS if k.startswith("render."))
 
+MAX_STATES = 16  # config states: more frames of one scene than its cameras' worth would be another scene
+
 # Keys whose default changed after datasets were written without them: absent from a dataset's
 # recorded config, each reads as the value those datasets were made with (``as_recorded``), so an
 # old dataset validates and resumes as it was made.
 RECORDED_DEFAULTS = {"maps": []}
+
+# Keys written to a dataset's config only where they differ from this (Config.to_json): a
+# one-state dataset's dataset.json is byte for byte what it was before ``states`` existed.
+SILENT_DEFAULTS = {"states": 1}
 
 PATH_KEYS = ("cache_dir", "assets.partnet_dir", "assets.manifest", "assets.reference", "materials.library",
              "lighting.hdr_dir")
@@ -347,6 +353,9 @@ class Config(_Strict):
     materials: MaterialsConfig = MaterialsConfig()
     lighting: LightingConfig = LightingConfig()
     shape: ShapeConfig = ShapeConfig()
+    states: int = Field(1, ge=1, le=MAX_STATES, description=(
+        "joint states a scene is rendered at (docs/FORMAT.md, 'Joint states'): 1 as ever; K > 1 renders every "
+        "camera again at K - 1 later states, each articulated instance moved, with scene flow between them"))
     maps: list[Literal["normal", "npcs", "naocs"]] = Field(
         default_factory=lambda: ["normal", "npcs", "naocs"], description=(
         "per-pixel maps a frame gets (docs/FORMAT.md; [] for none): normal.exr (surface normals, camera frame), "
@@ -381,7 +390,13 @@ class Config(_Strict):
         return d
 
     def to_json(self) -> dict:
-        return json.loads(self.model_dump_json())
+        """The config as JSON; keys at the value that adds nothing (``SILENT_DEFAULTS``) left out, so
+        a dataset that uses none of them records the config it recorded before they existed."""
+        d = json.loads(self.model_dump_json())
+        for k, v in SILENT_DEFAULTS.items():
+            if d.get(k) == v:
+                del d[k]
+        return d
 
     def portable_json(self) -> dict:
         """The config with absolute folder paths left out (null): a dataset names no path of

@@ -150,6 +150,29 @@ class Frame:
             raise FrameError(f"{path}: {read_problem(e)}") from None
 
     @property
+    def state(self) -> int:
+        """The joint state the frame shows (config states; 0 in a one-state dataset)."""
+        return int((self.meta.get("state") or {}).get("index", 0))
+
+    def flow(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Motion into the same camera's frame at the next joint state (docs/FORMAT.md, "Joint
+        states"): scene flow HxWx3 (m, camera frame), optical flow HxWx2 (px), and the mask of
+        pixels seen there. FrameError where the frame has no next state."""
+        from .fileio import read_exr, read_png
+        from .layout import FLOW_FILE, FLOW_VISIBLE_FILE
+
+        path = self.ref.path / FLOW_FILE
+        if not path.is_file():
+            raise FrameError(f"{path}: missing (a frame of the last joint state, or of a dataset with states: 1)")
+        try:
+            ch = read_exr(path)
+            return (np.stack([np.asarray(ch[c], np.float32) for c in "XYZ"], -1),
+                    np.stack([np.asarray(ch[c], np.float32) for c in "UV"], -1),
+                    read_png(self.ref.path / FLOW_VISIBLE_FILE) > 0)
+        except (OSError, ValueError, RuntimeError, KeyError) as e:
+            raise FrameError(f"{path}: {read_problem(e)}") from None
+
+    @property
     def up(self) -> np.ndarray:
         """The floor normal (world +y) in the camera frame."""
         return self.world_from_camera[1, :3].copy()

@@ -20,14 +20,16 @@ from .assets.library import asset_roots
 from .assets.manifest import Manifest
 from .assets.model import AssetError
 from .config import Config
-from .export.writer import finish_scene, write_frame
+from .export.flow import frame_flow
+from .export.writer import finish_scene, write_flow, write_frame
 from .faults import checkpoint
 from .fileio import write_json
-from .layout import CHECK_FILE, SCENE_FILE, scene_tmp_dir
+from .layout import CHECK_FILE, SCENE_FILE, frame_name, scene_tmp_dir
 from .native import native_output
 from .roots import Roots
 from .scene.sample import SamplingSeconds, SceneFailed, sample_scene
 from .scene.spec import SceneSpec
+from .scene.states import part_motions, scene_at_state
 
 LOG_DIR = "logs"
 
@@ -161,19 +163,34 @@ class SceneWorker:
         split_dir.mkdir(parents=True, exist_ok=True)
         tmp = scene_tmp_dir(split_dir, spec.scene_id)
         tmp.mkdir(parents=True, exist_ok=True)
-        with native_output(self.log_file):
-            session.build(spec)
-        spec.log.device = session.device
-        res.seconds.build = session.build_seconds
-        for cam in spec.cameras:
+        previous = {}
+        for k in range(1 + len(spec.states)):
+            view = scene_at_state(spec, k)
             with native_output(self.log_file):
-                fr = session.render(cam)
-            res.seconds.render += fr.render_seconds
-            t = time.perf_counter()
-            write_frame(tmp / cam.id, spec, cam, fr.rgb, fr.depth, fr.part, depth_mm_png=self.cfg.render.depth_mm_png,
-                        maps=tuple(self.cfg.maps), normal=fr.normal)
-            res.seconds.export += time.perf_counter() - t
-            res.frames += 1
+                if k == 0:
+                    session.build(spec)
+                else:
+                    session.pose(view)  # a later joint state: the parts move, nothing is built again
+            spec.log.device = session.device
+            res.seconds.build += session.build_seconds
+            current = {}
+            for cam, base in zip(view.cameras, spec.cameras):
+                with native_output(self.log_file):
+                    fr = session.render(cam)
+                res.seconds.render += fr.render_seconds
+                t = time.perf_counter()
+                state = {"index": k, "count": 1 + len(spec.states), "camera": base.id} if spec.states else None
+                write_frame(tmp / cam.id, view, cam, fr.rgb, fr.depth, fr.part,
+                            depth_mm_png=self.cfg.render.depth_mm_png, maps=tuple(self.cfg.maps), normal=fr.normal,
+                            state=state)
+                current[base.id] = (fr.depth, fr.part)
+                res.seconds.export += time.perf_counter() - t
+                res.frames += 1
+            if previous:
+                t = time.perf_counter()
+                self._write_flows(tmp, spec, k - 1, previous, current)
+                res.seconds.export += time.perf_counter() - t
+            previous = current
         spec.write(tmp / SCENE_FILE, self.roots)
         if self.setup.check:
             t = time.perf_counter()
@@ -181,6 +198,16 @@ class SceneWorker:
             res.seconds.check = time.perf_counter() - t
         finish_scene(tmp, split_dir / spec.scene_id)
         checkpoint("scene_done")
+
+    @staticmethod
+    def _write_flows(tmp: Path, spec: SceneSpec, k: int, frames: dict, following: dict) -> None:
+        """Flow of each camera's frame at state ``k`` into its frame at k + 1 (by camera id:
+        depth and part mask of each)."""
+        motions = part_motions(spec, k)
+        for cam in spec.cameras:
+            (depth, part), (depth_next, part_next) = frames[cam.id], following[cam.id]
+            flow = frame_flow(depth, part, cam.K, cam.world_from_camera, motions, depth_next, part_next)
+            write_flow(tmp / frame_name(cam.id, k), flow)
 
     def safe_run(self, split: str, index: int) -> SceneResult:
         """``run``, with a crash in one scene turned into its error (a full disk stops all)."""

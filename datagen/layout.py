@@ -4,6 +4,7 @@
     <out>/assets/<asset_id>/asset.json, parts/<k>/{watertight.ply, occupancy.npz}
     <out>/<split>/<scene_id>/scene.json [check.json]
     <out>/<split>/<scene_id>/<frame_id>/{rgb.png, depth.exr, instance.png, part.png, frame.json}
+        (frame_id: the camera's id, with s<k> after it for joint state k >= 1: config states)
 
 A scene is written in ``<split>/.tmp-<scene_id>-<pid>/`` and renamed when complete, so
 every folder a walk here returns is whole.
@@ -24,6 +25,7 @@ MAP_NAMES = ("normal", "npcs", "naocs")  # optional per-frame maps, <name>.exr (
 # each map's channel type: a unit normal needs no float32 (half's 1e-3 is 0.06 degrees; half the disk),
 # the coordinate maps keep it (half would be 0.25 mm on a metre-long part)
 MAP_DTYPES = {"normal": "float16", "npcs": "float32", "naocs": "float32"}
+FLOW_FILE, FLOW_VISIBLE_FILE = "flow.exr", "flow_visible.png"  # a frame with a next joint state (config states)
 ASSETS_DIR = "assets"
 TRAIN_LIST, VAL_LIST = "train.txt", "val.txt"  # trainval frames for training and for validation
 LISTS = {"train": TRAIN_LIST, "val": VAL_LIST}
@@ -36,6 +38,29 @@ def scene_id(index: int) -> str:
 
 def frame_id(index: int) -> str:
     return f"{index:02d}"
+
+
+STATE_MARK = "s"  # a later joint state's frame of camera 03 at state 2: 03s2 (config states)
+
+
+def frame_name(camera_id: str, state: int = 0) -> str:
+    """The folder of a camera's frame at a joint state: the camera id at state 0 (so a one-state
+    dataset is as before), ``<camera id>s<state>`` after."""
+    return camera_id if state == 0 else f"{camera_id}{STATE_MARK}{state}"
+
+
+def parse_frame_name(name: str) -> tuple[str, int] | None:
+    """(camera id, state) of a frame folder's name, or None where it names no frame."""
+    cam, mark, state = name.partition(STATE_MARK)
+    if not cam.isdigit() or (mark and not (state.isdigit() and int(state) > 0 and str(int(state)) == state)):
+        return None
+    return cam, int(state) if mark else 0
+
+
+def scene_frame_names(scene_json: dict) -> list[str]:
+    """Every frame folder a scene.json promises: each camera at each of its states."""
+    cams = [str(c["id"]) for c in scene_json.get("cameras", [])]
+    return [frame_name(c, k) for k in range(1 + len(scene_json.get("states", []))) for c in cams]
 
 
 def scene_dir(root: Path, split: str, index: int) -> Path:
@@ -60,8 +85,12 @@ def iter_scenes(root: Path, splits=SPLITS) -> Iterator[tuple[str, Path]]:
 
 
 def frames(scene: Path) -> list[Path]:
-    """Frame folders of a scene folder, in camera order."""
-    return _numbered(Path(scene))
+    """Frame folders of a scene folder, by state, then camera."""
+    scene = Path(scene)
+    if not scene.is_dir():
+        return []
+    named = [(parse_frame_name(d.name), d) for d in scene.iterdir() if d.is_dir()]
+    return [d for key, d in sorted(((k, d) for k, d in named if k), key=lambda kd: (kd[0][1], int(kd[0][0])))]
 
 
 def asset_dir(root: Path, asset_id: str) -> Path:

@@ -24,7 +24,7 @@ from .executors import make_executor
 from .faults import mark_driver
 from .fileio import TMP_MARK, JsonFileError, OutputLock, clean_dead_tmp, read_json_object
 from .job import SceneCheck, SceneResult, SceneWorker, StageSeconds, WorkerSetup
-from .layout import FRAME_FILES, SCENE_FILE, SPLITS, clean_stale_tmp, scene_dir
+from .layout import FRAME_FILES, SCENE_FILE, SPLITS, clean_stale_tmp, scene_dir, scene_frame_names
 from .record import (check_same_config, code_version, existing_scenes, hdr_pools, missing_categories,
                      write_dataset_json, write_started)
 from .scene.sample import SceneFailed
@@ -43,10 +43,10 @@ def scene_complete(folder: Path) -> bool:
     if not f.exists():
         return False
     try:
-        cameras = [c["id"] for c in read_json_object(f)["cameras"]]
+        names = scene_frame_names(read_json_object(f))
     except (JsonFileError, KeyError, TypeError):
         return False
-    return all((folder / str(c) / name).exists() for c in cameras for name in FRAME_FILES)
+    return all((folder / n / name).exists() for n in names for name in FRAME_FILES)
 
 
 def generate_scene(cfg: Config, split: str, index: int, out: Path) -> Path:

@@ -20,6 +20,7 @@ PURPOSES = {
     "frame": 4,
     "assets": 5,
     "shape": 6,
+    "states": 7,  # later joint states (config states): apart from the scene stream, so state 0 is as before
 }
 
 

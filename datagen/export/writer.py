@@ -14,9 +14,10 @@ from pathlib import Path
 import numpy as np
 
 from ..faults import checkpoint
-from ..fileio import write_depth_exr, write_json, write_map_exr, write_png
-from ..layout import MAP_DTYPES, MAP_NAMES
+from ..fileio import write_depth_exr, write_exr, write_json, write_map_exr, write_png
+from ..layout import FLOW_FILE, FLOW_VISIBLE_FILE, MAP_DTYPES, MAP_NAMES
 from ..scene.spec import SceneSpec
+from .flow import FrameFlow
 from .frame import frame_record, instance_mask
 from .images import linear_to_srgb8
 from .maps import coordinate_maps
@@ -24,12 +25,16 @@ from .maps import coordinate_maps
 
 
 def write_frame(frame_dir: Path, spec: SceneSpec, cam, rgb: np.ndarray, depth: np.ndarray, part: np.ndarray, *,
-                depth_mm_png: bool = False, maps: tuple[str, ...] = (), normal: np.ndarray | None = None) -> dict:
+                depth_mm_png: bool = False, maps: tuple[str, ...] = (), normal: np.ndarray | None = None,
+                state: dict | None = None) -> dict:
     """The frame's files; ``maps`` (config ``maps``) adds normal.exr (``normal``, the render's)
-    and the coordinate maps computed here from the depth and labels."""
+    and the coordinate maps computed here from the depth and labels; ``state`` (a scene of
+    several joint states) goes into frame.json as its ``state``."""
     frame_dir.mkdir(parents=True, exist_ok=True)
     part16 = part.astype(np.uint16)
     rec = frame_record(spec, cam, part16)
+    if state is not None:
+        rec["state"] = state
     files = [("rgb.png", write_png, linear_to_srgb8(rgb)), ("depth.exr", write_depth_exr, depth),
              ("instance.png", write_png, instance_mask(spec, part16)), ("part.png", write_png, part16)]
     if depth_mm_png:
@@ -44,6 +49,15 @@ def write_frame(frame_dir: Path, spec: SceneSpec, cam, rgb: np.ndarray, depth: n
     write_json(frame_dir / "frame.json", rec)
     checkpoint("frame_file")
     return rec
+
+
+def write_flow(frame_dir: Path, flow: FrameFlow) -> None:
+    """A frame's motion into the same camera's frame at the next state: flow.exr (scene flow
+    X, Y, Z in metres, optical flow U, V in pixels) and flow_visible.png (1 where seen there)."""
+    write_exr(frame_dir / FLOW_FILE, flow.channels())
+    checkpoint("frame_file")
+    write_png(frame_dir / FLOW_VISIBLE_FILE, flow.visible.astype(np.uint8))
+    checkpoint("frame_file")
 
 
 def finish_scene(tmp_dir: Path, final_dir: Path) -> None:

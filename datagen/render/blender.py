@@ -277,6 +277,19 @@ class BlenderSession:
         bpy.context.scene.camera = self.camera
         self.build_seconds = time.perf_counter() - t
 
+    def pose(self, spec: SceneSpec) -> None:
+        """Move the built scene's parts to ``spec``'s joint states: a later state of the scene
+        last built (states.scene_at_state), the same meshes in the same order, nothing built again."""
+        t = time.perf_counter()
+        placed = [pm for inst in spec.instances for pm in placed_meshes(inst)]
+        if [pm.mesh for pm in placed] != [pm.mesh for _, pm in self.placed]:
+            raise RuntimeError(f"scene {spec.scene_id}: pose() of another scene than the one built")
+        self.placed = [(ob, pm) for (ob, _), pm in zip(self.placed, placed)]
+        for ob, pm in self.placed:
+            ob.matrix_world = _mat(BLENDER_FROM_WORLD @ pm.object_matrix)
+        self._check_placement()
+        self.build_seconds = time.perf_counter() - t
+
     def render(self, cam: CameraSpec) -> RenderedFrame:
         scene = bpy.context.scene
         K = np.asarray(cam.K)

@@ -33,9 +33,12 @@ def world_footprint(local: Polygon, yaw: float, position) -> Polygon:
     return affinity.translate(g, position[0], position[2])
 
 
-def place_instances(instances: list[InstanceSpec], rng: np.random.Generator, cfg: SceneConfig) -> tuple[list[Polygon], int]:
-    """Set yaw and position of every instance; return world footprints and rejection count."""
-    local = [footprint(i) for i in instances]
+def place_instances(instances: list[InstanceSpec], rng: np.random.Generator, cfg: SceneConfig,
+                    reach: list[InstanceSpec] | None = None) -> tuple[list[Polygon], int]:
+    """Set yaw and position of every instance; return world footprints and rejection count.
+    ``reach``: the instances as their footprints are to be taken (states.reach: the widest state
+    of each part over a scene's joint states), default the instances themselves."""
+    local = [footprint(i) for i in (reach or instances)]
     placed: list[Polygon] = []
     rejections = 0
     lo, hi = cfg.gap

@@ -25,6 +25,7 @@ from ..seeding import frame_seed, scene_rng
 from ..visibility.raycast import Labelled, SceneGeometry, is_ignored
 from .placement import PlacementFailed, place_instances, room_bounds, scene_center
 from .posed import instance_boxes, part_mesh_world, room_mesh
+from .states import part_motions, reach, sample_states, scene_at_state
 from .spec import AreaLight, CameraSpec, LightingSpec, PartMaterials, RoomSpec, SamplingLog, SceneSpec
 
 
@@ -106,6 +107,28 @@ def _appearance(cfg: Config, spec: SceneSpec, rm: np.random.Generator, rl: np.ra
             color=cct_rgb(rl.uniform(2700, 6500)).clip(0, 10).tolist())
 
 
+def camera_visibility(cfg: Config, geom: SceneGeometry, T: np.ndarray, K: np.ndarray, region: str) -> dict:
+    """What a camera at ``T`` sees of each instance, with the paper's ignore rule applied."""
+    v = cfg.visibility
+    vis = geom.visibility(T, K, cfg.camera.width, cfg.camera.height, v.scale, v.border)
+    for d in vis.values():
+        d.ignored = bool(is_ignored(d, v.max_occlusion, v.max_truncation, v.min_pixels))
+        d.region = region
+    return vis
+
+
+def fill_states(cfg: Config, spec: SceneSpec) -> None:
+    """Each later state's visibility by camera (the cameras are state 0's, so an instance may be
+    ignored at one state and not at another) and each part's motion from the state before."""
+    for k, st in enumerate(spec.states, start=1):
+        geom = scene_geometry(scene_at_state(spec, k))
+        for cam in spec.cameras:
+            region = next((d.region for d in cam.visibility.values()), "")
+            st.visibility[cam.id] = camera_visibility(cfg, geom, np.asarray(cam.world_from_camera), np.asarray(cam.K),
+                                                      region)
+        st.from_previous = {pid: np.round(T, 12).tolist() for pid, T in part_motions(spec, k - 1).items()}
+
+
 def sample_cameras(cfg: Config, spec: SceneSpec, geom: SceneGeometry, footprints, rc: np.random.Generator):
     K = camera_intrinsics(cfg.camera)
     center = scene_center(footprints)
@@ -119,11 +142,7 @@ def sample_cameras(cfg: Config, spec: SceneSpec, geom: SceneGeometry, footprints
         if T is None:
             rejected[why] = rejected.get(why, 0) + 1
             continue
-        vis = geom.visibility(T, K, cfg.camera.width, cfg.camera.height, cfg.visibility.scale, cfg.visibility.border)
-        v = cfg.visibility
-        for d in vis.values():
-            d.ignored = bool(is_ignored(d, v.max_occlusion, v.max_truncation, v.min_pixels))
-            d.region = why
+        vis = camera_visibility(cfg, geom, T, K, why)
         if all(d.ignored for d in vis.values()):
             rejected["no_visible_instance"] = rejected.get("no_visible_instance", 0) + 1
             continue
@@ -153,8 +172,9 @@ def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: l
         t0 = time.perf_counter()
         rs = scene_rng(cfg.seed, split, index, attempt, "scene")
         instances = _choose_instances(cfg, man, split, index, rs, log)
+        later = sample_states(instances, cfg.states, scene_rng(cfg.seed, split, index, attempt, "states"), cfg.augment)
         try:
-            footprints, rej = place_instances(instances, rs, cfg.scene)
+            footprints, rej = place_instances(instances, rs, cfg.scene, reach(instances, later))
         except PlacementFailed as e:
             log.failures.append(f"attempt {attempt}: {e}")
             seconds.placement += time.perf_counter() - t0
@@ -163,7 +183,7 @@ def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: l
         center = scene_center(footprints)
         x, z = room_bounds(footprints, center, cfg.camera.distance[1], rs, cfg.scene.room.margin)
         room = RoomSpec(x, z, float(rs.uniform(*cfg.scene.room.wall_height)))
-        spec = SceneSpec(split, index, cfg.seed, attempt, room, instances)
+        spec = SceneSpec(split, index, cfg.seed, attempt, room, instances, states=later)
         geom = scene_geometry(spec)
         t1 = time.perf_counter()
         seconds.placement += t1 - t0
@@ -176,6 +196,7 @@ def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: l
             log.failures.append(f"attempt {attempt}: no camera sees a non-ignored instance")
             continue
         spec.cameras = cams
+        fill_states(cfg, spec)
         _appearance(cfg, spec, scene_rng(cfg.seed, split, index, attempt, "materials"),
                     scene_rng(cfg.seed, split, index, attempt, "lighting"), hdr_pool)
         spec.render = cfg.render.model_copy()

@@ -147,6 +147,29 @@ class SamplingLog:
 
 
 @dataclass
+class StateSpec:
+    """A later joint state of the scene (config ``states``; scene.json's ``states[k - 1]`` for
+    state k): every part's joint state by "instance/part index", what each camera sees then (by
+    camera id), and each part's world-frame rigid motion from the state before (by scene-wide
+    part id: a point x of the part at state k - 1 is ``T @ x`` at state k)."""
+
+    joints: dict[str, float]
+    visibility: dict[str, dict[int, Visibility]] = field(default_factory=dict)
+    from_previous: dict[int, list] = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {"joints": {k: float(v) for k, v in self.joints.items()},
+                "visibility": {c: {str(i): v.to_json() for i, v in d.items()} for c, d in self.visibility.items()},
+                "from_previous": {str(k): v for k, v in self.from_previous.items()}}
+
+    @classmethod
+    def from_json(cls, d: dict) -> "StateSpec":
+        vis = {c: {int(i): Visibility.from_json(v) for i, v in vd.items()} for c, vd in d.get("visibility", {}).items()}
+        return cls({k: float(v) for k, v in d["joints"].items()}, vis,
+                   {int(k): v for k, v in d.get("from_previous", {}).items()})
+
+
+@dataclass
 class SceneSpec:
     split: str
     index: int
@@ -159,6 +182,7 @@ class SceneSpec:
     lighting: LightingSpec = field(default_factory=LightingSpec)
     render: RenderConfig = field(default_factory=RenderConfig)
     log: SamplingLog = field(default_factory=SamplingLog)
+    states: list[StateSpec] = field(default_factory=list)  # states 1 .. K - 1 (config states); state 0 is the rest
 
     @property
     def scene_id(self) -> str:
@@ -188,6 +212,7 @@ class SceneSpec:
             "cameras": [c.to_json() for c in self.cameras],
             "render": self.render.output_json(),
             "log": self.log.to_json(),
+            **({"states": [st.to_json() for st in self.states]} if self.states else {}),
         }
 
     @classmethod
@@ -199,7 +224,7 @@ class SceneSpec:
                    {k: PartMaterials.from_json(v) for k, v in d.get("part_materials", {}).items()},
                    LightingSpec.from_json(d.get("lighting", {})),
                    RenderConfig.model_validate({**RENDER_BEFORE_KEYS, **d.get("render", {})}),
-                   SamplingLog.from_json(d.get("log", {})))
+                   SamplingLog.from_json(d.get("log", {})), [StateSpec.from_json(st) for st in d.get("states", [])])
 
     def write(self, path: str | Path, roots: Roots) -> None:
         """scene.json with every file given as a root reference, never an absolute path."""

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..fileio import FileError, JsonFileError, read_depth_exr, read_json_object, read_png, read_problem
 from ..geometry import backproject, is_rotation, points_in_box
-from ..layout import DATASET_FILE, FRAME_FILES, LISTS, SCENE_FILE, iter_scenes
+from ..layout import DATASET_FILE, FRAME_FILES, LISTS, SCENE_FILE, iter_scenes, scene_frame_names
 from ..layout import frames as frames_of
 from ..roots import RootError, Roots
 
@@ -256,17 +256,25 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
     from ..io import camera_K
     from ..scene.sample import scene_geometry
     from ..scene.spec import SceneFileError, SceneSpec
+    from ..scene.states import scene_at_state
 
     from .maps import check_maps
+    from .states import check_states, frame_state
 
     try:
         spec = SceneSpec.read(scene_dir / SCENE_FILE, roots)
-        geom = scene_geometry(spec)
+        views = [scene_at_state(spec, k) for k in range(1 + len(spec.states))]
+        geoms = [scene_geometry(v) for v in views]
     except (RootError, AssetError, SceneFileError) as e:
         rep.fail(scene_dir, f"cannot ray-cast the scene for the deep checks: {e}")
         return
     for fr in frames:
         meta, depth, part = fr["meta"], fr["depth"], fr["part"]
+        k = frame_state(meta)
+        if k >= len(views):
+            rep.fail(f"{scene_dir}/{meta['frame']}", f"frame.json's state {k} is not one of scene.json's")
+            continue
+        geom = geoms[k]
         where = f"{scene_dir}/{meta['frame']}"
         frep = _FrameReport(rep, meta["frame"])
         cam = meta["camera"]
@@ -292,9 +300,11 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
             frep.fail(where, f"part mask agrees with ray-cast part ids on {agree * 100:.2f}% of object pixels (< 99%)",
                       check="part_agreement", value=agree, limit=0.99)
         inside = _in_box(meta, depth, part, K, frep, where)
-        check_maps(scene_dir / meta["frame"], meta, depth, part, spec, frep, where)
+        check_maps(scene_dir / meta["frame"], meta, depth, part, views[k], frep, where)
         rep.deep.append(FrameCheck(f"{meta['split']}/{meta['scene']}/{meta['frame']}", med_mm, agree,
                                    min(inside) if inside else None))
+    if spec.states:
+        check_states(scene_dir, spec, {fr["meta"]["frame"]: fr for fr in frames}, lambda f: _FrameReport(rep, f))
 
 
 def _in_box(meta: dict, depth, part, K, rep: "_FrameReport", where: str) -> list[float]:
@@ -426,10 +436,10 @@ def check_scene(sc: Path, rep: Report, assets_dir: Path | None, deep: bool, hfov
         check_scene_identity(sc, spec, expected, rep)
     if assets_dir is not None:
         check_scene_assets(sc, spec, assets_dir, rep)
-    listed = {c["id"] for c in spec.get("cameras", [])}
+    listed = set(scene_frame_names(spec))
     present = {f.name for f in sc.iterdir() if f.is_dir()}
     if listed != present:
-        rep.fail(sc, f"frames on disk {sorted(present)} differ from scene.json cameras {sorted(listed)}")
+        rep.fail(sc, f"frames on disk {sorted(present)} differ from scene.json's cameras and states {sorted(listed)}")
     good = []
     for fid in sorted(present):
         rep.frames += 1

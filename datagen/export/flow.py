@@ -1,0 +1,82 @@
+"""Motion between a frame and the same camera's frame at the next joint state (config states).
+
+In: a frame's depth and part mask, its camera (K, world_from_camera), every part's world-frame
+motion to the next state (``states.part_motions``: scene-wide part id -> 4x4), and the next
+frame's depth and part mask. Out (``FrameFlow``): scene flow, the camera-frame displacement in
+metres of the surface point each pixel sees to where that point is at the next state (0 on the
+room and on parts that do not move); optical flow, that point's projection into the next frame
+minus the pixel (OpenCV pixel centres); and a visibility mask, where that point is seen in the
+next frame: inside it, with the same part id at the nearest pixel and the carried point's depth
+within ``visible_slack`` of that pixel's (a thin part's own far side, 2 cm behind, is hidden).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import backproject
+
+VISIBLE_ABS, VISIBLE_REL = 0.002, 0.001  # depth slack of the visibility test: 2 mm + 0.1% of the depth
+FLOW_CHANNELS = ("X", "Y", "Z", "U", "V")  # flow.exr: scene flow (m, camera frame), optical flow (px)
+
+
+@dataclass
+class FrameFlow:
+    scene: np.ndarray  # HxWx3 float32 metres, camera frame
+    optical: np.ndarray  # HxWx2 float32 pixels (du, dv)
+    visible: np.ndarray  # HxW bool
+
+    def channels(self) -> dict[str, np.ndarray]:
+        """flow.exr's channels (FLOW_CHANNELS)."""
+        return dict(zip(FLOW_CHANNELS, [*np.moveaxis(self.scene, -1, 0), *np.moveaxis(self.optical, -1, 0)]))
+
+
+def carried_points(depth: np.ndarray, part: np.ndarray, K: np.ndarray, world_from_camera: np.ndarray,
+                   motions: dict[int, np.ndarray]) -> np.ndarray:
+    """Each pixel's surface point (camera frame) and where its part's motion carries it, HxWx3
+    each; pixels without depth stay at 0."""
+    pts = backproject(depth, K).astype(np.float64)
+    cam_from_world = np.linalg.inv(world_from_camera)
+    moved = pts.copy()
+    for pid, T in motions.items():
+        m = (part == pid) & (depth > 0)
+        if m.any():
+            C = cam_from_world @ np.asarray(T) @ world_from_camera
+            moved[m] = pts[m] @ C[:3, :3].T + C[:3, 3]
+    return np.stack([pts, moved])
+
+
+def project(points: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Pixel coordinates (u, v) of camera-frame points, ...x2."""
+    z = np.where(points[..., 2] > 1e-9, points[..., 2], np.inf)
+    return np.stack([K[0, 0] * points[..., 0] / z + K[0, 2], K[1, 1] * points[..., 1] / z + K[1, 2]], -1)
+
+
+def visible_slack(depth_next: np.ndarray, uv: np.ndarray, ui: np.ndarray, vi: np.ndarray,
+                  z: np.ndarray) -> np.ndarray:
+    """How far the nearest pixel's depth may be from a point's: VISIBLE_ABS and VISIBLE_REL, plus
+    the depth's own change over the distance from the point's projection to that pixel (a steep
+    surface's depth changes by centimetres within a pixel)."""
+    gv, gu = np.gradient(depth_next.astype(np.float64))
+    change = np.abs(gu[vi, ui] * (uv[..., 0] - ui)) + np.abs(gv[vi, ui] * (uv[..., 1] - vi))
+    return VISIBLE_ABS + VISIBLE_REL * z + np.minimum(change, 0.05)
+
+
+def frame_flow(depth: np.ndarray, part: np.ndarray, K: np.ndarray, world_from_camera: np.ndarray,
+               motions: dict[int, np.ndarray], depth_next: np.ndarray, part_next: np.ndarray) -> FrameFlow:
+    """The flow of one frame into the same camera's frame at the next state (module docstring)."""
+    K = np.asarray(K, dtype=np.float64)
+    pts, moved = carried_points(depth, part, K, np.asarray(world_from_camera, dtype=np.float64), motions)
+    valid = depth > 0
+    H, W = depth.shape
+    v, u = np.mgrid[0:H, 0:W]
+    uv = project(moved, K)
+    optical = np.where(valid[..., None], uv - np.stack([u, v], -1), 0.0)
+    ui, vi = np.rint(uv[..., 0]), np.rint(uv[..., 1])
+    inside = valid & (moved[..., 2] > 0) & (ui >= 0) & (ui < W) & (vi >= 0) & (vi < H)
+    ui, vi = np.where(inside, ui, 0).astype(int), np.where(inside, vi, 0).astype(int)
+    slack = visible_slack(depth_next, uv, ui, vi, moved[..., 2])
+    visible = inside & (part_next[vi, ui] == part) & (np.abs(depth_next[vi, ui] - moved[..., 2]) <= slack)
+    scene = np.where(valid[..., None], moved - pts, 0.0)
+    return FrameFlow(scene.astype(np.float32), optical.astype(np.float32), visible)
