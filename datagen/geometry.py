@@ -10,6 +10,8 @@ from scipy.spatial.transform import Rotation
 
 # OpenCV camera (x right, y down, z forward) from Blender/OpenGL camera (x right, y up, z back).
 CV_FROM_GL = np.diag([1.0, -1.0, -1.0, 1.0])
+# Blender's z-up world (and PARIS's) from ours (y up): x stays, our -z is its y, our y its z.
+BLENDER_FROM_WORLD = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
 
 
 def rigid(rotation: np.ndarray | None = None, translation=None) -> np.ndarray:

@@ -310,6 +310,17 @@ def _export(args, d: Path) -> list[Path]:
 
         levels = ("instance", "part") if args.level == "both" else (args.level,)
         return export_coco(d, args.out, args.split or ("train", "val", "test"), levels, args.ignored)
+    if args.format in ("ditto", "paris"):
+        from ..formats.ditto import export_ditto
+        from ..formats.paris import export_paris
+
+        try:
+            rep = (export_ditto if args.format == "ditto" else export_paris)(d, args.out)
+        except ValueError as e:
+            raise UsageError(str(e)) from None
+        skipped = ", ".join(f"{n} {why}" for why, n in sorted(rep.skipped.items()))
+        print(f"{len(rep.written)} files" + (f"; skipped: {skipped}" if skipped else ""))
+        return rep.written
     from ..formats.opd import export_opd
 
     return export_opd(d, args.out)
@@ -414,6 +425,16 @@ def build_parser() -> argparse.ArgumentParser:
     op.add_argument("data")
     op.add_argument("--out", required=True)
     op.set_defaults(fn=cmd_export)
+    di = exsub.add_parser("ditto", help="Ditto's GeoArtDatasetV0 npz files: two joint states of an instance each "
+                                        "(a dataset made with states > 1)")
+    di.add_argument("data")
+    di.add_argument("--out", required=True)
+    di.set_defaults(fn=cmd_export)
+    pa = exsub.add_parser("paris", help="PARIS's start/ and end/ RGBA views with cameras and trans.json, per instance "
+                                        "(a dataset made with states > 1)")
+    pa.add_argument("data")
+    pa.add_argument("--out", required=True)
+    pa.set_defaults(fn=cmd_export)
 
     st = sub.add_parser("stats", help="dataset stats report (stats.json and HTML)")
     st.add_argument("dir")

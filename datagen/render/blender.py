@@ -24,7 +24,7 @@ with blender_tmp():
     import bpy
 
 from ..fileio import private_tmpdir, read_exr
-from ..geometry import CV_FROM_GL
+from ..geometry import BLENDER_FROM_WORLD, CV_FROM_GL
 from ..mesh import uv_mapped
 from ..scene.posed import placed_meshes, room_mesh
 from ..scene.spec import CameraSpec, SceneSpec
@@ -34,7 +34,6 @@ from ..assets.textures import MaterialSpec
 
 log = logging.getLogger("datagen.render")
 
-BLENDER_FROM_WORLD = np.array([[1.0, 0, 0, 0], [0, 0, -1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
 # Blender keeps object matrices in float32 and rebuilds matrix_world from location, rotation and
 # scale: a stretched, turned object comes back off by up to ~20 float32 steps of its largest
 # entry (1.8e-6 seen on a procedural box, configs/fitness.yaml). 1e-5 of that entry still
