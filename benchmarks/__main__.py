@@ -1,7 +1,8 @@
 """``python -m benchmarks [section ...]``: the generator's sections (scene, render, memory,
 shapes; benchmarks/generator.py), ``model ...`` for the reference model's step (benchmarks/model.py),
 ``learning ...`` for its wall time to a training loss under two settings (benchmarks/learning.py),
-``maps ...`` for what the optional per-frame maps cost a frame (benchmarks/maps.py)."""
+``maps ...`` for what the per-frame maps cost a frame (benchmarks/maps.py), ``states ...`` for what
+later joint states cost a scene (benchmarks/states.py)."""
 import signal
 import sys
 
@@ -17,6 +18,10 @@ def run() -> int:
         return main(sys.argv[2:])
     if sys.argv[1:2] == ["maps"]:
         from .maps import main
+
+        return main(sys.argv[2:])
+    if sys.argv[1:2] == ["states"]:
+        from .states import main
 
         return main(sys.argv[2:])
     from .generator import main

@@ -84,3 +84,10 @@ def test_the_maps_section_times_the_normal_pass_and_the_maps(tiny_dataset):
     r = _bench("maps", "--data", tiny_dataset, "--rounds", "1")
     assert r.returncode == 0, r.stderr[-3000:]
     assert "without the normal pass" in r.stdout and "the three maps computed and written" in r.stdout, r.stdout
+
+
+def test_the_states_section_sets_k_states_against_one(cache_dir):
+    r = _bench("states", "--config", str(REPO / "configs" / "test.yaml"), "--scenes", "1", "--states", "2",
+               "--set", f"cache_dir={cache_dir}")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "states=1:" in r.stdout and "states=2:" in r.stdout and "bound 2 x Cycles" in r.stdout, r.stdout

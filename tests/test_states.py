@@ -148,3 +148,21 @@ def test_states_of_real_models_resized_anisotropically_pass_the_deep_checks(tmp_
     rep = validate(out, deep=True, roots=Roots.from_env(partnet=FIXTURES))
     assert rep.ok, [str(e) for e in rep.errors[:5]]
     assert any(d.name.endswith("s1") for d in out.rglob("*") if d.is_dir())
+
+
+def test_the_reference_model_trains_and_evaluates_on_one_states_frames(moving, tmp_path):
+    """Each frame of a state is a single RGBD frame: a list of one state's frames is all it takes."""
+    lst = tmp_path / "state1.txt"
+    lst.write_text("".join(f"{p.parent.parent.parent.name}/{p.parent.parent.name}/{p.parent.name}\n"
+                           for p in sorted(moving.glob("*/*/*s1/frame.json"))))
+    model = REPO / "configs" / "model" / "cpu-tiny.yaml"
+    run = [sys.executable, "-m", "refmodel"]
+    steps = [["train", "--config", model, "--data", moving, "--out", tmp_path / "t", "--no-progress",
+              f"train.split={lst}", "train.max_steps=2"],
+             ["predict", "--checkpoint", tmp_path / "t" / "checkpoint.pt", "--data", moving, "--split", lst,
+              "--mask", "gt", "--out", tmp_path / "p", "--no-progress", "--frames", "2"],
+             ["eval", "--data", moving, "--pred", tmp_path / "p", "--split", lst, "--out", tmp_path / "e", "--frames", "2"]]
+    for argv in steps:
+        r = subprocess.run([*run, *map(str, argv)], capture_output=True, text=True, cwd=REPO)
+        assert r.returncode == 0, (argv[0], r.stderr[-2000:])
+    assert json.loads((tmp_path / "e" / "metrics.json").read_text())["frames"] == 2
