@@ -50,7 +50,7 @@ def parse(argv) -> argparse.Namespace:
     p.add_argument("--data", help="the generated frames (default WORK/data): another run's, to train the same "
                                   "frames with another --steps")
     p.add_argument("--own-frames", type=int, help="how many of its own training frames each model is scored on "
-                                                  "(default 15; as many of val.txt's)")
+                                                  "(default 10; as many of val.txt's)")
     p.add_argument("--steps", type=int, help="the detector's step budget (default: the model config's train.max_steps); "
                                              "with --segment-only, the segmentation model's (segment.train.max_steps)")
     p.add_argument("--seeds", type=int, default=1,

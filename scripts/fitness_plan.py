@@ -6,6 +6,7 @@ fitness_report.py writes FITNESS.md.
 """
 from __future__ import annotations
 
+import itertools
 import json
 import sys
 from dataclasses import dataclass, field
@@ -64,7 +65,7 @@ class Plan:
     """Sizes, budgets and overrides of a run (full, or --tiny for the test suite)."""
 
     sizes: list[int]
-    train_frames: int = 15  # own training frames scored, and val.txt's
+    train_frames: int = 10  # own training frames scored, and val.txt's (10: the default plan within its day)
     data_overrides: list[str] = field(default_factory=list)
     model_overrides: list[str] = field(default_factory=list)
     predict_overrides: list[str] = field(default_factory=list)
@@ -132,21 +133,16 @@ class Steps:
         """``commands``: argument lists whose first item is ``datagen`` or ``refmodel``. A step run
         ahead of its turn (``counted`` False: a run trained to a snapshot) is counted when its turn
         comes and finds it done."""
-        import contextlib
-
-        from datagen.cli import main as datagen_main
         from datagen.stopping import STOP_SIGNALS
-        from refmodel.cli import main as refmodel_main
 
-        mains = {"datagen": datagen_main, "refmodel": refmodel_main}
         if self.bar:
             self.bar.set_postfix_str(name, refresh=True)
         if done is None or not done.exists():
             log = self.logs / f"{name}.log"
             for cmd in commands:
-                with open(log, "a") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
-                    print("$", " ".join(map(str, cmd)), flush=True)
-                    rc = mains[cmd[0]]([str(c) for c in cmd[1:]])
+                with open(log, "a") as f:
+                    print("$", " ".join(map(str, cmd)), file=f, flush=True)
+                    rc = run_command(cmd, f)
                 if rc != 0:
                     tail = log.read_text().strip().splitlines()[-1:]
                     if rc in {128 + s for s in STOP_SIGNALS}:  # it took a stop signal, kept what it had done
@@ -299,6 +295,29 @@ def write_list(path: Path, keys) -> None:
     tmp.replace(path)
 
 
+def run_command(cmd: list, log) -> int:
+    """One ``datagen`` or ``refmodel`` command in its own interpreter, its output into ``log``:
+    what it allocates goes with it (run in the lane's process, a lane grew to 12 GB over its
+    commands and two lanes starved the machine), and a stop signal to the lane is passed on, so
+    the command stops as it would alone and the lane sees its exit status."""
+    import signal
+    import subprocess
+
+    from datagen.stopping import STOP_SIGNALS
+
+    proc = subprocess.Popen([sys.executable, "-m", str(cmd[0]), *map(str, cmd[1:])], stdout=log,
+                            stderr=subprocess.STDOUT)
+    old = {s: signal.signal(s, lambda signum, _frame: proc.send_signal(signum)) for s in STOP_SIGNALS}
+    try:
+        return proc.wait()
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+
+
 def write_train_list(data: Path, path: Path) -> Path:
     """The stratified list (``stratified_order``), written once beside the run's files."""
     if not path.exists():
@@ -306,13 +325,13 @@ def write_train_list(data: Path, path: Path) -> Path:
     return path
 
 
-# seconds on this 2-core machine, one lane, from the runs FITNESS.md reports: a frame of configs/fitness.yaml
-# generated (1,008 s for 480); a real-model frame (their shapes: 1,180 s for 60 beside two lanes); a step in a
-# one-thread lane of the segmentation model and of cpu-small's detector; a test frame predicted and scored with a
-# mask and without one (measured 2026-12-21 on 450-step models, which predict 30 parts a frame with a mask, 86
-# without, for 5 true ones: 27 to 30 s a frame beside a second lane and a test run, 37 s without a mask)
-PACE = {"generate": 1.6, "generate_real": 7.0, "seg_step": 1.0, "det_step": 1.0, "score_masked": 15.0,
-        "score_bg": 25.0}
+# seconds on this 2-core machine, one lane, measured on the run of 2026-12-23 (docs/FITNESS.md): a frame of
+# configs/fitness.yaml generated (888 s for 600); a real-model frame (409 s for 60); a step in a one-thread lane
+# beside a second one of the segmentation model (6 steps a second) and of cpu-small's detector (450 in 562 s,
+# checkpoint included); a frame predicted and scored with a mask (10 own and val frames of a 450-step model in
+# 190 s and 205 s) and without one (the 2026-12-21 ratio, 37 s to 27)
+PACE = {"generate": 1.5, "generate_real": 6.8, "seg_step": 0.2, "det_step": 1.25, "score_masked": 20.0,
+        "score_bg": 27.0}
 REAL_FRAMES = 60  # fitness_real.py's: 20 models, 3 cameras each (its generation is not skipped by --data)
 DAY_BUDGET_HOURS = 2.5  # a run begins and ends in one working day: runs/ does not survive to the next
 TEST_FRAMES = 60  # configs/fitness.yaml's test split
@@ -320,12 +339,12 @@ TEST_FRAMES = 60  # configs/fitness.yaml's test split
 
 def scored_frames(plan: Plan, run: Run) -> dict[str, int]:
     """Frames a run's scorings predict (fitness_scoring.run_scorings), with and without a mask: a
-    seed-0 model on the test split, its own frames and val's, the largest size's also on the real
-    split; a second seed on the test split alone; with extra_bg the largest masked model also
+    seed-0 model on the test split, its own frames and val's, the largest masked size's also on the
+    real split; a second seed on the test split alone; with extra_bg the largest masked model also
     without its mask; the snapshots on the test split."""
     real = REAL_FRAMES if plan.real and not plan.segment_only else 0
     largest = run.n == plan.sizes[-1]
-    frames = TEST_FRAMES + 2 * plan.train_frames + (real if largest else 0) if run.seed == 0 else TEST_FRAMES
+    frames = TEST_FRAMES + 2 * plan.train_frames + (real if largest and not run.bg else 0) if run.seed == 0 else TEST_FRAMES
     out = {"masked": 0, "unmasked": 0}
     out["unmasked" if run.bg else "masked"] += frames + (0 if run.bg else len(plan.snapshots) * TEST_FRAMES)
     if plan.extra_bg and not plan.segment_only and not run.bg and run.seed == 0 and largest:
@@ -342,16 +361,24 @@ def run_seconds(plan: Plan, cfg, run: Run) -> float:
 
 
 def lanes_of(plan: Plan, cfg, lanes: int) -> list[list[Run]]:
-    """The runs each lane trains in turn: the longest first, each to the lane with the fewest seconds
-    so far (``run_seconds``), so the lanes end together; within a lane in the plan's order."""
+    """The runs each lane trains in turn, dealt so that the longest lane (``run_seconds``) is as short
+    as can be: every dealing tried where there are few (a plan's handful of runs), else the longest
+    run first to the lane with the fewest seconds so far; within a lane in the plan's order."""
     runs = plan.runs()
-    load = [0.0] * max(1, min(lanes, len(runs)))
-    dealt: list[list[Run]] = [[] for _ in load]
-    for r in sorted(runs, key=lambda r: -run_seconds(plan, cfg, r)):
-        i = load.index(min(load))
-        dealt[i].append(r)
-        load[i] += run_seconds(plan, cfg, r)
-    return [sorted(lane, key=runs.index) for lane in dealt]
+    k = max(1, min(lanes, len(runs)))
+    cost = [run_seconds(plan, cfg, r) for r in runs]
+
+    def longest(owner) -> float:
+        return max(sum(c for c, o in zip(cost, owner) if o == i) for i in range(k))
+
+    if k ** len(runs) <= 1 << 14:
+        owner = min(itertools.product(range(k), repeat=len(runs)), key=longest)
+    else:
+        load, owner = [0.0] * k, [0] * len(runs)
+        for j in sorted(range(len(runs)), key=lambda j: -cost[j]):
+            owner[j] = load.index(min(load))
+            load[owner[j]] += cost[j]
+    return [[r for r, o in zip(runs, owner) if o == i] for i in range(k)]
 
 
 def estimate_hours(plan: Plan, cfg, lanes: int, frames_to_generate: int) -> dict[str, float]:

@@ -37,7 +37,8 @@ def run_scorings(job: Job, n: int, bg: bool = False, extras: bool = True) -> tup
     """What a model is scored on: the test split with the predicted mask (with --extra-bg, the
     largest size's also with none), its own first frames (of the stratified list) and val.txt's
     (seen models, unseen views; where the dataset has them), and for the largest size the
-    real-model split. Ours-BG (``bg``): the same without a mask. Without ``extras`` (the untrained
+    real-model split. Ours-BG (``bg``): the same without a mask, less the real split (the masked
+    detector answers for real models; without a mask its 60 frames would cost 27 minutes of a lane). Without ``extras`` (the untrained
     model, a second seed: what they are there for is the test split), the test split alone."""
     plan = job.plan
     own = min(plan.train_frames, n) if n else plan.train_frames
@@ -50,7 +51,7 @@ def run_scorings(job: Job, n: int, bg: bool = False, extras: bool = True) -> tup
     val = (job.data / "val.txt").is_file() and (job.data / "val.txt").read_text().strip()
     return (*tests, Scoring("train", str(job.train_list), mask, own),
             *((Scoring("val", "val", mask, plan.train_frames),) if val else ()),
-            *(real_scoring(job, "real", mask) if largest else ()))
+            *(real_scoring(job, "real", mask) if largest and not bg else ()))
 
 
 def real_scoring(job: Job, label: str, mask: str) -> tuple[Scoring, ...]:

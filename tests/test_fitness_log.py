@@ -96,9 +96,9 @@ def test_status_reads_each_detectors_steps_pace_and_loss_and_each_lanes_time_lef
     assert lines[3].split() == ["n30", "40", "/", "100", "2.00", "35.0", "–"]
     # dealt by estimated seconds (n120 also scores the real split); lane 2 at its own pace, lane 1, not
     # started, at the pace known
-    assert lines[-2] == "lane 1 (n120): 100 steps left, about 0.1 h at 2.00 s a step, then its scores"
-    assert lines[-1] == "lane 2 (n30, n120-seed1): 160 steps left, about 0.1 h at 2.00 s a step, then its scores, " \
+    assert lines[-2] == "lane 1 (n30, n120-seed1): 160 steps left, about 0.1 h at 2.00 s a step, then its scores, " \
                         "last logged 2 min ago"
+    assert lines[-1] == "lane 2 (n120): 100 steps left, about 0.1 h at 2.00 s a step, then its scores"
     # with snapshots: the curve's next point, 25 steps (n30 passed it), each lane's steps to it
     plan.snapshots = (25, 50)
     lines = fitness_lanes.status(plan, tmp_path, lanes=2, now=p.logged_at + 120)
@@ -109,7 +109,7 @@ def test_status_reads_each_detectors_steps_pace_and_loss_and_each_lanes_time_lef
         (tmp_path / "runs" / other).mkdir()
         (tmp_path / "runs" / other / "log.jsonl").write_text(json.dumps({**_row(30, 0.5), "total": 9}) + "\n")
     assert fitness_lanes.status(plan, tmp_path, lanes=2, now=p.logged_at)[-1] == (
-        "next point of the curve, every model at 50 steps: lane 1 20 steps (about 0.0 h), lane 2 30 steps "
+        "next point of the curve, every model at 50 steps: lane 1 30 steps (about 0.0 h), lane 2 20 steps "
         "(about 0.0 h), then their scores")
 
 
@@ -236,9 +236,10 @@ def test_lanes_are_dealt_by_their_estimated_seconds_and_the_default_plan_fits_it
     seconds = [sum(fitness_plan.run_seconds(plan, cfg, r) for r in lane) for lane in lanes]
     longest_run = max(fitness_plan.run_seconds(plan, cfg, r) for r in plan.runs())
     assert max(seconds) - min(seconds) <= longest_run
-    # round-robin put Ours-BG, the slowest to score, beside the largest masked model
-    assert [r.name for r in lanes[0]] == ["n120", "n480-bg"]
-    hours = fitness_plan.estimate_hours(plan, cfg, 2, 540)
+    # the dealing with the shortest longest lane: the largest masked model beside Ours-BG, the slowest to score,
+    # the three others together (longest-first dealing put three in one lane, 570 s longer)
+    assert [[r.name for r in lane] for lane in lanes] == [["n30", "n120", "n480-seed1"], ["n480", "n480-bg"]]
+    hours = fitness_plan.estimate_hours(plan, cfg, 2, 600)  # configs/fitness.yaml: 540 trainval and 60 test frames
     assert hours["total"] <= fitness_plan.DAY_BUDGET_HOURS, hours  # `make fitness` runs without --budget-hours
 
 

@@ -7,7 +7,8 @@ metres of the surface point each pixel sees to where that point is at the next s
 room and on parts that do not move); optical flow, that point's projection into the next frame
 minus the pixel (OpenCV pixel centres); and a visibility mask, where that point is seen in the
 next frame: inside it, with the same part id at the nearest pixel and the carried point's depth
-within ``visible_slack`` of that pixel's (a thin part's own far side, 2 cm behind, is hidden).
+within 2 mm + 0.05% of the next frame's there (``depth_at``: a thin panel's far side, a few
+millimetres behind its near side, is hidden).
 """
 from __future__ import annotations
 
@@ -17,7 +18,7 @@ import numpy as np
 
 from ..geometry import backproject
 
-VISIBLE_ABS, VISIBLE_REL = 0.002, 0.001  # depth slack of the visibility test: 2 mm + 0.1% of the depth
+VISIBLE_ABS, VISIBLE_REL = 0.002, 0.0005  # depth slack of the visibility test: 2 mm + 0.05% of the depth
 FLOW_CHANNELS = ("X", "Y", "Z", "U", "V")  # flow.exr: scene flow (m, camera frame), optical flow (px)
 
 
@@ -53,14 +54,21 @@ def project(points: np.ndarray, K: np.ndarray) -> np.ndarray:
     return np.stack([K[0, 0] * points[..., 0] / z + K[0, 2], K[1, 1] * points[..., 1] / z + K[1, 2]], -1)
 
 
-def visible_slack(depth_next: np.ndarray, uv: np.ndarray, ui: np.ndarray, vi: np.ndarray,
-                  z: np.ndarray) -> np.ndarray:
-    """How far the nearest pixel's depth may be from a point's: VISIBLE_ABS and VISIBLE_REL, plus
-    the depth's own change over the distance from the point's projection to that pixel (a steep
-    surface's depth changes by centimetres within a pixel)."""
-    gv, gu = np.gradient(depth_next.astype(np.float64))
-    change = np.abs(gu[vi, ui] * (uv[..., 0] - ui)) + np.abs(gv[vi, ui] * (uv[..., 1] - vi))
-    return VISIBLE_ABS + VISIBLE_REL * z + np.minimum(change, 0.05)
+def depth_at(depth: np.ndarray, part: np.ndarray, uv: np.ndarray, pid: np.ndarray) -> np.ndarray:
+    """The depth at sub-pixel points (N x 2) of a frame: inverse depth interpolated bilinearly where
+    the four pixels around are all of part ``pid`` (exact on planes), else the nearest pixel's."""
+    H, W = depth.shape
+    x0 = np.clip(np.floor(uv[:, 0]).astype(int), 0, W - 2)
+    y0 = np.clip(np.floor(uv[:, 1]).astype(int), 0, H - 2)
+    fx, fy = np.clip(uv[:, 0] - x0, 0, 1), np.clip(uv[:, 1] - y0, 0, 1)
+    corners = [(y0, x0), (y0, x0 + 1), (y0 + 1, x0), (y0 + 1, x0 + 1)]
+    same = np.all([(part[r, c] == pid) & (depth[r, c] > 0) for r, c in corners], axis=0)
+    inv = [1.0 / np.where(same, depth[r, c], 1.0) for r, c in corners]
+    w = [(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy]
+    smooth = 1.0 / sum(wi * i for wi, i in zip(w, inv))
+    ui = np.clip(np.rint(uv[:, 0]).astype(int), 0, W - 1)
+    vi = np.clip(np.rint(uv[:, 1]).astype(int), 0, H - 1)
+    return np.where(same, smooth, depth[vi, ui])
 
 
 def frame_flow(depth: np.ndarray, part: np.ndarray, K: np.ndarray, world_from_camera: np.ndarray,
@@ -76,7 +84,9 @@ def frame_flow(depth: np.ndarray, part: np.ndarray, K: np.ndarray, world_from_ca
     ui, vi = np.rint(uv[..., 0]), np.rint(uv[..., 1])
     inside = valid & (moved[..., 2] > 0) & (ui >= 0) & (ui < W) & (vi >= 0) & (vi < H)
     ui, vi = np.where(inside, ui, 0).astype(int), np.where(inside, vi, 0).astype(int)
-    slack = visible_slack(depth_next, uv, ui, vi, moved[..., 2])
-    visible = inside & (part_next[vi, ui] == part) & (np.abs(depth_next[vi, ui] - moved[..., 2]) <= slack)
+    z = moved[..., 2]
+    visible = inside & (part_next[vi, ui] == part)
+    at = depth_at(depth_next, part_next, uv[visible], part[visible])
+    visible[visible] = np.abs(at - z[visible]) <= VISIBLE_ABS + VISIBLE_REL * z[visible]
     scene = np.where(valid[..., None], moved - pts, 0.0)
     return FrameFlow(scene.astype(np.float32), optical.astype(np.float32), visible)
