@@ -421,20 +421,15 @@ def build_parser() -> argparse.ArgumentParser:
     co.add_argument("--ignored", default="crowd", choices=["crowd", "omit"],
                     help="instances the generator ignored: iscrowd 1 (default) or left out")
     co.set_defaults(fn=cmd_export)
-    op = exsub.add_parser("opd", help="OPD's MotionNet layout: annotations, RGB and depth h5 stores, model attributes")
-    op.add_argument("data")
-    op.add_argument("--out", required=True)
-    op.set_defaults(fn=cmd_export)
-    di = exsub.add_parser("ditto", help="Ditto's GeoArtDatasetV0 npz files: two joint states of an instance each "
-                                        "(a dataset made with states > 1)")
-    di.add_argument("data")
-    di.add_argument("--out", required=True)
-    di.set_defaults(fn=cmd_export)
-    pa = exsub.add_parser("paris", help="PARIS's start/ and end/ RGBA views with cameras and trans.json, per instance "
-                                        "(a dataset made with states > 1)")
-    pa.add_argument("data")
-    pa.add_argument("--out", required=True)
-    pa.set_defaults(fn=cmd_export)
+    for name, says in (("opd", "OPD's MotionNet layout: annotations, RGB and depth h5 stores, model attributes"),
+                       ("ditto", "Ditto's GeoArtDatasetV0 npz files: two joint states of an instance each "
+                                 "(a dataset made with states > 1)"),
+                       ("paris", "PARIS's start/ and end/ RGBA views with cameras and trans.json, per instance "
+                                 "(a dataset made with states > 1)")):
+        fmt = exsub.add_parser(name, help=says)
+        fmt.add_argument("data")
+        fmt.add_argument("--out", required=True)
+        fmt.set_defaults(fn=cmd_export)
 
     st = sub.add_parser("stats", help="dataset stats report (stats.json and HTML)")
     st.add_argument("dir")
