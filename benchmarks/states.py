@@ -3,8 +3,8 @@
 Generates the same scenes of the default config (or ``--config``) with ``states=1`` and with
 ``states=K`` in one process after a warm-up run (procedural library, HDR maps, shapes cached), and
 prints each run's wall time and Cycles time. The bound of issue 45: K states take at most K times
-one state's render plus 10% more of everything else (sampling, build, export, shapes: shared, or
-cheap per state).
+one state's render time plus 10% for everything else (1.1 K x one state's Cycles seconds: the
+scene's sampling, build, shapes are shared; flow, maps and export come per frame).
 """
 from __future__ import annotations
 
@@ -39,12 +39,12 @@ def main(argv=None) -> int:
         _run(load_config(a.config, [*a.set, "splits.trainval.scenes=1", "splits.test.scenes=0"]), Path(tmp) / "warm")
         got = {k: _run(c, Path(tmp) / f"k{k}") for k, c in cfg.items()}
     (w1, r1, f1), (wk, rk, fk) = got[1], got[a.states]
-    bound = a.states * r1 + 1.1 * (w1 - r1)
+    bound = 1.1 * a.states * r1
     c = cfg[1].camera
     print(f"[states] {a.scenes} scenes at {c.width}x{c.height}, {cfg[1].render.samples} samples, warm caches:")
     print(f"[states]   states=1: {f1} frames, {w1:.1f} s wall, Cycles {r1:.1f} s, everything else {w1 - r1:.1f} s")
     print(f"[states]   states={a.states}: {fk} frames, {wk:.1f} s wall, Cycles {rk:.1f} s, everything else "
           f"{wk - rk:.1f} s ({(wk - rk) / max(w1 - r1, 1e-9):.2f}x one state's)")
-    print(f"[states]   bound {a.states} x Cycles + 1.1 x the rest of one state: {bound:.1f} s; "
+    print(f"[states]   bound 1.1 x {a.states} x one state's Cycles: {bound:.1f} s; "
           f"{'within it' if wk <= bound else 'OVER it'} ({wk / bound:.2f} of it)")
     return 0

@@ -90,4 +90,4 @@ def test_the_states_section_sets_k_states_against_one(cache_dir):
     r = _bench("states", "--config", str(REPO / "configs" / "test.yaml"), "--scenes", "1", "--states", "2",
                "--set", f"cache_dir={cache_dir}")
     assert r.returncode == 0, r.stderr[-2000:]
-    assert "states=1:" in r.stdout and "states=2:" in r.stdout and "bound 2 x Cycles" in r.stdout, r.stdout
+    assert "states=1:" in r.stdout and "states=2:" in r.stdout and "bound 1.1 x 2 x one state's Cycles" in r.stdout, r.stdout
