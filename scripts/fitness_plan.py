@@ -309,7 +309,9 @@ def run_command(cmd: list, log) -> int:
                             stderr=subprocess.STDOUT)
     old = {s: signal.signal(s, lambda signum, _frame: proc.send_signal(signum)) for s in STOP_SIGNALS}
     try:
-        return proc.wait()
+        rc = proc.wait()
+        # a stop signal to the lane's whole process group can end the command before it takes signals
+        return 128 - rc if rc < 0 and -rc in STOP_SIGNALS else rc
     finally:
         for s, handler in old.items():
             signal.signal(s, handler)

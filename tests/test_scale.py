@@ -105,14 +105,20 @@ def test_six_random_kills_resumed_give_the_uninterrupted_dataset(tmp_path):
     ref, out, trace, cache = tmp_path / "ref", tmp_path / "out", tmp_path / "trace", tmp_path / "cache"
     r = generate(ref, tmp_path / "ref-cache", env={"DATAGEN_TRACE": str(trace)}, tmpdir=tmpdir)
     assert r.returncode == 0, r.stderr[-3000:]
-    moments = len(trace.read_text().splitlines())
+    tags = [line.split()[1] for line in trace.read_text().splitlines()]
+    moments = len(tags)
     trace.unlink()
     rng = np.random.default_rng(7)
-    kills, where = 0, []
+    # each chain's first kill at a random moment of the next stage in turn (the frames' files, maps
+    # included, are most of the moments: drawn uniformly, kills piled up there), its second anywhere
+    stages = list(dict.fromkeys(tags))
+    kills, where, chain = 0, [], 0
     while kills < 6:
         left = moments
-        for _ in range(2):
-            n = int(rng.integers(1, left + 1))
+        for k in range(2):
+            stage = stages[chain % len(stages)]
+            n = (1 + int(rng.choice([i for i, t in enumerate(tags) if t == stage]))) if k == 0 else \
+                int(rng.integers(1, left + 1))
             args = ["--resume"] if out.exists() else []
             r = generate(out, cache, *args, env={"DATAGEN_KILL_AT": str(n), "DATAGEN_TRACE": str(trace)}, tmpdir=tmpdir)
             passed = trace.read_text().splitlines()
@@ -129,6 +135,7 @@ def test_six_random_kills_resumed_give_the_uninterrupted_dataset(tmp_path):
         no_leftovers(out, tmpdir)
         shutil.rmtree(out)
         shutil.rmtree(cache)
+        chain += 1
     assert len(set(where)) >= 3, where  # the kills spread over the stages
 
 
@@ -154,7 +161,12 @@ def test_damaged_cache_entries_are_rebuilt_and_change_nothing(tiny_dataset, cach
 
 def test_a_full_disk_stops_the_run_with_one_line_and_keeps_finished_scenes(tiny_dataset, cache_dir, tmp_path):
     out = tmp_path / "out"
-    r = generate(out, cache_dir, env={"DATAGEN_ENOSPC_AT": "frame_file:14"})  # in the second scene
+    from datagen.config import load_config
+    from datagen.layout import FRAME_FILES
+
+    cfg = load_config(REPO / "configs" / "test.yaml")
+    per_scene = cfg.camera.per_scene * (len(FRAME_FILES) + len(cfg.maps))  # frame_file moments of a scene
+    r = generate(out, cache_dir, env={"DATAGEN_ENOSPC_AT": f"frame_file:{per_scene + 4}"})  # in the second scene
     assert r.returncode == 3, r.stderr[-3000:]
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and "no space left on the device" in lines[0] and "--resume" in lines[0], lines
