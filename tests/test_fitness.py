@@ -36,8 +36,9 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     lines = r.stdout.splitlines()
     assert lines[0].endswith(": 4 detectors of 3 steps in 2 lanes"), lines
     assert [x.split()[0] for x in lines[2:7]] == ["untrained", "n2", "n4", "n4-seed1", "n4-bg"], lines
-    # dealt by their estimated seconds (Ours-BG's unmasked scores are the slowest), so the lanes end together
-    assert lines[7].startswith("lane 1 (n4-bg): ") and lines[8].startswith("lane 2 (n2, n4, n4-seed1): "), lines
+    # dealt by their estimated seconds for the shortest longest lane (the largest size scores the real split
+    # too, Ours-BG without a mask), so the lanes end together
+    assert lines[7].startswith("lane 1 (n2, n4-bg): ") and lines[8].startswith("lane 2 (n4, n4-seed1): "), lines
     assert not (work / "fitness.json").exists()
     # the report of a stopped run: what is scored so far, no step run
     r = subprocess.run([*cmd, "--report-only"], cwd=REPO, capture_output=True, text=True, env=env)
@@ -50,11 +51,12 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     assert r.returncode == 0, r.stderr[-3000:]
     table = json.loads((work / "fitness.json").read_text())
     assert list(table) == ["untrained", "n2", "n4", "n4-seed1", "n4-bg"]
-    if FIXTURES.is_dir():  # the real-model split: 2 of the 20 fixtures at this size, a frame each, scored by the largest size
+    if FIXTURES.is_dir():  # the real-model split: 2 of the 20 fixtures at this size, a frame each, scored by the
+        # largest masked size (Ours-BG's unmasked real frames would cost a lane half an hour at the full size)
         real = sorted((work / "lists" / "real.txt").read_text().split())
         assert len(real) == 2 and sorted((work / "real-models").iterdir())[0].name == sorted(FIXTURES.iterdir())[0].name
-        assert [name for name, row in table.items() if "real" in row] == ["n4", "n4-bg"]
-        assert all(table[n]["real"]["frames"] == 2 and "part_map_agnostic" in table[n]["real"] for n in ("n4", "n4-bg"))
+        assert [name for name, row in table.items() if "real" in row] == ["n4"]
+        assert table["n4"]["real"]["frames"] == 2 and "part_map_agnostic" in table["n4"]["real"]
     # the untrained model and a second seed are there for the test split alone; no extra without --extra-bg
     scores = {"test", "test_bg", "train", "val", "real"}
     assert all(set(table[n]) & scores == {"test"} for n in ("untrained", "n4-seed1")), table["n4-seed1"].keys()
@@ -77,8 +79,8 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     for pic in ("fitness.png", "fitness-predictions.jpg"):
         with Image.open(report / "images" / pic) as im:
             assert im.width > 100 and im.height > 100
-    # the real split: its generation, the largest masked model's score and Ours-BG's
-    assert len(list((work / "logs").glob("*.log"))) == 18 + (3 if FIXTURES.is_dir() else 0)
+    # the real split: its generation and the largest masked model's score
+    assert len(list((work / "logs").glob("*.log"))) == 18 + (2 if FIXTURES.is_dir() else 0)
     r = subprocess.run([*cmd, "--status"], cwd=REPO, capture_output=True, text=True, env=env)
     lines = r.stdout.splitlines()
     assert all(" 3 / 3 " in x and "test " in x and ("train " in x) == ("seed1" not in x) for x in lines[3:7]), lines
