@@ -152,7 +152,7 @@ class Frame:
     @property
     def state(self) -> int:
         """The joint state the frame shows (config states; 0 in a one-state dataset)."""
-        return int((self.meta.get("state") or {}).get("index", 0))
+        return frame_state(self.meta)
 
     def flow(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Motion into the same camera's frame at the next joint state (docs/FORMAT.md, "Joint
@@ -273,6 +273,11 @@ def load_occupancy(path: str | Path) -> Occupancy:
                              z["loc"] if "loc" in z else None, z["scale"] if "scale" in z else None)
     except Exception as e:  # a damaged zip or array raises any of a dozen types
         raise FileError(Path(path), read_problem(e)) from None
+
+
+def frame_state(meta: dict) -> int:
+    """The joint state a frame.json is at (0 where it names none: a one-state scene)."""
+    return int((meta.get("state") or {}).get("index", 0))
 
 
 def camera_K(meta: dict) -> np.ndarray:

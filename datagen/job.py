@@ -16,6 +16,8 @@ import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from .assets.library import asset_roots
 from .assets.manifest import Manifest
 from .assets.model import AssetError
@@ -29,7 +31,7 @@ from .native import native_output
 from .roots import Roots
 from .scene.sample import SamplingSeconds, SceneFailed, sample_scene
 from .scene.spec import SceneSpec
-from .scene.states import part_motions, scene_at_state
+from .scene.states import scene_at_state
 
 LOG_DIR = "logs"
 
@@ -202,8 +204,8 @@ class SceneWorker:
     @staticmethod
     def _write_flows(tmp: Path, spec: SceneSpec, k: int, frames: dict, following: dict) -> None:
         """Flow of each camera's frame at state ``k`` into its frame at k + 1 (by camera id:
-        depth and part mask of each)."""
-        motions = part_motions(spec, k)
+        depth and part mask of each), by the part motions scene.json records for state k + 1."""
+        motions = {pid: np.asarray(T) for pid, T in spec.states[k].from_previous.items()}
         for cam in spec.cameras:
             (depth, part), (depth_next, part_next) = frames[cam.id], following[cam.id]
             flow = frame_flow(depth, part, cam.K, cam.world_from_camera, motions, depth_next, part_next)

@@ -54,9 +54,20 @@ def project(points: np.ndarray, K: np.ndarray) -> np.ndarray:
     return np.stack([K[0, 0] * points[..., 0] / z + K[0, 2], K[1, 1] * points[..., 1] / z + K[1, 2]], -1)
 
 
-def depth_at(depth: np.ndarray, part: np.ndarray, uv: np.ndarray, pid: np.ndarray) -> np.ndarray:
-    """The depth at sub-pixel points (N x 2) of a frame: inverse depth interpolated bilinearly where
-    the four pixels around are all of part ``pid`` (exact on planes), else the nearest pixel's."""
+@dataclass
+class Interpolated:
+    """A frame's depth at sub-pixel points: inverse depth bilinear between the four pixels around
+    (``z``), where they are all of the point's part (``same``), and the four inverse depths' cross
+    term relative to the first (``cross``: 0 on a plane, where 1/z is affine in (u, v))."""
+
+    z: np.ndarray
+    same: np.ndarray
+    cross: np.ndarray
+
+
+def interpolate_depth(depth: np.ndarray, part: np.ndarray, uv: np.ndarray, pid: np.ndarray) -> Interpolated:
+    """``Interpolated`` at points (N x 2) of a frame; points within a pixel of the border use the
+    border's four pixels."""
     H, W = depth.shape
     x0 = np.clip(np.floor(uv[:, 0]).astype(int), 0, W - 2)
     y0 = np.clip(np.floor(uv[:, 1]).astype(int), 0, H - 2)
@@ -65,10 +76,18 @@ def depth_at(depth: np.ndarray, part: np.ndarray, uv: np.ndarray, pid: np.ndarra
     same = np.all([(part[r, c] == pid) & (depth[r, c] > 0) for r, c in corners], axis=0)
     inv = [1.0 / np.where(same, depth[r, c], 1.0) for r, c in corners]
     w = [(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy]
-    smooth = 1.0 / sum(wi * i for wi, i in zip(w, inv))
+    return Interpolated(1.0 / sum(wi * i for wi, i in zip(w, inv)), same,
+                        np.abs(inv[0] - inv[1] - inv[2] + inv[3]) / inv[0])
+
+
+def depth_at(depth: np.ndarray, part: np.ndarray, uv: np.ndarray, pid: np.ndarray) -> np.ndarray:
+    """The depth at sub-pixel points (N x 2) of a frame: interpolated (``interpolate_depth``) where
+    the four pixels around are all of part ``pid`` (exact on planes), else the nearest pixel's."""
+    H, W = depth.shape
+    at = interpolate_depth(depth, part, uv, pid)
     ui = np.clip(np.rint(uv[:, 0]).astype(int), 0, W - 1)
     vi = np.clip(np.rint(uv[:, 1]).astype(int), 0, H - 1)
-    return np.where(same, smooth, depth[vi, ui])
+    return np.where(at.same, at.z, depth[vi, ui])
 
 
 def frame_flow(depth: np.ndarray, part: np.ndarray, K: np.ndarray, world_from_camera: np.ndarray,

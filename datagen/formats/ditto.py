@@ -31,6 +31,7 @@ import numpy as np
 
 from ..fileio import atomic_path
 from ..io import Dataset, Frame, FramePart, load_occupancy
+from ..layout import parse_frame_name
 
 OCC_PER_PART = 10000  # occupancy query points taken from each part's samples
 
@@ -102,8 +103,7 @@ def occupancy(ds: Dataset, frame: Frame, parts: list[FramePart]) -> tuple[np.nda
 def pair_sample(ds: Dataset, start: list[Frame], end: list[Frame], inst: int) -> dict | str:
     """One Ditto sample of an instance between two states (frames by camera), or why there is none."""
     parts = [p for p in start[0].parts if p.instance == inst]
-    moved = [p for p in parts if p.joint.type != "fixed"
-             and abs(end[0].part_by_id(p.id).joint.state - p.joint.state) > 1e-9]
+    moved = moved_parts(start[0], end[0], inst)
     if not any(p.joint.type != "fixed" for p in parts):
         return "no articulated part"
     if len(moved) != 1:
@@ -128,23 +128,41 @@ def pair_sample(ds: Dataset, start: list[Frame], end: list[Frame], inst: int) ->
     }
 
 
-def scene_states(ds: Dataset, refs) -> dict[tuple[str, str], dict[int, list]]:
-    """The frames of each (split, scene) by state, in camera order."""
+def scene_refs(ds: Dataset) -> dict[tuple[str, str], dict[int, list]]:
+    """Each (split, scene)'s frame references by joint state, in camera order (the state from the
+    frame's folder name, layout.parse_frame_name: nothing is loaded)."""
     out: dict[tuple[str, str], dict[int, list]] = {}
-    for ref in refs:
-        frame = ds.load(ref)
-        out.setdefault((ref.split, ref.scene), {}).setdefault(frame.state, []).append(frame)
+    for ref in ds.frames():
+        state = parse_frame_name(ref.frame)[1]
+        out.setdefault((ref.split, ref.scene), {}).setdefault(state, []).append(ref)
     return out
+
+
+def multi_state_scenes(ds: Dataset, data) -> dict[tuple[str, str], dict[int, list]]:
+    """``scene_refs``; ValueError where no scene has several joint states."""
+    scenes = scene_refs(ds)
+    if not any(len(states) > 1 for states in scenes.values()):
+        raise ValueError(f"{data}: no scene with several joint states (generate it with states=K, K > 1)")
+    return scenes
+
+
+def load_states(ds: Dataset, states: dict[int, list]) -> dict[int, list[Frame]]:
+    """One scene's frames by state (a scene at a time: a dataset's frames never all in memory)."""
+    return {k: [ds.load(r) for r in refs] for k, refs in states.items()}
+
+
+def moved_parts(start: Frame, end: Frame, inst: int) -> list[FramePart]:
+    """The instance's articulated parts whose joint state differs between two frames of a camera."""
+    return [p for p in start.parts if p.instance == inst and p.joint.type != "fixed"
+            and abs(end.part_by_id(p.id).joint.state - p.joint.state) > 1e-9]
 
 
 def export_ditto(data: str | Path, out: str | Path) -> DittoReport:
     """Every sample of the dataset (module docstring); ValueError where it has no joint states."""
     ds, out = Dataset(data), Path(out)
     rep = DittoReport()
-    scenes = scene_states(ds, ds.frames())
-    if not any(len(states) > 1 for states in scenes.values()):
-        raise ValueError(f"{data}: no scene with several joint states (generate it with states=K, K > 1)")
-    for (split, scene), states in sorted(scenes.items()):
+    for (split, scene), refs in sorted(multi_state_scenes(ds, data).items()):
+        states = load_states(ds, refs)
         for k in sorted(states)[:-1]:
             start, end = states[k], states.get(k + 1, [])
             if len(start) != len(end):

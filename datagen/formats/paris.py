@@ -27,10 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from ..fileio import write_json, write_png
+from ..fileio import read_json_object, write_json, write_png
 from ..geometry import BLENDER_FROM_WORLD, CV_FROM_GL
-from ..io import Dataset, Frame
-from .ditto import scene_states
+from ..io import Dataset, Frame, camera_K
+from .ditto import load_states, moved_parts, multi_state_scenes
 
 PARIS_SPLITS = ("train", "val", "test")
 
@@ -51,13 +51,6 @@ def rgba(frame: Frame, inst: int) -> np.ndarray:
     return np.concatenate([frame.rgb, alpha[..., None]], -1)
 
 
-def moved_part(start: Frame, end: Frame, inst: int):
-    """The instance's one articulated part whose state differs between the two frames, else None."""
-    moved = [p for p in start.parts if p.instance == inst and p.joint.type != "fixed"
-             and abs(end.part_by_id(p.id).joint.state - p.joint.state) > 1e-9]
-    return moved[0] if len(moved) == 1 else None
-
-
 def trans_json(start: Frame, end: Frame, part) -> dict:
     W = BLENDER_FROM_WORLD @ start.world_from_camera
     o = (W[:3, :3] @ part.joint.origin + W[:3, 3]).tolist()
@@ -72,10 +65,12 @@ def trans_json(start: Frame, end: Frame, part) -> dict:
             "trans_info": {"axis": {"o": o, "d": d}, kind: {"l": l, "r": r}, "type": kind}}
 
 
-def check_K(frame: Frame) -> None:
-    K, (H, W) = frame.K, frame.depth.shape
+def check_K(ref) -> None:
+    """Refuses a frame whose K PARIS cannot read (read from its frame.json alone)."""
+    meta = read_json_object(ref.path / "frame.json")
+    K, W, H = camera_K(meta), meta["camera"]["width"], meta["camera"]["height"]
     if abs(K[0, 0] - K[1, 1]) > 1e-6 * K[0, 0] or abs(K[0, 2] - (W - 1) / 2) > 1e-6 or abs(K[1, 2] - (H - 1) / 2) > 1e-6:
-        raise ValueError(f"{frame.ref.path}/frame.json: camera.K {K.tolist()} has two focal lengths or an "
+        raise ValueError(f"{ref.path}/frame.json: camera.K {K.tolist()} has two focal lengths or an "
                          "off-centre principal point, which PARIS cannot read")
 
 
@@ -96,23 +91,23 @@ def export_paris(data: str | Path, out: str | Path) -> ParisReport:
     joint states or a K PARIS cannot read."""
     ds, out = Dataset(data), Path(out)
     rep = ParisReport()
-    scenes = scene_states(ds, ds.frames())
-    if not any(len(states) > 1 for states in scenes.values()):
-        raise ValueError(f"{data}: no scene with several joint states (generate it with states=K, K > 1)")
-    for states in scenes.values():  # before anything is written
-        for frames in states.values():
-            check_K(frames[0])
-    for (split, scene), states in sorted(scenes.items()):
+    scenes = multi_state_scenes(ds, data)
+    for states in scenes.values():  # before anything is written: each state's first frame.json
+        for refs in states.values():
+            check_K(refs[0])
+    for (split, scene), refs in sorted(scenes.items()):
+        states = load_states(ds, refs)
         for inst in (i.id for i in states[0][0].instances):
-            pair = next(((states[k], states[k + 1]) for k in sorted(states)[:-1] if k + 1 in states
-                         and moved_part(states[k][0], states[k + 1][0], inst) is not None), None)
+            pair = next(((k, moved[0]) for k in sorted(states)[:-1] if k + 1 in states
+                         for moved in [moved_parts(states[k][0], states[k + 1][0], inst)] if len(moved) == 1), None)
             if pair is None:
                 why = "no pair of states with one moved part"
                 rep.skipped[why] = rep.skipped.get(why, 0) + 1
                 continue
+            k, part = pair
             folder = out / split / f"{scene}_{inst}"
-            for name, frames in zip(("start", "end"), pair):
+            for name, frames in (("start", states[k]), ("end", states[k + 1])):
                 rep.written += write_state(folder / name, frames, inst)
-            write_json(folder / "trans.json", trans_json(pair[0][0], pair[1][0], moved_part(pair[0][0], pair[1][0], inst)))
+            write_json(folder / "trans.json", trans_json(states[k][0], states[k + 1][0], part))
             rep.written.append(folder / "trans.json")
     return rep

@@ -253,13 +253,13 @@ class _FrameReport:
 
 def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float | None, roots: Roots) -> None:
     from ..assets.model import AssetError
-    from ..io import camera_K
+    from ..io import camera_K, frame_state
     from ..scene.sample import scene_geometry
     from ..scene.spec import SceneFileError, SceneSpec
     from ..scene.states import scene_at_state
 
     from .maps import check_maps
-    from .states import check_states, frame_state
+    from .states import check_states
 
     try:
         spec = SceneSpec.read(scene_dir / SCENE_FILE, roots)

@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..export.flow import FLOW_CHANNELS, carried_points, project
+from ..export.flow import FLOW_CHANNELS, carried_points, interpolate_depth, project
 from ..fileio import read_exr, read_png
 from ..layout import FLOW_FILE, FLOW_VISIBLE_FILE, frame_name
 
@@ -24,11 +24,6 @@ LANDING_MM = 2.0
 FLOW_MM = 0.1
 BOX_TOL = 1e-5
 PLANAR = 1e-3  # a 2x2 patch of inverse depth is planar within this share
-
-
-def frame_state(meta: dict) -> int:
-    """The joint state a frame.json is at (0 where it names none: a one-state scene)."""
-    return int((meta.get("state") or {}).get("index", 0))
 
 
 def box_pose(box: dict) -> np.ndarray:
@@ -112,23 +107,15 @@ def _flow(frame_dir: Path, a: dict, b: dict, rep, where: str) -> None:
 
 def _landing_mm(points, uv, mask, part, depth_next, part_next) -> float | None:
     """Median |z - next depth| at the carried points' projections (inverse depth bilinear among
-    four pixels of the point's own part), over ``mask``; None where no pixel qualifies."""
+    four pixels of the point's own part that lie on a plane), over ``mask``; None where no pixel
+    qualifies."""
     H, W = depth_next.shape
     x, y = uv[..., 0][mask], uv[..., 1][mask]
-    z, pid = points[..., 2][mask], part[mask]
-    x0, y0 = np.floor(x).astype(int), np.floor(y).astype(int)
-    ok = (x0 >= 0) & (y0 >= 0) & (x0 + 1 < W) & (y0 + 1 < H)
-    x, y, z, pid, x0, y0 = x[ok], y[ok], z[ok], pid[ok], x0[ok], y0[ok]
-    corners = [(y0, x0), (y0, x0 + 1), (y0 + 1, x0), (y0 + 1, x0 + 1)]
-    same = np.all([(part_next[r, c] == pid) & (depth_next[r, c] > 0) for r, c in corners], axis=0)
-    inv = [1.0 / np.where(same, depth_next[r, c], 1.0) for r, c in corners]
-    # on a plane 1/z is affine in (u, v): the four pixels' cross term vanishes (an edge or a
-    # corner of the part between them does not: left out, as the normals' check leaves out edges)
-    same &= np.abs(inv[0] - inv[1] - inv[2] + inv[3]) <= PLANAR * inv[0]
-    if not same.any():
+    ok = (np.floor(x) >= 0) & (np.floor(y) >= 0) & (np.floor(x) + 1 < W) & (np.floor(y) + 1 < H)
+    at = interpolate_depth(depth_next, part_next, np.stack([x[ok], y[ok]], -1), part[mask][ok])
+    # on a plane the four pixels' cross term vanishes (an edge or a corner of the part between them
+    # does not: left out, as the normals' check leaves out edges)
+    good = at.same & (at.cross <= PLANAR)
+    if not good.any():
         return None
-    fx, fy = (x - x0)[same], (y - y0)[same]
-    inv = [i[same] for i in inv]
-    w = [(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy]
-    z_next = 1.0 / sum(wi * i for wi, i in zip(w, inv))
-    return float(np.median(np.abs(z_next - z[same])) * 1000)
+    return float(np.median(np.abs(at.z[good] - points[..., 2][mask][ok][good])) * 1000)
