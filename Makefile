@@ -14,7 +14,7 @@ setup: $(STAMP)
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev,bench,model,cluster,export,view]'
+	$(BIN)/pip install -q -e '.[dev,bench,model,cluster,export,view,sensor]'
 	rm -f $(VENV)/.stamp-* && touch $@
 
 dataset: $(STAMP)

@@ -2,7 +2,8 @@
 shapes; benchmarks/generator.py), ``model ...`` for the reference model's step (benchmarks/model.py),
 ``learning ...`` for its wall time to a training loss under two settings (benchmarks/learning.py),
 ``maps ...`` for what the per-frame maps cost a frame (benchmarks/maps.py), ``states ...`` for what
-later joint states cost a scene (benchmarks/states.py)."""
+later joint states cost a scene (benchmarks/states.py), ``sensor ...`` for what the stereo sensor's
+depth costs a frame (benchmarks/sensor.py)."""
 import signal
 import sys
 
@@ -22,6 +23,10 @@ def run() -> int:
         return main(sys.argv[2:])
     if sys.argv[1:2] == ["states"]:
         from .states import main
+
+        return main(sys.argv[2:])
+    if sys.argv[1:2] == ["sensor"]:
+        from .sensor import main
 
         return main(sys.argv[2:])
     from .generator import main

@@ -14,6 +14,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .categories import CATEGORIES, JOINT_TYPES, PART_COUNT_RANGE
+from .sensors import SensorConfig
 
 
 class ConfigError(ValueError):
@@ -330,7 +331,7 @@ RECORDED_DEFAULTS = {"maps": []}
 
 # Keys written to a dataset's config only where they differ from this (Config.to_json): a
 # one-state dataset's dataset.json is byte for byte what it was before ``states`` existed.
-SILENT_DEFAULTS = {"states": 1}
+SILENT_DEFAULTS = {"states": 1, "sensor": SensorConfig().model_dump(mode="json")}
 
 PATH_KEYS = ("cache_dir", "assets.partnet_dir", "assets.manifest", "assets.reference", "materials.library",
              "lighting.hdr_dir")
@@ -356,6 +357,8 @@ class Config(_Strict):
     states: int = Field(1, ge=1, le=MAX_STATES, description=(
         "joint states a scene is rendered at (docs/FORMAT.md, 'Joint states'): 1 as ever; K > 1 renders every "
         "camera again at K - 1 later states, each articulated instance moved, with scene flow between them"))
+    sensor: SensorConfig = Field(default_factory=SensorConfig, description=(
+        "a depth sensor beside the exact depth (docs/SENSOR.md): kind none (default) or stereo"))
     maps: list[Literal["normal", "npcs", "naocs"]] = Field(
         default_factory=lambda: ["normal", "npcs", "naocs"], description=(
         "per-pixel maps a frame gets (docs/FORMAT.md; [] for none): normal.exr (surface normals, camera frame), "

@@ -142,12 +142,17 @@ class Frame:
         path = self.ref.path / f"{name}.exr"
         if name not in MAP_NAMES:
             raise FrameError(f"{path}: no map {name!r}; the maps are {', '.join(MAP_NAMES)}")
-        if not path.is_file():
-            raise FrameError(f"{path}: missing (the dataset was generated without maps: [{name}])")
-        try:
-            return read_map_exr(path)
-        except (OSError, ValueError, RuntimeError) as e:
-            raise FrameError(f"{path}: {read_problem(e)}") from None
+        return _optional_file(path, read_map_exr, f"the dataset was generated without maps: [{name}]")
+
+    def sensor_depth(self) -> np.ndarray:
+        """depth_sensor.exr (config ``sensor``, docs/SENSOR.md): the depth an active stereo sensor
+        measures, HxW float32 z-depth in the colour camera's frame, 0 where it gives none.
+        FrameError where the frame has none (its dataset was made without a sensor)."""
+        from .fileio import read_depth_exr
+        from .layout import SENSOR_DEPTH_FILE
+
+        return _optional_file(self.ref.path / SENSOR_DEPTH_FILE, read_depth_exr,
+                              "the dataset was generated with sensor.kind: none")
 
     @property
     def state(self) -> int:
@@ -291,6 +296,16 @@ def camera_K(meta: dict) -> np.ndarray:
         K[0, 2] -= 0.5
         K[1, 2] -= 0.5
     return K
+
+
+def _optional_file(path: Path, read, why_missing: str) -> np.ndarray:
+    """A file only some datasets have, read; FrameError naming it where it is absent or damaged."""
+    if not path.is_file():
+        raise FrameError(f"{path}: missing ({why_missing})")
+    try:
+        return read(path)
+    except (OSError, ValueError, RuntimeError) as e:
+        raise FrameError(f"{path}: {read_problem(e)}") from None
 
 
 class FrameError(ValueError):

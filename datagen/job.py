@@ -23,7 +23,7 @@ from .assets.manifest import Manifest
 from .assets.model import AssetError
 from .config import Config
 from .export.flow import frame_flow
-from .export.writer import finish_scene, write_flow, write_frame
+from .export.writer import finish_scene, write_flow, write_frame, write_sensor_depth
 from .faults import checkpoint
 from .fileio import write_json
 from .layout import CHECK_FILE, SCENE_FILE, frame_name, scene_tmp_dir
@@ -32,6 +32,7 @@ from .roots import Roots
 from .scene.sample import SamplingSeconds, SceneFailed, sample_scene
 from .scene.spec import SceneSpec
 from .scene.states import scene_at_state
+from .sensor.views import frame_sensor_depth, imager_cameras, infrared_settings
 
 LOG_DIR = "logs"
 
@@ -77,6 +78,7 @@ class StageSeconds:
     render: float = 0.0
     export: float = 0.0
     check: float = 0.0
+    sensor: float = 0.0  # config sensor: the infrared renders and their matching
 
 
 @dataclass
@@ -154,9 +156,10 @@ class SceneWorker:
         from .render.blender import BlenderSession
 
         if self.session is None:
+            infrared = infrared_settings(self.cfg.sensor) if self.cfg.sensor.on else None
             with native_output(self.log_file):
                 self.session = BlenderSession(self.cfg.render.device, self.cfg.render.threads, self.out,
-                                              normals="normal" in self.cfg.maps)
+                                              normals="normal" in self.cfg.maps, infrared=infrared)
         return self.session
 
     def render_scene(self, spec: SceneSpec, res: SceneResult) -> None:
@@ -165,7 +168,7 @@ class SceneWorker:
         split_dir.mkdir(parents=True, exist_ok=True)
         tmp = scene_tmp_dir(split_dir, spec.scene_id)
         tmp.mkdir(parents=True, exist_ok=True)
-        previous = {}
+        previous, seen = {}, []
         for k in range(1 + len(spec.states)):
             view = scene_at_state(spec, k)
             with native_output(self.log_file):
@@ -186,6 +189,7 @@ class SceneWorker:
                             depth_mm_png=self.cfg.render.depth_mm_png, maps=tuple(self.cfg.maps), normal=fr.normal,
                             state=state)
                 current[base.id] = (fr.depth, fr.part)
+                seen.append((k, cam, fr.depth > 0))
                 res.seconds.export += time.perf_counter() - t
                 res.frames += 1
             if previous:
@@ -193,6 +197,8 @@ class SceneWorker:
                 self._write_flows(tmp, spec, k - 1, previous, current)
                 res.seconds.export += time.perf_counter() - t
             previous = current
+        if spec.sensor is not None:
+            self._write_sensor_depths(session, spec, tmp, seen, res)
         spec.write(tmp / SCENE_FILE, self.roots)
         if self.setup.check:
             t = time.perf_counter()
@@ -200,6 +206,27 @@ class SceneWorker:
             res.seconds.check = time.perf_counter() - t
         finish_scene(tmp, split_dir / spec.scene_id)
         checkpoint("scene_done")
+
+    def _write_sensor_depths(self, session, spec: SceneSpec, tmp: Path, seen: list, res: SceneResult) -> None:
+        """Every frame's depth_sensor.exr, after all colour renders: a render at the imagers' size
+        changes Cycles' next render at the colour size in its last bits, so the colour frames are
+        byte for byte those of a dataset without the sensor only if none follows one. ``seen``:
+        (state, camera, where the colour camera's ray met a surface) of each frame."""
+        t = time.perf_counter()
+        posed = None
+        for k, cam, hit in seen:
+            if spec.states and posed != k:
+                with native_output(self.log_file):
+                    session.pose(scene_at_state(spec, k))
+                posed = k
+            imagers, world_from_projector = imager_cameras(spec.sensor, cam)
+            with native_output(self.log_file):
+                (left, right), (left_hit, _), _ = session.render_infrared(imagers, world_from_projector)
+            # none where the colour ray meets no surface: nothing is there to measure, though the
+            # re-projected footprint of a depth pixel beside it may reach that pixel
+            depth = np.where(hit, frame_sensor_depth(spec.sensor, cam, left, right, left_hit), 0.0)
+            write_sensor_depth(tmp / cam.id, depth.astype(np.float32))
+        res.seconds.sensor += time.perf_counter() - t
 
     @staticmethod
     def _write_flows(tmp: Path, spec: SceneSpec, k: int, frames: dict, following: dict) -> None:

@@ -26,6 +26,7 @@ MAP_NAMES = ("normal", "npcs", "naocs")  # optional per-frame maps, <name>.exr (
 # the coordinate maps keep it (half would be 0.25 mm on a metre-long part)
 MAP_DTYPES = {"normal": "float16", "npcs": "float32", "naocs": "float32"}
 FLOW_FILE, FLOW_VISIBLE_FILE = "flow.exr", "flow_visible.png"  # a frame with a next joint state (config states)
+SENSOR_DEPTH_FILE = "depth_sensor.exr"  # config sensor: the depth an active stereo sensor measures
 ASSETS_DIR = "assets"
 TRAIN_LIST, VAL_LIST = "train.txt", "val.txt"  # trainval frames for training and for validation
 LISTS = {"train": TRAIN_LIST, "val": VAL_LIST}

@@ -28,6 +28,7 @@ from .layout import FRAME_FILES, SCENE_FILE, SPLITS, clean_stale_tmp, scene_dir,
 from .record import (check_same_config, code_version, existing_scenes, hdr_pools, missing_categories,
                      write_dataset_json, write_started)
 from .scene.sample import SceneFailed
+from .sensor.stereo import cv2_module
 from .stopping import end_holders, stop_on_signals
 
 log = logging.getLogger("datagen")
@@ -185,6 +186,8 @@ def generate(cfg: Config, out: str | Path, opts: RunOptions = RunOptions()) -> G
     """Generate the configured scenes into ``out``. A stop signal raises ``stopping.Stopped`` once
     the workers are stopped and ``out`` is resumable."""
     out = Path(out)
+    if cfg.sensor.on:
+        cv2_module()  # one line before anything is written where the sensor's matcher is missing
     splits = list(opts.splits or [s for s in SPLITS if s in cfg.splits])
     for s in splits:
         if s not in cfg.splits:

@@ -47,6 +47,9 @@ class DataConfig(_Strict):
         "the test cloud's foreground: the segmentation model's mask ('Ours'), every valid depth pixel ('Ours-BG'), "
         "or the segmentation model's target, every object pixel (an upper bound, never the paper's row); training "
         "lifts that target, noised, for predicted and gt, the whole frame for none"))
+    depth: Literal["exact", "sensor"] = Field("exact", description=(
+        "the depth lifted and fed to the segmentation model: the render's exact depth.exr, or depth_sensor.exr "
+        "(datasets generated with sensor.kind: stereo, docs/SENSOR.md); the labels are the same either way"))
     occupancy_points: int = Field(128, ge=4, description="occupancy samples per part, drawn on the fly")
     shape_points: int = Field(512, ge=8, description="input points per part for the shape decoder")
     workers: int = Field(0, ge=0, le=64)

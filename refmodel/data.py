@@ -106,6 +106,17 @@ def open_split(root: str | Path, split: str, frames: int | None = None) -> tuple
     return ds, refs
 
 
+def load_frame_as(ds: Dataset, ref: FrameRef, cfg: RefConfig) -> Frame:
+    """A frame with the depth ``data.depth`` names in its ``depth`` (the sensor's, or the exact)."""
+    try:
+        frame = ds.load(ref)
+        if cfg.data.depth == "sensor":
+            frame.depth = frame.sensor_depth()
+    except FrameError as e:
+        raise DataError(str(e)) from None
+    return frame
+
+
 class FrameDataset(torch.utils.data.Dataset):
     """``masks``: frame -> foreground (H, W) bool, the segmentation model's, for ``data.mask``
     predicted at test time (training lifts the noised ground-truth mask instead)."""
@@ -122,10 +133,7 @@ class FrameDataset(torch.utils.data.Dataset):
         return len(self.refs)
 
     def load(self, ref: FrameRef) -> Frame:
-        try:
-            return self.ds.load(ref)
-        except FrameError as e:
-            raise DataError(str(e)) from None
+        return load_frame_as(self.ds, ref, self.cfg)
 
     def __getitem__(self, i: int) -> dict:
         d, aug = self.cfg.data, self.cfg.data.augment
@@ -239,10 +247,7 @@ class SegmentDataset(torch.utils.data.Dataset):
 
         sc, aug = self.cfg.segment, self.cfg.data.augment
         rng = np.random.default_rng([self.cfg.seed, 1, self.epoch if self.train else 0, i])
-        try:
-            frame = self.ds.load(self.refs[i])
-        except FrameError as e:
-            raise DataError(str(e)) from None
+        frame = load_frame_as(self.ds, self.refs[i], self.cfg)
         depth, rgb, fg = frame.depth, frame.rgb, object_mask(frame).astype(np.float32)
         if self.train and aug.depth_noise:
             depth, _ = dexnet_depth_noise(depth, rng, aug.gamma_shape, aug.gp_sigma, aug.gp_rescale)

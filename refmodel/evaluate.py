@@ -22,8 +22,8 @@ from datagen.io import box_corners
 from .config import CATEGORIES, JOINT_TYPES, MASK_SOURCES
 from .metrics import (FSCORE_DISTANCE, PART_THRESHOLDS, SHAPE_THRESHOLDS, agnostic_ap, box_recall, category_accuracy,
                       chamfer_fscore, grouping, kinematic_errors, mean_corner_distance, per_category_ap)
-from .predictions import (MASK_FILE, PREDICTION_FILE, PROPOSALS_FILE, PredictionError, frame_key, read_prediction,
-                          read_proposals)
+from .predictions import (MASK_FILE, PREDICTION_FILE, PROPOSALS_FILE, PredictionError, frame_key, read_depths,
+                          read_prediction, read_proposals)
 
 PART_RULE = ("mAP@t: a predicted part matches a ground-truth part when the mean distance of their 8 corresponding "
              "corners is at most t x the ground-truth part's diameter (its box diagonal); docs/REFMODEL.md")
@@ -210,6 +210,7 @@ def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: in
     preds_i = [i for v in pr_inst.values() for i in v]
     results = {"frames": len(refs),
                "mask": {"source": source, "trained": trained, "label": mask_label(source, trained), **(masks or {})},
+               "depth": read_depths(Path(pred)),
                "shape_map": {}, "shape_ap": {}, "part_map": {}, "part_ap": {}, "part_precision": {}}
     for name, (kind, thr) in SHAPE_THRESHOLDS.items():
         aps, mean, _, _ = per_category_ap(preds_i, gt_inst, CATEGORIES, shape_value(kind), thr, kind != "cd")
@@ -266,6 +267,9 @@ def _pct(v) -> str:
 def markdown(r: dict, name: str = "model") -> str:
     s, p, k, m = r["shape_map"], r["part_map"], r["kinematics"], r["mask"]
     mask_line = f"Input mask: **{m['source']}**, {m['label']}"
+    depth = r.get("depth", {"source": "exact", "trained": "exact"})
+    if "sensor" in depth.values():
+        mask_line = f"Depth: **{depth['source']}** (trained on {depth['trained']}). " + mask_line
     if "iou" in m:
         mask_line += (f"; against the ground-truth foreground: IoU {_pct(m['iou'])}, precision {_pct(m['precision'])}, "
                       f"recall {_pct(m['recall'])}")

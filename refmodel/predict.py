@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from .config import JOINT_TYPES, RefConfig, with_overrides
-from .predictions import MASK_FILE, PredictionError, frame_key, part_record, write_prediction, write_proposals
+from .predictions import DONE_FILE, MASK_FILE, PredictionError, frame_key, part_record, write_prediction, write_proposals
 
 
 @dataclass(frozen=True)
@@ -57,13 +57,13 @@ def _models(opts: PredictOptions):
 
     overrides = list(opts.overrides) + ([f"data.mask={opts.mask}"] if opts.mask else [])
     if opts.oracle:
-        model, cfg = None, with_overrides(RefConfig(), overrides if opts.mask else ["data.mask=gt"])
-        trained = None
+        model, cfg = None, with_overrides(RefConfig(), overrides if opts.mask else [*overrides, "data.mask=gt"])
+        trained, trained_depth = None, None
     else:
         if opts.checkpoint is None:
             raise PredictionError("predict needs --checkpoint (or --oracle)")
         model, cfg = load_detector(opts.checkpoint)
-        trained = cfg.data.mask
+        trained, trained_depth = cfg.data.mask, cfg.data.depth
         cfg = with_overrides(cfg, overrides)
         if cfg.model != model.cfg:
             raise PredictionError(f"overrides {list(opts.overrides)} change the model; only data.* and infer.* may "
@@ -76,7 +76,7 @@ def _models(opts: PredictOptions):
             raise PredictionError(f"data.mask is predicted: pass --seg-checkpoint (refmodel train-seg; looked for "
                                   f"{seg_ckpt}), or --mask none / --mask gt")
         seg = load_segmenter(seg_ckpt)
-    return model, cfg, seg, trained
+    return model, cfg, seg, trained, trained_depth
 
 
 def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOptions()) -> dict:
@@ -87,7 +87,7 @@ def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOpt
 
     out = Path(out)
     (out / DONE_FILE).unlink(missing_ok=True)  # predicted again: not done until every frame is
-    model, cfg, seg, trained = _models(opts)
+    model, cfg, seg, trained, trained_depth = _models(opts)
     source = cfg.data.mask
     used: dict[str, np.ndarray] = {}
 
@@ -125,11 +125,11 @@ def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOpt
 
             draw_prediction(frame, records, fdir)
     done = {"frames": len(ds), "seconds_per_frame": float(np.mean(times)) if times else 0.0, "mask": source}
+    if "sensor" in (cfg.data.depth, trained_depth):
+        done.update(depth=cfg.data.depth, trained_depth=trained_depth)
     write_done(out, done)
     return done
 
-
-DONE_FILE = "predicted.json"  # written last: every frame of the split is predicted (a resumed fitness run skips it)
 
 
 def write_done(out: Path, summary: dict) -> None:

@@ -44,6 +44,20 @@ def part_record(p: dict, mesh_name: str | None) -> dict:
             "mesh": mesh_name}
 
 
+DONE_FILE = "predicted.json"  # written last: every frame of the split is predicted (a resumed fitness run skips it)
+
+
+def read_depths(pred_root: Path) -> dict:
+    """The depth the frames were predicted from and the one their model trained on (predicted.json;
+    ``exact`` where it names none: predictions from before data.depth)."""
+    try:
+        d = json.loads((Path(pred_root) / DONE_FILE).read_text())
+    except (OSError, ValueError):
+        d = {}
+    d = d if isinstance(d, dict) else {}
+    return {"source": d.get("depth", "exact"), "trained": d.get("trained_depth") or d.get("depth", "exact")}
+
+
 def write_prediction(folder: Path, key: str, records: list[dict], mask_source: str,
                      trained_mask: str | None = None) -> None:
     """prediction.json, written to a temporary name and renamed (never half a file). ``trained_mask``:

@@ -38,7 +38,7 @@ import yaml
 from datagen.io import OutputLock, OutputLocked
 from torch import nn
 
-from .config import RefConfig, TrainConfig
+from .config import RefConfig, TrainConfig, with_overrides
 from .criterion import Criterion
 from .data import DataError, FrameDataset, SegmentDataset, collate, collate_images, to_device
 from .distributed import Processes
@@ -212,11 +212,15 @@ class DetectorStep(nn.Module):
 
 def train(cfg: RefConfig, data: str | Path, out: str | Path, resume: bool = False, progress: bool = True) -> dict:
     """The detector on a dataset's ``train.split`` frames; refused where the config's augmentation
-    moves the targets off their points (alignment.py) on its first frames."""
+    moves the targets off their points (alignment.py) on its first frames. The check reads the
+    exact depth: a sensor's depth is off its labels by its own error (docs/SENSOR.md), which is
+    what training on it is for, not an augmentation's fault."""
     from . import alignment
 
     ds = FrameDataset(data, cfg.train.split, cfg, train=True, frames=cfg.train.frames)
-    found = alignment.check(ds, epochs=2, frames=4)
+    exact = ds if cfg.data.depth == "exact" else FrameDataset(data, cfg.train.split, with_overrides(
+        cfg, ["data.depth=exact"]), train=True, frames=cfg.train.frames)
+    found = alignment.check(exact, epochs=2, frames=4)
     if found.share < alignment.REQUIRED:
         raise DataError(f"config {cfg.name}: its augmentation (data.augment) moves the labels off their points: "
                         f"{found}, under {100 * alignment.REQUIRED:.0f}% (refmodel/alignment.py); not trained")

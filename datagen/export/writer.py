@@ -15,7 +15,7 @@ import numpy as np
 
 from ..faults import checkpoint
 from ..fileio import write_depth_exr, write_exr, write_json, write_map_exr, write_png
-from ..layout import FLOW_FILE, FLOW_VISIBLE_FILE, MAP_DTYPES, MAP_NAMES
+from ..layout import FLOW_FILE, FLOW_VISIBLE_FILE, MAP_DTYPES, MAP_NAMES, SENSOR_DEPTH_FILE
 from ..scene.spec import SceneSpec
 from .flow import FrameFlow
 from .frame import frame_record, instance_mask
@@ -49,6 +49,12 @@ def write_frame(frame_dir: Path, spec: SceneSpec, cam, rgb: np.ndarray, depth: n
     write_json(frame_dir / "frame.json", rec)
     checkpoint("frame_file")
     return rec
+
+
+def write_sensor_depth(frame_dir: Path, depth: np.ndarray) -> None:
+    """depth_sensor.exr (config ``sensor``): the sensor's depth in the colour camera, 0 = none."""
+    write_depth_exr(frame_dir / SENSOR_DEPTH_FILE, depth)
+    checkpoint("frame_file")
 
 
 def write_flow(frame_dir: Path, flow: FrameFlow) -> None:

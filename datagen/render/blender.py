@@ -29,6 +29,8 @@ from ..mesh import uv_mapped
 from ..scene.posed import placed_meshes, room_mesh
 from ..scene.spec import CameraSpec, SceneSpec
 from .denoise import denoise
+from ..sensor.views import InfraredSettings
+from .infrared import InfraredViews
 from .materials import build_material, is_glass
 from ..assets.textures import MaterialSpec
 
@@ -80,11 +82,15 @@ def select_device(preference: str = "auto") -> str:
 class BlenderSession:
     """One worker's Blender: reset per scene so memory stays flat over many scenes."""
 
-    def __init__(self, device: str = "auto", threads: int = 0, tmp_root: Path | None = None, normals: bool = False):
+    def __init__(self, device: str = "auto", threads: int = 0, tmp_root: Path | None = None, normals: bool = False,
+                 infrared: InfraredSettings | None = None):
         """``tmp_root``: where the render's scratch folder goes (the output folder, so a killed
         worker's files are cleaned with the rest of its leftovers); else the system temp.
-        ``normals``: also render Cycles' normal pass (``RenderedFrame.normal``)."""
+        ``normals``: also render Cycles' normal pass (``RenderedFrame.normal``); ``infrared``:
+        every scene gets the sensor's projector (``render_infrared``)."""
         self.normals = normals
+        self.infrared = infrared
+        self.views: InfraredViews | None = None
         self.device_pref = device
         self.threads = threads
         self.device = None
@@ -274,6 +280,7 @@ class BlenderSession:
         self.camera = bpy.data.objects.new("camera", cam)
         bpy.context.scene.collection.objects.link(self.camera)
         bpy.context.scene.camera = self.camera
+        self.views = InfraredViews(self.infrared) if self.infrared is not None else None
         self.build_seconds = time.perf_counter() - t
 
     def pose(self, spec: SceneSpec) -> None:
@@ -290,6 +297,35 @@ class BlenderSession:
         self.build_seconds = time.perf_counter() - t
 
     def render(self, cam: CameraSpec) -> RenderedFrame:
+        ch, seconds = self._render_channels(cam)
+        rgb, depth, index = ch[COMBINED][..., :3].astype(np.float32), ch[DEPTH], ch[INDEX]
+        if self.guide_quality is not None:
+            t = time.perf_counter()
+            rgb = denoise(rgb, ch[ALBEDO], np.stack([ch[NORMAL + a] for a in "XYZ"], -1),
+                          self.denoise_quality, self.guide_quality, self.threads)
+            seconds += time.perf_counter() - t  # counted as Cycles' own denoiser is
+        hit = depth < 1e9
+        normal = camera_normals(ch, cam, hit) if self.normals else None
+        return RenderedFrame(cam.id, rgb, np.where(hit, depth, 0.0).astype(np.float32),
+                             np.rint(index).astype(np.int32), seconds, normal)
+
+    def render_infrared(self, cams: list[CameraSpec], world_from_projector: np.ndarray) -> tuple[list, list, float]:
+        """The linear infrared images (HxW float32) of the imagers ``cams`` under the projector at
+        ``world_from_projector`` (OpenCV axes), where each hit a surface (HxW bool: elsewhere
+        nothing returns the projector's light), and the seconds they took."""
+        if self.views is None:
+            raise RuntimeError("render_infrared: the session was made without infrared settings")
+        images, hits, seconds = [], [], 0.0
+        with self.views.lit(world_from_projector):
+            for cam in cams:
+                ch, s = self._render_channels(cam)
+                images.append(ch[COMBINED][..., :3].mean(axis=-1).astype(np.float32))
+                hits.append(ch[DEPTH] < 1e9)
+                seconds += s
+        return images, hits, seconds
+
+    def _render_channels(self, cam: CameraSpec) -> tuple[dict, float]:
+        """One Cycles render of ``cam``: its EXR channels and the seconds it took."""
         scene = bpy.context.scene
         K = np.asarray(cam.K)
         W, H = cam.width, cam.height
@@ -308,16 +344,7 @@ class BlenderSession:
         seconds = time.perf_counter() - t
         ch = read_exr(out)
         out.unlink()
-        rgb, depth, index = ch[COMBINED][..., :3].astype(np.float32), ch[DEPTH], ch[INDEX]
-        if self.guide_quality is not None:
-            t = time.perf_counter()
-            rgb = denoise(rgb, ch[ALBEDO], np.stack([ch[NORMAL + a] for a in "XYZ"], -1),
-                          self.denoise_quality, self.guide_quality, self.threads)
-            seconds += time.perf_counter() - t  # counted as Cycles' own denoiser is
-        hit = depth < 1e9
-        normal = camera_normals(ch, cam, hit) if self.normals else None
-        return RenderedFrame(cam.id, rgb, np.where(hit, depth, 0.0).astype(np.float32),
-                             np.rint(index).astype(np.int32), seconds, normal)
+        return ch, seconds
 
     def close(self) -> None:
         import shutil

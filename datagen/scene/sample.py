@@ -200,6 +200,7 @@ def sample_scene(cfg: Config, man: Manifest, split: str, index: int, hdr_pool: l
         _appearance(cfg, spec, scene_rng(cfg.seed, split, index, attempt, "materials"),
                     scene_rng(cfg.seed, split, index, attempt, "lighting"), hdr_pool)
         spec.render = cfg.render.model_copy()
+        spec.sensor = cfg.sensor.model_copy() if cfg.sensor.on else None
         spec.log = log
         return spec
     raise SceneFailed(f"{split} scene {index}: no valid scene after {cfg.scene.max_attempts} attempts ({log.failures[-3:]})")

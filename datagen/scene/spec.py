@@ -15,6 +15,7 @@ from ..articulation.instance import InstanceSpec
 from ..assets.lighting import HdrMap
 from ..assets.textures import MaterialSpec
 from ..config import RenderConfig
+from ..sensors import SensorConfig
 from ..fileio import JsonFileError, read_json_object, read_problem, write_json
 from ..roots import RootError, Roots
 from ..visibility.raycast import Visibility
@@ -183,6 +184,7 @@ class SceneSpec:
     render: RenderConfig = field(default_factory=RenderConfig)
     log: SamplingLog = field(default_factory=SamplingLog)
     states: list[StateSpec] = field(default_factory=list)  # states 1 .. K - 1 (config states); state 0 is the rest
+    sensor: SensorConfig | None = None  # config sensor where it is on: every frame's depth_sensor.exr
 
     @property
     def scene_id(self) -> str:
@@ -213,6 +215,7 @@ class SceneSpec:
             "render": self.render.output_json(),
             "log": self.log.to_json(),
             **({"states": [st.to_json() for st in self.states]} if self.states else {}),
+            **({"sensor": self.sensor.model_dump(mode="json")} if self.sensor is not None else {}),
         }
 
     @classmethod
@@ -224,7 +227,8 @@ class SceneSpec:
                    {k: PartMaterials.from_json(v) for k, v in d.get("part_materials", {}).items()},
                    LightingSpec.from_json(d.get("lighting", {})),
                    RenderConfig.model_validate({**RENDER_BEFORE_KEYS, **d.get("render", {})}),
-                   SamplingLog.from_json(d.get("log", {})), [StateSpec.from_json(st) for st in d.get("states", [])])
+                   SamplingLog.from_json(d.get("log", {})), [StateSpec.from_json(st) for st in d.get("states", [])],
+                   SensorConfig.model_validate(d["sensor"]) if d.get("sensor") else None)
 
     def write(self, path: str | Path, roots: Roots) -> None:
         """scene.json with every file given as a root reference, never an absolute path."""
@@ -258,7 +262,8 @@ class SceneSpec:
             raise SceneFileError(f"{path}: {read_problem(e)}") from None
         except ValidationError as e:
             err = e.errors()[0]
-            key = ".".join(str(k) for k in ("render", *err["loc"]))
+            section = "sensor" if e.title == SensorConfig.__name__ else "render"
+            key = ".".join(str(k) for k in (section, *err["loc"]))
             raise SceneFileError(f"{path}: field {key!r}: {err['msg']}") from None
         except (TypeError, ValueError, AttributeError, IndexError) as e:
             raise SceneFileError(f"{path}: {e}") from None

@@ -259,6 +259,7 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
     from ..scene.states import scene_at_state
 
     from .maps import check_maps
+    from .sensor import check_sensor_depth
     from .states import check_states
 
     try:
@@ -280,6 +281,7 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
         cam = meta["camera"]
         K = camera_K(meta)
         W, H = cam["width"], cam["height"]
+        check_sensor_depth(scene_dir / meta["frame"], depth, spec.sensor, frep, where)
         if hfov_deg is not None:
             fx = W / 2 / np.tan(np.radians(hfov_deg) / 2)
             if abs(K[0, 0] - fx) > 1e-6 * fx or abs(K[1, 1] - fx) > 1e-6 * fx or K[0, 2] != (W - 1) / 2 \

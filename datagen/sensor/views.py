@@ -1,0 +1,57 @@
+"""A frame's sensor views: the two imagers as cameras, the projector's pose, and the settings the
+render stage lights them with (``InfraredSettings``), all from the config's sensor section."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..scene.spec import CameraSpec
+from ..sensors import SensorConfig
+from .stereo import MatchSettings, dot_pattern, sensor_depth
+
+PATTERN_SEED = 0  # one physical projector: the same dots in every frame of every dataset
+SEED_SPAN = 2**31 - 1  # Cycles' seed is a 32-bit int
+
+
+@dataclass(frozen=True)
+class InfraredSettings:
+    """How the imagers see a scene (``BlenderSession(infrared=...)``)."""
+
+    pattern: np.ndarray  # the projector's image, HxW in 0..1
+    tan_half: tuple[float, float]  # tangents of the projector's half fields of view (x, y): the image's edges
+    spot_size: float  # the lamp's cone, radians
+    power: float  # the lamp's watts
+    samples: int
+    denoise: bool
+    bounces: int
+    ambient: float  # the scene's own lights, scaled
+
+
+def infrared_settings(cfg: SensorConfig) -> InfraredSettings:
+    rig = cfg.rig()
+    w, h = max(1, round(rig.width / cfg.dot_size)), max(1, round(rig.height / cfg.dot_size))
+    return InfraredSettings(dot_pattern(w, h, cfg.dot_density, PATTERN_SEED),
+                            (rig.width / 2 / rig.fx, rig.height / 2 / rig.fx), rig.spot_size(), cfg.projector_power,
+                            cfg.samples, cfg.denoise, cfg.bounces, cfg.ambient)
+
+
+def imager_cameras(cfg: SensorConfig, cam: CameraSpec) -> tuple[list[CameraSpec], np.ndarray]:
+    """The left and right imagers of the colour camera ``cam`` (own Cycles seeds: the same seed
+    would put the same sampling noise at the same pixel of both, a false match at disparity 0),
+    and the projector's world pose."""
+    rig = cfg.rig()
+    W = np.asarray(cam.world_from_camera, float)
+    cams = [CameraSpec(f"{cam.id}-ir-{side}", rig.world_from(W, rig.imager_offset(side)).tolist(), rig.K.tolist(),
+                       rig.width, rig.height, (int(cam.seed) + 1 + k) % SEED_SPAN)
+            for k, side in enumerate(("left", "right"))]
+    return cams, rig.world_from(W, rig.projector_offset())
+
+
+def frame_sensor_depth(cfg: SensorConfig, cam: CameraSpec, left: np.ndarray, right: np.ndarray,
+                       left_hit: np.ndarray) -> np.ndarray:
+    """The colour camera's depth_sensor.exr from its imagers' two linear renders (``left_hit``:
+    where the left imager's rays met a surface)."""
+    settings = MatchSettings(cfg.block_size, cfg.uniqueness, cfg.speckle_window, 2, cfg.lr_max_diff)
+    return sensor_depth(left, right, left_hit, cfg.rig(), K_rgb=np.asarray(cam.K, float),
+                        shape=(cam.height, cam.width), settings=settings, noise=cfg.noise, seed=int(cam.seed))
