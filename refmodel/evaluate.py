@@ -98,31 +98,49 @@ class ShapeSampling:
     faces: int = 10000
 
 
+FRAMES_PER_WORKER = 2  # frames a shape worker scores before a fresh one takes over (one frame may take 2.7 GB)
+
+
 def shape_values(gt_inst: dict, pr_inst: dict, sampling: ShapeSampling) -> dict:
     """(id(pred instance), id(true instance)) -> {cd, fscore, iou} for every pair of one frame and
-    one category (the pairs per-category AP compares), a frame at a time: its part meshes are placed, scored and let go before the next frame's
-    (all frames' at once held 12 GB for a weak model's 30 undecimated part meshes a frame)."""
+    one category (the pairs per-category AP compares), a frame at a time in a worker process that
+    a fresh one replaces every ``FRAMES_PER_WORKER`` frames: manifold3d 4.0 keeps about 36 MB of
+    every union it makes (a 60-frame eval grew to 11 GB, two of them beside each other filled the
+    machine), and a process that ends gives it all back. The random stream passes from frame to
+    frame through the workers, so the values are those of one process scoring every frame."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
     rng = np.random.default_rng(0)
     out = {}
-    for key, gts in gt_inst.items():
-        preds = pr_inst.get(key, [])
-        for ins in gts + preds:
-            for p in ins["parts"]:
-                p["mesh_world"] = _placed(p["mesh_path"], p["center"], p["rotation"], p["size"]) if p["mesh_path"] else None
-        geo = {id(ins): _instance_geometry(ins["parts"], sampling.surface, sampling.faces, rng) for ins in gts + preds}
-        for p in preds:
-            for g in (g for g in gts if g["category"] == p["category"]):
-                a, b = geo[id(p)], geo[id(g)]
-                if a["points"] is None or b["points"] is None:
-                    out[(id(p), id(g))] = {"cd": float("inf"), "fscore": 0.0, "iou": 0.0}
-                    continue
-                diag = float(np.linalg.norm(b["hi"] - b["lo"]))
-                cd, f = chamfer_fscore(a["points"], b["points"], FSCORE_DISTANCE * diag)
-                out[(id(p), id(g))] = {"cd": cd / diag, "fscore": f, "iou": _volume_iou(a, b, sampling.volume, rng)}
-        for ins in gts + preds:
-            for p in ins["parts"]:
-                p.pop("mesh_world", None)
+    # a worker that dies (killed for memory) fails the eval with BrokenProcessPool, never hangs it
+    with ProcessPoolExecutor(1, multiprocessing.get_context("spawn"), max_tasks_per_child=FRAMES_PER_WORKER) as pool:
+        for key, gts in gt_inst.items():
+            preds = pr_inst.get(key, [])
+            values, rng = pool.submit(frame_shape_values, gts, preds, sampling, rng).result()
+            out.update({(id(preds[i]), id(gts[j])): v for (i, j), v in values.items()})
     return out
+
+
+def frame_shape_values(gts: list, preds: list, sampling: ShapeSampling, rng) -> tuple[dict, object]:
+    """One frame's (pred index, true index) -> {cd, fscore, iou}, and the random stream after it."""
+    for ins in gts + preds:
+        for p in ins["parts"]:
+            p["mesh_world"] = _placed(p["mesh_path"], p["center"], p["rotation"], p["size"]) if p["mesh_path"] else None
+    geo = [_instance_geometry(ins["parts"], sampling.surface, sampling.faces, rng) for ins in gts + preds]
+    out = {}
+    for i, p in enumerate(preds):
+        for j, g in enumerate(gts):
+            if g["category"] != p["category"]:
+                continue
+            a, b = geo[len(gts) + i], geo[j]
+            if a["points"] is None or b["points"] is None:
+                out[(i, j)] = {"cd": float("inf"), "fscore": 0.0, "iou": 0.0}
+                continue
+            diag = float(np.linalg.norm(b["hi"] - b["lo"]))
+            cd, f = chamfer_fscore(a["points"], b["points"], FSCORE_DISTANCE * diag)
+            out[(i, j)] = {"cd": cd / diag, "fscore": f, "iou": _volume_iou(a, b, sampling.volume, rng)}
+    return out, rng
 
 
 def load_ground_truth(ds, refs) -> tuple[dict, dict]:
