@@ -57,16 +57,15 @@ def _sensor_figures(root: Path) -> dict:
     from datagen.layout import SCENE_FILE
     from datagen.roots import Roots
     from datagen.scene.spec import SceneSpec
+    from datagen.validate.checks import Report
     from datagen.validate.sensor import check_sensor_depth
 
-    class _Quiet:
-        def fail(self, *a, **k):
-            pass
-
-    ds, got = Dataset(root), []
+    ds, got, specs = Dataset(root), [], {}
     for ref in ds.frames():
-        spec = SceneSpec.read(ref.path.parent / SCENE_FILE, Roots.from_env(root), strict=False)
-        got.append(check_sensor_depth(ref.path, ds.load(ref).depth, spec.sensor, _Quiet(), str(ref.path)))
+        if ref.path.parent not in specs:
+            specs[ref.path.parent] = SceneSpec.read(ref.path.parent / SCENE_FILE, Roots.from_env(root), strict=False)
+        spec = specs[ref.path.parent]
+        got.append(check_sensor_depth(ref.path, ds.load(ref).depth, spec.sensor, Report(), str(ref.path)))
     errs = [g["inverse_error"] for g in got if g and g["inverse_error"] is not None]
     rig = spec.sensor.rig()
     return {"valid": float(np.mean([g["valid"] for g in got])), "inverse_error": float(np.median(errs)),

@@ -221,11 +221,8 @@ class SceneWorker:
                 posed = k
             imagers, world_from_projector = imager_cameras(spec.sensor, cam)
             with native_output(self.log_file):
-                (left, right), (left_hit, _), _ = session.render_infrared(imagers, world_from_projector)
-            # none where the colour ray meets no surface: nothing is there to measure, though the
-            # re-projected footprint of a depth pixel beside it may reach that pixel
-            depth = np.where(hit, frame_sensor_depth(spec.sensor, cam, left, right, left_hit), 0.0)
-            write_sensor_depth(tmp / cam.id, depth.astype(np.float32))
+                (left, right), (left_hit, _) = session.render_infrared(imagers, world_from_projector)
+            write_sensor_depth(tmp / cam.id, frame_sensor_depth(spec.sensor, cam, left, right, left_hit, hit))
         res.seconds.sensor += time.perf_counter() - t
 
     @staticmethod

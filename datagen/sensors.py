@@ -39,10 +39,6 @@ class Preset:
         imagers' width shrinks; ``slack`` 1.5 for SGBM's sub-pixel locking (docs/SENSOR.md)."""
         return slack * self.error_at_2m / 2.0 * self.resolution[0] / width
 
-    @property
-    def hfov_deg(self) -> float:
-        return math.degrees(2 * math.atan(self.resolution[0] / 2 / self.fx))
-
 
 PRESETS = {
     # RealSense D415: rolling-shutter imagers with a narrow field, < 2% RMS error at 2 m (datasheet)

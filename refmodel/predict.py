@@ -57,7 +57,7 @@ def _models(opts: PredictOptions):
 
     overrides = list(opts.overrides) + ([f"data.mask={opts.mask}"] if opts.mask else [])
     if opts.oracle:
-        model, cfg = None, with_overrides(RefConfig(), overrides if opts.mask else [*overrides, "data.mask=gt"])
+        model, cfg = None, with_overrides(RefConfig(), overrides + ([] if opts.mask else ["data.mask=gt"]))
         trained, trained_depth = None, None
     else:
         if opts.checkpoint is None:
@@ -129,7 +129,6 @@ def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOpt
         done.update(depth=cfg.data.depth, trained_depth=trained_depth)
     write_done(out, done)
     return done
-
 
 
 def write_done(out: Path, summary: dict) -> None:

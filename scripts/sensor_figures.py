@@ -69,10 +69,12 @@ def measure(root: Path):
     ds = Dataset(root)
     band = defaultdict(lambda: {"n": 0, "valid": 0, "rel": []})
     cls = defaultdict(lambda: [0, 0])
-    frames = []
+    frames, specs = [], {}
     for ref in ds.frames():
         frame = ds.load(ref)
-        spec = SceneSpec.read(ref.path.parent / SCENE_FILE, Roots.from_env(root), strict=False)
+        if ref.path.parent not in specs:  # one scene.json read a scene, not a frame
+            specs[ref.path.parent] = SceneSpec.read(ref.path.parent / SCENE_FILE, Roots.from_env(root), strict=False)
+        spec = specs[ref.path.parent]
         s, z = frame.sensor_depth(), frame.depth
         seen = z > 0
         for lo, hi in zip(BANDS[:-1], BANDS[1:]):

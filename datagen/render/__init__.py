@@ -17,6 +17,14 @@ BLENDER_TMP = private_tmpdir("blender")
 atexit.register(shutil.rmtree, BLENDER_TMP, True)
 
 
+def blender_matrix(T):
+    """A 4x4 array as Blender's Matrix (``mathutils`` comes with ``bpy``: import it first)."""
+    import mathutils
+    import numpy as np
+
+    return mathutils.Matrix(np.asarray(T).tolist())
+
+
 @contextmanager
 def blender_tmp():
     """Blender reads ``TMPDIR`` for its session folder; point it at ``BLENDER_TMP`` meanwhile."""

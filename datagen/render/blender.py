@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import blender_matrix as _mat
 from . import blender_tmp
 
 with blender_tmp():
@@ -309,20 +310,19 @@ class BlenderSession:
         return RenderedFrame(cam.id, rgb, np.where(hit, depth, 0.0).astype(np.float32),
                              np.rint(index).astype(np.int32), seconds, normal)
 
-    def render_infrared(self, cams: list[CameraSpec], world_from_projector: np.ndarray) -> tuple[list, list, float]:
+    def render_infrared(self, cams: list[CameraSpec], world_from_projector: np.ndarray) -> tuple[list, list]:
         """The linear infrared images (HxW float32) of the imagers ``cams`` under the projector at
-        ``world_from_projector`` (OpenCV axes), where each hit a surface (HxW bool: elsewhere
-        nothing returns the projector's light), and the seconds they took."""
+        ``world_from_projector`` (OpenCV axes), and where each hit a surface (HxW bool: elsewhere
+        nothing returns the projector's light); the caller times the sensor stage as a whole."""
         if self.views is None:
             raise RuntimeError("render_infrared: the session was made without infrared settings")
-        images, hits, seconds = [], [], 0.0
+        images, hits = [], []
         with self.views.lit(world_from_projector):
             for cam in cams:
-                ch, s = self._render_channels(cam)
+                ch, _ = self._render_channels(cam)
                 images.append(ch[COMBINED][..., :3].mean(axis=-1).astype(np.float32))
                 hits.append(ch[DEPTH] < 1e9)
-                seconds += s
-        return images, hits, seconds
+        return images, hits
 
     def _render_channels(self, cam: CameraSpec) -> tuple[dict, float]:
         """One Cycles render of ``cam``: its EXR channels and the seconds it took."""
@@ -378,12 +378,6 @@ def _import_mesh(path: str, mesh_matrix: np.ndarray):
     if np.linalg.det(mesh_matrix[:3, :3]) < 0:
         mesh.flip_normals()  # Mesh.transform keeps the winding of a mirrored mesh
     return mesh
-
-
-def _mat(T: np.ndarray):
-    import mathutils
-
-    return mathutils.Matrix(np.asarray(T).tolist())
 
 
 def _translation(p) -> np.ndarray:

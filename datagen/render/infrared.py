@@ -11,7 +11,7 @@ from contextlib import contextmanager
 
 import numpy as np
 
-from . import blender_tmp
+from . import blender_matrix, blender_tmp
 
 with blender_tmp():
     import bpy
@@ -20,12 +20,6 @@ from ..geometry import BLENDER_FROM_WORLD, CV_FROM_GL
 from ..sensor.views import InfraredSettings
 
 PATTERN_IMAGE = "sensor-dot-pattern"
-
-
-def _mat(T):
-    import mathutils
-
-    return mathutils.Matrix(np.asarray(T).tolist())
 
 
 class InfraredViews:
@@ -67,7 +61,7 @@ class InfraredViews:
                 bg.inputs["Strength"].default_value = strength * ambient
             for ob, energy in lamps:
                 ob.data.energy = energy * ambient
-            self.projector.matrix_world = _mat(BLENDER_FROM_WORLD @ world_from_projector @ CV_FROM_GL)
+            self.projector.matrix_world = blender_matrix(BLENDER_FROM_WORLD @ world_from_projector @ CV_FROM_GL)
             self.projector.hide_render = False
             yield
         finally:

@@ -112,13 +112,15 @@ def align(depth_ir: np.ndarray, K_ir: np.ndarray, K_rgb: np.ndarray, rgb_from_ir
     return out.reshape(H, W).astype(np.float32)
 
 
-def sensor_depth(left: np.ndarray, right: np.ndarray, left_hit: np.ndarray, rig: Rig, *, K_rgb: np.ndarray,
-                 shape: tuple[int, int], settings: MatchSettings, noise: float, seed: int) -> np.ndarray:
-    """The colour camera's sensor depth from the two linear infrared renders (HxW each); none
-    where the left imager's ray met no surface (``left_hit`` False: nothing returns the
-    projector's light, whatever the matcher makes of the background)."""
+def sensor_depth(left: np.ndarray, right: np.ndarray, left_hit: np.ndarray, hit: np.ndarray, rig: Rig, *,
+                 K_rgb: np.ndarray, settings: MatchSettings, noise: float, seed: int) -> np.ndarray:
+    """The colour camera's sensor depth (the shape of ``hit``) from the two linear infrared renders
+    (HxW each). None where a ray met no surface: the left imager's (``left_hit`` False: nothing
+    returns the projector's light, whatever the matcher makes of the background) or the colour
+    camera's (``hit`` False: nothing is there to measure, though the re-projected footprint of a
+    depth pixel beside it may reach that pixel)."""
     l8, r8 = infrared_8bit(left, right, noise, seed)
     depth_ir = np.where(left_hit, disparity_to_depth(match(l8, r8, rig.max_disparity(), settings), rig), 0.0)
     T = np.eye(4)
     T[:3, 3] = rig.imager_offset("left")  # colour camera from left imager: the imager's centre in the colour frame
-    return align(depth_ir, rig.K, K_rgb, T, shape)
+    return np.where(hit, align(depth_ir, rig.K, K_rgb, T, hit.shape), 0.0).astype(np.float32)

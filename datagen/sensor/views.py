@@ -49,9 +49,10 @@ def imager_cameras(cfg: SensorConfig, cam: CameraSpec) -> tuple[list[CameraSpec]
 
 
 def frame_sensor_depth(cfg: SensorConfig, cam: CameraSpec, left: np.ndarray, right: np.ndarray,
-                       left_hit: np.ndarray) -> np.ndarray:
-    """The colour camera's depth_sensor.exr from its imagers' two linear renders (``left_hit``:
-    where the left imager's rays met a surface)."""
-    settings = MatchSettings(cfg.block_size, cfg.uniqueness, cfg.speckle_window, 2, cfg.lr_max_diff)
-    return sensor_depth(left, right, left_hit, cfg.rig(), K_rgb=np.asarray(cam.K, float),
-                        shape=(cam.height, cam.width), settings=settings, noise=cfg.noise, seed=int(cam.seed))
+                       left_hit: np.ndarray, hit: np.ndarray) -> np.ndarray:
+    """The colour camera's depth_sensor.exr from its imagers' two linear renders (``left_hit``,
+    ``hit``: where the left imager's and the colour camera's rays met a surface)."""
+    settings = MatchSettings(block_size=cfg.block_size, uniqueness=cfg.uniqueness,
+                             speckle_window=cfg.speckle_window, lr_max_diff=cfg.lr_max_diff)
+    return sensor_depth(left, right, left_hit, hit, cfg.rig(), K_rgb=np.asarray(cam.K, float), settings=settings,
+                        noise=cfg.noise, seed=int(cam.seed))

@@ -47,7 +47,8 @@ def check_sensor_depth(frame_dir: Path, depth: np.ndarray, sensor, rep, where: s
     if both.sum() < MIN_PIXELS:
         return {"valid": valid, "inverse_error": None}
     err = float(np.median(np.abs(1.0 / sensed[both] - 1.0 / depth[both])))
-    bound = sensor.rig().preset.inverse_depth_bound(sensor.rig().width)
+    rig = sensor.rig()
+    bound = rig.preset.inverse_depth_bound(rig.width)
     if err >= bound:
         rep.fail(where, f"{SENSOR_DEPTH_FILE}: median inverse-depth error {err:.4f} /m against the exact depth "
                         f"(the {sensor.preset} bound {bound:.4f})", check="sensor_error", value=err, limit=bound)
