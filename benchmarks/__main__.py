@@ -3,32 +3,18 @@ shapes; benchmarks/generator.py), ``model ...`` for the reference model's step (
 ``learning ...`` for its wall time to a training loss under two settings (benchmarks/learning.py),
 ``maps ...`` for what the per-frame maps cost a frame (benchmarks/maps.py), ``states ...`` for what
 later joint states cost a scene (benchmarks/states.py), ``sensor ...`` for what the stereo sensor's
-depth costs a frame (benchmarks/sensor.py)."""
+depth costs a frame (benchmarks/sensor.py), ``unions ...`` for the memory a mesh union keeps
+(benchmarks/unions.py)."""
+import importlib
 import signal
 import sys
 
+COMMANDS = ("model", "learning", "maps", "states", "sensor", "unions")  # each a module with main(argv)
+
 
 def run() -> int:
-    if sys.argv[1:2] == ["model"]:
-        from .model import main
-
-        return main(sys.argv[2:])
-    if sys.argv[1:2] == ["learning"]:
-        from .learning import main
-
-        return main(sys.argv[2:])
-    if sys.argv[1:2] == ["maps"]:
-        from .maps import main
-
-        return main(sys.argv[2:])
-    if sys.argv[1:2] == ["states"]:
-        from .states import main
-
-        return main(sys.argv[2:])
-    if sys.argv[1:2] == ["sensor"]:
-        from .sensor import main
-
-        return main(sys.argv[2:])
+    if sys.argv[1:2] and sys.argv[1] in COMMANDS:
+        return importlib.import_module(f"benchmarks.{sys.argv[1]}").main(sys.argv[2:])
     from .generator import main
 
     return main()

@@ -1,5 +1,6 @@
-"""``python -m benchmarks sensor [--config C] [--scenes N] [--set KEY=VALUE]``: what the sensor's
-depth costs a frame beside its colour render.
+"""``python -m benchmarks sensor [--config C] [--scenes N] [--set KEY=VALUE] [--sweep]``: what the
+sensor's depth costs a frame beside its colour render, or (``--sweep``) how the infrared render
+settings move its error.
 
 Generates N scenes of the config (default: the embedded default) with ``sensor.kind=stereo``
 after a warm-up scene (procedural library, HDR maps and shapes cached), and prints, per frame,
@@ -7,6 +8,11 @@ Cycles' colour render and the sensor stage (two infrared renders, matching, alig
 in the same run on the same frames. The bound of issue 46: the sensor stage takes at most as long
 as the colour render. Also the sensor depth's valid share and inverse-depth error, from
 ``validate``'s check.
+
+``--sweep`` generates the same scenes once for each row of ``SWEEP`` (docs/SENSOR.md's table of
+render settings) and prints a table: the valid share, the median disparity error (the matched
+disparity against the one the exact depth implies, fx x baseline x |1/z_sensor - 1/z|, pooled
+over every pixel valid in both), the share within 0.5 px and the sensor stage's seconds a frame.
 """
 from __future__ import annotations
 
@@ -21,20 +27,46 @@ def main(argv=None) -> int:
     p.add_argument("--config", help="config file (default: the embedded default)")
     p.add_argument("--scenes", type=int, default=1, help="trainval scenes measured")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="config overrides")
+    p.add_argument("--sweep", action="store_true", help="the render settings' table (SWEEP) instead of the cost")
     a = p.parse_args(argv)
     if a.scenes < 1:
         p.error("--scenes must be at least 1")
+    over = ["sensor.kind=stereo", *a.set, "splits.test.scenes=0"]
+    return _sweep(a.config, over, a.scenes) if a.sweep else _cost(a.config, over, a.scenes)
+
+
+# docs/SENSOR.md's rows: (what the row is, its overrides on top of the sensor defaults)
+_FIRST = ["sensor.dot_size=1", "sensor.dot_density=0.1", "sensor.projector_power=50", "sensor.ambient=0.3",
+          "sensor.bounces=2"]
+SWEEP = [("4 samples, 1-pixel dots at 10%, lamp 50 W, ambient 0.3, 2 bounces", _FIRST),
+         ("64 samples, same", [*_FIRST, "sensor.samples=64"]),
+         ("4 samples, 1-pixel dots at 10%, lamp 300 W, ambient 0.1, direct light only",
+          ["sensor.dot_size=1", "sensor.dot_density=0.1"]),
+         ("4 samples, 2-pixel dots at 30%, same", ["sensor.dot_size=2", "sensor.dot_density=0.3"]),
+         ("8 samples, 2-pixel dots at 30%", ["sensor.dot_size=2", "sensor.dot_density=0.3", "sensor.samples=8"]),
+         ("4 samples, 1.5-pixel dots at 40% (the default)", []),
+         ("the default, denoised", ["sensor.denoise=true"]),
+         ("the default at 8 samples", ["sensor.samples=8"])]
+
+
+def _generate(config, over: list[str], scenes: int, tmp: Path, warm: bool = True):
+    """A warm-up scene (library, HDR maps and shapes cached) unless ``warm`` is off, then the
+    measured scenes: (config, run, its wall seconds)."""
     from datagen.config import load_config
     from datagen.pipeline import RunOptions, generate
 
-    over = ["sensor.kind=stereo", *a.set, "splits.test.scenes=0"]
-    cfg = load_config(a.config, [*over, f"splits.trainval.scenes={a.scenes}"])
-    with tempfile.TemporaryDirectory() as tmp:
-        generate(load_config(a.config, [*over, "splits.trainval.scenes=1", "seed=1"]), Path(tmp) / "warm",
+    cfg = load_config(config, [*over, f"splits.trainval.scenes={scenes}"])
+    if warm:
+        generate(load_config(config, [*over, "splits.trainval.scenes=1", "seed=1"]), tmp / "warm",
                  RunOptions(progress=False))
-        t = time.perf_counter()
-        run = generate(cfg, Path(tmp) / "run", RunOptions(progress=False)).run
-        wall = time.perf_counter() - t
+    t = time.perf_counter()
+    run = generate(cfg, tmp / "run", RunOptions(progress=False)).run
+    return cfg, run, time.perf_counter() - t
+
+
+def _cost(config, over: list[str], scenes: int) -> int:
+    with tempfile.TemporaryDirectory() as tmp:
+        cfg, run, wall = _generate(config, over, scenes, Path(tmp))
         figures = _sensor_figures(Path(tmp) / "run")
     n, sec = run.frames, run.seconds
     rig, c = cfg.sensor.rig(), cfg.camera
@@ -47,6 +79,41 @@ def main(argv=None) -> int:
     print(f"[sensor]   valid {figures['valid'] * 100:.1f}% of the exact depth's pixels, median inverse-depth error "
           f"{figures['inverse_error']:.4f} /m (bound {figures['bound']:.4f})")
     return 0
+
+
+def _sweep(config, over: list[str], scenes: int) -> int:
+    rows = ["| infrared render | valid | median disparity error | within 0.5 px | sensor stage, s a frame |",
+            "|---|---|---|---|---|"]
+    for i, (label, settings) in enumerate(SWEEP):
+        with tempfile.TemporaryDirectory() as tmp:
+            cfg, run, _ = _generate(config, [*over, *settings], scenes, Path(tmp), warm=i == 0)
+            d = _disparity_errors(Path(tmp) / "run", cfg.sensor.rig())
+        rows.append(f"| {label} | {d['valid'] * 100:.0f}% | {d['median']:.2f} px | {d['within'] * 100:.0f}% | "
+                    f"{run.seconds['sensor'] / run.frames:.2f} |")
+        print(f"[sensor] {rows[-1]}", flush=True)
+    c = cfg.camera
+    print(f"[sensor] {run.frames} frames at {c.width}x{c.height}; {cfg.sensor.preset} imagers "
+          f"{cfg.sensor.rig().width}x{cfg.sensor.rig().height}:")
+    print("\n".join(rows))
+    return 0
+
+
+def _disparity_errors(root: Path, rig) -> dict:
+    """Pooled over the frames: the valid share and the disparity error where both depths are."""
+    import numpy as np
+
+    from datagen.io import Dataset
+
+    ds, errs, valid, exact = Dataset(root), [], 0, 0
+    for ref in ds.frames():
+        frame = ds.load(ref)
+        z, zs = frame.depth, frame.sensor_depth()
+        both = (z > 0) & (zs > 0)
+        valid, exact = valid + int(both.sum()), exact + int((z > 0).sum())
+        errs.append(rig.fx * rig.preset.baseline * np.abs(1.0 / zs[both] - 1.0 / z[both]))
+    e = np.concatenate(errs)
+    return {"valid": valid / max(exact, 1), "median": float(np.median(e)) if e.size else float("nan"),
+            "within": float((e < 0.5).mean()) if e.size else 0.0}
 
 
 def _sensor_figures(root: Path) -> dict:

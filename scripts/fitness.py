@@ -12,7 +12,7 @@ does, without a Python start per step), each step's output in WORK/logs/:
    step budget, plus a second seed for the largest (``--seeds N``: N seeds of every size); an
    untrained model beside them;
 3. ``refmodel predict`` + ``refmodel eval`` of every model on the test split with the
-   predicted mask ("Ours"), on 30 of its own training frames and on 30 of val.txt's (seen models,
+   predicted mask ("Ours"), on 10 of its own training frames and on 10 of val.txt's (seen models,
    unseen views); the largest size's and the untrained model also without their mask (an extra),
    and the largest size's Ours-BG (trained and tested without a mask, ``n480-bg``) beside them;
    with ``--snapshots 6000,12000``, also the checkpoints those steps of its schedule kept

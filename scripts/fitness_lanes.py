@@ -89,7 +89,7 @@ def train_and_score(job: Job, run: Run) -> dict:
 
 
 def in_lanes(a, runs: list[Run], job: Job) -> None:
-    """The training runs in ``a.lanes`` child processes of one thread each, runs dealt round-robin.
+    """The training runs in ``a.lanes`` child processes of one thread each, dealt by ``lanes_of``.
 
     A child that fails stops the others; a signal to this process stops them too (each takes its
     stop signal as ``refmodel train`` does), so a run stopped here resumes as a serial one would.

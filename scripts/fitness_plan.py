@@ -327,14 +327,16 @@ def write_train_list(data: Path, path: Path) -> Path:
     return path
 
 
-# seconds on this 2-core machine, one lane, measured on the run of 2026-12-23 (docs/FITNESS.md): a frame of
-# configs/fitness.yaml generated (888 s for 600); a real-model frame (409 s for 60); a step in a one-thread lane
-# beside a second one of the segmentation model (6 steps a second) and of cpu-small's detector (450 in 562 s,
-# checkpoint included); a frame predicted and scored with a mask (10 own and val frames of a 450-step model in
-# 190 s and 205 s) and without one (the 2026-12-21 ratio, 37 s to 27)
-PACE = {"generate": 1.5, "generate_real": 6.8, "seg_step": 0.2, "det_step": 1.25, "score_masked": 20.0,
-        "score_bg": 27.0}
-REAL_FRAMES = 60  # fitness_real.py's: 20 models, 3 cameras each (its generation is not skipped by --data)
+# seconds on this 2-core machine, one lane, measured on the run of the night of 2026-12-23 with nothing else on the
+# machine (docs/FITNESS.md; it took 1 h 54 min): a frame of configs/fitness.yaml generated (853 s for 600); a
+# real-model frame (75 s for 20, a scene a model); a step in a one-thread lane beside a second one of the
+# segmentation model (300 in 77 to 83 s) and of cpu-small's detector (450 in 511 to 661 s, checkpoints included);
+# a frame predicted and scored with a mask (predict 5 to 9 s, eval 9 to 12 s) and without one (Ours-BG: predict
+# 9 s, eval under 1 s: one instance a frame, few shapes to compare). Beside other work it all takes up to 1.6x.
+PACE = {"generate": 1.42, "generate_real": 3.75, "seg_step": 0.27, "det_step": 1.35, "score_masked": 17.0,
+        "score_bg": 10.0}
+REAL_CAMERAS = 1  # fitness_real.py's cameras a model: every model once (3 cost 40 min of scoring a day's run)
+REAL_FRAMES = 20 * REAL_CAMERAS  # its 20 models (its generation is not skipped by --data)
 DAY_BUDGET_HOURS = 2.5  # a run begins and ends in one working day: runs/ does not survive to the next
 TEST_FRAMES = 60  # configs/fitness.yaml's test split
 

@@ -1,8 +1,8 @@
 """The fitness run's real-model test split: the 20 PartNet-Mobility fixtures of ../shared (both
 folders) rendered with configs/fitness.yaml's camera, resolution, lighting and render settings,
-each model leading one scene, 3 cameras a scene. Every frame is of a model the procedural training
-never saw, so both of the dataset's splits are test frames here (``WORK/lists/real.txt`` lists
-them all); the models keep their own textures in the test split, as the paper's test set does.
+each model leading one scene, one camera a scene (20 frames, ``REAL_CAMERAS``). Every frame is of
+a model the procedural training never saw, so both of the dataset's splits are test frames here
+(``WORK/lists/real.txt`` lists them all); the models keep their own textures in the test split, as the paper's test set does.
 
 Absent where ../shared is (the product runs without it): the report then says so.
 """
@@ -11,9 +11,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from check_fixtures import FIXTURE_DIRS, link_fixtures
-from fitness_plan import DATA, Job, complete, write_list
-
-CAMERAS = 3  # a scene: 20 models, 60 frames, as many as the procedural test split
+from fitness_plan import DATA, REAL_CAMERAS, Job, complete, write_list
 
 
 def available() -> bool:
@@ -30,7 +28,7 @@ def real_list(job: Job) -> Path:
 
 
 def overrides(models: Path) -> list[str]:
-    return ["assets.source=partnet", f"assets.partnet_dir={models}", "scene.cover=models", f"camera.per_scene={CAMERAS}"]
+    return ["assets.source=partnet", f"assets.partnet_dir={models}", "scene.cover=models", f"camera.per_scene={REAL_CAMERAS}"]
 
 
 def generate_real(job: Job) -> Path | None:

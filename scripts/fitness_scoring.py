@@ -38,8 +38,9 @@ def run_scorings(job: Job, n: int, bg: bool = False, extras: bool = True) -> tup
     largest size's also with none), its own first frames (of the stratified list) and val.txt's
     (seen models, unseen views; where the dataset has them), and for the largest size the
     real-model split. Ours-BG (``bg``): the same without a mask, less the real split (the masked
-    detector answers for real models; without a mask its 60 frames would cost 27 minutes of a lane). Without ``extras`` (the untrained
-    model, a second seed: what they are there for is the test split), the test split alone."""
+    detector answers for real models; without a mask its frames would cost 9 minutes of a lane).
+    Without ``extras`` (the untrained model, a second seed: what they are there for is the test
+    split), the test split alone."""
     plan = job.plan
     own = min(plan.train_frames, n) if n else plan.train_frames
     mask = "none" if bg else "predicted"

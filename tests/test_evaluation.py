@@ -201,3 +201,15 @@ def test_the_decomposition_tells_naming_and_grouping_from_finding(tiny_dataset, 
     assert grouped["grouping"]["pred_instances_per_frame"] < grouped["grouping"]["gt_instances_per_frame"]
     assert named["recall_raw"] is None and named["recall_fused"]["@10"] == 1.0  # the oracle writes no proposals
     assert "Where the part error is" in (tmp_path / "rep-named" / "metrics.md").read_text()
+
+
+def test_the_unions_benchmark_prints_what_a_union_keeps_each_way():
+    """`python -m benchmarks unions` (README): in this process and in eval's replaced workers."""
+    r = subprocess.run([sys.executable, "-m", "benchmarks", "unions", "--unions", "2", "--meshes", "3", "--subdivisions", "2"],
+                       capture_output=True, text=True, cwd=REPO, timeout=300)
+    assert r.returncode == 0, r.stderr
+    inside, workers = [line for line in r.stdout.splitlines() if line.startswith("[unions]")]
+    assert "MB kept a union" in inside and "workers replaced every" in workers
+    r = subprocess.run([sys.executable, "-m", "benchmarks", "unions", "--unions", "0"], capture_output=True, text=True,
+                       cwd=REPO)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()[-1]) > 0

@@ -236,9 +236,10 @@ def test_lanes_are_dealt_by_their_estimated_seconds_and_the_default_plan_fits_it
     seconds = [sum(fitness_plan.run_seconds(plan, cfg, r) for r in lane) for lane in lanes]
     longest_run = max(fitness_plan.run_seconds(plan, cfg, r) for r in plan.runs())
     assert max(seconds) - min(seconds) <= longest_run
-    # the dealing with the shortest longest lane: the largest masked model beside Ours-BG, the slowest to score,
-    # the three others together (longest-first dealing put three in one lane, 570 s longer)
-    assert [[r.name for r in lane] for lane in lanes] == [["n30", "n120", "n480-seed1"], ["n480", "n480-bg"]]
+    # the dealing with the shortest longest lane at the clean run's pace: the largest masked model (the slowest,
+    # scored on the real split too) beside the smallest, the three others together (the old dealing, the largest
+    # beside Ours-BG, made the three others' lane 11 minutes longer)
+    assert [[r.name for r in lane] for lane in lanes] == [["n30", "n480"], ["n120", "n480-seed1", "n480-bg"]]
     hours = fitness_plan.estimate_hours(plan, cfg, 2, 600)  # configs/fitness.yaml: 540 trainval and 60 test frames
     assert hours["total"] <= fitness_plan.DAY_BUDGET_HOURS, hours  # `make fitness` runs without --budget-hours
 

@@ -241,6 +241,21 @@ def test_the_sensor_benchmark_prints_its_figures():
 
 
 @pytest.mark.heavy
+def test_the_render_settings_sweep_prints_a_row_for_each_setting():
+    from benchmarks.sensor import SWEEP
+
+    r = subprocess.run([sys.executable, "-m", "benchmarks", "sensor", "--sweep", "--config",
+                        str(REPO / "configs" / "test.yaml"), "--set", "sensor.resolution=[212,120]"],
+                       capture_output=True, text=True, cwd=REPO)
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()
+    table = lines[lines.index(next(x for x in lines if x.startswith("| infrared render |"))) + 2:]
+    assert [line.split(" | ")[0][2:] for line in table] == [label for label, _ in SWEEP]
+    valid = [float(line.split(" | ")[1].rstrip("%")) for line in table]
+    assert all(0 < v <= 100 for v in valid)
+
+
+@pytest.mark.heavy
 def test_a_model_trained_on_sensor_depth_is_scored_on_either_depth(sensed, tmp_path):
     """The rows of issue 46's gap: train on the sensor's depth, predict and score on the sensor's
     and on the exact; predicted.json and metrics.json say which depth each row read."""
