@@ -38,7 +38,7 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     assert [x.split()[0] for x in lines[2:7]] == ["untrained", "n2", "n4", "n4-seed1", "n4-bg"], lines
     # dealt by their estimated seconds for the shortest longest lane (the largest size scores the real split
     # too, Ours-BG without a mask), so the lanes end together
-    assert lines[7].startswith("lane 1 (n2, n4-bg): ") and lines[8].startswith("lane 2 (n4, n4-seed1): "), lines
+    assert lines[7].startswith("lane 1 (n2, n4-seed1): ") and lines[8].startswith("lane 2 (n4, n4-bg): "), lines
     assert not (work / "fitness.json").exists()
     # the report of a stopped run: what is scored so far, no step run
     r = subprocess.run([*cmd, "--report-only"], cwd=REPO, capture_output=True, text=True, env=env)
@@ -52,7 +52,7 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     table = json.loads((work / "fitness.json").read_text())
     assert list(table) == ["untrained", "n2", "n4", "n4-seed1", "n4-bg"]
     if FIXTURES.is_dir():  # the real-model split: 2 of the 20 fixtures at this size, a frame each, scored by the
-        # largest masked size (Ours-BG's unmasked real frames would cost a lane half an hour at the full size)
+        # largest masked size (the masked detector answers for real models; Ours-BG is not scored there)
         real = sorted((work / "lists" / "real.txt").read_text().split())
         assert len(real) == 2 and sorted((work / "real-models").iterdir())[0].name == sorted(FIXTURES.iterdir())[0].name
         assert [name for name, row in table.items() if "real" in row] == ["n4"]
