@@ -49,7 +49,8 @@ def _cfg(overrides=(), cache=None, base=()):
     return load_config(REPO_CONFIG, over)
 
 
-def _rss_mb() -> tuple[float, float]:
+def rss_mb() -> tuple[float, float]:
+    """This process's resident memory now and at its peak, MB (Linux /proc)."""
     cur = peak = 0.0
     with open("/proc/self/status") as f:
         for line in f:
@@ -184,7 +185,7 @@ def bench_memory(frames: int, cache, full: bool = False, base=()) -> dict:
     pool = hdr_pool("trainval", None, cfg.lighting.pool["trainval"], cfg.resolved_cache_dir(), cfg.lighting.resolution)
     session = BlenderSession("cpu")
     done, marks, i = 0, [], 0
-    start = _rss_mb()[0]
+    start = rss_mb()[0]
     t = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         while done < frames:
@@ -196,7 +197,7 @@ def bench_memory(frames: int, cache, full: bool = False, base=()) -> dict:
                 write_frame(Path(tmp) / f"{i}" / cam.id, spec, cam, fr.rgb, fr.depth, fr.part)
                 done += 1
                 if done % 50 == 0:
-                    cur, peak = _rss_mb()
+                    cur, peak = rss_mb()
                     marks.append({"frames": done, "rss_mb": cur, "peak_mb": peak})
                     print(f"[memory] {done:4d} frames ({i} scenes): resident {cur:7.1f} MB, peak {peak:7.1f} MB", flush=True)
     session.close()

@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 import gc
 
+from .generator import rss_mb
+
 
 def main(argv=None) -> int:
     from datagen.cli.args import at_least
@@ -31,18 +33,18 @@ def main(argv=None) -> int:
     from refmodel.evaluate import FRAMES_PER_WORKER
 
     make_unions(1, a.meshes, a.subdivisions)  # the engine's one-time allocations
-    before = rss_mb()
+    before = rss_mb()[0]
     make_unions(a.unions, a.meshes, a.subdivisions)
-    inside = (rss_mb() - before) / a.unions
+    inside = (rss_mb()[0] - before) / a.unions
     print(f"[unions] {a.unions} unions of {a.meshes} {20 * 4 ** a.subdivisions}-face spheres in this process: "
-          f"{inside:.1f} MB kept a union ({rss_mb():.0f} MB resident)")
-    before = rss_mb()
+          f"{inside:.1f} MB kept a union ({rss_mb()[0]:.0f} MB resident)")
+    before = rss_mb()[0]
     with ProcessPoolExecutor(1, multiprocessing.get_context("spawn"), max_tasks_per_child=FRAMES_PER_WORKER) as pool:
         # one task at a time, as eval submits its frames: Python 3.11's executor can hang when a
         # worker retires (max_tasks_per_child) with tasks still queued
         worker_peak = max(pool.submit(make_unions, 1, a.meshes, a.subdivisions).result() for _ in range(a.unions))
     print(f"[unions] the same in workers replaced every {FRAMES_PER_WORKER} tasks: this process "
-          f"{(rss_mb() - before) / a.unions:+.1f} MB a union; a worker at most {worker_peak:.0f} MB resident")
+          f"{(rss_mb()[0] - before) / a.unions:+.1f} MB a union; a worker at most {worker_peak:.0f} MB resident")
     return 0
 
 
@@ -57,13 +59,5 @@ def make_unions(n: int, meshes: int, subdivisions: int) -> float:
             s.apply_translation([0.3 * i, 0.0, 0.0])
         trimesh.boolean.union(spheres, engine="manifold")
         gc.collect()
-    return rss_mb()
+    return rss_mb()[0]
 
-
-def rss_mb() -> float:
-    """This process's resident memory now (Linux /proc; peak memory would hide what is given back)."""
-    with open("/proc/self/status") as f:
-        for line in f:
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) / 1024
-    raise RuntimeError("no VmRSS in /proc/self/status")
