@@ -2,9 +2,9 @@
 # categories, trainval and test from disjoint models, textures and HDR maps (as every config),
 # rendered cheaply enough for two CPU cores.
 #
-# Why these settings do not change what the model sees: refmodel lifts data.points = 4,096
+# Why these settings do not change what the model sees: refmodel lifts data.points = 2,048
 # points (cpu-small) from the frame's depth and colour. At 320 x 180 a frame still has about
-# 50,000 valid pixels, twelve times the points drawn, at the paper's field of view (86.64 deg),
+# 50,000 valid pixels, 25 times the points drawn, at the paper's field of view (86.64 deg),
 # so the cloud covers the same surfaces with the same density of draws; the colour of each
 # point is a feature, rendered at 4 samples and denoised (the field notes measured 35.2 dB against
 # a converged reference at 4 samples with the denoiser, 37.3 dB at 8: noise the colour jitter of

@@ -103,11 +103,27 @@ class ModelConfig(_Strict):
     plane_padding: float = Field(0.1, ge=0)
 
 
+# the criterion's terms by their logged names (criterion.py): a part's, the same before the refiner, the rest
+PART_TERMS = ("corners_rot", "corners_center", "corners_size", "rotation", "state", "state_max", "axis", "origin")
+LOSS_TERMS = (*PART_TERMS, "category", *(f"unrefined_{t}" for t in PART_TERMS), "type", "instance", "occupancy")
+
+
 class LossConfig(_Strict):
     match_weights: tuple[float, float, float, float] = (8.0, 10.0, 1.0, 5.0)
     background_weight: float = Field(0.1, ge=0, description="cross-entropy weight of 'not a part' (DETR's eos_coef)")
     intra_weight: float = Field(0.1, ge=0, description="lambda_intra of the instance loss")
     embed_margin: float = Field(0.5, gt=0, description="tau'_z; grouping uses tau_z = 2 tau'_z")
+    weights: dict[str, Annotated[float, Field(ge=0)]] = Field(default_factory=dict, description=(
+        "a term's weight in the total where not 1 (the paper's: all 1), by its logged name: category, rotation, "
+        "instance, ...; the log keeps each term unweighted"))
+
+    @field_validator("weights")
+    @classmethod
+    def _known_terms(cls, v):
+        unknown = sorted(set(v) - set(LOSS_TERMS))
+        if unknown:
+            raise ValueError(f"unknown loss terms {unknown}; the terms are {', '.join(LOSS_TERMS)}")
+        return v
 
 
 class TrainConfig(_Strict):

@@ -16,7 +16,8 @@ with, over the N matched, non-ignored parts (1/N each):
 - instance loss on the embeddings z: intra [eta_ij - tau']_+ (weight lambda_intra) and inter
   [LSE(eta intra) + LSE(-eta inter) + 3 tau']_+, LogSumExp as soft max and min.
 L'_part leaves out occupancy, joint type and category. The refiner runs on every layer's
-features in training (the paper's "for each layer independently"). All weights are 1.
+features in training (the paper's "for each layer independently"). All weights are 1 (the
+paper's); ``loss.weights`` sets a term's otherwise, the logged terms staying unweighted.
 The shape decoder sees each part in its ground-truth box, as in the paper.
 
 Every term is a sum divided by a count that follows from the targets alone (``counts``:
@@ -170,7 +171,7 @@ class Criterion:
                     logits, t["occ"][shaped], reduction="sum") / n_occ
             else:  # every step logs the same terms (processes add them up key by key)
                 layer_terms["occupancy"] = judge["shape"].sum() * 0
-            layer_sum = sum(layer_terms.values())
+            layer_sum = sum(lc.weights.get(name, 1.0) * v for name, v in layer_terms.items())
             total = total + layer_sum
             for name, v in layer_terms.items():
                 terms[name] = terms.get(name, 0.0) + float(v.detach())

@@ -37,8 +37,8 @@ import sys
 from pathlib import Path
 
 from fitness_lanes import generate_and_train, status, train_lane
-from fitness_plan import (DATA, DAY_BUDGET_HOURS, MODEL, REPO, SCORES, Job, Plan, Run, Steps, complete,
-                          estimate_hours)
+from fitness_plan import (DATA, DAY_BUDGET_HOURS, MODEL, REPO, SCORES, SENSOR_DATA, Job, Plan, Run, Steps, complete,
+                          estimate_hours, sensor_missing)
 from fitness_report import write_report
 from fitness_scoring import score_masks, score_run, scores_so_far
 
@@ -77,6 +77,11 @@ def parse(argv) -> argparse.Namespace:
     p.add_argument("--no-real", action="store_true",
                    help="leave out the real-model split (the PartNet-Mobility fixtures of ../shared rendered with the "
                         "fitness config's camera and lighting; absent without ../shared)")
+    p.add_argument("--sensor", action="store_true",
+                   help="the frames also get the sensor's depth (sensor.kind=stereo, docs/SENSOR.md): the largest size "
+                        "is also scored on the test split read with it (trained on exact depth: the gap), and one more "
+                        "model of that size is trained and scored on it (n480-sensor); --data of a run without it "
+                        "needs a dataset generated with it")
     p.add_argument("--report-only", action="store_true",
                    help="write the report from the scores there are (a run stopped or under way): no step is run")
     p.add_argument("--status", action="store_true",
@@ -97,8 +102,8 @@ def parse(argv) -> argparse.Namespace:
         raise SystemExit(f"fitness: --snapshots {a.snapshots}: must be steps, comma-separated (6000,12000)") from None
     if any(k < 1 for k in a.snapshots):
         raise SystemExit(f"fitness: --snapshots {','.join(map(str, a.snapshots))}: steps must be at least 1")
-    if a.segment_only and (a.snapshots or a.no_bg):
-        raise SystemExit("fitness: --snapshots and --no-bg are the detector's; --segment-only trains none")
+    if a.segment_only and (a.snapshots or a.no_bg or a.sensor):
+        raise SystemExit("fitness: --snapshots, --no-bg and --sensor are the detector's; --segment-only trains none")
     return a
 
 
@@ -108,6 +113,9 @@ def plan_of(a: argparse.Namespace) -> Plan:
     plan.bg = not a.no_bg
     plan.extra_bg = a.extra_bg and not a.no_bg
     plan.real = plan.real and not a.no_real
+    if a.sensor and not a.segment_only:
+        plan.sensor = True
+        plan.data_overrides += SENSOR_DATA if not a.tiny else [*SENSOR_DATA[:1], "sensor.resolution=[106,60]"]
     if a.own_frames is not None:
         plan.train_frames = a.own_frames
     if a.steps is not None:
@@ -134,6 +142,10 @@ def main(argv=None) -> int:
         if max(plan.snapshots) >= budget:
             raise SystemExit(f"fitness: --snapshots {','.join(map(str, plan.snapshots))}: steps must be below the "
                              f"detector's budget ({budget} steps), whose last checkpoint is scored anyway")
+    if plan.sensor and sensor_missing(data):
+        print(f"fitness: --sensor: {data / 'dataset.json'} has no sensor depth (config sensor.kind is none): "
+              f"--data a dataset generated with {' '.join(SENSOR_DATA)}, or a new --work", file=sys.stderr)
+        raise SystemExit(2)
     if not (a.status or a.report_only or a.only):
         over_budget(a, plan, data)
     if a.status:
@@ -200,7 +212,7 @@ def run_all(a: argparse.Namespace, job: Job) -> int:
     steps.run("untrained", [["refmodel", "train", "--config", MODEL, "--data", data, "--out", untrained,
                              "--no-progress", *plan.model_overrides, "train.max_steps=1", "train.lr=1e-12",
                              "train.min_lr=1e-12"]], untrained / "checkpoint.pt")
-    table = {"untrained": score_run(job, "untrained", 0, largest / "seg" / "checkpoint.pt", extras=False), **scores}
+    table = {"untrained": score_run(job, None, largest / "seg" / "checkpoint.pt"), **scores}
     vis = work / "pred" / "vis"
     steps.run("vis", [["refmodel", "predict", "--checkpoint", largest / "checkpoint.pt", "--seg-checkpoint",
                        largest / "seg" / "checkpoint.pt", "--data", data, "--split", "test", "--frames",

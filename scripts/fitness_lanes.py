@@ -55,7 +55,7 @@ def train_to(job: Job, run: Run, pause_at: int | None = None) -> None:
     counted = pause_at is None
     if not run.bg:  # Ours-BG reads the whole cloud: no segmentation model
         train_seg(job, run, counted)
-    extra = ([f"train.pause_at={pause_at}"] if pause_at else []) + (["data.mask=none"] if run.bg else [])
+    extra = [f"train.pause_at={pause_at}"] if pause_at else []
     job.steps.run(f"train-{name}", [["refmodel", "train", *common_args(job, run), "--out", out, "--resume",
                                      f"train.frames={n}", *extra]],
                   out / "checkpoint.pt" if finished(out, pause_at or cfg.train.max_steps) else None, counted)
@@ -84,7 +84,7 @@ def train_and_score(job: Job, run: Run) -> dict:
     the test split's at each snapshot too)."""
     train_to(job, run)
     out = job.run_dir(run.name)
-    row = score_run(job, run.name, run.n, out / "seg" / "checkpoint.pt", bg=run.bg, extras=run.seed == 0)
+    row = score_run(job, run, out / "seg" / "checkpoint.pt")
     return {**row, **training_stats(out)}
 
 
@@ -106,7 +106,7 @@ def in_lanes(a, runs: list[Run], job: Job) -> None:
     lanes = [",".join(r.name for r in lane) for lane in lanes_of(job.plan, cfg, a.lanes)]
     base = [sys.executable, str(DRIVER), "--work", str(work), "--report", str(a.report), "--no-progress",
             *(["--no-bg"] if a.no_bg else []), *(["--extra-bg"] if a.extra_bg else []),
-            *(["--no-real"] if a.no_real else []), *(["--tiny"] if a.tiny else []),
+            *(["--no-real"] if a.no_real else []), *(["--tiny"] if a.tiny else []), *(["--sensor"] if a.sensor else []),
             *(["--segment-only"] if a.segment_only else []),
             *(["--data", a.data] if a.data else []), *(["--steps", str(a.steps)] if a.steps else []),
             *(["--own-frames", str(a.own_frames)] if a.own_frames else []), "--seeds", str(a.seeds),

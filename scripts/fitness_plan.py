@@ -21,25 +21,37 @@ DATA = REPO / "configs" / "fitness.yaml"
 PAPER_TABLE1 = {"Ours": {"fscore@80": 0.7477, "cd@5": 0.7739, "iou@25": 0.4135},
                 "Ours-BG": {"fscore@80": 0.7422, "cd@5": 0.7571, "iou@25": 0.4006}}
 # the test split with the predicted mask, with none (for a masked model an extra), its own frames, val.txt's
-SCORES = ("test", "test_bg", "train", "val", "real")  # real: the PartNet-Mobility fixtures (fitness_real.py)
+SCORES = ("test", "test_bg", "train", "val", "real", "test_sensor")  # real: the PartNet-Mobility fixtures
+# (fitness_real.py); test_sensor: the test split read with the sensor's depth (--sensor)
 SEG_SCORES = ("seg_test", "seg_train", "seg_real")  # --segment-only: the masks on the test split, its own frames, real
 # issue 44's, for the largest run with the predicted mask on unseen test models: where each lies in
 # metrics.json and its least value (fractions)
+# --sensor: the frames also get depth_sensor.exr (docs/SENSOR.md), the D435 in its 424x240 mode: the nearest of its
+# modes to the fitness frames' 320 x 180 (at its native 848x480 the sensor stage took 3 times the colour render)
+SENSOR_DATA = ["sensor.kind=stereo", "sensor.resolution=[424,240]"]
 TARGETS = {"class-agnostic part mAP@50": (("part_map_agnostic", "@50"), 0.20), "part mAP@50": (("part_map", "@50"), 0.10)}
 
 
 @dataclass(frozen=True)
 class Run:
     """One detector to train: ``n`` training frames, a seed; seed 0 is named ``n<frames>``. ``bg``: the
-    paper's Ours-BG, trained and tested on the whole cloud (``data.mask=none``), no segmentation model."""
+    paper's Ours-BG, trained and tested on the whole cloud (``data.mask=none``), no segmentation model.
+    ``sensor``: both models trained on the sensor's depth (``data.depth=sensor``, --sensor), scored on it."""
 
     n: int
     seed: int = 0
     bg: bool = False
+    sensor: bool = False
 
     @property
     def name(self) -> str:
-        return f"n{self.n}" + (f"-seed{self.seed}" if self.seed else "") + ("-bg" if self.bg else "")
+        return (f"n{self.n}" + (f"-seed{self.seed}" if self.seed else "") + ("-bg" if self.bg else "")
+                + ("-sensor" if self.sensor else ""))
+
+    @property
+    def overrides(self) -> list[str]:
+        """What its trainings read differently from the plan's other runs."""
+        return (["data.mask=none"] if self.bg else []) + (["data.depth=sensor"] if self.sensor else [])
 
 
 def score_labels(plan: "Plan") -> tuple[str, ...]:
@@ -79,13 +91,18 @@ class Plan:
     real: bool = True  # also score the real-model split (fitness_real.py), where ../shared has the fixtures
     real_overrides: list[str] = field(default_factory=list)  # its data overrides beside data_overrides
     real_models: int | None = None  # the first N fixtures only (None: all 20)
+    sensor: bool = False  # frames with sensor depth: the largest size also scored on it, and one trained on it
 
     def runs(self) -> list[Run]:
-        """Every size's seeds, the sizes in order, then the largest size's Ours-BG (with ``bg``, not
-        --segment-only); the lanes deal them round-robin."""
+        """Every size's seeds, the sizes in order, then the largest size's Ours-BG (with ``bg``) and
+        its model trained on sensor depth (with ``sensor``), neither with --segment-only; the lanes
+        deal them (``lanes_of``)."""
         runs = [Run(n, s) for n in self.sizes for s in range(self.seeds)]
         runs = runs + [Run(self.sizes[-1], 1)] if self.seeds == 1 else runs
-        return runs + [Run(self.sizes[-1], bg=True)] if self.bg and not self.segment_only else runs
+        if self.segment_only:
+            return runs
+        return (runs + ([Run(self.sizes[-1], bg=True)] if self.bg else [])
+                + ([Run(self.sizes[-1], sensor=True)] if self.sensor else []))
 
     @property
     def tag(self) -> str:
@@ -231,6 +248,7 @@ class Scoring:
     frames: int | None = None
     step: int | None = None  # a snapshot's (train.snapshots); None: the run's last checkpoint
     data: str | None = None  # another dataset than the run's (the real-model split)
+    depth: str = "exact"  # data.depth at test: the sensor's (test_sensor)
 
     @classmethod
     def snapshot(cls, step: int) -> "Scoring":
@@ -240,6 +258,14 @@ class Scoring:
 def complete(data: Path) -> bool:
     f = data / "dataset.json"
     return f.exists() and json.loads(f.read_text()).get("complete") is True
+
+
+def sensor_missing(data: Path) -> bool:
+    """Frames generated (complete) without the sensor's depth: --sensor cannot read them."""
+    if not complete(data):
+        return False
+    sensor = json.loads((data / "dataset.json").read_text()).get("config", {}).get("sensor") or {}
+    return sensor.get("kind", "none") == "none"
 
 
 def pct(v, digits: int = 1) -> str:
@@ -260,7 +286,7 @@ def common_args(job: Job, run: Run) -> list:
     the run's seed, the plan's overrides."""
     listing = job.train_list
     return ["--config", MODEL, "--data", job.data, "--no-progress", f"seed={run.seed}", f"train.split={listing}",
-            f"segment.train.split={listing}", *job.plan.model_overrides]
+            f"segment.train.split={listing}", *job.plan.model_overrides, *run.overrides]
 
 
 def stratified_order(data: Path) -> list[str]:
@@ -334,7 +360,7 @@ def write_train_list(data: Path, path: Path) -> Path:
 # a frame predicted and scored with a mask (predict 5 to 9 s, eval 9 to 12 s) and without one (Ours-BG: predict
 # 9 s, eval under 1 s: one instance a frame, few shapes to compare). Beside other work it all takes up to 1.6x.
 PACE = {"generate": 1.42, "generate_real": 3.75, "seg_step": 0.27, "det_step": 1.35, "score_masked": 17.0,
-        "score_bg": 10.0}
+        "score_bg": 10.0, "sensor": 1.9}
 REAL_CAMERAS = 1  # fitness_real.py's cameras a model: every model once (3 cost 40 min of scoring a day's run)
 REAL_FRAMES = 20 * REAL_CAMERAS  # its 20 models (its generation is not skipped by --data)
 DAY_BUDGET_HOURS = 2.5  # a run begins and ends in one working day: runs/ does not survive to the next
@@ -345,7 +371,10 @@ def scored_frames(plan: Plan, run: Run) -> dict[str, int]:
     """Frames a run's scorings predict (fitness_scoring.run_scorings), with and without a mask: a
     seed-0 model on the test split, its own frames and val's, the largest masked size's also on the
     real split; a second seed on the test split alone; with extra_bg the largest masked model also
-    without its mask; the snapshots on the test split."""
+    without its mask; with sensor, the largest masked model also on the test split read with the
+    sensor's depth, and the model trained on it there alone; the snapshots on the test split."""
+    if run.sensor:
+        return {"masked": TEST_FRAMES, "unmasked": 0}
     real = REAL_FRAMES if plan.real and not plan.segment_only else 0
     largest = run.n == plan.sizes[-1]
     frames = TEST_FRAMES + 2 * plan.train_frames + (real if largest and not run.bg else 0) if run.seed == 0 else TEST_FRAMES
@@ -353,6 +382,8 @@ def scored_frames(plan: Plan, run: Run) -> dict[str, int]:
     out["unmasked" if run.bg else "masked"] += frames + (0 if run.bg else len(plan.snapshots) * TEST_FRAMES)
     if plan.extra_bg and not plan.segment_only and not run.bg and run.seed == 0 and largest:
         out["unmasked"] += TEST_FRAMES
+    if plan.sensor and not plan.segment_only and not run.bg and run.seed == 0 and largest:
+        out["masked"] += TEST_FRAMES
     return out
 
 
@@ -394,7 +425,8 @@ def estimate_hours(plan: Plan, cfg, lanes: int, frames_to_generate: int) -> dict
     longest = dealt[seconds.index(max(seconds))]
     train = sum((0 if r.bg else cfg.segment.train.max_steps * PACE["seg_step"])
                 + (0 if plan.segment_only else cfg.train.max_steps * PACE["det_step"]) for r in longest)
-    hours = {"generate": (frames_to_generate * PACE["generate"] + real_generate) / 3600,
+    per_frame = PACE["generate"] + (PACE["sensor"] if plan.sensor else 0)
+    hours = {"generate": (frames_to_generate * per_frame + real_generate) / 3600,
              "train": train / 3600,  # the longest lane's
              "score": (max(seconds) - train + TEST_FRAMES * PACE["score_masked"]) / 3600}
     hours["total"] = sum(hours.values())

@@ -7,6 +7,12 @@ from pathlib import Path
 
 from fitness_plan import PAPER_TABLE1, TARGETS, Plan, pct, value_at
 
+def sized(name: str, r: dict) -> bool:
+    """A row of the sizes' series (the claim, the targets, the plots): a trained model with the
+    predicted mask on the exact depth (not Ours-BG, not one trained on the sensor's depth)."""
+    return name != "untrained" and r.get("trained_mask") != "none" and r.get("trained_depth", "exact") == "exact"
+
+
 def write_report(table: dict, work: Path, report: Path, plan: Plan) -> list[Path]:
     images = report / "images"
     images.mkdir(parents=True, exist_ok=True)
@@ -57,15 +63,15 @@ def real_gap(table: dict, test: str = "seg_test", real: str = "seg_real") -> str
     models within 10 points of mask IoU of the procedural test split's (means over its seeds). The
     masks' scores are ``test`` and ``real``'s (--segment-only's, or those of the detector's inputs)."""
     largest = max((r["frames"] for r in table.values()), default=0)
-    rows = [r for name, r in table.items() if name != "untrained" and r["frames"] == largest
-            and r.get("trained_mask") != "none" and value_at(r, real, "mask", "iou") is not None
+    rows = [r for name, r in table.items() if sized(name, r) and r["frames"] == largest
+            and value_at(r, real, "mask", "iou") is not None
             and value_at(r, test, "mask", "iou") is not None]
     if not rows:
         return "**Real models**: not scored yet (no real-model scores of the largest size: ../shared's fixtures absent, or not reached)."
     on_real = sum(value_at(r, real, "mask", "iou") for r in rows) / len(rows)
     on_test = sum(value_at(r, test, "mask", "iou") for r in rows) / len(rows)
     word = "met" if on_test - on_real <= 0.10 + 1e-9 else "not met"
-    return (f"**Real models** ({largest} frames, mean of {len(rows)} seeds): mask IoU {pct(on_real)} on the 20 "
+    return (f"**Real models** ({largest} frames, mean of {len(rows)} seed{'s' * (len(rows) != 1)}): mask IoU {pct(on_real)} on the 20 "
             f"PartNet-Mobility models against {pct(on_test)} on the procedural test split, "
             f"{100 * (on_real - on_test):+.1f} points (target: within 10): **{word}**.")
 
@@ -108,13 +114,14 @@ def tables(table: dict, md: Path, plot: Path, sheet: Path, curve: Path | None, p
             "| State | OE | MD | type accuracy | test mAP@50, this model without its mask (extra) | own training frames mAP@50 "
             "| mask IoU | detector steps | training wall time |")
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    exact = {name: r for name, r in table.items() if r.get("trained_depth", "exact") == "exact"}
     lines += [_row(name + (" (Ours-BG: trained and tested without a mask)" if r.get("trained_mask") == "none" else ""),
-                   r) for name, r in table.items()]
+                   r) for name, r in exact.items()]
     for name, ref in PAPER_TABLE1.items():
         lines.append(f"| paper Table 1, {name} (reference only) | 20,000 | – | – | – | – | – | {pct(ref['fscore@80'])} "
                      f"| {pct(ref['cd@5'])} | {pct(ref['iou@25'])} | – | – | – | – | – | – | – | – | – |")
-    body = "\n".join([*lines, "", *decomposition_lines(table), "", real_gap(table, "test", "real"), "",
-                      *verdict(table), *curve_lines(table, plan)])
+    body = "\n".join([*lines, "", *decomposition_lines(exact), "", real_gap(table, "test", "real"), "",
+                      *verdict(table), *curve_lines(exact, plan), *sensor_lines(table)])
     # each picture once it is drawn: the plot with a trained model's end scores, the sheet at the run's end
     pictures = [("test mAP against training frames", plot), ("predictions", sheet)]
     pictures += [("test mAP against detector steps", curve)] if curve else []
@@ -181,12 +188,37 @@ def decomposition_lines(table: dict) -> list[str]:
     return lines
 
 
+def sensor_lines(table: dict) -> list[str]:
+    """--sensor's rows: each model on the test split as it was trained (exact or sensor depth) and the
+    exact-depth models also on the sensor's depth (the gap), with the predicted mask, percent at @50."""
+    cells = [(name, r.get("trained_depth", "exact"), "test" if r.get("trained_depth", "exact") == "exact" else None)
+             for name, r in table.items() if "test_sensor" in r]
+    if not cells:
+        return []
+    head = ("| model | trained on | tested on | part mAP@50 | class-agnostic | category accuracy | shape CD@5% "
+            "| mask IoU | instances a frame (predicted / true) |")
+    lines = ["", "Sensor depth (`--sensor`; docs/SENSOR.md: the D435 at 424x240, re-projected into the colour "
+                 "camera): the test split, the predicted mask, percent at @50.", "", head,
+             "|" + "---|" * (head.count("|") - 1)]
+    for name, trained, exact in cells:
+        for label, tested in ((exact, "exact"), ("test_sensor", "sensor")):
+            m = table[name].get(label) if label else None
+            if m is None:
+                continue
+            g = m.get("grouping") or {}
+            inst = f"{g['pred_instances_per_frame']:.1f} / {g['gt_instances_per_frame']:.1f}" if g.get("frames") else "–"
+            lines.append(f"| {name} | {trained} | {tested} | {pct(value_at(m, 'part_map', '@50'), 2)} "
+                         f"| {pct(value_at(m, 'part_map_agnostic', '@50'), 2)} | {pct(value_at(m, 'category_accuracy', '@50'))} "
+                         f"| {pct(value_at(m, 'shape_map', 'cd@5'))} | {pct(value_at(m, 'mask', 'iou'))} | {inst} |")
+    return lines
+
+
 def by_size(table: dict, get) -> dict[int, list[float]]:
     """Each training size's values of ``get`` over its seeds (the trained rows scored so far, Ours-BG
     apart), sizes in order."""
     sizes: dict[int, list[float]] = {}
     for name, r in table.items():
-        if name != "untrained" and r.get("trained_mask") != "none" and get(r) is not None:
+        if sized(name, r) and get(r) is not None:
             sizes.setdefault(r["frames"], []).append(get(r))
     return dict(sorted(sizes.items()))
 
@@ -227,7 +259,7 @@ def verdict(table: dict, get=_test_map, what: str = "test part mAP@50", with_tar
 
 def targets(table: dict, n: int) -> str:
     """The issue's targets against every seed of the ``n``-frame run."""
-    rows = [r for name, r in table.items() if name != "untrained" and r.get("trained_mask") != "none" and r["frames"] == n]
+    rows = [r for name, r in table.items() if sized(name, r) and r["frames"] == n]
     reached = {k: [value_at(r, "test", *path) for r in rows] for k, (path, _) in TARGETS.items()}
     met = all(v is not None and v >= TARGETS[k][1] for k, vs in reached.items() for v in vs)
     cells = [f"{k} ≥ {100 * TARGETS[k][1]:.0f}% (reached {', '.join(pct(v, 2) + '%' for v in vs)})"
@@ -301,7 +333,7 @@ def plot_curve(table: dict, out: Path, plan: Plan) -> None:
         for k in points:
             step = at_snapshot(table, k) if k in plan.snapshots else table
             vs = [100 * _test_map(r) for name, r in step.items()
-                  if name != "untrained" and r.get("trained_mask") != "none" and r["frames"] == n and _test_map(r) is not None]
+                  if sized(name, r) and r["frames"] == n and _test_map(r) is not None]
             if vs:
                 xs.append(k)
                 means.append(sum(vs) / len(vs))

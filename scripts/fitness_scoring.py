@@ -17,8 +17,9 @@ def scores_so_far(plan: Plan, work: Path, runs: list[Run]) -> dict:
 
     cfg = load_ref_config(MODEL, plan.model_overrides)
     table = {}
-    for name, n, bg in [("untrained", 0, False), *((r.name, r.n, r.bg) for r in runs)]:
-        row = {"frames": n, "trained_mask": "none" if bg else "predicted"}
+    for name, n, bg, sensor in [("untrained", 0, False, False), *((r.name, r.n, r.bg, r.sensor) for r in runs)]:
+        described = row_of(n, bg, sensor)
+        row = dict(described)
         for label in SEG_SCORES if plan.segment_only else SCORES:
             if metrics_path(work, name, label).exists():
                 row[label] = json.loads(metrics_path(work, name, label).read_text())
@@ -28,31 +29,38 @@ def scores_so_far(plan: Plan, work: Path, runs: list[Run]) -> dict:
                 row.setdefault("curve", {})[str(k)] = json.loads(done.read_text())
         if name != "untrained" and finished(plan.trained(work, name), plan.budget(cfg)):
             row.update(training_stats(plan.trained(work, name)))
-        if len(row) > 2:
+        if len(row) > len(described):
             table[name] = row
     return table
 
 
-def run_scorings(job: Job, n: int, bg: bool = False, extras: bool = True) -> tuple[Scoring, ...]:
+def row_of(n: int, bg: bool, sensor: bool) -> dict:
+    """A table row's description: its training frames, the mask it was trained on, and the depth where
+    not the exact one (``trained_depth``: a row without it trained on the exact depth, as before --sensor)."""
+    return {"frames": n, "trained_mask": "none" if bg else "predicted", **({"trained_depth": "sensor"} if sensor else {})}
+
+
+def run_scorings(job: Job, run: Run | None) -> tuple[Scoring, ...]:
     """What a model is scored on: the test split with the predicted mask (with --extra-bg, the
-    largest size's also with none), its own first frames (of the stratified list) and val.txt's
-    (seen models, unseen views; where the dataset has them), and for the largest size the
-    real-model split. Ours-BG (``bg``): the same without a mask, less the real split (the masked
-    detector answers for real models; without a mask its frames would cost 9 minutes of a lane).
-    Without ``extras`` (the untrained model, a second seed: what they are there for is the test
-    split), the test split alone."""
+    largest size's also with none; with --sensor, also read with the sensor's depth), its own first
+    frames (of the stratified list) and val.txt's (seen models, unseen views; where the dataset has
+    them), and for the largest size the real-model split. Ours-BG: the same without a mask, less the
+    real split (the masked detector answers for real models; without a mask its frames would cost 9
+    minutes of a lane). The untrained model (``run`` None) and a second seed: the test split alone,
+    what they are there for; the model trained on sensor depth: the test split with it."""
     plan = job.plan
-    own = min(plan.train_frames, n) if n else plan.train_frames
-    mask = "none" if bg else "predicted"
-    if not extras:
+    if run is not None and run.sensor:
+        return (Scoring("test_sensor", "test", "predicted", depth="sensor"),)
+    mask = "none" if run is not None and run.bg else "predicted"
+    if run is None or run.seed:
         return (Scoring("test", "test", mask),)
-    largest = n == plan.sizes[-1]
-    tests = (Scoring("test", "test", mask),) + ((Scoring("test_bg", "test", "none"),)
-                                                if plan.extra_bg and largest and not bg else ())
+    largest = run.n == plan.sizes[-1] and not run.bg
+    tests = (Scoring("test", "test", mask),) + ((Scoring("test_bg", "test", "none"),) if plan.extra_bg and largest else ())
+    tests += (Scoring("test_sensor", "test", mask, depth="sensor"),) if plan.sensor and largest else ()
     val = (job.data / "val.txt").is_file() and (job.data / "val.txt").read_text().strip()
-    return (*tests, Scoring("train", str(job.train_list), mask, own),
+    return (*tests, Scoring("train", str(job.train_list), mask, min(plan.train_frames, run.n)),
             *((Scoring("val", "val", mask, plan.train_frames),) if val else ()),
-            *(real_scoring(job, "real", mask) if largest and not bg else ()))
+            *(real_scoring(job, "real", mask) if largest else ()))
 
 
 def real_scoring(job: Job, label: str, mask: str) -> tuple[Scoring, ...]:
@@ -61,17 +69,19 @@ def real_scoring(job: Job, label: str, mask: str) -> tuple[Scoring, ...]:
     return (Scoring(label, str(listing), mask, data=str(real_data(job))),) if listing.exists() else ()
 
 
-def score_run(job: Job, name: str, n: int, seg: Path, bg: bool = False, extras: bool = True) -> dict:
-    """A run's scores (``run_scorings``), and with --snapshots the test split's at each snapshot."""
-    row = {"frames": n, "trained_mask": "none" if bg else "predicted"}
-    scorings = run_scorings(job, n, bg, extras)
+def score_run(job: Job, run: Run | None, seg: Path) -> dict:
+    """A run's scores (``run_scorings``; ``run`` None: the untrained model's), and with --snapshots
+    the test split's at each snapshot."""
+    name, n, bg = ("untrained", 0, False) if run is None else (run.name, run.n, run.bg)
+    row = row_of(n, bg, run is not None and run.sensor)
+    scorings = run_scorings(job, run)
     for label in set(SCORES) - {sc.label for sc in scorings}:
         job.steps.run(f"eval-{name}-{label}", [])  # not scored: the progress bar counts it
     for sc in scorings:
         done = metrics_path(job.work, name, sc.label)
         job.steps.run(f"eval-{name}-{sc.label}", predict_and_eval(job, name, sc, seg), done)
         row[sc.label] = json.loads(done.read_text())
-    for k in job.plan.snapshots if n and not bg else ():
+    for k in job.plan.snapshots if n and not bg and "trained_depth" not in row else ():
         scored = score_snapshot(job, name, k, seg)
         if scored:
             row.setdefault("curve", {})[str(k)] = scored
@@ -118,9 +128,10 @@ def predict_and_eval(job: Job, name: str, sc: Scoring, seg: Path) -> list[list]:
     seg_args = ["--seg-checkpoint", seg] if sc.mask == "predicted" else []
     from refmodel.predict import DONE_FILE
 
+    depth = [f"data.depth={sc.depth}"] if sc.depth != "exact" else []
     predict = [["refmodel", "predict", *model, *seg_args,
                 "--mask", sc.mask, "--data", data, "--split", split, "--out", pred, "--no-progress", *some,
-                *job.plan.predict_overrides]]
+                *job.plan.predict_overrides, *depth]]
     # a run stopped in eval goes on with eval: its predictions are all there
     return ([] if (pred / DONE_FILE).is_file() else predict) + [
         ["refmodel", "eval", "--data", data, "--pred", pred, "--split", split, "--out", ev, "--name",

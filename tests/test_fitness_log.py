@@ -129,7 +129,7 @@ def test_the_learning_curve_reads_each_snapshots_test_scores_and_judges_the_clai
     assert "**holds**" in fitness_report.verdict(table)[0]
     fitness_report.plot_curve(table, tmp_path / "curve.png", plan)
     assert (tmp_path / "curve.png").stat().st_size > 10_000
-    assert fitness_plan.score_labels(plan) == ("test", "test_bg", "train", "val", "real", "test-25", "test-50")
+    assert fitness_plan.score_labels(plan) == ("test", "test_bg", "train", "val", "real", "test_sensor", "test-25", "test-50")
 
 
 def test_a_report_under_way_links_each_picture_once_it_is_drawn(tmp_path):
@@ -256,3 +256,26 @@ def test_a_scoring_stopped_in_eval_goes_on_with_eval_alone(tmp_path):
     (pred / "predicted.json").write_text("{}")
     again = fitness_scoring.predict_and_eval(job, "n2", sc, tmp_path / "seg.pt")
     assert [c[:2] for c in again] == [["refmodel", "eval"]] and again[0] == first[1]
+
+
+def test_sensor_adds_a_model_trained_on_it_and_a_score_and_refuses_frames_without_it(tmp_path, tiny_dataset):
+    import subprocess
+
+    plan = fitness_plan.Plan.full()
+    plan.sensor = True
+    assert [r.name for r in plan.runs()][-2:] == ["n480-bg", "n480-sensor"]
+    sensor = plan.runs()[-1]
+    assert sensor.overrides == ["data.depth=sensor"] and fitness_plan.Run(480, bg=True).overrides == ["data.mask=none"]
+    # its score: the test split read with the sensor's depth; the largest exact model gets that score too
+    assert fitness_plan.scored_frames(plan, sensor) == {"masked": fitness_plan.TEST_FRAMES, "unmasked": 0}
+    plain = fitness_plan.Plan.full()
+    largest = fitness_plan.Run(480)
+    gap = fitness_plan.scored_frames(plan, largest)["masked"] - fitness_plan.scored_frames(plain, largest)["masked"]
+    assert gap == fitness_plan.TEST_FRAMES
+    # frames generated without the sensor cannot be read with it: one line, exit 2, nothing written
+    assert fitness_plan.sensor_missing(tiny_dataset) and not fitness_plan.sensor_missing(tmp_path / "none")
+    work = tmp_path / "w"
+    r = subprocess.run([sys.executable, str(REPO / "scripts" / "fitness.py"), "--work", str(work), "--data",
+                        str(tiny_dataset), "--sensor", "--no-progress"], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr[-2000:]
+    assert "has no sensor depth" in r.stderr and "sensor.kind=stereo" in r.stderr and not work.exists()

@@ -90,6 +90,29 @@ def test_config_errors_name_the_key():
         load_ref_config(TINY, ["train.max_steps=[1,"])
 
 
+def test_loss_weights_scale_their_terms_in_the_total_and_the_log_keeps_them_unweighted(tiny_dataset, tiny_cfg):
+    from refmodel.criterion import Criterion
+    from refmodel.data import FrameDataset, collate
+    from refmodel.model import PartDetector
+
+    batch = collate([FrameDataset(tiny_dataset, "train", tiny_cfg, train=True)[i] for i in range(2)])
+    torch.manual_seed(0)
+    model = PartDetector(tiny_cfg.model).eval()
+    with torch.no_grad():
+        out = model(batch["xyz"], batch["features"], refine_all=True)
+    results = {}
+    for weights in ({}, {"category": 5.0, "rotation": 0.0}):
+        torch.manual_seed(1)  # the shape decoder's point draw
+        total, terms = Criterion(load_ref_config(TINY, [f"loss.weights={json.dumps(weights)}"]))(model, out, batch)
+        results[json.dumps(weights)] = (float(total.detach()), terms)
+    (plain, t0), (weighted, t1) = results.values()
+    assert t0 == {**t1, "total": t0["total"]}  # every logged term the same, unweighted
+    assert t0["category"] > 0.1 and t0["rotation"] > 0.01
+    assert weighted == pytest.approx(plain + 4 * t0["category"] - t0["rotation"], rel=1e-5)
+    with pytest.raises(ConfigError, match="categry"):
+        load_ref_config(TINY, ["loss.weights={categry: 5}"])
+
+
 def test_warm_up_in_steps_holds_whatever_the_number_of_frames():
     from refmodel.train import Schedule
 

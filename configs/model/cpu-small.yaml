@@ -4,18 +4,19 @@
 name: cpu-small
 seed: 0
 data:
-  points: 4096             # N_P (paper 32768): the frames are 320 x 180, ~50k valid pixels
+  points: 2048             # N_P (paper 32768): the frames are 320 x 180, ~50k valid pixels; half of 4,096 reaches
+                           # the same loss in 0.46 of the step and scores no worse (docs/REFMODEL.md, issue 44)
   mask: predicted          # the segmentation model below; none: Ours-BG; gt: the upper bound
   occupancy_points: 64      # a part's occupancy samples a step: 64 learn as fast as 128 (benchmarks learning)
   shape_points: 256
   workers: 1               # one loader process: decoding and augmenting overlap the model step
 model:
-  preenc_points: 512       # N_P' (paper 2048): the set abstraction's MLP over 512 x 32 neighbours is a third of the step
+  preenc_points: 256       # N_P' (paper 2048): the set abstraction's MLP over its centres x neighbours was a third of the step
   preenc_nsample: 16        # neighbours of the first set abstraction: 0.82 of the step for 32, the same loss a step
   enc_dim: 96
   enc_ffn: 96
   enc_layers: 3
-  interim_points: 256
+  interim_points: 128
   interim_nsample: 16
   dec_dim: 96
   dec_ffn: 96
