@@ -17,6 +17,8 @@ does, without a Python start per step), each step's output in WORK/logs/:
    and the largest size's Ours-BG (trained and tested without a mask, ``n480-bg``) beside them;
    with ``--snapshots 6000,12000``, also the checkpoints those steps of its schedule kept
    (``train.snapshots``) on the test split: a learning curve, with its own plot;
+   with ``--sensor`` (frames generated with the sensor's depth too), the largest size also on the
+   test split read with it, and ``n480-sensor``, trained and scored on it;
 4. WORK/fitness.json, REPORT/FITNESS.md's tables and the claim's verdict (test part mAP@50
    rises with the frames, each step more than the seeds' spread), REPORT/images/fitness.png
    (test part mAP@50 and shape mAP against the number of training frames) and the predictions

@@ -40,7 +40,7 @@ def train_lane(job: Job, runs: list[Run]) -> dict[str, dict]:
     for k in job.plan.snapshots:
         for run in runs:
             train_to(job, run, pause_at=k)
-            if not run.bg:  # the curve is of the masked models
+            if not (run.bg or run.sensor):  # the curve is of the masked models on the exact depth
                 score_snapshot(job, run.name, k, job.run_dir(run.name) / "seg" / "checkpoint.pt", counted=False)
     return {run.name: train_and_score(job, run) for run in runs}
 

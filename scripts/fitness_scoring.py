@@ -23,7 +23,7 @@ def scores_so_far(plan: Plan, work: Path, runs: list[Run]) -> dict:
         for label in SEG_SCORES if plan.segment_only else SCORES:
             if metrics_path(work, name, label).exists():
                 row[label] = json.loads(metrics_path(work, name, label).read_text())
-        for k in plan.snapshots if n else ():
+        for k in plan.snapshots if n and not sensor else ():
             done = metrics_path(work, name, Scoring.snapshot(k).label)
             if done.exists():
                 row.setdefault("curve", {})[str(k)] = json.loads(done.read_text())
