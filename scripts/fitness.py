@@ -39,7 +39,7 @@ import sys
 from pathlib import Path
 
 from fitness_lanes import generate_and_train, status, train_lane
-from fitness_plan import (DATA, DAY_BUDGET_HOURS, MODEL, REPO, SCORES, SENSOR_DATA, Job, Plan, Run, Steps, complete,
+from fitness_plan import (DATA, DAY_BUDGET_HOURS, MODEL, REPO, SCORES, Job, Plan, Run, Steps, complete,
                           estimate_hours, sensor_missing)
 from fitness_report import write_report
 from fitness_scoring import score_masks, score_run, scores_so_far
@@ -117,7 +117,7 @@ def plan_of(a: argparse.Namespace) -> Plan:
     plan.real = plan.real and not a.no_real
     if a.sensor and not a.segment_only:
         plan.sensor = True
-        plan.data_overrides += SENSOR_DATA if not a.tiny else [*SENSOR_DATA[:1], "sensor.resolution=[106,60]"]
+        plan.data_overrides += plan.sensor_data
     if a.own_frames is not None:
         plan.train_frames = a.own_frames
     if a.steps is not None:
@@ -146,7 +146,7 @@ def main(argv=None) -> int:
                              f"detector's budget ({budget} steps), whose last checkpoint is scored anyway")
     if plan.sensor and sensor_missing(data):
         print(f"fitness: --sensor: {data / 'dataset.json'} has no sensor depth (config sensor.kind is none): "
-              f"--data a dataset generated with {' '.join(SENSOR_DATA)}, or a new --work", file=sys.stderr)
+              f"--data a dataset generated with {' '.join(plan.sensor_data)}, or a new --work", file=sys.stderr)
         raise SystemExit(2)
     if not (a.status or a.report_only or a.only):
         over_budget(a, plan, data)

@@ -92,6 +92,7 @@ class Plan:
     real_overrides: list[str] = field(default_factory=list)  # its data overrides beside data_overrides
     real_models: int | None = None  # the first N fixtures only (None: all 20)
     sensor: bool = False  # frames with sensor depth: the largest size also scored on it, and one trained on it
+    sensor_data: list[str] = field(default_factory=lambda: list(SENSOR_DATA))  # the frames' overrides with it
 
     def runs(self) -> list[Run]:
         """Every size's seeds, the sizes in order, then the largest size's Ours-BG (with ``bg``) and
@@ -126,7 +127,7 @@ class Plan:
         tiny_frames = ["camera.width=96", "camera.height=54", "render.samples=1", "render.denoise=false",
                        "shape.resolution=32", "shape.occupancy_points=2000", "lighting.pool.trainval=2",
                        "lighting.pool.test=2", "lighting.resolution=[16,32]", "visibility.min_pixels=4"]
-        return cls([2, 4], train_frames=2, vis_frames=1, real_overrides=["camera.per_scene=1", *tiny_frames], real_models=2,
+        return cls([2, 4], train_frames=2, vis_frames=1, sensor_data=[SENSOR_DATA[0], "sensor.resolution=[106,60]"], real_overrides=["camera.per_scene=1", *tiny_frames], real_models=2,
                    data_overrides=["splits.trainval.scenes=2", "splits.test.scenes=1", "camera.per_scene=2",
                                    "assets.procedural.per_category=3", *tiny_frames],
                    model_overrides=["train.max_steps=3", "train.log_every=1", "segment.train.max_steps=3",
