@@ -36,17 +36,15 @@ def main(argv=None) -> int:
 
 
 # docs/SENSOR.md's rows: (what the row is, its overrides on top of the sensor defaults)
-_FIRST = ["sensor.dot_size=1", "sensor.dot_density=0.1", "sensor.projector_power=50", "sensor.ambient=0.3",
-          "sensor.bounces=2"]
-SWEEP = [("4 samples, 1-pixel dots at 10%, lamp 50 W, ambient 0.3, 2 bounces", _FIRST),
-         ("64 samples, same", [*_FIRST, "sensor.samples=64"]),
-         ("4 samples, 1-pixel dots at 10%, lamp 300 W, ambient 0.1, direct light only",
-          ["sensor.dot_size=1", "sensor.dot_density=0.1"]),
-         ("4 samples, 2-pixel dots at 30%, same", ["sensor.dot_size=2", "sensor.dot_density=0.3"]),
-         ("8 samples, 2-pixel dots at 30%", ["sensor.dot_size=2", "sensor.dot_density=0.3", "sensor.samples=8"]),
-         ("4 samples, 1.5-pixel dots at 40% (the default)", []),
-         ("the default, denoised", ["sensor.denoise=true"]),
-         ("the default at 8 samples", ["sensor.samples=8"])]
+SWEEP = [("projector pass 1 sample, ambient pass 1 sample at half the resolution (the default)", []),
+         ("projector pass 4 samples", ["sensor.samples=4"]),
+         ("ambient pass at the full resolution", ["sensor.ambient_scale=1"]),
+         ("no ambient light (no ambient pass)", ["sensor.ambient=0"]),
+         ("ambient light 0.3", ["sensor.ambient=0.3"]),
+         ("1-pixel dots at 10%", ["sensor.dot_size=1", "sensor.dot_density=0.1"]),
+         ("2-pixel dots at 30%", ["sensor.dot_size=2", "sensor.dot_density=0.3"]),
+         ("2 bounces", ["sensor.bounces=2"]),
+         ("denoised", ["sensor.denoise=true"])]
 
 
 def _generate(config, over: list[str], scenes: int, tmp: Path, warm: bool = True):

@@ -6,9 +6,12 @@ to the colour camera's left (-x, OpenCV camera frame), the right one ``baseline`
 the left one, and the projector between them; the three face where the colour camera faces.
 
 The rendering and matching defaults of ``SensorConfig`` were chosen by measurement on the
-fitness frames (docs/SENSOR.md): 4 samples of direct light only (no bounces) under a 1.5-pixel
-dot pattern at 40% fill give SGBM 87% valid pixels at 0.2 px median disparity error; denoising
-smears the dots (they are light, not albedo, so the denoiser's guides do not keep them). The
+fitness frames (docs/SENSOR.md): direct light only (no bounces) under a 1.5-pixel dot pattern at
+40% fill gives SGBM 87% valid pixels at 0.2 px median disparity error; denoising smears the dots
+(they are light, not albedo, so the denoiser's guides do not keep them). The projector and the
+dimmed ambient light are rendered apart: in one render, Cycles picks one light a sample, and a
+sample that picks the room's lamp leaves its pixel's dot out, so one render needed 4 samples; the
+projector alone needs 1, and the ambient light, smooth, half the resolution. The
 stage that uses them is ``datagen/sensor``; this module is data, at the bottom, so that the
 config and scene.json can hold it.
 """
@@ -105,7 +108,10 @@ class SensorConfig(BaseModel):
     resolution: Optional[tuple[int, int]] = Field(None, description=(
         "the infrared views' [width, height]; unset: the preset's (D415 1280x720, D435 848x480), the field "
         "of view kept"))
-    samples: int = Field(4, ge=1, le=65536, description="Cycles samples of an infrared view")
+    samples: int = Field(1, ge=1, le=65536, description="Cycles samples of an infrared view's projector pass")
+    ambient_samples: int = Field(1, ge=1, le=65536, description="Cycles samples of an infrared view's ambient pass")
+    ambient_scale: float = Field(0.5, gt=0.0, le=1.0, description=(
+        "the ambient pass's resolution, a fraction of the imagers' (it is smooth: upsampled and added)"))
     denoise: bool = Field(False, description="denoise the infrared views (smears the projected dots)")
     bounces: int = Field(0, ge=0, le=128, description="light bounces in the infrared views (0: direct light only)")
     ambient: float = Field(0.1, ge=0.0, le=100.0, description="the scene's own lights in the infrared views, scaled")

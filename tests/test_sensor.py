@@ -96,6 +96,29 @@ def test_the_pattern_and_the_imagers_are_fixed_by_the_config():
     assert np.allclose(projector[:3, 3], [-0.015 + 0.025, 0, 0])
 
 
+@pytest.mark.parametrize("resolution", [(848, 480), (213, 121)])
+def test_the_ambient_pass_upsampled_lands_on_the_pixels_of_the_full_view(resolution):
+    """The ambient pass is rendered by a smaller camera and upsampled: a plane's x (linear in the
+    pixel column) seen by the small camera and upsampled is what the full camera sees, away from
+    the border pixels bilinear clamps, whether or not the scale divides the size."""
+    from datagen.scene.spec import CameraSpec
+    from datagen.sensors import SensorConfig
+    from datagen.sensor.views import ambient_camera, imager_cameras, upsampled
+
+    cfg = SensorConfig(kind="stereo", resolution=resolution)
+    cam = CameraSpec("00", np.eye(4).tolist(), [[300.0, 0, 319.5], [0, 300.0, 179.5], [0, 0, 1]], 640, 360, seed=7)
+    left = imager_cameras(cfg, cam)[0][0]
+    small = ambient_camera(left, cfg.ambient_scale)
+    assert (small.width, small.height) == (round(left.width / 2), round(left.height / 2))
+
+    def plane_x(c):  # world x of a plane 2 m ahead at each pixel centre, and y likewise
+        K = np.asarray(c.K)
+        u, v = np.meshgrid(np.arange(c.width), np.arange(c.height))
+        return np.stack([(u - K[0, 2]) / K[0, 0] * 2.0, (v - K[1, 2]) / K[1, 1] * 2.0]).astype(np.float32)
+
+    up = np.stack([upsampled(a, (left.height, left.width)) for a in plane_x(small)])
+    assert np.abs(up - plane_x(left))[:, 2:-2, 2:-2].max() < 1e-4
+
 # ---- refusals ----------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("over, key", [

@@ -30,7 +30,7 @@ from ..mesh import uv_mapped
 from ..scene.posed import placed_meshes, room_mesh
 from ..scene.spec import CameraSpec, SceneSpec
 from .denoise import denoise
-from ..sensor.views import InfraredSettings
+from ..sensor.views import InfraredSettings, ambient_camera, upsampled
 from .infrared import InfraredViews
 from .materials import build_material, is_glass
 from ..assets.textures import MaterialSpec
@@ -313,15 +313,22 @@ class BlenderSession:
     def render_infrared(self, cams: list[CameraSpec], world_from_projector: np.ndarray) -> tuple[list, list]:
         """The linear infrared images (HxW float32) of the imagers ``cams`` under the projector at
         ``world_from_projector`` (OpenCV axes), and where each hit a surface (HxW bool: elsewhere
-        nothing returns the projector's light); the caller times the sensor stage as a whole."""
+        nothing returns the projector's light); the caller times the sensor stage as a whole.
+        Each image is the projector's pass plus the ambient pass upsampled (``InfraredViews``)."""
         if self.views is None:
             raise RuntimeError("render_infrared: the session was made without infrared settings")
         images, hits = [], []
-        with self.views.lit(world_from_projector):
+        with self.views.projected(world_from_projector):
             for cam in cams:
                 ch, _ = self._render_channels(cam)
                 images.append(ch[COMBINED][..., :3].mean(axis=-1).astype(np.float32))
                 hits.append(ch[DEPTH] < 1e9)
+        if self.views.settings.ambient > 0:
+            with self.views.ambient():
+                for k, cam in enumerate(cams):
+                    ch, _ = self._render_channels(ambient_camera(cam, self.views.settings.ambient_scale))
+                    ambient = ch[COMBINED][..., :3].mean(axis=-1).astype(np.float32)
+                    images[k] = images[k] + upsampled(ambient, images[k].shape)
         return images, hits
 
     def _render_channels(self, cam: CameraSpec) -> tuple[dict, float]:

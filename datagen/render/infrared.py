@@ -2,8 +2,11 @@
 ambient light, rendered from each imager with the sensor's own Cycles settings.
 
 ``InfraredViews`` adds the projector to a built scene (hidden from the colour renders) and,
-around each pair of infrared renders, swaps the scene's lighting and sampling for the sensor's
-and puts them back exactly, so the colour frames do not depend on whether a sensor is on.
+around each pass of infrared renders, swaps the scene's lighting and sampling for the sensor's
+and puts them back exactly, so the colour frames do not depend on whether a sensor is on. An
+infrared view is two passes added: the projector alone, then the dimmed ambient light alone (at
+a fraction of the resolution: it is smooth). In one render, Cycles picks one light a sample, and
+a sample that picks the room's lamp leaves its pixel without its dot.
 """
 from __future__ import annotations
 
@@ -45,10 +48,21 @@ class InfraredViews:
         bpy.context.scene.collection.objects.link(self.projector)
 
     @contextmanager
-    def lit(self, world_from_projector: np.ndarray):
-        """The scene as the imagers see it, for the renders inside the block."""
+    def projected(self, world_from_projector: np.ndarray):
+        """The projector's light alone, at ``world_from_projector`` (OpenCV axes), for the renders
+        inside the block: the scene's own lights off, so that every sample sees the dots."""
+        with self._lighting(self.settings.samples, 0.0, world_from_projector):
+            yield
+
+    @contextmanager
+    def ambient(self):
+        """The scene's own lights dimmed by ``settings.ambient``, the projector off."""
+        with self._lighting(self.settings.ambient_samples, self.settings.ambient, None):
+            yield
+
+    @contextmanager
+    def _lighting(self, samples: int, ambient: float, world_from_projector: np.ndarray | None):
         st = self.settings
-        samples, denoise, bounces, ambient = st.samples, st.denoise, st.bounces, st.ambient
         scene = bpy.context.scene
         c = scene.cycles
         saved = {k: getattr(c, k) for k in ("samples", "use_adaptive_sampling", "use_denoising", "max_bounces")}
@@ -56,13 +70,14 @@ class InfraredViews:
         strength = bg.inputs["Strength"].default_value if bg is not None else None
         lamps = [(ob, ob.data.energy) for ob in scene.objects if ob.type == "LIGHT" and ob is not self.projector]
         try:
-            c.samples, c.use_adaptive_sampling, c.use_denoising, c.max_bounces = samples, False, denoise, bounces
+            c.samples, c.use_adaptive_sampling, c.use_denoising, c.max_bounces = samples, False, st.denoise, st.bounces
             if bg is not None:
                 bg.inputs["Strength"].default_value = strength * ambient
             for ob, energy in lamps:
                 ob.data.energy = energy * ambient
-            self.projector.matrix_world = blender_matrix(BLENDER_FROM_WORLD @ world_from_projector @ CV_FROM_GL)
-            self.projector.hide_render = False
+            if world_from_projector is not None:
+                self.projector.matrix_world = blender_matrix(BLENDER_FROM_WORLD @ world_from_projector @ CV_FROM_GL)
+                self.projector.hide_render = False
             yield
         finally:
             self.projector.hide_render = True

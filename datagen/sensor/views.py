@@ -8,7 +8,7 @@ import numpy as np
 
 from ..scene.spec import CameraSpec
 from ..sensors import SensorConfig
-from .stereo import MatchSettings, dot_pattern, sensor_depth
+from .stereo import MatchSettings, cv2_module, dot_pattern, sensor_depth
 
 PATTERN_SEED = 0  # one physical projector: the same dots in every frame of every dataset
 SEED_SPAN = 2**31 - 1  # Cycles' seed is a 32-bit int
@@ -22,10 +22,12 @@ class InfraredSettings:
     tan_half: tuple[float, float]  # tangents of the projector's half fields of view (x, y): the image's edges
     spot_size: float  # the lamp's cone, radians
     power: float  # the lamp's watts
-    samples: int
+    samples: int  # of the projector's pass
     denoise: bool
     bounces: int
-    ambient: float  # the scene's own lights, scaled
+    ambient: float  # the scene's own lights, scaled (0: no ambient pass)
+    ambient_samples: int
+    ambient_scale: float  # the ambient pass's resolution, a fraction of the imagers'
 
 
 def infrared_settings(cfg: SensorConfig) -> InfraredSettings:
@@ -33,7 +35,8 @@ def infrared_settings(cfg: SensorConfig) -> InfraredSettings:
     w, h = max(1, round(rig.width / cfg.dot_size)), max(1, round(rig.height / cfg.dot_size))
     return InfraredSettings(dot_pattern(w, h, cfg.dot_density, PATTERN_SEED),
                             (rig.width / 2 / rig.fx, rig.height / 2 / rig.fx), rig.spot_size(), cfg.projector_power,
-                            cfg.samples, cfg.denoise, cfg.bounces, cfg.ambient)
+                            cfg.samples, cfg.denoise, cfg.bounces, cfg.ambient, cfg.ambient_samples,
+                            cfg.ambient_scale)
 
 
 def imager_cameras(cfg: SensorConfig, cam: CameraSpec) -> tuple[list[CameraSpec], np.ndarray]:
@@ -46,6 +49,23 @@ def imager_cameras(cfg: SensorConfig, cam: CameraSpec) -> tuple[list[CameraSpec]
                        rig.width, rig.height, (int(cam.seed) + 1 + k) % SEED_SPAN)
             for k, side in enumerate(("left", "right"))]
     return cams, rig.world_from(W, rig.projector_offset())
+
+
+def ambient_camera(cam: CameraSpec, scale: float) -> CameraSpec:
+    """``cam`` at ``scale`` of its resolution, the same field of view: pixel edges kept, so that
+    ``upsampled`` puts each of its pixels back where it was."""
+    w, h = max(1, round(cam.width * scale)), max(1, round(cam.height * scale))
+    sx, sy = w / cam.width, h / cam.height
+    K = np.array(cam.K, float)
+    K[0, 0], K[1, 1] = K[0, 0] * sx, K[1, 1] * sy
+    K[0, 2], K[1, 2] = (K[0, 2] + 0.5) * sx - 0.5, (K[1, 2] + 0.5) * sy - 0.5
+    return CameraSpec(f"{cam.id}-ambient", cam.world_from_camera, K.tolist(), w, h, cam.seed)
+
+
+def upsampled(image: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """A render of ``ambient_camera`` at the full camera's ``shape`` (H, W), bilinear."""
+    cv2 = cv2_module()
+    return cv2.resize(image, (shape[1], shape[0]), interpolation=cv2.INTER_LINEAR)
 
 
 def frame_sensor_depth(cfg: SensorConfig, cam: CameraSpec, left: np.ndarray, right: np.ndarray,
