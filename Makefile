@@ -68,7 +68,7 @@ eval: $(STAMP)
 
 # consumer fitness (docs/FITNESS.md): generate configs/fitness.yaml, train cpu-small on 30 / 120 / 480 stratified
 # frames (a second seed and an Ours-BG model of the largest) in two lanes, score every model on unseen test models,
-# val and its own frames, the largest also on the real models; 1 h 54 min on 2 cores with its frames (estimated 1.98 h), under
+# val and its own frames, the largest also on the real models; 1 h 36 min on 2 cores with its frames beside other work (estimated 1.7 h), under
 # --budget-hours (2.5, a plan over it is refused before it starts), resumable;
 # FITNESS_ARGS=--status: where a run stands, from its files;
 # FITNESS_ARGS="--segment-only --seeds 3": the segmentation models alone, about 45 minutes with the frames

@@ -360,9 +360,11 @@ def write_train_list(data: Path, path: Path) -> Path:
 # segmentation model (300 in 77 to 83 s) and of cpu-small's detector (450 in 511 to 661 s, checkpoints included);
 # a frame predicted and scored with a mask (predict 5 to 9 s, eval 9 to 12 s) and without one (Ours-BG: predict
 # 9 s, eval under 1 s: one instance a frame, few shapes to compare). Beside other work it all takes up to 1.6x.
+# det_step: cpu-small at 2,048 points (issue 44 item 6), 450 steps in 3.8 to 6.1 min in the lanes of the run of
+# 2026-12-24 beside other work (1.35 s at 4,096 points before).
 # sensor: a frame's sensor stage at 424x240 (0.58 of the colour render, `python -m benchmarks sensor --config
 # configs/fitness.yaml`, 2026-12-24: the two-pass infrared views; 1.9 s with the one-render views before).
-PACE = {"generate": 1.42, "generate_real": 3.75, "seg_step": 0.27, "det_step": 1.35, "score_masked": 17.0,
+PACE = {"generate": 1.42, "generate_real": 3.75, "seg_step": 0.27, "det_step": 0.6, "score_masked": 17.0,
         "score_bg": 10.0, "sensor": 0.8}
 REAL_CAMERAS = 1  # fitness_real.py's cameras a model: every model once (3 cost 40 min of scoring a day's run)
 REAL_FRAMES = 20 * REAL_CAMERAS  # its 20 models (its generation is not skipped by --data)

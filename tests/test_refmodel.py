@@ -12,7 +12,7 @@ import pytest
 torch = pytest.importorskip("torch")
 
 from refmodel.boxes import corners, rotation_from_6d, rotation_to_6d  # noqa: E402
-from refmodel.config import ConfigError, load_ref_config  # noqa: E402
+from refmodel.config import LOSS_TERMS, ConfigError, load_ref_config  # noqa: E402
 from refmodel.matcher import hungarian_match, match_cost  # noqa: E402
 from refmodel.ops import ball_query, furthest_point_sample, furthest_point_sample_plain  # noqa: E402
 
@@ -107,6 +107,7 @@ def test_loss_weights_scale_their_terms_in_the_total_and_the_log_keeps_them_unwe
         results[json.dumps(weights)] = (float(total.detach()), terms)
     (plain, t0), (weighted, t1) = results.values()
     assert t0 == {**t1, "total": t0["total"]}  # every logged term the same, unweighted
+    assert {k.split("/")[-1] for k in t0} - {"total"} == set(LOSS_TERMS)  # loss.weights' names: the criterion's
     assert t0["category"] > 0.1 and t0["rotation"] > 0.01
     assert weighted == pytest.approx(plain + 4 * t0["category"] - t0["rotation"], rel=1e-5)
     with pytest.raises(ConfigError, match="categry"):
