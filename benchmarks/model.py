@@ -94,8 +94,8 @@ STAGES = ("fps", "ball query", "encoder attention", "decoder layers", "heads", "
 
 
 def stage_profile(name: str, batch: int, steps: int = 2, parts: int = 6) -> tuple[dict[str, float], float]:
-    """Seconds per step in each labelled stage (inclusive CPU time of the profiler's scopes) and
-    the whole step, on synthetic clouds."""
+    """Seconds per step in each labelled stage (inclusive CPU time of the profiler's scopes; a stage
+    the profiler never saw is left out) and the whole step, on synthetic clouds."""
     import torch
     from torch.profiler import ProfilerActivity, profile, record_function
 
@@ -123,7 +123,7 @@ def stage_profile(name: str, batch: int, steps: int = 2, parts: int = 6) -> tupl
             step()
         total = (time.perf_counter() - t) / steps
     by = {e.key: e.cpu_time_total / 1e6 / steps for e in prof.key_averages() if e.key in STAGES}
-    return {k: by.get(k, 0.0) for k in STAGES}, total
+    return {k: by[k] for k in STAGES if k in by}, total
 
 
 def loader_split(name: str, data: Path, steps: int) -> dict:
@@ -202,7 +202,7 @@ def main(argv=None) -> int:
     if a.profile:
         stages, total = stage_profile(a.profile, a.profile_batch)
         print(f"[model] {a.profile} batch {a.profile_batch}, one training step {total:.2f} s, by stage (inclusive): "
-              + ", ".join(f"{k} {v:.3f} s" for k, v in stages.items()))
+              + ", ".join(f"{k} {stages[k]:.4f} s" if k in stages else f"{k} not seen" for k in STAGES))
     if Path(a.data, "dataset.json").is_file():
         r = loader_split(a.loader_config, Path(a.data), a.loader_steps)
         print(f"[model] {a.loader_config} on {a.data}, {r['workers']} loader workers: data {r['data_s']:.3f} s + model "

@@ -50,7 +50,7 @@ def test_the_model_section_runs_at_tiny_size(tiny_dataset):
     assert "s/step" in r.stdout and "predict with QO + PF" in r.stdout and "eval:" in r.stdout
     stages = next(line for line in r.stdout.splitlines() if "by stage" in line)
     for stage in ("fps", "ball query", "encoder attention", "matcher", "shape decoder", "backward"):
-        assert f"{stage} " in stages and f"{stage} 0.000 s" not in stages, stage  # every stage measured
+        assert f"{stage} " in stages and f"{stage} not seen" not in stages, stage  # every stage in the profile
     assert "data share" in r.stdout
 
 
