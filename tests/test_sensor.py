@@ -119,6 +119,7 @@ def test_the_ambient_pass_upsampled_lands_on_the_pixels_of_the_full_view(resolut
     up = np.stack([upsampled(a, (left.height, left.width)) for a in plane_x(small)])
     assert np.abs(up - plane_x(left))[:, 2:-2, 2:-2].max() < 1e-4
 
+
 # ---- refusals ----------------------------------------------------------------------------------
 
 @pytest.mark.parametrize("over, key", [

@@ -321,14 +321,13 @@ class BlenderSession:
         with self.views.projected(world_from_projector):
             for cam in cams:
                 ch, _ = self._render_channels(cam)
-                images.append(ch[COMBINED][..., :3].mean(axis=-1).astype(np.float32))
+                images.append(_grey(ch))
                 hits.append(ch[DEPTH] < 1e9)
         if self.views.settings.ambient > 0:
             with self.views.ambient():
                 for k, cam in enumerate(cams):
                     ch, _ = self._render_channels(ambient_camera(cam, self.views.settings.ambient_scale))
-                    ambient = ch[COMBINED][..., :3].mean(axis=-1).astype(np.float32)
-                    images[k] = images[k] + upsampled(ambient, images[k].shape)
+                    images[k] = images[k] + upsampled(_grey(ch), images[k].shape)
         return images, hits
 
     def _render_channels(self, cam: CameraSpec) -> tuple[dict, float]:
@@ -357,6 +356,11 @@ class BlenderSession:
         import shutil
 
         shutil.rmtree(self.tmp, ignore_errors=True)
+
+
+def _grey(ch: dict) -> np.ndarray:
+    """An infrared render's linear intensity (HxW float32): the imagers see no colour."""
+    return ch[COMBINED][..., :3].mean(axis=-1).astype(np.float32)
 
 
 def camera_normals(ch: dict, cam: CameraSpec, hit: np.ndarray) -> np.ndarray:

@@ -33,10 +33,10 @@ class InfraredSettings:
 def infrared_settings(cfg: SensorConfig) -> InfraredSettings:
     rig = cfg.rig()
     w, h = max(1, round(rig.width / cfg.dot_size)), max(1, round(rig.height / cfg.dot_size))
-    return InfraredSettings(dot_pattern(w, h, cfg.dot_density, PATTERN_SEED),
-                            (rig.width / 2 / rig.fx, rig.height / 2 / rig.fx), rig.spot_size(), cfg.projector_power,
-                            cfg.samples, cfg.denoise, cfg.bounces, cfg.ambient, cfg.ambient_samples,
-                            cfg.ambient_scale)
+    return InfraredSettings(pattern=dot_pattern(w, h, cfg.dot_density, PATTERN_SEED),
+                            tan_half=(rig.width / 2 / rig.fx, rig.height / 2 / rig.fx), spot_size=rig.spot_size(),
+                            power=cfg.projector_power, samples=cfg.samples, denoise=cfg.denoise, bounces=cfg.bounces,
+                            ambient=cfg.ambient, ambient_samples=cfg.ambient_samples, ambient_scale=cfg.ambient_scale)
 
 
 def imager_cameras(cfg: SensorConfig, cam: CameraSpec) -> tuple[list[CameraSpec], np.ndarray]:
