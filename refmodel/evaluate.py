@@ -21,7 +21,8 @@ from datagen.io import box_corners
 
 from .config import CATEGORIES, JOINT_TYPES, MASK_SOURCES
 from .metrics import (FSCORE_DISTANCE, PART_THRESHOLDS, SHAPE_THRESHOLDS, agnostic_ap, box_recall, category_accuracy,
-                      chamfer_fscore, grouping, kinematic_errors, mean_corner_distance, per_category_ap)
+                      chamfer_fscore, grouping, kinematic_errors, mean_corner_distance, per_category_ap,
+                      ranked_by_error, symmetric_corner_distance)
 from .predictions import (MASK_FILE, PREDICTION_FILE, PROPOSALS_FILE, PredictionError, frame_key, read_depths,
                           read_prediction, read_proposals)
 
@@ -259,17 +260,24 @@ def mask_label(source: str, trained: str) -> str:
 
 
 def decomposition(pred_parts: dict, gts: dict, pred_root: Path, refs) -> dict:
-    """The part error taken apart (``pred_parts``: frame -> predicted parts), at every threshold: finding (class-agnostic part mAP; recall of
-    the raw proposals, every query before fusion, and of the fused parts), naming (the category
-    accuracy of the class-agnostic matches) and grouping (instances of the matches at @50)."""
+    """The part error taken apart (``pred_parts``: frame -> predicted parts), at every threshold:
+    finding (class-agnostic part mAP; recall of the raw proposals, every query before fusion, and
+    of the fused parts), ranking and orienting the boxes found (the class-agnostic mAP with the
+    predictions ranked by their true box error, and with the boxes' corners matched up to the
+    box's symmetries), naming (the category accuracy of the class-agnostic matches) and grouping
+    (instances of the matches at @50)."""
     raw = {frame_key(r): read_proposals(pred_root / frame_key(r) / PROPOSALS_FILE) for r in refs}
     has_raw = all(v is not None for v in raw.values())
     preds = [p for ps in pred_parts.values() for p in ps]
     fused = {f: np.stack([p["corners"] for p in ps]) if ps else np.zeros((0, 8, 3)) for f, ps in pred_parts.items()}
-    out = {"part_map_agnostic": {}, "category_accuracy": {}, "recall_raw": {} if has_raw else None, "recall_fused": {}}
+    ranked = ranked_by_error(preds, gts, mean_corner_distance, False)
+    out = {"part_map_agnostic": {}, "category_accuracy": {}, "recall_raw": {} if has_raw else None, "recall_fused": {},
+           "part_map_agnostic_ranked": {}, "part_map_agnostic_symmetric": {}}
     for name, thr in PART_THRESHOLDS.items():
         ap, pairs = agnostic_ap(preds, gts, mean_corner_distance, thr, False)
         out["part_map_agnostic"][name], out["category_accuracy"][name] = ap, category_accuracy(pairs)
+        out["part_map_agnostic_ranked"][name] = agnostic_ap(ranked, gts, mean_corner_distance, thr, False)[0]
+        out["part_map_agnostic_symmetric"][name] = agnostic_ap(preds, gts, symmetric_corner_distance, thr, False)[0]
         out["recall_fused"][name] = box_recall(fused, gts, thr)
         if has_raw:
             out["recall_raw"][name] = box_recall(raw, gts, thr)
@@ -329,11 +337,15 @@ def decomposition_lines(r: dict, name: str) -> list[str]:
     rows = [("class-agnostic mAP (finding parts)", r["part_map_agnostic"]),
             ("category accuracy of those matches (naming)", r["category_accuracy"]),
             ("recall of the raw proposals (every query, before fusion)", raw),
-            ("recall of the fused parts (any score)", r["recall_fused"])]
+            ("recall of the fused parts (any score)", r["recall_fused"]),
+            ("class-agnostic mAP, ranked by true box error (a perfect objectness)", r.get("part_map_agnostic_ranked")),
+            ("class-agnostic mAP, corners matched up to the box's 24 symmetries (front and top forgiven)",
+             r.get("part_map_agnostic_symmetric"))]
     lines = ["", "## Where the part error is: finding, naming, grouping", "",
              "Beside the per-category mAP above: every prediction matched to every ground-truth part, categories "
              "ignored; the share of those matches with the right category; the recall of the boxes before and "
-             "after fusion.", "", "| " + name + " | " + " | ".join(PART_THRESHOLDS) + " |",
+             "after fusion; the same mAP if the boxes were ranked by their true error instead of their objectness, "
+             "and if a box that is the part's but with other faces called front or top counted.", "", "| " + name + " | " + " | ".join(PART_THRESHOLDS) + " |",
              "|---|" + "---|" * len(PART_THRESHOLDS)]
     lines += [f"| {label} | " + " | ".join(_pct(v.get(x)) if v is not None else "–" for x in PART_THRESHOLDS) + " |"
               for label, v in rows]

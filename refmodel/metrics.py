@@ -27,8 +27,12 @@
 """
 from __future__ import annotations
 
+from itertools import permutations, product
+
 import numpy as np
 from scipy.spatial import cKDTree
+
+from datagen.io import box_corners
 
 SHAPE_THRESHOLDS = {"fscore@80": ("fscore", 0.8), "fscore@90": ("fscore", 0.9), "cd@5": ("cd", 0.05),
                     "cd@1": ("cd", 0.01), "iou@25": ("iou", 0.25), "iou@50": ("iou", 0.5)}
@@ -157,6 +161,34 @@ def agnostic_ap(preds: list[dict], gts: dict, value, threshold: float, higher: b
     alone), and its true-positive pairs."""
     tp, fp, n_gt, pairs = greedy_match(preds, gts, value, threshold, higher)
     return voc_ap(tp, fp, n_gt), pairs
+
+
+# the 24 rotations that map a box onto itself: the signed permutation matrices of determinant +1
+BOX_SYMMETRIES = np.array([M for M in (np.eye(3)[list(p)] * np.array(s)[:, None] for p in permutations(range(3))
+                                       for s in product((1.0, -1.0), repeat=3)) if np.linalg.det(M) > 0])
+
+
+def symmetric_corner_distance(p: dict, g: dict) -> float:
+    """``mean_corner_distance`` of the predicted box relabelled at best: the least over the 24
+    rotations M that map a box onto itself, (c, R M, |M^T s|) being the same box with other
+    faces called front and top. A box off only by such a rotation scores 0 here (part mAP
+    counts it as an error: its corners are matched in order)."""
+    R = np.asarray(p["rotation"]) @ BOX_SYMMETRIES  # (24, 3, 3)
+    sizes = np.abs(np.einsum("kji,j->ki", BOX_SYMMETRIES, np.asarray(p["size"])))  # |M^T s|
+    c = box_corners(np.broadcast_to(np.asarray(p["center"]), (24, 3)), R, sizes)  # (24, 8, 3)
+    return float(np.linalg.norm(c - g["corners"], axis=-1).mean(-1).min() / np.linalg.norm(g["size"]))
+
+
+def ranked_by_error(preds: list[dict], gts: dict, value, higher: bool) -> list[dict]:
+    """The predictions scored by their own box quality (the best ``value`` against their frame's
+    non-ignored ground truth) instead of their objectness: their AP is what a perfect ranking
+    of the same boxes would give, so the gap to the model's AP is its objectness's."""
+    out = []
+    for p in preds:
+        vals = [value(p, g) for g in gts.get(p["frame"], []) if not g["ignore"]]
+        best = (max(vals) if higher else -min(vals)) if vals else -np.inf
+        out.append(dict(p, score=best))
+    return out
 
 
 def category_accuracy(pairs) -> float:

@@ -166,10 +166,12 @@ def curve_lines(table: dict, plan: Plan) -> list[str]:
 
 def decomposition_lines(table: dict) -> list[str]:
     """Where the test part error is, at @50 (refmodel eval's decomposition): finding (class-agnostic
-    mAP, the recall of the raw proposals and of the fused parts), naming (category accuracy of the
+    mAP; the same ranked by the boxes' true error and matched up to the box's symmetries; the
+    recall of the raw proposals and of the fused parts), naming (category accuracy of the
     matches), grouping (adjusted Rand index, instances a frame); then seen models in unseen views
     (val.txt) and the model's own frames, class-agnostic."""
-    head = ("| model | test class-agnostic mAP@50 | category accuracy | grouping ARI | instances a frame (predicted / "
+    head = ("| model | test class-agnostic mAP@50 | ranked by true error | up to box symmetry | category accuracy | "
+            "grouping ARI | instances a frame (predicted / "
             "true) | recall, raw proposals | recall, fused parts | val mAP@50 | val class-agnostic | own frames "
             "class-agnostic | real models mAP@50 | real class-agnostic | real mask IoU |")
     lines = ["Where the test error is, at @50, percent (refmodel eval's decomposition; docs/PREDICTIONS.md):", "",
@@ -179,7 +181,10 @@ def decomposition_lines(table: dict) -> list[str]:
         ari = "–" if g.get("ari") is None or g["ari"] != g["ari"] else f"{g['ari']:.2f}"
         inst = (f"{g['pred_instances_per_frame']:.1f} / {g['gt_instances_per_frame']:.1f}" if g.get("frames")
                 else "–")
-        cells = [pct(value_at(r, "test", "part_map_agnostic", "@50")), pct(value_at(r, "test", "category_accuracy", "@50")),
+        cells = [pct(value_at(r, "test", "part_map_agnostic", "@50")),
+                 pct(value_at(r, "test", "part_map_agnostic_ranked", "@50")),
+                 pct(value_at(r, "test", "part_map_agnostic_symmetric", "@50")),
+                 pct(value_at(r, "test", "category_accuracy", "@50")),
                  ari, inst, pct(value_at(r, "test", "recall_raw", "@50")), pct(value_at(r, "test", "recall_fused", "@50")),
                  pct(value_at(r, "val", "part_map", "@50")), pct(value_at(r, "val", "part_map_agnostic", "@50")),
                  pct(value_at(r, "train", "part_map_agnostic", "@50")), pct(value_at(r, "real", "part_map", "@50")),

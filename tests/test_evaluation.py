@@ -105,6 +105,34 @@ def test_boxes_moved_by_a_fraction_of_their_diameter_drop_part_map_at_that_thres
     assert got == {"@10": 0.0, "@25": 0.0, "@50": 1.0, "@70": 1.0, "@90": 1.0}
 
 
+def test_a_box_turned_by_its_symmetry_and_a_good_box_scored_low_are_told_apart():
+    """A part's box turned 180 degrees about its up axis fails part mAP (corners matched in order)
+    and scores 0 up to the box's symmetries; a good box ranked below a bad one lowers the AP, and
+    ranking by true box error restores it."""
+    from datagen.io import box_corners
+    from refmodel.metrics import (BOX_SYMMETRIES, agnostic_ap, mean_corner_distance, ranked_by_error,
+                                  symmetric_corner_distance)
+
+    assert len(BOX_SYMMETRIES) == 24 and np.allclose([np.linalg.det(M) for M in BOX_SYMMETRIES], 1)
+    R = kpf.Rotation.from_rotvec([0.1, 0.7, -0.2]).as_matrix()
+    c, s = np.array([0.3, -0.2, 2.0]), np.array([0.8, 1.2, 0.5])
+    gt = {"frame": "f", "ignore": False, "size": s, "corners": box_corners(c, R, s)}
+    turned = R @ kpf.Rotation.from_rotvec([0, np.pi, 0]).as_matrix()
+    swapped = R @ kpf.Rotation.from_rotvec([0, np.pi / 2, 0]).as_matrix()  # x and z swap their sizes
+    for Rp, sp in ((turned, s), (swapped, s[[2, 1, 0]])):
+        p = {"frame": "f", "center": c, "rotation": Rp, "size": sp, "corners": box_corners(c, Rp, sp)}
+        assert mean_corner_distance(p, gt) > 0.3 and symmetric_corner_distance(p, gt) == pytest.approx(0, abs=1e-9)
+    off = {"frame": "f", "center": c + 0.2, "rotation": R, "size": s}
+    assert symmetric_corner_distance(off, gt) == pytest.approx(
+        mean_corner_distance(dict(off, corners=box_corners(c + 0.2, R, s)), gt))
+    good = {"frame": "f", "score": 0.2, "corners": gt["corners"]}
+    bad = {"frame": "f", "score": 0.9, "corners": box_corners(c + 5, R, s)}
+    gts = {"f": [gt]}
+    assert agnostic_ap([good, bad], gts, mean_corner_distance, 0.5, False)[0] == pytest.approx(0.5)
+    ranked = ranked_by_error([good, bad], gts, mean_corner_distance, False)
+    assert agnostic_ap(ranked, gts, mean_corner_distance, 0.5, False)[0] == 1.0
+
+
 def _run(*args):
     return subprocess.run([sys.executable, "-m", "refmodel", *args], cwd=REPO, capture_output=True, text=True)
 
@@ -197,6 +225,7 @@ def test_the_decomposition_tells_naming_and_grouping_from_finding(tiny_dataset, 
     named, grouped = runs["named"], runs["grouped"]
     assert set(named["part_map_agnostic"].values()) == {1.0} and named["part_map"]["@50"] < 0.5
     assert named["category_accuracy"]["@50"] == 0.0 and named["grouping"]["ari"] == 1.0
+    assert set(named["part_map_agnostic_ranked"].values()) == set(named["part_map_agnostic_symmetric"].values()) == {1.0}
     assert set(grouped["part_map_agnostic"].values()) == {1.0} and grouped["grouping"]["ari"] < 1.0
     assert grouped["grouping"]["pred_instances_per_frame"] < grouped["grouping"]["gt_instances_per_frame"]
     assert named["recall_raw"] is None and named["recall_fused"]["@10"] == 1.0  # the oracle writes no proposals
