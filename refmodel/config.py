@@ -105,10 +105,7 @@ class ModelConfig(_Strict):
 
 # the criterion's terms by their logged names (criterion.py): a part's, the same before the refiner, the rest
 PART_TERMS = ("corners_rot", "corners_center", "corners_size", "rotation", "state", "state_max", "axis", "origin")
-LOSS_TERMS = (*PART_TERMS, "category", *(f"unrefined_{t}" for t in PART_TERMS), "type", "instance", "occupancy",
-              "dense")
-# weights other than 1 by default: the dense term is not the paper's (criterion.py)
-DEFAULT_WEIGHTS = {"dense": 0.0}
+LOSS_TERMS = (*PART_TERMS, "category", *(f"unrefined_{t}" for t in PART_TERMS), "type", "instance", "occupancy")
 
 
 class LossConfig(_Strict):
@@ -116,20 +113,9 @@ class LossConfig(_Strict):
     background_weight: float = Field(0.1, ge=0, description="cross-entropy weight of 'not a part' (DETR's eos_coef)")
     intra_weight: float = Field(0.1, ge=0, description="lambda_intra of the instance loss")
     embed_margin: float = Field(0.5, gt=0, description="tau'_z; grouping uses tau_z = 2 tau'_z")
-    rotation_symmetry: Literal[1, 2, 4] = Field(1, description=(
-        "the box terms' target turned about the part's up axis by the half (2) or quarter (4) turn nearest the "
-        "prediction: a box whose front the cloud does not show is learnt as one of its faces, not their mean; "
-        "1: the paper's (part mAP still matches corners in order)"))
-    objectness_within: Optional[float] = Field(None, gt=0, description=(
-        "one-to-many objectness: a query left unmatched whose box lies within this mean corner distance (over the "
-        "part's diagonal, as part mAP) of a part is that part's in the joint-type loss, not 'not a part'; unset: "
-        "the paper's one-to-one targets"))
     weights: dict[str, Annotated[float, Field(ge=0)]] = Field(default_factory=dict, description=(
         "a term's weight in the total where not 1 (the paper's: all 1), by its logged name: category, rotation, "
-        "instance, ...; dense, not the paper's, is 0 unless set here; the log keeps each term unweighted"))
-
-    def weight(self, term: str) -> float:
-        return self.weights.get(term, DEFAULT_WEIGHTS.get(term, 1.0))
+        "instance, ...; the log keeps each term unweighted"))
 
     @field_validator("weights")
     @classmethod

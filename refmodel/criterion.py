@@ -11,16 +11,10 @@ with, over the N matched, non-ignored parts (1/N each):
 - axis: 1 - a^T a_gt (revolute and prismatic);
 - revolute origin: distance from the predicted origin to the ground-truth axis line;
 - joint type cross-entropy over all queries (unmatched: "not a part", weighted
-  ``background_weight`` as DETR's eos_coef; queries matched to ignored parts: no loss; with
-  ``loss.objectness_within``, not the paper's, an unmatched query with a box near a part takes
-  that part's type: ``near_parts``);
+  ``background_weight`` as DETR's eos_coef; queries matched to ignored parts: no loss);
 - category cross-entropy; occupancy BCE on the part's samples (L_part only);
 - instance loss on the embeddings z: intra [eta_ij - tau']_+ (weight lambda_intra) and inter
   [LSE(eta intra) + LSE(-eta inter) + 3 tau']_+, LogSumExp as soft max and min.
-Not the paper's, off by default (``loss.weights.dense``): a dense term, the part terms of every
-unmatched query inside a part's box against that part (``inside_parts``), summed and divided
-as the matched parts' (a DETR learns from 6 of 64 queries a frame; one-to-many targets as
-H-DETR's teach the box from all of them, and NMS and fusion remove the duplicates at test).
 L'_part leaves out occupancy, joint type and category. The refiner runs on every layer's
 features in training (the paper's "for each layer independently"). All weights are 1 (the
 paper's); ``loss.weights`` sets a term's otherwise, the logged terms staying unweighted.
@@ -37,7 +31,7 @@ import torch
 from torch.nn import functional as F
 from torch.profiler import record_function
 
-from .boxes import corners, to_box_frame
+from .boxes import corners
 from .config import RefConfig
 from .matcher import hungarian_match
 
@@ -53,38 +47,14 @@ def corner_l1(a, b):
     return (a - b).abs().sum(-1).mean(-1)
 
 
-def yaw_turns(R: torch.Tensor, s: torch.Tensor, n: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """The box (R, s) (P, 3, 3), (P, 3) turned by k/n of a turn about its own y axis, k < n
-    (n = 2 or 4): the same box with another face called front, as (n, P, 3, 3), (n, P, 3)."""
-    quarters = [4 * k // n for k in range(n)]  # 0..3 quarter turns
-    cos, sin = [1, 0, -1, 0], [0, 1, 0, -1]
-    turns = [torch.tensor([[cos[q], 0, sin[q]], [0, 1, 0], [-sin[q], 0, cos[q]]], dtype=R.dtype, device=R.device)
-             for q in quarters]
-    Ra = torch.stack([R @ T for T in turns])
-    sa = torch.stack([s[:, [2, 1, 0]] if q % 2 else s for q in quarters])  # a quarter turn swaps width and depth
-    return Ra, sa
-
-
-def rotation_error(R: torch.Tensor, Rg: torch.Tensor) -> torch.Tensor:
-    return ((torch.eye(3, device=R.device) - R.transpose(-1, -2) @ Rg) ** 2).sum((-1, -2))
-
-
-def part_terms(pred: dict, qb, qi, t: dict, full: bool, symmetry: int = 1) -> dict[str, torch.Tensor]:
-    """Per matched part (batch index qb, query index qi) loss terms against targets t (flat).
-    ``symmetry`` 2 or 4 (``loss.rotation_symmetry``): each part's box target is first turned
-    about its up axis by the half or quarter turn nearest the predicted rotation."""
+def part_terms(pred: dict, qb, qi, t: dict, full: bool) -> dict[str, torch.Tensor]:
+    """Per matched part (batch index qb, query index qi) loss terms against targets t (flat)."""
     c, R, s = pred["center"][qb, qi], pred["rotation"][qb, qi], pred["size"][qb, qi]
-    cg, Rg, sg, target = t["center"], t["rotation"], t["size"], t["corners"]
-    if symmetry > 1 and len(Rg):
-        Ra, sa = yaw_turns(Rg, sg, symmetry)
-        pick = rotation_error(R.detach()[None], Ra).argmin(0)
-        rows = torch.arange(len(Rg), device=Rg.device)
-        Rg, sg = Ra[pick, rows], sa[pick, rows]
-        target = corners(cg, Rg, sg)
-    out = {"corners_rot": corner_l1(corners(cg, R, sg), target),
-           "corners_center": corner_l1(corners(c, Rg, sg), target),
-           "corners_size": corner_l1(corners(cg, Rg, s), target),
-           "rotation": rotation_error(R, Rg)}
+    cg, Rg, sg = t["center"], t["rotation"], t["size"]
+    out = {"corners_rot": corner_l1(corners(cg, R, sg), t["corners"]),
+           "corners_center": corner_l1(corners(c, Rg, sg), t["corners"]),
+           "corners_size": corner_l1(corners(cg, Rg, s), t["corners"]),
+           "rotation": ((torch.eye(3, device=R.device) - R.transpose(-1, -2) @ Rg) ** 2).sum((-1, -2))}
     rev, pri = t["type"] == 1, t["type"] == 2
     moving = rev | pri
     zero = torch.zeros_like(out["rotation"])
@@ -184,20 +154,11 @@ class Criterion:
             for tag, p, full in (("", judge, True), ("unrefined_", parts, False)):
                 if tag and refined is None:
                     continue
-                for name, v in part_terms(p, qb[ok], qi[ok], {key: val[ok] for key, val in t.items()}, full,
-                                          lc.rotation_symmetry).items():
+                for name, v in part_terms(p, qb[ok], qi[ok], {key: val[ok] for key, val in t.items()}, full).items():
                     layer_terms[tag + name] = v.sum() / n_parts
-            layer_terms["type"] = self._type_loss(judge, qb, qi, t["type"], t["ignore"], targets) / n_type
+            layer_terms["type"] = self._type_loss(judge, qb, qi, t["type"], t["ignore"]) / n_type
             layer_terms["instance"] = instance_loss(judge["embed"][qb[ok], qi[ok]], t["instance"][ok], qb[ok],
                                                     lc.embed_margin, lc.intra_weight) / n_frames
-            layer_terms["dense"] = judge["center"].sum() * 0
-            if lc.weight("dense") > 0:
-                db, dq, dg = inside_parts(out["query_xyz"], targets, matches)
-                td = {key: v[dg + offsets[db]] for key, v in flat.items()}
-                for tag, p, full in (("", judge, True), ("unrefined_", parts, False)):
-                    if not (tag and refined is None):
-                        layer_terms["dense"] = layer_terms["dense"] + sum(
-                            v.sum() for v in part_terms(p, db, dq, td, full, lc.rotation_symmetry).values()) / n_parts
             shaped = ok & t["has_occ"] if "has_occ" in t else ok
             if planes is not None and shaped.any():
                 # each kept target's position among the kept ones, to pick its planes
@@ -210,7 +171,7 @@ class Criterion:
                     logits, t["occ"][shaped], reduction="sum") / n_occ
             else:  # every step logs the same terms (processes add them up key by key)
                 layer_terms["occupancy"] = judge["shape"].sum() * 0
-            layer_sum = sum(lc.weight(name) * v for name, v in layer_terms.items())
+            layer_sum = sum(lc.weights.get(name, 1.0) * v for name, v in layer_terms.items())
             total = total + layer_sum
             for name, v in layer_terms.items():
                 terms[name] = terms.get(name, 0.0) + float(v.detach())
@@ -218,63 +179,16 @@ class Criterion:
         terms["total"] = float(total.detach())
         return total, terms
 
-    def _type_loss(self, pred, qb, qi, types, ignore, targets):
+    def _type_loss(self, pred, qb, qi, types, ignore):
         """Joint type incl. "not a part" over all queries, summed (``counts``' type weight divides
-        it); queries on ignored parts count not. With ``loss.objectness_within`` an unmatched query
-        whose box is that near a part takes the part's type (``near_parts``)."""
+        it); queries on ignored parts count not."""
         logits = pred["type_logits"]  # (B, Q, 4)
         B, Q, C = logits.shape
         target = torch.full((B, Q), BACKGROUND, dtype=torch.long, device=logits.device)
-        weight = torch.ones(B, Q, device=logits.device, dtype=logits.dtype)
-        within = self.cfg.loss.objectness_within
-        if within is not None:
-            near_parts(pred["corners"].detach(), targets, within, target, weight)
         target[qb, qi] = types
-        weight[qb, qi] = 1.0
+        weight = torch.ones(B, Q, device=logits.device, dtype=logits.dtype)
         weight[qb[ignore], qi[ignore]] = 0.0
         class_weight = torch.ones(C, device=logits.device, dtype=logits.dtype)
         class_weight[BACKGROUND] = self.cfg.loss.background_weight
         ce = F.cross_entropy(logits.reshape(-1, C), target.reshape(-1), weight=class_weight, reduction="none")
         return (ce * weight.reshape(-1)).sum()
-
-
-def near_parts(corners_pred: torch.Tensor, targets: list[dict], within: float, target: torch.Tensor,
-               weight: torch.Tensor) -> None:
-    """One-to-many objectness targets, in place: each query (B, Q) whose box's mean corner
-    distance to its nearest part is at most ``within`` of that part's diagonal (part mAP's
-    measure) gets the part's joint type, or weight 0 where the part is ignored. Inference ranks
-    queries by objectness and removes duplicates by NMS and fusion, so a query with a good box
-    is taught to score as one, not only the one the matcher picked."""
-    for b, t in enumerate(targets):
-        if len(t["type"]) == 0:
-            continue
-        d = (corners_pred[b][:, None] - t["corners"][None]).norm(dim=-1).mean(-1) / t["size"].norm(dim=-1)  # (Q, G)
-        dist, g = d.min(1)
-        close = dist <= within
-        ignored = close & t["ignore"][g]
-        part = close & ~ignored
-        target[b, part] = t["type"][g[part]]
-        weight[b, ignored] = 0.0
-
-
-def inside_parts(query_xyz: torch.Tensor, targets: list[dict], matches, slack: float = 0.05):
-    """Dense targets: each query (B, Q) the matcher left unmatched whose position lies inside a
-    non-ignored part's box (grown by ``slack`` of its size; the smallest box where nested, as a
-    drawer in its body) as (frame, query, part index in its frame)."""
-    out = []
-    for b, (t, (matched, _)) in enumerate(zip(targets, matches)):
-        if len(t["type"]) == 0:
-            continue
-        G = len(t["type"])
-        local = to_box_frame(query_xyz[b][None].expand(G, -1, -1), t["center"], t["rotation"], t["size"])  # (G, Q, 3)
-        inside = local.abs().amax(-1) <= 0.5 + slack
-        volume = torch.where(inside, t["size"].prod(-1)[:, None], torch.inf)
-        smallest, g = volume.min(0)
-        free = torch.ones_like(smallest, dtype=torch.bool)
-        free[torch.as_tensor(matched, dtype=torch.long)] = False
-        q = torch.nonzero(smallest.isfinite() & ~t["ignore"][g] & free)[:, 0]
-        out.append((torch.full_like(q, b), q, g[q]))
-    if not out:
-        empty = torch.zeros(0, dtype=torch.long)
-        return empty, empty, empty
-    return tuple(torch.cat(x) for x in zip(*out))

@@ -81,56 +81,6 @@ def test_matcher_finds_the_cheapest_assignment():
         assert float(C[q, t].sum()) == pytest.approx(best, abs=1e-5)
 
 
-def test_one_to_many_objectness_labels_queries_by_their_boxes_distance_to_parts():
-    from refmodel.criterion import BACKGROUND, near_parts
-
-    R = rotation_from_6d(torch.tensor([[1.0, 0, 0, 0, 1, 0]] * 3))
-    centers, sizes = torch.tensor([[0.0, 0, 0], [2, 0, 0], [5, 0, 0]]), torch.ones(3, 3)
-    gt = {"corners": corners(centers, R, sizes), "size": sizes, "type": torch.tensor([1, 2, 0]),
-          "ignore": torch.tensor([False, False, True])}
-    # queries: on part 0, 0.3 diagonals off part 1 (a shift of 0.3 x sqrt(3)), far from all, on ignored part 2
-    shift = torch.tensor([[0.0, 0, 0], [2 + 0.3 * 3 ** 0.5, 0, 0], [9, 9, 9], [5, 0, 0]])
-    pred = corners(shift, R[:1].expand(4, 3, 3), torch.ones(4, 3))[None]
-    for within, types, weights in ((0.5, [1, 2, BACKGROUND, BACKGROUND], [1, 1, 1, 0]),
-                                   (0.2, [1, BACKGROUND, BACKGROUND, BACKGROUND], [1, 1, 1, 0])):
-        target, weight = torch.full((1, 4), BACKGROUND), torch.ones(1, 4)
-        near_parts(pred, [gt], within, target, weight)
-        assert target[0].tolist() == types and weight[0].tolist() == weights
-
-
-def test_dense_targets_are_the_smallest_non_ignored_box_holding_an_unmatched_query():
-    from refmodel.criterion import inside_parts
-
-    eye = torch.eye(3).expand(3, 3, 3)
-    gt = {"center": torch.tensor([[0.0, 0, 0], [0.3, 0, 0], [3, 0, 0]]), "rotation": eye,
-          "size": torch.tensor([[1.0, 1, 1], [0.3, 0.3, 0.3], [1, 1, 1]]), "type": torch.tensor([0, 2, 0]),
-          "ignore": torch.tensor([False, False, True])}
-    # queries: in the body only, in the drawer (inside the body too), matched, in the ignored box, nowhere
-    q = torch.tensor([[[-0.3, 0, 0], [0.35, 0, 0], [0.0, 0.1, 0], [3, 0, 0], [9, 9, 9]]])
-    b, qi, g = inside_parts(q, [gt], [(np.array([2]), np.array([0]))])
-    assert b.tolist() == [0, 0] and qi.tolist() == [0, 1] and g.tolist() == [0, 1]
-
-
-def test_a_box_turned_about_its_up_axis_costs_nothing_under_the_rotation_symmetry_that_turns_it():
-    from refmodel.criterion import part_terms, yaw_turns
-
-    g = torch.Generator().manual_seed(5)
-    Rg, sg, cg = rotation_from_6d(torch.randn(3, 6, generator=g)), torch.rand(3, 3, generator=g) + 0.2, torch.randn(3, 3)
-    t = {"center": cg, "rotation": Rg, "size": sg, "corners": corners(cg, Rg, sg), "type": torch.zeros(3, dtype=torch.long),
-         "state": torch.zeros(3), "state_max": torch.zeros(3), "axis": torch.zeros(3, 3), "origin": torch.zeros(3, 3)}
-    for k in range(4):
-        Ra, sa = yaw_turns(Rg, sg, 4)
-        pred = {"center": cg[None], "rotation": Ra[k][None], "size": sa[k][None]}
-        for name in ("axis", "origin", "rev_state", "pris_state", "rev_max", "pris_max"):
-            pred[name] = torch.zeros(1, 3, 3) if name in ("axis", "origin") else torch.zeros(1, 3)
-        for symmetry in (1, 2, 4):
-            terms = part_terms(pred, torch.zeros(3, dtype=torch.long), torch.arange(3), t, False, symmetry)
-            if k == 0 or (symmetry == 2 and k == 2) or symmetry == 4:
-                assert all(float(terms[n].max()) < 1e-5 for n in ("corners_rot", "corners_size", "rotation")), (k, symmetry)
-            else:  # the centre's corners take the target's rotation and size: the centre alone is judged
-                assert float(terms["corners_rot"].min()) > 0.01 and float(terms["rotation"].min()) > 1.0, (k, symmetry)
-
-
 def test_config_errors_name_the_key():
     with pytest.raises(ConfigError, match="model.dec_layers = 0"):
         load_ref_config(TINY, ["model.dec_layers=0"])
