@@ -4,12 +4,12 @@ shapes; benchmarks/generator.py), ``model ...`` for the reference model's step (
 ``maps ...`` for what the per-frame maps cost a frame (benchmarks/maps.py), ``states ...`` for what
 later joint states cost a scene (benchmarks/states.py), ``sensor ...`` for what the stereo sensor's
 depth costs a frame (benchmarks/sensor.py), ``unions ...`` for the memory a mesh union keeps
-(benchmarks/unions.py)."""
+(benchmarks/unions.py), ``boxes ...`` for where a trained detector's boxes fail (benchmarks/boxes.py)."""
 import importlib
 import signal
 import sys
 
-COMMANDS = ("model", "learning", "maps", "states", "sensor", "unions")  # each a module with main(argv)
+COMMANDS = ("model", "learning", "maps", "states", "sensor", "unions", "boxes")  # each a module with main(argv)
 
 
 def run() -> int:

@@ -345,8 +345,8 @@ def decomposition_lines(r: dict, name: str) -> list[str]:
              "Beside the per-category mAP above: every prediction matched to every ground-truth part, categories "
              "ignored; the share of those matches with the right category; the recall of the boxes before and "
              "after fusion; the same mAP if the boxes were ranked by their true error instead of their objectness, "
-             "and if a box that is the part's but with other faces called front or top counted.", "", "| " + name + " | " + " | ".join(PART_THRESHOLDS) + " |",
-             "|---|" + "---|" * len(PART_THRESHOLDS)]
+             "and if a box that is the part's but with other faces called front or top counted.", "",
+             "| " + name + " | " + " | ".join(PART_THRESHOLDS) + " |", "|---|" + "---|" * len(PART_THRESHOLDS)]
     lines += [f"| {label} | " + " | ".join(_pct(v.get(x)) if v is not None else "–" for x in PART_THRESHOLDS) + " |"
               for label, v in rows]
     ari = "–" if g["ari"] != g["ari"] else f"{g['ari']:.3f}"

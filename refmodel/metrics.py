@@ -182,7 +182,9 @@ def symmetric_corner_distance(p: dict, g: dict) -> float:
 def ranked_by_error(preds: list[dict], gts: dict, value, higher: bool) -> list[dict]:
     """The predictions scored by their own box quality (the best ``value`` against their frame's
     non-ignored ground truth) instead of their objectness: their AP is what a perfect ranking
-    of the same boxes would give, so the gap to the model's AP is its objectness's."""
+    of the same boxes would give. The gap to the model's AP is the ranking's, and the luck of
+    boxes it could not tell apart: a ranking that knows the error also picks the proposals that
+    happened to turn right."""
     out = []
     for p in preds:
         vals = [value(p, g) for g in gts.get(p["frame"], []) if not g["ignore"]]

@@ -80,6 +80,21 @@ def test_the_learning_section_trains_both_settings_and_prints_the_ratio(tiny_dat
         assert len((tmp_path / "runs" / run / "log.jsonl").read_text().splitlines()) == 3
 
 
+def test_the_boxes_section_takes_a_detectors_box_error_apart(tiny_dataset, tmp_path):
+    run = tmp_path / "run"
+    r = subprocess.run([sys.executable, "-m", "refmodel", "train", "--config", str(REPO / "configs/model/cpu-tiny.yaml"),
+                        "--data", str(tiny_dataset), "--out", str(run), "--no-progress", "train.frames=2",
+                        "train.max_steps=2", "data.workers=0"], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr[-3000:]
+    r = _bench("boxes", "--checkpoint", run / "checkpoint.pt", "--data", tiny_dataset, "--split", "trainval",
+               "--frames", "2")
+    assert r.returncode == 0, r.stderr[-3000:]
+    for row in ("corners in order", "up to the box's symmetries", "centre alone", "rotation error", "recall @50"):
+        assert row in r.stdout, (row, r.stdout)
+    bad = _bench("boxes", "--checkpoint", tmp_path / "none.pt", "--data", tiny_dataset)
+    assert bad.returncode == 2 and len(bad.stdout.strip().splitlines()) == 1 and "none.pt" in bad.stdout
+
+
 def test_the_maps_section_times_the_normal_pass_and_the_maps(tiny_dataset):
     r = _bench("maps", "--data", tiny_dataset, "--rounds", "1")
     assert r.returncode == 0, r.stderr[-3000:]

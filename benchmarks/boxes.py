@@ -1,0 +1,125 @@
+"""``python -m benchmarks boxes``: where a trained detector's boxes fail, in a minute (no meshes).
+
+Detects parts (query oversampling and fusion, as ``refmodel predict``) on the first frames of a
+split, with the ground-truth mask (the detector alone) or none, and prints the class-agnostic
+part AP at @25 and @50 under three distances -- the paper's, corners in order; corners up to the
+box's 24 symmetries; the centre alone, over the part's diagonal -- each with the model's
+objectness and with the boxes ranked by their true error (what a perfect objectness would give
+the same boxes); then the rotation error of the box nearest each part's centre: its angle, its
+up axis's, and about which of the part's own axes the large errors turn (y: the yaw).
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+
+def detections(checkpoint: str, data: str, split: str, frames: int, mask: str, fusion: bool):
+    """(predictions, ground truth, raw proposal corners by frame) of the first ``frames`` of ``split``."""
+    import torch
+
+    from datagen.io import box_corners
+    from refmodel.data import FrameDataset, collate
+    from refmodel.evaluate import load_ground_truth
+    from refmodel.inference import detect
+    from refmodel.predictions import frame_key
+    from refmodel.train import load_detector
+
+    model, cfg = load_detector(checkpoint)
+    model.eval()
+    cfg = cfg.model_copy(update={"data": cfg.data.model_copy(update={"mask": mask})})
+    ds = FrameDataset(data, split, cfg, train=False, frames=frames)
+    gts, _ = load_ground_truth(ds.ds, ds.refs)
+    gen = torch.Generator().manual_seed(cfg.seed)
+    preds, raws = [], {}
+    for i in range(len(ds)):
+        batch = collate([ds[i]])
+        raw: list = []
+        offset = batch["offset"][0].numpy()
+        key = frame_key(ds.refs[i])
+        for p in detect(model, batch, cfg, gen, fusion, raw):
+            c = np.asarray(p["center"]) + offset
+            preds.append({"frame": key, "score": p["score"], "center": c, "rotation": p["rotation"], "size": p["size"],
+                          "corners": box_corners(c, p["rotation"], p["size"])})
+        raws[key] = [box_corners(np.asarray(p["center"]) + offset, p["rotation"], p["size"]) for p in raw]
+    return preds, gts, raws
+
+
+def center_distance(p: dict, g: dict) -> float:
+    return float(np.linalg.norm(p["center"] - g["center"]) / np.linalg.norm(g["size"]))
+
+
+def ap_table(preds: list[dict], gts: dict) -> list[str]:
+    from refmodel.metrics import agnostic_ap, mean_corner_distance, ranked_by_error, symmetric_corner_distance
+
+    lines = ["class-agnostic part AP, percent: objectness / ranked by true error",
+             f"{'distance':<34}{'@25':>16}{'@50':>16}"]
+    for label, fn in (("corners in order (the paper's)", mean_corner_distance),
+                      ("corners up to the box's symmetries", symmetric_corner_distance),
+                      ("centre alone", center_distance)):
+        ranked = ranked_by_error(preds, gts, fn, False)
+        ap = lambda ps, t: 100 * agnostic_ap(ps, gts, fn, t, False)[0]  # noqa: E731
+        cells = [f"{ap(preds, t):6.1f} / {ap(ranked, t):5.1f}" for t in (0.25, 0.5)]
+        lines.append(f"{label:<34}" + "".join(f"{c:>16}" for c in cells))
+    return lines
+
+
+def rotation_lines(preds: list[dict], gts: dict) -> list[str]:
+    """The rotation error of the predicted box nearest (by centre) each non-ignored part."""
+    from scipy.spatial.transform import Rotation
+
+    angles, ups, axes, facing = [], [], [], []
+    for frame, parts in gts.items():
+        mine = [p for p in preds if p["frame"] == frame]
+        for g in (g for g in parts if not g["ignore"] and mine):
+            p = min(mine, key=lambda p: np.linalg.norm(p["center"] - g["center"]))
+            Rg = np.asarray(g["rotation"])
+            M = Rg.T @ np.asarray(p["rotation"])  # the prediction in the part's frame
+            v = Rotation.from_matrix(M).as_rotvec()
+            angles.append(np.degrees(np.linalg.norm(v)))
+            ups.append(np.degrees(np.arccos(np.clip(M[1, 1], -1, 1))))
+            axes.append(np.abs(v) / max(np.linalg.norm(v), 1e-9))
+            facing.append(Rg[:, 2] @ -np.asarray(g["center"]) > 0)  # its front (+z) towards the camera (the origin)
+    if not angles:
+        return ["rotation: no part has a prediction in its frame"]
+    a, u, front = np.array(angles), np.array(ups), np.array(facing)
+    big = a > 45
+    turn = np.array(axes)[big].mean(0) if big.any() else np.full(3, np.nan)
+    median = lambda x: f"{np.median(x):.0f}" if len(x) else "–"  # noqa: E731
+    return [f"rotation error of the box nearest each of {len(a)} parts: median {np.median(a):.0f} deg; under 15 / 30 / 45 "
+            f"deg: {(a < 15).mean():.0%} / {(a < 30).mean():.0%} / {(a < 45).mean():.0%}",
+            f"its up axis: median {np.median(u):.0f} deg off; the errors over 45 deg turn about the part's x / y / z "
+            f"by {turn[0]:.2f} / {turn[1]:.2f} / {turn[2]:.2f} (mean |axis|)",
+            f"parts whose front faces the camera: {front.mean():.0%}, median error {median(a[front])} deg; "
+            f"the others {median(a[~front])} deg"]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="python -m benchmarks boxes", description=__doc__.split("\n\n")[0])
+    p.add_argument("--checkpoint", required=True, help="a refmodel train run's checkpoint.pt")
+    p.add_argument("--data", required=True)
+    p.add_argument("--split", default="test")
+    p.add_argument("--frames", type=int, default=30, help="the first N frames of the split")
+    p.add_argument("--mask", choices=("gt", "none"), default="gt",
+                   help="the cloud's foreground: the ground truth's (the detector alone) or none")
+    p.add_argument("--no-fusion", action="store_true", help="one run of the training queries and box NMS")
+    a = p.parse_args(argv)
+    from refmodel.data import DataError
+    from refmodel.train import CheckpointError
+
+    t = time.perf_counter()
+    try:
+        preds, gts, raws = detections(a.checkpoint, a.data, a.split, a.frames, a.mask, not a.no_fusion)
+    except (CheckpointError, DataError) as e:
+        print(f"benchmarks boxes: {e}")
+        return 2
+    from refmodel.metrics import box_recall
+
+    fused = {f: [p["corners"] for p in preds if p["frame"] == f] for f in gts}
+    print(f"{len(gts)} frames of {a.split} ({a.mask} mask) in {time.perf_counter() - t:.0f} s; "
+          f"{len(preds) / max(len(gts), 1):.1f} parts a frame; recall @50 of the raw proposals "
+          f"{100 * box_recall(raws, gts, 0.5):.1f}%, of the fused parts {100 * box_recall(fused, gts, 0.5):.1f}%")
+    print("\n".join(ap_table(preds, gts) + rotation_lines(preds, gts)))
+    return 0
