@@ -20,10 +20,10 @@ def detections(checkpoint: str, data: str, split: str, frames: int, mask: str, f
     """(predictions, ground truth, raw proposal corners by frame) of the first ``frames`` of ``split``."""
     import torch
 
-    from datagen.io import box_corners
     from refmodel.data import FrameDataset, collate
     from refmodel.evaluate import load_ground_truth
-    from refmodel.inference import detect
+    from refmodel.inference import detect, to_camera
+    from refmodel.kpf import part_corners
     from refmodel.predictions import frame_key
     from refmodel.train import load_detector
 
@@ -39,11 +39,9 @@ def detections(checkpoint: str, data: str, split: str, frames: int, mask: str, f
         raw: list = []
         offset = batch["offset"][0].numpy()
         key = frame_key(ds.refs[i])
-        for p in detect(model, batch, cfg, gen, fusion, raw):
-            c = np.asarray(p["center"]) + offset
-            preds.append({"frame": key, "score": p["score"], "center": c, "rotation": p["rotation"], "size": p["size"],
-                          "corners": box_corners(c, p["rotation"], p["size"])})
-        raws[key] = [box_corners(np.asarray(p["center"]) + offset, p["rotation"], p["size"]) for p in raw]
+        parts = to_camera(detect(model, batch, cfg, gen, fusion, raw), offset)
+        preds += [dict(p, frame=key, corners=part_corners(p)) for p in parts]
+        raws[key] = [part_corners(p) for p in to_camera(raw, offset)]
     return preds, gts, raws
 
 
