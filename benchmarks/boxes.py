@@ -16,10 +16,12 @@ import time
 import numpy as np
 
 
-def detections(checkpoint: str, data: str, split: str, frames: int, mask: str, fusion: bool):
-    """(predictions, ground truth, raw proposal corners by frame) of the first ``frames`` of ``split``."""
+def detections(checkpoint: str, data: str, split: str, frames: int, mask: str, fusion: bool, overrides=()):
+    """(predictions, ground truth, raw proposal corners by frame) of the first ``frames`` of ``split``,
+    the checkpoint's config with ``overrides`` (``infer.queries=64``) applied."""
     import torch
 
+    from refmodel.config import with_overrides
     from refmodel.data import FrameDataset, collate
     from refmodel.evaluate import load_ground_truth
     from refmodel.inference import detect, to_camera
@@ -29,7 +31,7 @@ def detections(checkpoint: str, data: str, split: str, frames: int, mask: str, f
 
     model, cfg = load_detector(checkpoint)
     model.eval()
-    cfg = cfg.model_copy(update={"data": cfg.data.model_copy(update={"mask": mask})})
+    cfg = with_overrides(cfg, [*overrides, f"data.mask={mask}"])
     ds = FrameDataset(data, split, cfg, train=False, frames=frames)
     gts, _ = load_ground_truth(ds.ds, ds.refs)
     gen = torch.Generator().manual_seed(cfg.seed)
@@ -103,20 +105,24 @@ def main(argv=None) -> int:
     p.add_argument("--mask", choices=("gt", "none"), default="gt",
                    help="the cloud's foreground: the ground truth's (the detector alone) or none")
     p.add_argument("--no-fusion", action="store_true", help="one run of the training queries and box NMS")
+    p.add_argument("overrides", nargs="*", metavar="key=value",
+                   help="the checkpoint's config changed at test, e.g. infer.queries=64 infer.iou_threshold=0.1")
     a = p.parse_args(argv)
+    from refmodel.config import ConfigError
     from refmodel.data import DataError
     from refmodel.train import CheckpointError
 
     t = time.perf_counter()
     try:
-        preds, gts, raws = detections(a.checkpoint, a.data, a.split, a.frames, a.mask, not a.no_fusion)
-    except (CheckpointError, DataError) as e:
+        preds, gts, raws = detections(a.checkpoint, a.data, a.split, a.frames, a.mask, not a.no_fusion, a.overrides)
+    except (CheckpointError, DataError, ConfigError) as e:
         print(f"benchmarks boxes: {e}")
         return 2
     from refmodel.metrics import box_recall
 
     fused = {f: [p["corners"] for p in preds if p["frame"] == f] for f in gts}
-    print(f"{len(gts)} frames of {a.split} ({a.mask} mask) in {time.perf_counter() - t:.0f} s; "
+    read = ", ".join([f"{a.mask} mask", *a.overrides])
+    print(f"{len(gts)} frames of {a.split} ({read}) in {time.perf_counter() - t:.0f} s; "
           f"{len(preds) / max(len(gts), 1):.1f} parts a frame; recall @50 of the raw proposals "
           f"{100 * box_recall(raws, gts, 0.5):.1f}%, of the fused parts {100 * box_recall(fused, gts, 0.5):.1f}%")
     print("\n".join(ap_table(preds, gts) + rotation_lines(preds, gts)))

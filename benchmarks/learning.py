@@ -21,8 +21,10 @@ import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-# cpu-small's training before issue 44's item 6: its learning rate, one epoch of warm-up, 450 steps
-BEFORE = "train.lr=9.0e-4 train.warmup_epochs=1 train.warmup_steps=null train.max_steps=450"
+# cpu-small's training before issue 44's item 6: its learning rate, one epoch of warm-up, 450 steps; the
+# paper's zero queries (cpu-small starts them from the encoder's features since)
+BEFORE = ("train.lr=9.0e-4 train.warmup_epochs=1 train.warmup_steps=null train.max_steps=450 "
+          "model.query_init=zeros")
 
 
 def final_loss(row: dict) -> float:

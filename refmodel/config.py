@@ -101,6 +101,9 @@ class ModelConfig(_Strict):
     decoder_hidden: int = Field(128, ge=4)
     decoder_layers: int = Field(4, ge=1)
     plane_padding: float = Field(0.1, ge=0)
+    query_init: Literal["zeros", "encoder"] = Field("zeros", description=(
+        "the decoder's initial query features: zeros (3DETR, the paper) or, not the paper's, the encoder's feature at "
+        "the query's point (docs/REFMODEL.md)"))
 
 
 # the criterion's terms by their logged names (criterion.py): a part's, the same before the refiner, the rest

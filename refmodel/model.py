@@ -50,7 +50,9 @@ class PartDetector(nn.Module):
         q_xyz = gather(enc["xyz"], q_idx)
         q_pos = self.query_proj(self.embed(q_xyz, enc["lo"], enc["hi"]))
         with record_function("decoder layers"):
-            feats = self.decoder(torch.zeros_like(q_pos), enc["features"], q_pos, enc["pos"])
+            # zeros: 3DETR's; the encoder's feature at the query's point tells queries apart from the first step
+            tgt = gather(enc["features"], q_idx) if self.cfg.query_init == "encoder" else torch.zeros_like(q_pos)
+            feats = self.decoder(tgt, enc["features"], q_pos, enc["pos"])
         layers = []
         for k, f in enumerate(feats):
             if last_only and k < len(feats) - 1:

@@ -93,6 +93,11 @@ def test_the_boxes_section_takes_a_detectors_box_error_apart(tiny_dataset, tmp_p
         assert row in r.stdout, (row, r.stdout)
     bad = _bench("boxes", "--checkpoint", tmp_path / "none.pt", "--data", tiny_dataset)
     assert bad.returncode == 2 and len(bad.stdout.strip().splitlines()) == 1 and "none.pt" in bad.stdout
+    one = _bench("boxes", "--checkpoint", run / "checkpoint.pt", "--data", tiny_dataset, "--split", "trainval",
+                 "--frames", "1", "infer.runs=1", "infer.queries=8")  # inference settings tried without training
+    assert one.returncode == 0 and "infer.runs=1, infer.queries=8" in one.stdout, one.stderr[-3000:]
+    bad = _bench("boxes", "--checkpoint", run / "checkpoint.pt", "--data", tiny_dataset, "infer.runs=0")
+    assert bad.returncode == 2 and len(bad.stdout.strip().splitlines()) == 1 and "infer.runs" in bad.stdout
 
 
 def test_the_maps_section_times_the_normal_pass_and_the_maps(tiny_dataset):

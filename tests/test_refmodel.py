@@ -114,6 +114,25 @@ def test_loss_weights_scale_their_terms_in_the_total_and_the_log_keeps_them_unwe
         load_ref_config(TINY, ["loss.weights={categry: 5}"])
 
 
+def test_queries_start_from_zeros_as_the_paper_or_from_the_encoder_feature_at_their_point():
+    from refmodel.model import PartDetector
+    from refmodel.ops import furthest_point_sample, gather
+
+    xyz = torch.rand(2, 600, 3, generator=torch.Generator().manual_seed(3)) * 2
+    rgb = torch.rand(2, 600, 3, generator=torch.Generator().manual_seed(4))
+    assert load_ref_config(REPO / "configs" / "model" / "paper.yaml").model.query_init == "zeros"
+    for init in ("zeros", "encoder"):
+        torch.manual_seed(0)
+        model = PartDetector(load_ref_config(TINY, [f"model.query_init={init}"]).model).eval()
+        seen = []
+        model.decoder.register_forward_pre_hook(lambda m, args: seen.append(args[0]))
+        with torch.no_grad():
+            enc = model.encode(xyz, rgb)
+            model.decode(enc, 16, torch.tensor([5]))
+        at_points = gather(enc["features"], furthest_point_sample(enc["xyz"], 16, torch.tensor([5])))
+        assert torch.equal(seen[0], at_points if init == "encoder" else torch.zeros_like(at_points))
+
+
 def test_warm_up_in_steps_holds_whatever_the_number_of_frames():
     from refmodel.train import Schedule
 

@@ -24,6 +24,8 @@ model:
   refiner_layers: 1        # N_R (paper 2)
   attention_dropout: 0.0   # the layers keep their dropout 0.1; on a CPU the attention-weight masks cost 3x the layer
   queries: 64              # N_q in training (paper 128)
+  query_init: encoder      # not the paper's (zeros): a query starts from the encoder's feature at its point; at
+                           # 450 steps test class-agnostic AP@50 8.3 / 7.6% for two seeds against 3.5 / 4.2 (FITNESS.md)
   shape_dim: 64
   embed_dim: 32
   plane_resolution: 32
