@@ -30,7 +30,6 @@ def detections(checkpoint: str, data: str, split: str, frames: int, mask: str, f
     from refmodel.train import load_detector
 
     model, cfg = load_detector(checkpoint)
-    model.eval()
     cfg = with_overrides(cfg, [*overrides, f"data.mask={mask}"])
     ds = FrameDataset(data, split, cfg, train=False, frames=frames)
     gts, _ = load_ground_truth(ds.ds, ds.refs)
