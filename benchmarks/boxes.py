@@ -6,7 +6,9 @@ part AP at @25 and @50 under three distances -- the paper's, corners in order; c
 box's 24 symmetries; the centre alone, over the part's diagonal -- each with the model's
 objectness and with the boxes ranked by their true error (what a perfect objectness would give
 the same boxes); then the rotation error of the box nearest each part's centre: its angle, its
-up axis's, and about which of the part's own axes the large errors turn (y: the yaw).
+up axis's, and about which of the part's own axes the large errors turn (y: the yaw); then how
+far a frame's raw queries differ from each other (queries that stayed alike give one box a frame
+and an objectness that cannot rank it).
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ import numpy as np
 
 
 def detections(checkpoint: str, data: str, split: str, frames: int, mask: str, fusion: bool, overrides=()):
-    """(predictions, ground truth, raw proposal corners by frame) of the first ``frames`` of ``split``,
+    """(predictions, ground truth, raw proposals with corners by frame) of the first ``frames`` of ``split``,
     the checkpoint's config with ``overrides`` (``infer.queries=64``) applied."""
     import torch
 
@@ -42,7 +44,7 @@ def detections(checkpoint: str, data: str, split: str, frames: int, mask: str, f
         key = frame_key(ds.refs[i])
         parts = to_camera(detect(model, batch, cfg, gen, fusion, raw), offset)
         preds += [dict(p, frame=key, corners=part_corners(p)) for p in parts]
-        raws[key] = [part_corners(p) for p in to_camera(raw, offset)]
+        raws[key] = [dict(p, corners=part_corners(p)) for p in to_camera(raw, offset)]
     return preds, gts, raws
 
 
@@ -95,6 +97,39 @@ def rotation_lines(preds: list[dict], gts: dict) -> list[str]:
             f"the others {median(a[~front])} deg"]
 
 
+def query_lines(raws: dict, gts: dict) -> list[str]:
+    """How far the raw queries of a frame differ: the standard deviation across them of the box sizes,
+    rotation matrix entries and category probabilities (against the sizes' and rotations' across the
+    frame's parts), and the objectness's spread and correlation with the box's quality (minus its
+    corner distance to the nearest part)."""
+    from refmodel.metrics import mean_corner_distance
+
+    spread = {"size": [], "rotation": [], "category": [], "part size": [], "part rotation": []}
+    scores, quality = [], []
+    for frame, props in raws.items():
+        kept = [g for g in gts.get(frame, []) if not g["ignore"]]
+        if not props or not kept:
+            continue
+        spread["size"].append(np.std([p["size"] for p in props], 0).mean())
+        spread["rotation"].append(np.std([np.ravel(p["rotation"]) for p in props], 0).mean())
+        spread["category"].append(np.std([p["category_prob"] for p in props], 0).mean())
+        if len(kept) > 1:
+            spread["part size"].append(np.std([g["size"] for g in kept], 0).mean())
+            spread["part rotation"].append(np.std([np.ravel(g["rotation"]) for g in kept], 0).mean())
+        scores += [p["score"] for p in props]
+        quality += [-min(mean_corner_distance(p, g) for g in kept) for p in props]
+    if not scores:
+        return ["queries: no frame has raw queries and parts"]
+    m = {k: np.mean(v) if v else float("nan") for k, v in spread.items()}
+    lo, hi = np.quantile(scores, [0.1, 0.9])
+    r = np.corrcoef(scores, quality)[0, 1] if np.std(scores) > 0 else float("nan")
+    return [f"raw queries across a frame (std): size {m['size']:.3f}, rotation entries {m['rotation']:.3f}, category "
+            f"probabilities {m['category']:.4f}; the frame's parts: size {m['part size']:.3f}, rotation entries "
+            f"{m['part rotation']:.3f}",
+            f"objectness of the raw queries: 10th to 90th percentile {lo:.3f} to {hi:.3f}, correlation with the "
+            f"box's quality {r:+.2f}"]
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks boxes", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", required=True, help="a refmodel train run's checkpoint.pt")
@@ -120,9 +155,10 @@ def main(argv=None) -> int:
     from refmodel.metrics import box_recall
 
     fused = {f: [p["corners"] for p in preds if p["frame"] == f] for f in gts}
+    raw_corners = {f: [p["corners"] for p in ps] for f, ps in raws.items()}
     read = ", ".join([f"{a.mask} mask", *a.overrides])
     print(f"{len(gts)} frames of {a.split} ({read}) in {time.perf_counter() - t:.0f} s; "
           f"{len(preds) / max(len(gts), 1):.1f} parts a frame; recall @50 of the raw proposals "
-          f"{100 * box_recall(raws, gts, 0.5):.1f}%, of the fused parts {100 * box_recall(fused, gts, 0.5):.1f}%")
-    print("\n".join(ap_table(preds, gts) + rotation_lines(preds, gts)))
+          f"{100 * box_recall(raw_corners, gts, 0.5):.1f}%, of the fused parts {100 * box_recall(fused, gts, 0.5):.1f}%")
+    print("\n".join(ap_table(preds, gts) + rotation_lines(preds, gts) + query_lines(raws, gts)))
     return 0

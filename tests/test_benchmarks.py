@@ -89,7 +89,8 @@ def test_the_boxes_section_takes_a_detectors_box_error_apart(tiny_dataset, tmp_p
     r = _bench("boxes", "--checkpoint", run / "checkpoint.pt", "--data", tiny_dataset, "--split", "trainval",
                "--frames", "2")
     assert r.returncode == 0, r.stderr[-3000:]
-    for row in ("corners in order", "up to the box's symmetries", "centre alone", "rotation error", "recall @50"):
+    for row in ("corners in order", "up to the box's symmetries", "centre alone", "rotation error", "recall @50",
+                "raw queries across a frame (std)", "objectness of the raw queries"):
         assert row in r.stdout, (row, r.stdout)
     bad = _bench("boxes", "--checkpoint", tmp_path / "none.pt", "--data", tiny_dataset)
     assert bad.returncode == 2 and len(bad.stdout.strip().splitlines()) == 1 and "none.pt" in bad.stdout
