@@ -20,8 +20,12 @@ def run() -> int:
     return main()
 
 
+from datagen.stopping import Stopped  # noqa: E402
+
 try:
     sys.exit(run())
-except KeyboardInterrupt:  # Ctrl-C: a measurement in the foreground keeps nothing that a rerun needs
-    print("benchmarks: stopped by SIGINT before its figures; run it again", file=sys.stderr)
-    sys.exit(128 + signal.SIGINT)
+except (KeyboardInterrupt, Stopped) as e:  # a measurement in the foreground keeps nothing that a rerun needs
+    # Stopped: the signal came while datagen's generate ran inside the benchmark (it takes SIGTERM and SIGHUP too)
+    signum = e.signum if isinstance(e, Stopped) else signal.SIGINT
+    print(f"benchmarks: stopped by {signal.Signals(signum).name} before its figures; run it again", file=sys.stderr)
+    sys.exit(128 + signum)

@@ -13,6 +13,7 @@ import json
 import os
 import time
 import traceback
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -33,8 +34,19 @@ from .scene.sample import SamplingSeconds, SceneFailed, sample_scene
 from .scene.spec import SceneSpec
 from .scene.states import scene_at_state
 from .sensor.views import frame_sensor_depth, imager_cameras, infrared_settings
+from .stopping import deferred
 
 LOG_DIR = "logs"
+
+
+@contextmanager
+def in_blender(log_file: Path | None):
+    """Around a call into Blender: its output to the worker's log, and a stop signal held to the
+    call's end. Blender's C code calls our Python back (Cycles' engine, the importers); ``Stopped``
+    raised there was printed and swallowed, or crashed the process before it could remove its temp
+    folders. A stop waits for the current build or render; a second signal still exits at once."""
+    with deferred(), native_output(log_file):
+        yield
 
 
 class DiskFull(OSError):
@@ -157,7 +169,7 @@ class SceneWorker:
 
         if self.session is None:
             infrared = infrared_settings(self.cfg.sensor) if self.cfg.sensor.on else None
-            with native_output(self.log_file):
+            with in_blender(self.log_file):
                 self.session = BlenderSession(self.cfg.render.device, self.cfg.render.threads, self.out,
                                               normals="normal" in self.cfg.maps, infrared=infrared)
         return self.session
@@ -171,7 +183,7 @@ class SceneWorker:
         previous, seen = {}, []
         for k in range(1 + len(spec.states)):
             view = scene_at_state(spec, k)
-            with native_output(self.log_file):
+            with in_blender(self.log_file):
                 if k == 0:
                     session.build(spec)
                 else:
@@ -180,7 +192,7 @@ class SceneWorker:
             res.seconds.build += session.build_seconds
             current = {}
             for cam, base in zip(view.cameras, spec.cameras):
-                with native_output(self.log_file):
+                with in_blender(self.log_file):
                     fr = session.render(cam)
                 res.seconds.render += fr.render_seconds
                 t = time.perf_counter()
@@ -216,11 +228,11 @@ class SceneWorker:
         posed = None
         for k, cam, hit in seen:
             if spec.states and posed != k:
-                with native_output(self.log_file):
+                with in_blender(self.log_file):
                     session.pose(scene_at_state(spec, k))
                 posed = k
             imagers, world_from_projector = imager_cameras(spec.sensor, cam)
-            with native_output(self.log_file):
+            with in_blender(self.log_file):
                 (left, right), (left_hit, _) = session.render_infrared(imagers, world_from_projector)
             write_sensor_depth(tmp / cam.id, frame_sensor_depth(spec.sensor, cam, left, right, left_hit, hit))
         res.seconds.sensor += time.perf_counter() - t

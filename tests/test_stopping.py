@@ -68,8 +68,8 @@ def interrupt_then_resume(reference, cache_dir, tmp_path, tmpdir, extra, stop):
         marker.unlink(missing_ok=True)
         env.update(DATAGEN_SIGNAL_AT=f"{sig}:{where}", DATAGEN_KILL_ONCE=str(marker))
     r, rep = launched(tmp_path, ["--out", out, "--cache-dir", cache_dir, *extra], env=env,
-                      signal_after=(sig, where) if kind == "time" else None)
-    if rep["rc"] != 0:  # a timed signal can come after the run's end
+                      signal_after=(sig, where) if kind in ("time", "path") else None)
+    if rep["rc"] != 0 or kind == "path":  # a timed signal can come after the run's end, not one on a path
         assert_stopped_cleanly(r, rep, out, tmpdir)
     r, rep = launched(tmp_path, ["--out", out, "--cache-dir", cache_dir, "--resume", *extra], env=run_env(tmpdir))
     assert rep["rc"] == 0, r.stderr[-3000:]
@@ -93,6 +93,17 @@ def test_signals_at_random_moments_of_a_ray_run_resume_to_the_uninterrupted_data
     for stop in [("checkpoint", "TERM", int(rng.integers(1, 12))), ("time", "INT", round(float(rng.uniform(4, 20)), 2))]:
         interrupt_then_resume(tiny_dataset, cache_dir, tmp_path, short_tmp, ["--executor", "ray", "--workers", "2"],
                               stop)
+
+
+def test_a_signal_inside_blender_stops_a_one_worker_run_cleanly(tiny_dataset, cache_dir, tmp_path, short_tmp):
+    """A one-worker run renders in the driver, so a stop signal may land inside Blender's native code,
+    which calls our Python back: raised there, ``Stopped`` crashed the process without unwinding
+    (its temp folders left) or was swallowed (the run went on). The moments: Blender's session
+    folder appearing in ours (``import bpy``), and the render's scratch folder (the first build)."""
+    out = tmp_path / "out"
+    for stop in [("path", "INT", str(short_tmp / "datagen-blender-*" / "blender_*")),
+                 ("path", "TERM", str(out / ".tmp-render-*"))]:
+        interrupt_then_resume(tiny_dataset, cache_dir, tmp_path, short_tmp, ["--workers", "1"], stop)
 
 
 # the files a private Ray cluster writes as ray.init goes: its session, the raylet, its agents, the
@@ -357,6 +368,20 @@ def test_ctrl_c_in_a_benchmark_is_one_line_not_a_traceback(tmp_path):
     r, rep = launched(tmp_path, args, command=("benchmarks",), signal_after=("INT", "12"))
     assert rep["rc"] == 130 and not rep["killed"] and not rep["seen"], (rep, r.stderr[-2000:])
     assert r.stderr.strip() == "benchmarks: stopped by SIGINT before its figures; run it again", r.stderr[-2000:]
+
+
+def test_ctrl_c_in_a_generator_benchmark_is_one_line_and_leaves_no_temp_folder(cache_dir, tmp_path, short_tmp):
+    """SIGINT while ``benchmarks scale`` starts Blender (inside datagen's generate, whose handler turns
+    it into ``Stopped``): one line, exit 130, nothing left in TMPDIR (its scratch datasets and
+    Blender's folders; scripts/gpu_check.sh stops its stages so at their time limits)."""
+    args = ["scale", "--scale-executors", "local", "--scale-workers", "1", "--tiny", "--cache", cache_dir,
+            "--set", "render.device=cpu"]
+    r, rep = launched(tmp_path, args, env=run_env(short_tmp), command=("benchmarks",),
+                      signal_after=("INT", str(short_tmp / "datagen-blender-*" / "blender_*")))
+    assert rep["rc"] == 130 and not rep["killed"], (rep, r.stderr[-2000:])
+    assert r.stderr.strip().splitlines()[-1] == "benchmarks: stopped by SIGINT before its figures; run it again", \
+        r.stderr[-2000:]
+    no_leftovers(tmp_path, short_tmp)
 
 
 @needs_fixtures

@@ -18,10 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..stopping import deferred
 from . import blender_matrix as _mat
 from . import blender_tmp
 
-with blender_tmp():
+with blender_tmp(), deferred():  # a stop signal inside bpy's native start-up ended the process unwound
     import bpy
 
 from ..fileio import private_tmpdir, read_exr
