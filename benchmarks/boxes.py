@@ -8,7 +8,8 @@ objectness and with the boxes ranked by their true error (what a perfect objectn
 the same boxes); then the rotation error of the box nearest each part's centre: its angle, its
 up axis's, and about which of the part's own axes the large errors turn (y: the yaw); then how
 far a frame's raw queries differ from each other (queries that stayed alike give one box a frame
-and an objectness that cannot rank it).
+and an objectness that cannot rank it); then naming apart from finding: the category of the query
+and of the fused part nearest each part.
 """
 from __future__ import annotations
 
@@ -130,6 +131,27 @@ def query_lines(raws: dict, gts: dict) -> list[str]:
             f"box's quality {r:+.2f}"]
 
 
+def naming_lines(preds: list[dict], raws: dict, gts: dict) -> list[str]:
+    """Naming apart from finding: for each non-ignored part, the category of the raw query nearest its
+    centre (the query's own head) and of the fused part nearest it (its instance's vote), against
+    always naming the split's commonest category."""
+    from refmodel.config import CATEGORIES
+
+    own, voted, truth = [], [], []
+    for frame, parts in gts.items():
+        mine, props = [p for p in preds if p["frame"] == frame], raws.get(frame, [])
+        for g in (g for g in parts if not g["ignore"] and props):
+            near = lambda ps: min(ps, key=lambda p: np.linalg.norm(p["center"] - g["center"]))  # noqa: E731
+            own.append(CATEGORIES[int(np.argmax(near(props)["category_prob"]))] == g["category"])
+            voted.append(near(mine)["category"] == g["category"] if mine else False)
+            truth.append(g["category"])
+    if not truth:
+        return ["naming: no part has a query in its frame"]
+    _, counts = np.unique(truth, return_counts=True)
+    return [f"category of the raw query nearest each part: {np.mean(own):.0%} right; of the fused part nearest it "
+            f"(its instance's): {np.mean(voted):.0%}; the commonest category alone: {counts.max() / len(truth):.0%}"]
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks boxes", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", required=True, help="a refmodel train run's checkpoint.pt")
@@ -160,5 +182,6 @@ def main(argv=None) -> int:
     print(f"{len(gts)} frames of {a.split} ({read}) in {time.perf_counter() - t:.0f} s; "
           f"{len(preds) / max(len(gts), 1):.1f} parts a frame; recall @50 of the raw proposals "
           f"{100 * box_recall(raw_corners, gts, 0.5):.1f}%, of the fused parts {100 * box_recall(fused, gts, 0.5):.1f}%")
-    print("\n".join(ap_table(preds, gts) + rotation_lines(preds, gts) + query_lines(raws, gts)))
+    print("\n".join(ap_table(preds, gts) + rotation_lines(preds, gts) + query_lines(raws, gts)
+                    + naming_lines(preds, raws, gts)))
     return 0

@@ -90,8 +90,17 @@ def test_the_boxes_section_takes_a_detectors_box_error_apart(tiny_dataset, tmp_p
                "--frames", "2")
     assert r.returncode == 0, r.stderr[-3000:]
     for row in ("corners in order", "up to the box's symmetries", "centre alone", "rotation error", "recall @50",
-                "raw queries across a frame (std)", "objectness of the raw queries"):
+                "raw queries across a frame (std)", "objectness of the raw queries", "category of the raw query"):
         assert row in r.stdout, (row, r.stdout)
+    from collections import Counter
+
+    from datagen.io import Dataset
+
+    ds = Dataset(tiny_dataset)  # naming's baseline, from the frames' own labels
+    named = [ins.category for ref in ds.frames("trainval")[:2] for f in [ds.load(ref)] for p in f.parts
+             for ins in f.instances if ins.id == p.instance and not ins.ignored]
+    share = round(100 * max(Counter(named).values()) / len(named))
+    assert f"the commonest category alone: {share}%" in r.stdout, (share, r.stdout)
     bad = _bench("boxes", "--checkpoint", tmp_path / "none.pt", "--data", tiny_dataset)
     assert bad.returncode == 2 and len(bad.stdout.strip().splitlines()) == 1 and "none.pt" in bad.stdout
     one = _bench("boxes", "--checkpoint", run / "checkpoint.pt", "--data", tiny_dataset, "--split", "trainval",
