@@ -6,7 +6,8 @@ part AP at @25 and @50 under three distances -- the paper's, corners in order; c
 box's 24 symmetries; the centre alone, over the part's diagonal -- each with the model's
 objectness and with the boxes ranked by their true error (what a perfect objectness would give
 the same boxes); then the rotation error of the box nearest each part's centre: its angle, its
-up axis's, and about which of the part's own axes the large errors turn (y: the yaw); then how
+up axis's, about which of the part's own axes the large errors turn (y: the yaw), and whether the
+predicted fronts follow the part or the camera; then how
 far a frame's raw queries differ from each other (queries that stayed alike give one box a frame
 and an objectness that cannot rank it); then naming apart from finding: the category of the query
 and of the fused part nearest each part.
@@ -72,7 +73,7 @@ def rotation_lines(preds: list[dict], gts: dict) -> list[str]:
     """The rotation error of the predicted box nearest (by centre) each non-ignored part."""
     from scipy.spatial.transform import Rotation
 
-    angles, ups, axes, facing = [], [], [], []
+    angles, ups, axes, facing, fronts = [], [], [], [], []
     for frame, parts in gts.items():
         mine = [p for p in preds if p["frame"] == frame]
         for g in (g for g in parts if not g["ignore"] and mine):
@@ -84,9 +85,10 @@ def rotation_lines(preds: list[dict], gts: dict) -> list[str]:
             ups.append(np.degrees(np.arccos(np.clip(M[1, 1], -1, 1))))
             axes.append(np.abs(v) / max(np.linalg.norm(v), 1e-9))
             facing.append(Rg[:, 2] @ -np.asarray(g["center"]) > 0)  # its front (+z) towards the camera (the origin)
+            fronts.append(front_angles(Rg, np.asarray(p["rotation"]), np.asarray(g["center"])))
     if not angles:
         return ["rotation: no part has a prediction in its frame"]
-    a, u, front = np.array(angles), np.array(ups), np.array(facing)
+    a, u, front, (yaw, true_cam, pred_cam) = np.array(angles), np.array(ups), np.array(facing), np.array(fronts).T
     big = a > 45
     turn = np.array(axes)[big].mean(0) if big.any() else np.full(3, np.nan)
     median = lambda x: f"{np.median(x):.0f}" if len(x) else "–"  # noqa: E731
@@ -95,7 +97,25 @@ def rotation_lines(preds: list[dict], gts: dict) -> list[str]:
             f"its up axis: median {np.median(u):.0f} deg off; the errors over 45 deg turn about the part's x / y / z "
             f"by {turn[0]:.2f} / {turn[1]:.2f} / {turn[2]:.2f} (mean |axis|)",
             f"parts whose front faces the camera: {front.mean():.0%}, median error {median(a[front])} deg; "
-            f"the others {median(a[~front])} deg"]
+            f"the others {median(a[~front])} deg",
+            f"fronts about the part's up axis: the predicted one a median {np.median(pred_cam):.0f} deg from the "
+            f"direction to the camera, the true one {np.median(true_cam):.0f}; the yaw error (median "
+            f"{np.median(yaw):.0f}) correlates {np.corrcoef(yaw, true_cam)[0, 1]:+.2f} with the true front's angle "
+            f"to the camera (a model that turns every front to the camera: near +1)"]
+
+
+def front_angles(Rg: np.ndarray, Rp: np.ndarray, center: np.ndarray) -> tuple[float, float, float]:
+    """Degrees between, about the part's up axis: the true and predicted fronts (+z, the yaw error),
+    the true front and the direction to the camera (the origin), the predicted front and it."""
+    up = Rg[:, 1]
+
+    def flat(v):
+        v = v - (v @ up) * up
+        return v / max(np.linalg.norm(v), 1e-9)
+
+    true, pred, cam = flat(Rg[:, 2]), flat(Rp[:, 2]), flat(-center)
+    angle = lambda x, y: float(np.degrees(np.arccos(np.clip(x @ y, -1, 1))))  # noqa: E731
+    return angle(true, pred), angle(true, cam), angle(pred, cam)
 
 
 def query_lines(raws: dict, gts: dict) -> list[str]:

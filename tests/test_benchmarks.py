@@ -90,7 +90,8 @@ def test_the_boxes_section_takes_a_detectors_box_error_apart(tiny_dataset, tmp_p
                "--frames", "2")
     assert r.returncode == 0, r.stderr[-3000:]
     for row in ("corners in order", "up to the box's symmetries", "centre alone", "rotation error", "recall @50",
-                "raw queries across a frame (std)", "objectness of the raw queries", "category of the raw query"):
+                "raw queries across a frame (std)", "objectness of the raw queries", "category of the raw query",
+                "fronts about the part's up axis"):
         assert row in r.stdout, (row, r.stdout)
     from collections import Counter
 
