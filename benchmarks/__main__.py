@@ -9,6 +9,8 @@ import importlib
 import signal
 import sys
 
+from datagen.stopping import Stopped  # the stop signal datagen's generate raises inside a section
+
 COMMANDS = ("model", "learning", "maps", "states", "sensor", "unions", "boxes")  # each a module with main(argv)
 
 
@@ -19,8 +21,6 @@ def run() -> int:
 
     return main()
 
-
-from datagen.stopping import Stopped  # noqa: E402
 
 try:
     sys.exit(run())
