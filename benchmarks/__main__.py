@@ -4,14 +4,15 @@ shapes; benchmarks/generator.py), ``model ...`` for the reference model's step (
 ``maps ...`` for what the per-frame maps cost a frame (benchmarks/maps.py), ``states ...`` for what
 later joint states cost a scene (benchmarks/states.py), ``sensor ...`` for what the stereo sensor's
 depth costs a frame (benchmarks/sensor.py), ``unions ...`` for the memory a mesh union keeps
-(benchmarks/unions.py), ``boxes ...`` for where a trained detector's boxes fail (benchmarks/boxes.py)."""
+(benchmarks/unions.py), ``boxes ...`` for where a trained detector's boxes fail (benchmarks/boxes.py),
+``probe ...`` for what its features know of a part's yaw and category (benchmarks/probe.py)."""
 import importlib
 import signal
 import sys
 
 from datagen.stopping import Stopped  # the stop signal datagen's generate raises inside a section
 
-COMMANDS = ("model", "learning", "maps", "states", "sensor", "unions", "boxes")  # each a module with main(argv)
+COMMANDS = ("model", "learning", "maps", "states", "sensor", "unions", "boxes", "probe")  # each a module with main(argv)
 
 
 def run() -> int:

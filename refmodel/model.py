@@ -46,13 +46,7 @@ class PartDetector(nn.Module):
         with ``refine_all``, as in training), the refiner's ``refined`` parts; ``parts`` of the
         output is what inference uses: the last layer, refined. ``last_only`` (inference) runs the
         heads of the last layer alone: the others' serve the auxiliary losses of training."""
-        q_idx = furthest_point_sample(enc["xyz"], queries, start)
-        q_xyz = gather(enc["xyz"], q_idx)
-        q_pos = self.query_proj(self.embed(q_xyz, enc["lo"], enc["hi"]))
-        with record_function("decoder layers"):
-            # zeros: 3DETR's; the encoder's feature at the query's point tells queries apart from the first step
-            tgt = gather(enc["features"], q_idx) if self.cfg.query_init == "encoder" else torch.zeros_like(q_pos)
-            feats = self.decoder(tgt, enc["features"], q_pos, enc["pos"])
+        q_idx, q_xyz, feats = self.query_features(enc, queries, start)
         layers = []
         for k, f in enumerate(feats):
             if last_only and k < len(feats) - 1:
@@ -67,6 +61,17 @@ class PartDetector(nn.Module):
             layers.append(layer)
         last = layers[-1]
         return {"query_xyz": q_xyz, "layers": layers, "parts": last.get("refined", last["parts"])}
+
+    def query_features(self, enc: dict, queries: int, start: torch.Tensor | None = None):
+        """The queries (their indices into the encoder's points and their xyz) and every decoder
+        layer's features of them (after the shared norm): what the part heads read."""
+        q_idx = furthest_point_sample(enc["xyz"], queries, start)
+        q_xyz = gather(enc["xyz"], q_idx)
+        q_pos = self.query_proj(self.embed(q_xyz, enc["lo"], enc["hi"]))
+        with record_function("decoder layers"):
+            # zeros: 3DETR's; the encoder's feature at the query's point tells queries apart from the first step
+            tgt = gather(enc["features"], q_idx) if self.cfg.query_init == "encoder" else torch.zeros_like(q_pos)
+            return q_idx, q_xyz, self.decoder(tgt, enc["features"], q_pos, enc["pos"])
 
     def forward(self, xyz, features, queries: int | None = None, start=None, refine_all: bool = False) -> dict:
         return self.decode(self.encode(xyz, features), queries or self.cfg.queries, start, refine_all)

@@ -80,12 +80,18 @@ def test_the_learning_section_trains_both_settings_and_prints_the_ratio(tiny_dat
         assert len((tmp_path / "runs" / run / "log.jsonl").read_text().splitlines()) == 3
 
 
-def test_the_boxes_section_takes_a_detectors_box_error_apart(tiny_dataset, tmp_path):
+def _tiny_detector(data, tmp_path) -> Path:
+    """A cpu-tiny detector trained 2 steps on 2 frames: the run folder."""
     run = tmp_path / "run"
     r = subprocess.run([sys.executable, "-m", "refmodel", "train", "--config", str(REPO / "configs/model/cpu-tiny.yaml"),
-                        "--data", str(tiny_dataset), "--out", str(run), "--no-progress", "train.frames=2",
+                        "--data", str(data), "--out", str(run), "--no-progress", "train.frames=2",
                         "train.max_steps=2", "data.workers=0"], cwd=REPO, capture_output=True, text=True)
     assert r.returncode == 0, r.stderr[-3000:]
+    return run
+
+
+def test_the_boxes_section_takes_a_detectors_box_error_apart(tiny_dataset, tmp_path):
+    run = _tiny_detector(tiny_dataset, tmp_path)
     r = _bench("boxes", "--checkpoint", run / "checkpoint.pt", "--data", tiny_dataset, "--split", "trainval",
                "--frames", "2")
     assert r.returncode == 0, r.stderr[-3000:]
@@ -109,6 +115,25 @@ def test_the_boxes_section_takes_a_detectors_box_error_apart(tiny_dataset, tmp_p
     assert one.returncode == 0 and "infer.runs=1, infer.queries=8" in one.stdout, one.stderr[-3000:]
     bad = _bench("boxes", "--checkpoint", run / "checkpoint.pt", "--data", tiny_dataset, "infer.runs=0")
     assert bad.returncode == 2 and len(bad.stdout.strip().splitlines()) == 1 and "infer.runs" in bad.stdout
+
+
+def test_the_probe_section_fits_linear_probes_on_a_detectors_features(tiny_dataset, tmp_path):
+    run = _tiny_detector(tiny_dataset, tmp_path)
+    r = _bench("probe", "--checkpoint", run / "checkpoint.pt", "--data", tiny_dataset, "--fit-split", "trainval",
+               "--fit-frames", "2", "--split", "trainval", "--frames", "2")
+    assert r.returncode == 0, r.stderr[-3000:]
+    lines = r.stdout.strip().splitlines()
+    assert lines[0].startswith("probes fitted on ") and " queries inside parts of trainval" in lines[0], r.stdout
+    for line, what, constant in ((lines[1], "front, median yaw error", "constant"),
+                                 (lines[2], "category, accuracy", "commonest")):
+        assert line.startswith(what) and constant in line, line
+        assert "decoder feature" in line and "encoder feature" in line, line
+    # fitted and scored on the same frames, every figure is its own bracket's
+    for part in lines[1].split(": ", 1)[1].split("; ") + lines[2].split(": ", 1)[1].split("; "):
+        scored, fitted = part.rsplit(" ", 2)[-2:]
+        assert fitted == f"({scored})", part
+    bad = _bench("probe", "--checkpoint", tmp_path / "none.pt", "--data", tiny_dataset)
+    assert bad.returncode == 2 and len(bad.stdout.strip().splitlines()) == 1 and "none.pt" in bad.stdout
 
 
 def test_the_maps_section_times_the_normal_pass_and_the_maps(tiny_dataset):
