@@ -85,10 +85,12 @@ def rotation_lines(preds: list[dict], gts: dict) -> list[str]:
             ups.append(np.degrees(np.arccos(np.clip(M[1, 1], -1, 1))))
             axes.append(np.abs(v) / max(np.linalg.norm(v), 1e-9))
             facing.append(Rg[:, 2] @ -np.asarray(g["center"]) > 0)  # its front (+z) towards the camera (the origin)
-            fronts.append(front_angles(Rg, np.asarray(p["rotation"]), np.asarray(g["center"])))
+            fronts.append((Rg[:, 2], np.asarray(p["rotation"])[:, 2], -np.asarray(g["center"]), Rg[:, 1]))
     if not angles:
         return ["rotation: no part has a prediction in its frame"]
-    a, u, front, (yaw, true_cam, pred_cam) = np.array(angles), np.array(ups), np.array(facing), np.array(fronts).T
+    a, u, front = np.array(angles), np.array(ups), np.array(facing)
+    true, pred, cam, up = np.array(fronts).transpose(1, 0, 2)  # fronts (+z), the direction to the camera, up
+    yaw, true_cam, pred_cam = flat_angles(pred, true, up), flat_angles(cam, true, up), flat_angles(cam, pred, up)
     big = a > 45
     turn = np.array(axes)[big].mean(0) if big.any() else np.full(3, np.nan)
     median = lambda x: f"{np.median(x):.0f}" if len(x) else "–"  # noqa: E731
@@ -104,18 +106,14 @@ def rotation_lines(preds: list[dict], gts: dict) -> list[str]:
             f"to the camera (a model that turns every front to the camera: near +1)"]
 
 
-def front_angles(Rg: np.ndarray, Rp: np.ndarray, center: np.ndarray) -> tuple[float, float, float]:
-    """Degrees between, about the part's up axis: the true and predicted fronts (+z, the yaw error),
-    the true front and the direction to the camera (the origin), the predicted front and it."""
-    up = Rg[:, 1]
-
+def flat_angles(a: np.ndarray, b: np.ndarray, up: np.ndarray) -> np.ndarray:
+    """Degrees between the rows of ``a`` and ``b`` once both are flattened about ``up`` (its rows
+    unit vectors): with fronts, the yaw between them."""
     def flat(v):
-        v = v - (v @ up) * up
-        return v / max(np.linalg.norm(v), 1e-9)
+        v = v - (v * up).sum(1, keepdims=True) * up
+        return v / np.linalg.norm(v, axis=1, keepdims=True).clip(1e-9)
 
-    true, pred, cam = flat(Rg[:, 2]), flat(Rp[:, 2]), flat(-center)
-    angle = lambda x, y: float(np.degrees(np.arccos(np.clip(x @ y, -1, 1))))  # noqa: E731
-    return angle(true, pred), angle(true, cam), angle(pred, cam)
+    return np.degrees(np.arccos(np.clip((flat(a) * flat(b)).sum(1), -1, 1)))
 
 
 def query_lines(raws: dict, gts: dict) -> list[str]:

@@ -15,6 +15,8 @@ import time
 
 import numpy as np
 
+from .boxes import flat_angles
+
 RIDGE = 1.0  # on standardized features: a probe that cannot memorize by a few large weights
 
 
@@ -37,22 +39,14 @@ def query_samples(model, cfg, data: str, split: str, frames: int) -> dict:
             for j in np.nonzero(~t["ignore"].numpy())[0]:
                 R = t["rotation"][j]
                 local = to_box_frame(q_xyz, t["center"][j][None], R[None], 1.2 * t["size"][j][None])[0]
-                for q in np.nonzero((local.abs().amax(-1) <= 0.5).numpy())[0]:
-                    rows["decoder"].append(dec[q].numpy())
-                    rows["encoder"].append(encf[q].numpy())
-                    rows["front"].append(R[:, 2].numpy())
-                    rows["up"].append(R[:, 1].numpy())
-                    rows["category"].append(int(t["category"][j]))
-    return {k: np.array(v) for k, v in rows.items()}
-
-
-def yaw_errors(front: np.ndarray, true: np.ndarray, up: np.ndarray) -> np.ndarray:
-    """Degrees between predicted and true fronts, both flattened about the true up axis."""
-    def flat(v):
-        v = v - (v * up).sum(1, keepdims=True) * up
-        return v / np.linalg.norm(v, axis=1, keepdims=True).clip(1e-9)
-
-    return np.degrees(np.arccos(np.clip((flat(front) * flat(true)).sum(1), -1, 1)))
+                inside = local.abs().amax(-1) <= 0.5
+                n = int(inside.sum())
+                rows["decoder"].append(dec[inside].numpy())
+                rows["encoder"].append(encf[inside].numpy())
+                rows["front"].append(np.tile(R[:, 2].numpy(), (n, 1)))
+                rows["up"].append(np.tile(R[:, 1].numpy(), (n, 1)))
+                rows["category"].append(np.full(n, int(t["category"][j])))
+    return {k: np.concatenate(v) if v else np.zeros(0) for k, v in rows.items()}  # none: main says so
 
 
 def ridge(X: np.ndarray, Y: np.ndarray):
@@ -66,7 +60,7 @@ def ridge(X: np.ndarray, Y: np.ndarray):
 def probe_lines(fit: dict, scored: dict, categories: int) -> list[str]:
     """The constant and the two probes, on the scored queries (the fitted ones in brackets)."""
     def yaw(s, pred):
-        return f"{np.median(yaw_errors(pred, s['front'], s['up'])):.0f}"
+        return f"{np.median(flat_angles(pred, s['front'], s['up'])):.0f}"
 
     def named(s, pred):
         return f"{np.mean(pred == s['category']):.0%}"
