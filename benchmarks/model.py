@@ -61,7 +61,8 @@ def training_step(cfg, batch: int, parts: int = 6):
     crit = Criterion(cfg)
     rng = torch.Generator().manual_seed(0)
     n = cfg.data.points
-    b = {"xyz": torch.randn(batch, n, 3, generator=rng), "features": torch.rand(batch, n, 3, generator=rng) - 0.5,
+    b = {"xyz": torch.randn(batch, n, 3, generator=rng),
+         "features": torch.rand(batch, n, cfg.model.in_features, generator=rng) - 0.5,
          "targets": _targets(batch, parts, cfg.data.occupancy_points, rng)}
 
     def step():
@@ -108,7 +109,8 @@ def stage_profile(name: str, batch: int, steps: int = 2, parts: int = 6) -> tupl
     model, crit = PartDetector(cfg.model), Criterion(cfg)
     rng = torch.Generator().manual_seed(0)
     n = cfg.data.points
-    b = {"xyz": torch.randn(batch, n, 3, generator=rng), "features": torch.rand(batch, n, 3, generator=rng) - 0.5,
+    b = {"xyz": torch.randn(batch, n, 3, generator=rng),
+         "features": torch.rand(batch, n, cfg.model.in_features, generator=rng) - 0.5,
          "targets": _targets(batch, parts, cfg.data.occupancy_points, rng)}
 
     def step():

@@ -133,3 +133,19 @@ def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     x = (U - K[0, 2]) / K[0, 0] * depth
     y = (V - K[1, 2]) / K[1, 1] * depth
     return np.stack([x, y, depth], axis=-1)
+
+
+def depth_normals(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Unit surface normals (HxWx3, camera frame) of a z-depth map: the cross product of its lifted
+    grid's central differences, turned to the camera; 0 on the image border and where the pixel
+    or one of its four neighbours has no depth."""
+    P = backproject(depth, K)
+    c = P[1:-1, 1:-1]
+    n = np.cross(P[1:-1, 2:] - P[1:-1, :-2], P[2:, 1:-1] - P[:-2, 1:-1])
+    n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
+    n = np.where(((n * c).sum(-1) > 0)[..., None], -n, n)
+    d = depth > 0
+    ok = d[1:-1, 1:-1] & d[1:-1, 2:] & d[1:-1, :-2] & d[2:, 1:-1] & d[:-2, 1:-1]
+    out = np.zeros(depth.shape + (3,))
+    out[1:-1, 1:-1] = np.where(ok[..., None], n, 0.0)
+    return out

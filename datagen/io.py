@@ -22,7 +22,7 @@ from . import layout
 from .fileio import FileError, OutputLock, OutputLocked  # noqa: F401 (the lock and the file error: re-exported)
 from .fileio import read_depth_exr, read_json, read_json_object, read_png, read_problem
 from .layout import DATASET_FILE, MAP_NAMES, SPLITS
-from .geometry import backproject
+from .geometry import backproject, depth_normals
 
 # A box (c, R, s): corner k is c + R diag(s) BOX_CORNER_SIGNS[k], the signs in binary xyz order
 # (corner k has x, y, z = bits 2, 1, 0 of k); BOX_EDGES joins the corners one axis apart.
@@ -132,6 +132,12 @@ class Frame:
             valid &= mask
         v, u = np.nonzero(valid)
         return backproject(depth, self.K)[v, u], np.stack([v, u], 1)
+
+    def normals(self, depth: np.ndarray | None = None) -> np.ndarray:
+        """Unit surface normals (HxWx3, camera frame) of ``depth`` (else the frame's), turned to the
+        camera, 0 where a pixel's neighbours lack depth: what a depth sensor alone gives (the
+        rendered ``normal`` map, where the dataset has it, is the shading's)."""
+        return depth_normals(self.depth if depth is None else depth, self.K)
 
     def map(self, name: str) -> np.ndarray:
         """A per-pixel map of the frame (config ``maps``, docs/FORMAT.md): ``normal`` (unit normals),

@@ -104,6 +104,13 @@ class ModelConfig(_Strict):
     query_init: Literal["zeros", "encoder"] = Field("zeros", description=(
         "the decoder's initial query features: zeros (3DETR, the paper) or, not the paper's, the encoder's feature at "
         "the query's point (docs/REFMODEL.md)"))
+    point_features: Literal["rgb", "rgb+normal"] = Field("rgb", description=(
+        "what each input point carries besides its position: its colour (the paper's), or, not the paper's, its colour "
+        "and the depth image's surface normal there (docs/REFMODEL.md)"))
+
+    @property
+    def in_features(self) -> int:
+        return 6 if self.point_features == "rgb+normal" else 3
 
 
 # the criterion's terms by their logged names (criterion.py): a part's, the same before the refiner, the rest

@@ -1,9 +1,10 @@
 """Training samples from a generated dataset, read through ``datagen.io`` only.
 
 A sample is one frame: its depth lifted with K to a camera-frame point cloud of N_P points
-with colour (only the pixels of the frame's foreground mask, ``data.mask``), zero-centred,
-and every part of the frame as a target: box (centre, rotation, size, 8 corners), joint
-(type, axis, revolute origin, state, state_max), category, instance, occupancy samples
+with colour (and the depth's surface normal where ``model.point_features`` asks; only the
+pixels of the frame's foreground mask, ``data.mask``), zero-centred, and every part of the
+frame as a target: box (centre, rotation, size, 8 corners), joint (type, axis, revolute
+origin, state, state_max), category, instance, occupancy samples
 drawn from the part's ``occupancy.npz`` (half uniform, a quarter from each near-surface
 sigma) and ``ignore`` for parts of ignored instances. Each sample draws from a random stream
 keyed by (seed, epoch, frame index), so a seed gives the same batches whatever the number of
@@ -159,6 +160,9 @@ class FrameDataset(torch.utils.data.Dataset):
             R, k = np.eye(3), 1.0
         pivot = pts.mean(0)
         pts, t = transform(pts, t, R, k, pivot)  # zero-centred (about the cloud's centroid)
+        features = rgb - 0.5
+        if self.cfg.model.point_features == "rgb+normal":  # the normals turn with the cloud
+            features = np.concatenate([features, frame.normals(depth)[pix[:, 0], pix[:, 1]] @ R.T], 1)
         t["corners"] = box_corners(t["center"], t["rotation"], t["size"])
         n_occ = d.occupancy_points
         occ_pts = np.zeros((len(t["type"]), n_occ, 3), np.float32)
@@ -170,7 +174,7 @@ class FrameDataset(torch.utils.data.Dataset):
                 occ_pts[j], occ[j] = sample_occupancy(path, n_occ, rng)
                 has_occ[j] = True
         t["occ_points"], t["occ"], t["has_occ"] = occ_pts, occ, has_occ
-        return {"xyz": pts.astype(np.float32), "features": (rgb - 0.5).astype(np.float32), "targets": t,
+        return {"xyz": pts.astype(np.float32), "features": features.astype(np.float32), "targets": t,
                 "offset": pivot.astype(np.float32), "scale": np.float32(k), "rotation": R.astype(np.float32),
                 "index": i, "pixels": pix}
 

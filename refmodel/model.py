@@ -25,7 +25,7 @@ class PartDetector(nn.Module):
         super().__init__()
         self.cfg = cfg
         d = cfg.dec_dim
-        self.encoder = MaskedEncoder(cfg)
+        self.encoder = MaskedEncoder(cfg, cfg.in_features)
         self.embed = FourierEmbedding(d, cfg.fourier_scale)
         self.query_proj = nn.Sequential(nn.Linear(d, d), nn.ReLU(inplace=True), nn.Linear(d, d))
         self.decoder = Decoder(cfg, cfg.dec_layers, cfg.dec_dropout)

@@ -69,7 +69,8 @@ def _synthetic_step_seconds(cfg, batch: int, steps: int) -> tuple[float, float]:
     stepper = Stepper.build(task, build_optimizer(model.to(device), cfg.train), procs)
     rng = torch.Generator().manual_seed(0)
     n = cfg.data.points
-    b = {"xyz": torch.randn(batch, n, 3, generator=rng), "features": torch.rand(batch, n, 3, generator=rng) - 0.5,
+    b = {"xyz": torch.randn(batch, n, 3, generator=rng),
+         "features": torch.rand(batch, n, cfg.model.in_features, generator=rng) - 0.5,
          "targets": _targets(batch, 6, cfg.data.occupancy_points, rng)}
     for t in b["targets"]:
         t["has_occ"] = torch.ones(len(t["type"]), dtype=torch.bool)

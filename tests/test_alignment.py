@@ -96,3 +96,33 @@ def test_one_foreground(tiny_dataset):
         assert lifted[fg & (frame.depth > 0)].mean() > 0.5  # ... drawn from all of them
         lifted_ignored += int((lifted & of_ignored).sum())
     assert ignored > 0 and lifted_ignored > 0  # the frames hold ignored instances, and the detector sees them
+
+
+@pytest.mark.heavy
+def test_normal_features_follow_the_surface_and_turn_with_the_cloud(tiny_dataset):
+    """``model.point_features: rgb+normal``: each point's normal, taken from the depth alone,
+    agrees with Cycles' normal pass at its pixel (an independent route); under training
+    augmentation it is the same normal turned with the cloud; the detector reads the six channels."""
+    import torch
+
+    from refmodel.config import load_ref_config, with_overrides
+    from refmodel.data import collate
+    from refmodel.model import PartDetector
+
+    cfg = with_overrides(load_ref_config(REPO / "configs" / "model" / "cpu-tiny.yaml"),
+                         ["model.point_features=rgb+normal", "data.mask=gt", "data.augment.depth_noise=false"])
+    tested, trained = _frames(tiny_dataset, cfg, False), _frames(tiny_dataset, cfg, True)
+    angles, turned = [], 0
+    for i in range(len(tested)):
+        frame, s, t = tested.load(tested.refs[i]), tested[i], trained[i]
+        n, (v, u) = s["features"][:, 3:], s["pixels"].T
+        has = np.abs(n).sum(1) > 0
+        assert has.mean() > 0.8
+        rendered = frame.map("normal")[v[has], u[has]]
+        angles.append(np.degrees(np.arccos(np.clip((n[has] * rendered).sum(1), -1, 1))))
+        (tv, tu), R = t["pixels"].T, t["rotation"]
+        np.testing.assert_allclose(t["features"][:, 3:], frame.normals()[tv, tu] @ R.T, atol=1e-5)
+        turned += not np.allclose(R, np.eye(3))
+    assert np.median(np.concatenate(angles)) < 5 and turned > 0
+    out = PartDetector(cfg.model)(*(collate([tested[0]])[k] for k in ("xyz", "features")))
+    assert torch.isfinite(out["parts"]["center"]).all()

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..export.maps import closing, to_box
 from ..fileio import read_map_exr
-from ..geometry import backproject
+from ..geometry import backproject, depth_normals
 from ..layout import MAP_NAMES
 
 NORMAL_MEDIAN_DEG = 2.0
@@ -55,30 +55,25 @@ def check_maps(frame_dir: Path, meta: dict, depth: np.ndarray, part: np.ndarray,
         {"normal": _normal, "npcs": _npcs, "naocs": _naocs}[name](m, fr, rep, where)
 
 
-def depth_normals(depth: np.ndarray, K: np.ndarray, surface: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Unit normals of the depth map facing the camera (central differences), and where they are
-    smooth: the pixel and its four neighbours hit one surface, and the forward- and
-    backward-difference normals agree within 1 degree."""
+def smooth_normals(depth: np.ndarray, K: np.ndarray, surface: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The depth map's normals (``geometry.depth_normals``), and where they are smooth: the pixel
+    and its four neighbours hit one surface, and the forward- and backward-difference normals
+    agree within 1 degree."""
     P = backproject(depth, K)
     c = P[1:-1, 1:-1]
 
     def unit(a, b):
         n = np.cross(a, b)
-        n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
-        return np.where(((n * c).sum(-1) > 0)[..., None], -n, n)
+        return n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
 
-    central = unit(P[1:-1, 2:] - P[1:-1, :-2], P[2:, 1:-1] - P[:-2, 1:-1])
     forward = unit(P[1:-1, 2:] - c, P[2:, 1:-1] - c)
     backward = unit(c - P[1:-1, :-2], c - P[:-2, 1:-1])
     s = surface
-    same = (depth[1:-1, 1:-1] > 0) & np.all([s[1:-1, 1:-1] == x for x in (s[1:-1, 2:], s[1:-1, :-2], s[2:, 1:-1],
-                                                                         s[:-2, 1:-1])], axis=0)
-    same &= np.all([depth[1:-1, 1:-1] > 0] + [d > 0 for d in (depth[1:-1, 2:], depth[1:-1, :-2], depth[2:, 1:-1],
-                                                              depth[:-2, 1:-1])], axis=0)
-    smooth = same & ((forward * backward).sum(-1) > np.cos(np.radians(1.0)))
-    out, mask = np.zeros(depth.shape + (3,)), np.zeros(depth.shape, bool)
-    out[1:-1, 1:-1], mask[1:-1, 1:-1] = central, smooth
-    return out, mask
+    same = np.all([s[1:-1, 1:-1] == x for x in (s[1:-1, 2:], s[1:-1, :-2], s[2:, 1:-1], s[:-2, 1:-1])], axis=0)
+    normals = depth_normals(depth, K)
+    mask = np.zeros(depth.shape, bool)
+    mask[1:-1, 1:-1] = same & normals[1:-1, 1:-1].any(-1) & ((forward * backward).sum(-1) > np.cos(np.radians(1.0)))
+    return normals, mask
 
 
 def _normal(m, fr: _Frame, rep, where) -> None:
@@ -91,7 +86,7 @@ def _normal(m, fr: _Frame, rep, where) -> None:
         rep.fail(where, f"normal.exr: normals are not unit length where depth is valid (but for at most "
                         f"{NORMAL_NONE:.1%} without one), or not 0 elsewhere")
         return
-    nd, smooth = depth_normals(depth, K, part.astype(np.int64))
+    nd, smooth = smooth_normals(depth, K, part.astype(np.int64))
     if smooth.sum() < 50:
         return
     angle = np.degrees(np.arccos(np.clip((nd[smooth] * m[smooth]).sum(-1), -1, 1)))
