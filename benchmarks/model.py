@@ -47,6 +47,18 @@ def _targets(batch: int, parts: int, occ: int, rng):
     return out
 
 
+def synthetic_batch(cfg, batch: int, parts: int = 6) -> dict:
+    """A batch of random clouds of ``cfg``'s size (its points and feature channels) with ``parts``
+    random targets a frame, the same for every call (a generator seeded 0): what step timings run on."""
+    import torch
+
+    rng = torch.Generator().manual_seed(0)
+    n = cfg.data.points
+    return {"xyz": torch.randn(batch, n, 3, generator=rng),
+            "features": torch.rand(batch, n, cfg.model.in_features, generator=rng) - 0.5,
+            "targets": _targets(batch, parts, cfg.data.occupancy_points, rng)}
+
+
 def training_step(cfg, batch: int, parts: int = 6):
     """One training step of ``cfg``'s detector on a synthetic batch, as a callable (the model,
     optimizer and batch made once), and the model."""
@@ -59,11 +71,7 @@ def training_step(cfg, batch: int, parts: int = 6):
     model = PartDetector(cfg.model)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
     crit = Criterion(cfg)
-    rng = torch.Generator().manual_seed(0)
-    n = cfg.data.points
-    b = {"xyz": torch.randn(batch, n, 3, generator=rng),
-         "features": torch.rand(batch, n, cfg.model.in_features, generator=rng) - 0.5,
-         "targets": _targets(batch, parts, cfg.data.occupancy_points, rng)}
+    b = synthetic_batch(cfg, batch, parts)
 
     def step():
         loss, _ = crit(model, model(b["xyz"], b["features"], refine_all=True), b)
@@ -107,11 +115,7 @@ def stage_profile(name: str, batch: int, steps: int = 2, parts: int = 6) -> tupl
     cfg = load_ref_config(REPO / "configs" / "model" / f"{name}.yaml")
     torch.manual_seed(0)
     model, crit = PartDetector(cfg.model), Criterion(cfg)
-    rng = torch.Generator().manual_seed(0)
-    n = cfg.data.points
-    b = {"xyz": torch.randn(batch, n, 3, generator=rng),
-         "features": torch.rand(batch, n, cfg.model.in_features, generator=rng) - 0.5,
-         "targets": _targets(batch, parts, cfg.data.occupancy_points, rng)}
+    b = synthetic_batch(cfg, batch, parts)
 
     def step():
         loss, _ = crit(model, model(b["xyz"], b["features"], refine_all=True), b)

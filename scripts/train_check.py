@@ -54,7 +54,7 @@ def _synthetic_step_seconds(cfg, batch: int, steps: int) -> tuple[float, float]:
     config's size, and the peak GPU memory (GiB)."""
     import torch
 
-    from benchmarks.model import _targets
+    from benchmarks.model import synthetic_batch
     from refmodel.criterion import Criterion
     from refmodel.distributed import Processes
     from refmodel.model import PartDetector
@@ -67,13 +67,7 @@ def _synthetic_step_seconds(cfg, batch: int, steps: int) -> tuple[float, float]:
                 cfg.train.model_copy(update={"batch": batch}), "model")
     procs = Processes(device=device)
     stepper = Stepper.build(task, build_optimizer(model.to(device), cfg.train), procs)
-    rng = torch.Generator().manual_seed(0)
-    n = cfg.data.points
-    b = {"xyz": torch.randn(batch, n, 3, generator=rng),
-         "features": torch.rand(batch, n, cfg.model.in_features, generator=rng) - 0.5,
-         "targets": _targets(batch, 6, cfg.data.occupancy_points, rng)}
-    for t in b["targets"]:
-        t["has_occ"] = torch.ones(len(t["type"]), dtype=torch.bool)
+    b = synthetic_batch(cfg, batch)
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats()
     one_step(task, stepper, [b], 1e-4)  # warm-up
