@@ -3,10 +3,11 @@
 A box is (centre c, rotation R, size s) as in the dataset's frame.json: corners are
 c + R diag(s) (±0.5, ±0.5, ±0.5), on the corner table of the dataset contract
 (``datagen.io.BOX_CORNER_SIGNS``): ``corners`` is ``datagen.io.box_corners`` in torch.
+RoMa is imported where it is used: it imports torch._dynamo, a second of every ``refmodel``
+start (eval and ``predict --oracle`` use no rotation of it).
 """
 from __future__ import annotations
 
-import roma
 import torch
 
 from datagen.io import BOX_CORNER_SIGNS
@@ -16,6 +17,8 @@ SIGNS = torch.as_tensor(BOX_CORNER_SIGNS, dtype=torch.float32)
 
 def rotation_from_6d(x: torch.Tensor) -> torch.Tensor:
     """(..., 6) -> (..., 3, 3) proper rotations (Zhou et al.: Gram-Schmidt of two columns)."""
+    import roma
+
     return roma.special_gramschmidt(x.reshape(*x.shape[:-1], 2, 3).transpose(-1, -2))
 
 
@@ -43,5 +46,7 @@ def from_box_frame(points: torch.Tensor, center, rotation, size) -> torch.Tensor
 
 def rotate_about(points: torch.Tensor, axis: torch.Tensor, angle: torch.Tensor, origin: torch.Tensor) -> torch.Tensor:
     """Points (..., N, 3) rotated by ``angle`` (...) about the line (origin, axis) (..., 3)."""
+    import roma
+
     R = roma.rotvec_to_rotmat(torch.nn.functional.normalize(axis, dim=-1) * angle[..., None])
     return (points - origin[..., None, :]) @ R.transpose(-1, -2) + origin[..., None, :]

@@ -79,6 +79,9 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--out", required=True)
     e.add_argument("--frames", type=frame_count, help="only the first N frames")
     e.add_argument("--name", default="model", help="row label in the tables")
+    e.add_argument("--mask-only", action="store_true",
+                   help="score the foreground masks (mask.png) alone, no shape or part: a segmentation model's, "
+                        "predicted with --oracle")
     e.set_defaults(fn=cmd_eval)
     v = sub.add_parser("view", help="predictions beside the ground truth as a Rerun recording (.rrd)")
     v.add_argument("pred", help="a predictions folder (refmodel predict --out)")
@@ -108,7 +111,7 @@ def cmd_eval(args) -> int:
     from .evaluate import evaluate, write_report
 
     t = time.perf_counter()
-    r = evaluate(args.data, args.pred, args.split, frames=args.frames)
+    r = evaluate(args.data, args.pred, args.split, frames=args.frames, mask_only=args.mask_only)
     r["seconds_per_frame"] = (time.perf_counter() - t) / max(r["frames"], 1)
     print(write_report(r, Path(args.out), args.name))
     print(f"wrote {Path(args.out) / 'metrics.json'} and {Path(args.out) / 'metrics.md'}")
@@ -128,9 +131,9 @@ def main(argv=None) -> int:
     from datagen.io import FrameError, OutputLocked
 
     from .config import ConfigError
-    from .data import DataError
+    from .checkpoint import CheckpointError
+    from .frames import DataError
     from .predictions import PredictionError
-    from .train import CheckpointError
 
     parser = build_parser()
     args, extra = parser.parse_known_args(argv)

@@ -45,11 +45,10 @@ def _placed(mesh_path: Path, c, R, s):
     return m.apply_transform(T)
 
 
-def _instance_geometry(parts: list[dict], n_surface: int, faces: int, rng) -> dict:
+def _instance_geometry(meshes: list, n_surface: int, faces: int, rng) -> dict:
     """Surface samples of the union of the instance's placed part meshes, and the part meshes."""
     import trimesh
 
-    meshes = [p["mesh_world"] for p in parts if p.get("mesh_world") is not None]
     out = {"meshes": meshes, "points": None, "lo": None, "hi": None}
     if not meshes:
         return out
@@ -57,27 +56,33 @@ def _instance_geometry(parts: list[dict], n_surface: int, faces: int, rng) -> di
         union = trimesh.boolean.union(meshes, engine="manifold") if len(meshes) > 1 else meshes[0]
     except Exception:  # not every predicted mesh is a clean volume
         union = trimesh.util.concatenate(meshes)
-    if len(union.faces) > faces:
-        from .inference import decimate
-
-        union = decimate(union, faces, closed=False)  # its surface is sampled, its inside never tested
+    if len(union.faces) > faces:  # its surface is sampled, its inside never tested: seams may open
+        union = union.simplify_quadric_decimation(face_count=int(faces))
     pts, _ = trimesh.sample.sample_surface(union, n_surface, seed=int(rng.integers(2**31)))
     allv = np.concatenate([m.vertices for m in meshes])
     out.update(points=pts, lo=allv.min(0), hi=allv.max(0))
     return out
 
 
-def _inside(meshes: list, pts: np.ndarray) -> np.ndarray:
+def inside_any(meshes: list, pts: np.ndarray) -> np.ndarray:
     """Points inside any of the meshes, each tested by an intersector freed after it: trimesh
     keeps one per mesh (``mesh.contains``), each an Embree scene with a device of its own, and
-    about a thousand of them alive crash the process (a frame predicted with no mask has that many)."""
+    about a thousand of them alive crash the process (a frame predicted with no mask has that many).
+    Only the points in a mesh's bounds are cast (the others cannot be inside a closed mesh): a part
+    holds a small share of its pair's sampling box, so this casts a few times fewer rays."""
     from trimesh.ray import has_embree
 
     if has_embree:
         from trimesh.ray.ray_pyembree import RayMeshIntersector
     else:
         from trimesh.ray.ray_triangle import RayMeshIntersector
-    return np.any([RayMeshIntersector(m).contains_points(pts) for m in meshes], axis=0)
+    inside = np.zeros(len(pts), bool)
+    for m in meshes:
+        lo, hi = m.bounds
+        near = np.flatnonzero(np.all((pts >= lo) & (pts <= hi), axis=1))
+        if len(near):
+            inside[near] |= RayMeshIntersector(m).contains_points(pts[near])
+    return inside
 
 
 def _volume_iou(a: dict, b: dict, n: int, rng) -> float:
@@ -85,7 +90,7 @@ def _volume_iou(a: dict, b: dict, n: int, rng) -> float:
         return 0.0
     lo, hi = np.minimum(a["lo"], b["lo"]), np.maximum(a["hi"], b["hi"])
     pts = rng.uniform(lo, hi, (n, 3))
-    ia, ib = _inside(a["meshes"], pts), _inside(b["meshes"], pts)
+    ia, ib = inside_any(a["meshes"], pts), inside_any(b["meshes"], pts)
     union = (ia | ib).sum()
     return float((ia & ib).sum() / union) if union else 0.0
 
@@ -111,24 +116,33 @@ def shape_values(gt_inst: dict, pr_inst: dict, sampling: ShapeSampling) -> dict:
     frame through the workers, so the values are those of one process scoring every frame."""
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor
+    from contextlib import ExitStack
+    from functools import partial
 
     rng = np.random.default_rng(0)
     out = {}
-    # a worker that dies (killed for memory) fails the eval with BrokenProcessPool, never hangs it
-    with ProcessPoolExecutor(1, multiprocessing.get_context("spawn"), max_tasks_per_child=FRAMES_PER_WORKER) as pool:
+    with ExitStack() as stack:
+        score = frame_shape_values  # what one worker would score whole is scored here, without its start
+        if len(gt_inst) > FRAMES_PER_WORKER:  # a worker that dies (killed for memory) fails the eval, never hangs it
+            pool = stack.enter_context(ProcessPoolExecutor(1, multiprocessing.get_context("spawn"),
+                                                           max_tasks_per_child=FRAMES_PER_WORKER))
+            score = partial(_in_worker, pool)
         for key, gts in gt_inst.items():
             preds = pr_inst.get(key, [])
-            values, rng = pool.submit(frame_shape_values, gts, preds, sampling, rng).result()
+            values, rng = score(gts, preds, sampling, rng)
             out.update({(id(preds[i]), id(gts[j])): v for (i, j), v in values.items()})
     return out
 
 
+def _in_worker(pool, *args):
+    return pool.submit(frame_shape_values, *args).result()
+
+
 def frame_shape_values(gts: list, preds: list, sampling: ShapeSampling, rng) -> tuple[dict, object]:
     """One frame's (pred index, true index) -> {cd, fscore, iou}, and the random stream after it."""
-    for ins in gts + preds:
-        for p in ins["parts"]:
-            p["mesh_world"] = _placed(p["mesh_path"], p["center"], p["rotation"], p["size"]) if p["mesh_path"] else None
-    geo = [_instance_geometry(ins["parts"], sampling.surface, sampling.faces, rng) for ins in gts + preds]
+    placed = [[_placed(p["mesh_path"], p["center"], p["rotation"], p["size"]) for p in ins["parts"] if p["mesh_path"]]
+              for ins in gts + preds]
+    geo = [_instance_geometry(meshes, sampling.surface, sampling.faces, rng) for meshes in placed]
     out = {}
     for i, p in enumerate(preds):
         for j, g in enumerate(gts):
@@ -192,7 +206,7 @@ def mask_scores(ds, refs, pred_root: Path) -> dict | None:
     (every object pixel), pooled over the split's pixels; None where predict wrote no masks."""
     from PIL import Image
 
-    from .data import object_mask
+    from .frames import object_mask
 
     tp = fp = fn = 0
     for ref in refs:
@@ -212,13 +226,22 @@ def mask_scores(ds, refs, pred_root: Path) -> dict | None:
 
 
 def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: int | None = None, *,
-             n_surface: int = 10000, n_volume: int = 100000, faces: int = 10000, progress: bool = True) -> dict:
-    from .data import open_split
+             n_surface: int = 10000, n_volume: int = 100000, faces: int = 10000, progress: bool = True,
+             mask_only: bool = False) -> dict:
+    """The scores of ``pred`` (module docstring); ``mask_only``: the foreground mask's alone (a
+    segmentation model's, written by ``predict --oracle``), no shape or part scored."""
+    from .frames import open_split
 
     ds, refs = open_split(data, split, frames)
     gt_parts, gt_inst = load_ground_truth(ds, refs)
     pr_parts, pr_inst, (source, trained) = load_predictions(Path(pred), refs)
     masks = mask_scores(ds, refs, Path(pred))
+    if mask_only:
+        if masks is None:
+            raise PredictionError(f"{pred}: a frame without {MASK_FILE}, --mask-only has no mask to score")
+        return {"frames": len(refs), "mask": {"source": source, "trained": trained,
+                                              "label": mask_label(source, trained), **masks},
+                "depth": read_depths(Path(pred))}
     cache = shape_values(gt_inst, pr_inst, ShapeSampling(n_surface, n_volume, faces))
 
     def shape_value(kind):
@@ -290,16 +313,24 @@ def _pct(v) -> str:
     return "–" if v is None or (isinstance(v, float) and np.isnan(v)) else f"{100 * v:.2f}"
 
 
-def markdown(r: dict, name: str = "model") -> str:
-    s, p, k, m = r["shape_map"], r["part_map"], r["kinematics"], r["mask"]
-    mask_line = f"Input mask: **{m['source']}**, {m['label']}"
+def mask_line(r: dict) -> str:
+    """The line of the clouds' foreground: its source, and its scores where predict wrote masks."""
+    m = r["mask"]
+    line = f"Input mask: **{m['source']}**, {m['label']}"
     depth = r.get("depth", {"source": "exact", "trained": "exact"})
     if "sensor" in depth.values():
-        mask_line = f"Depth: **{depth['source']}** (trained on {depth['trained']}). " + mask_line
+        line = f"Depth: **{depth['source']}** (trained on {depth['trained']}). " + line
     if "iou" in m:
-        mask_line += (f"; against the ground-truth foreground: IoU {_pct(m['iou'])}, precision {_pct(m['precision'])}, "
-                      f"recall {_pct(m['recall'])}")
-    lines = [mask_line + ".", "", "## Shape mAP (paper Table 1)", "",
+        line += (f"; against the ground-truth foreground: IoU {_pct(m['iou'])}, precision {_pct(m['precision'])}, "
+                 f"recall {_pct(m['recall'])}")
+    return line + "."
+
+
+def markdown(r: dict, name: str = "model") -> str:
+    if "shape_map" not in r:  # eval --mask-only
+        return f"{mask_line(r)}\n\n{r['frames']} frames of {name}; the mask alone scored (--mask-only).\n"
+    s, p, k = r["shape_map"], r["part_map"], r["kinematics"]
+    lines = [mask_line(r), "", "## Shape mAP (paper Table 1)", "",
              "| | F-Score@80% | F-Score@90% | CD@5% | CD@1% | IoU@25% | IoU@50% |", "|---|---|---|---|---|---|---|",
              f"| {name} | " + " | ".join(_pct(s[x]) for x in SHAPE_THRESHOLDS) + " |", "",
              "### Per category (F-Score@80% / CD@5% / IoU@25%)", "", "| category | " + " | ".join(SHAPE_THRESHOLDS) + " |",

@@ -112,17 +112,15 @@ def part_meshes(model, batch: dict, parts: list[dict], cfg: RefConfig, generator
         p["mesh"] = decimate(mesh, ic.part_faces)
 
 
-def decimate(mesh, faces: int, closed: bool = True):
-    """Quadric decimation to at most ``faces`` faces. A mesh that must stay a closed volume (a part,
-    whose inside the volumetric IoU tests) goes through pymeshlab's topology-preserving edge
-    collapse; one that is only sampled on its surface (an instance's union) through
-    fast-simplification's, a tenth of the time, which may leave seams open."""
+def decimate(mesh, faces: int):
+    """Quadric decimation of a predicted part to at most ``faces`` faces, through pymeshlab's
+    topology-preserving edge collapse: it must stay a closed volume, whose inside the volumetric
+    IoU tests (eval decimates an instance's union, only sampled on its surface, with
+    fast-simplification's, a tenth of the time)."""
     import trimesh
 
     if len(mesh.faces) <= faces:
         return mesh
-    if not closed:
-        return mesh.simplify_quadric_decimation(face_count=int(faces))
     import pymeshlab
 
     ms = pymeshlab.MeshSet()

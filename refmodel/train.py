@@ -22,12 +22,9 @@ from __future__ import annotations
 import json
 import math
 import os
-import pickle
 import signal
 import sys
 import time
-import warnings
-import zipfile
 from contextlib import ExitStack, contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
@@ -40,6 +37,8 @@ from torch import nn
 
 from .config import RefConfig, TrainConfig, with_overrides
 from .criterion import Criterion
+from .checkpoint import (CheckpointError, checkpoint_config, read_checkpoint, restore, same_architecture,
+                         save_checkpoint, snapshot_path)
 from .data import DataError, FrameDataset, SegmentDataset, collate, collate_images, to_device
 from .distributed import Processes
 from .model import PartDetector
@@ -102,73 +101,6 @@ def _leave_signals_to_parent(_worker_id: int) -> None:
     """A loader worker ignores the terminal's SIGINT and SIGHUP: the trainer stops it in order."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
-
-
-class CheckpointError(ValueError):
-    """A checkpoint that cannot be used: missing, truncated, not ours, or of another model."""
-
-
-def save_checkpoint(path: Path, **state) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    torch.save(state, tmp)
-    os.replace(tmp, path)
-
-
-def snapshot_path(checkpoint: Path, step: int) -> Path:
-    """Where ``train.snapshots`` keeps a step's checkpoint: checkpoint-6000.pt beside checkpoint.pt."""
-    return checkpoint.with_name(f"{checkpoint.stem}-{step}{checkpoint.suffix}")
-
-
-def read_checkpoint(path: str | Path, device="cpu") -> dict:
-    """A checkpoint's tensors and plain data (``weights_only``: a pickled object is refused, never
-    run), or one line saying why it cannot be read."""
-    path = Path(path)
-    if not path.is_file():
-        raise CheckpointError(f"checkpoint {path} does not exist")
-    with path.open("rb") as f:
-        pickled = f.read(1) == b"\x80"  # torch's legacy format: a pickle, protocol 2 or later
-    if not (zipfile.is_zipfile(path) or pickled):  # torch reads other bytes as pickle opcodes: "could run code"
-        raise CheckpointError(f"checkpoint {path}: truncated or not a checkpoint (not the zip archive torch.save "
-                              "writes)")
-    try:
-        with warnings.catch_warnings():  # torch's notes on odd files; the one line below says what is wrong
-            warnings.simplefilter("ignore")
-            state = torch.load(path, map_location=device, weights_only=True)
-    except pickle.UnpicklingError as e:
-        first = str(e).strip().splitlines()[0] if str(e).strip() else e.__class__.__name__
-        raise CheckpointError(f"checkpoint {path}: refused, it holds more than tensors and plain data and could run "
-                              f"code ({first[:160]})") from None
-    except (RuntimeError, EOFError, OSError, zipfile.BadZipFile, ValueError) as e:
-        raise CheckpointError(f"checkpoint {path}: truncated or not a checkpoint ({e.__class__.__name__}: "
-                              f"{str(e).splitlines()[0][:160] if str(e) else ''})") from None
-    if not isinstance(state, dict) or not {"model", "config"} <= set(state):
-        raise CheckpointError(f"checkpoint {path}: not a refmodel checkpoint (no 'model' and 'config' entries)")
-    return state
-
-
-def checkpoint_config(state: dict, path: Path) -> RefConfig:
-    from .config import ConfigError, validate_config
-
-    try:
-        return validate_config(state["config"])
-    except ConfigError as e:
-        raise CheckpointError(f"checkpoint {path}: its {str(e).removeprefix('config error: ')}") from None
-
-
-def restore(module: nn.Module, weights: dict, path: Path) -> None:
-    try:
-        module.load_state_dict(weights)
-    except (RuntimeError, TypeError, AttributeError) as e:
-        raise CheckpointError(f"checkpoint {path}: its weights do not fit the model "
-                              f"({str(e).strip().splitlines()[-1].strip()[:200]})") from None
-
-
-def same_architecture(saved: dict, given: dict, path: Path, section: str) -> None:
-    """A resumed run's model must be the checkpoint's: one line naming the first key that differs."""
-    for k in given:
-        if saved.get(k) != given[k]:
-            raise CheckpointError(f"checkpoint {path} holds another model ({section}.{k}: {json.dumps(saved.get(k))} "
-                                  f"in the checkpoint, {json.dumps(given[k])} given)")
 
 
 def build_optimizer(model: nn.Module, tc: TrainConfig) -> torch.optim.Optimizer:

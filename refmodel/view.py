@@ -58,7 +58,7 @@ def _log_parts(rec, root: str, parts: list[dict], world: np.ndarray, meshes: lis
 def write_recording(pred: str | Path, data: str | Path, out: str | Path, split: str = "test",
                     frames: int | None = None) -> int:
     """The recording of the split's predicted frames (the first ``frames``); how many it holds."""
-    from .data import open_split
+    from .frames import open_split
 
     rr = rerun_sdk()
     pred, out = Path(pred), Path(out)

@@ -133,6 +133,7 @@ def predict_and_eval(job: Job, name: str, sc: Scoring, seg: Path) -> list[list]:
                 "--mask", sc.mask, "--data", data, "--split", split, "--out", pred, "--no-progress", *some,
                 *job.plan.predict_overrides, *depth]]
     # a run stopped in eval goes on with eval: its predictions are all there
+    masks = ["--mask-only"] if sc.label in SEG_SCORES else []  # a segmentation model's score: its masks
     return ([] if (pred / DONE_FILE).is_file() else predict) + [
         ["refmodel", "eval", "--data", data, "--pred", pred, "--split", split, "--out", ev, "--name",
-         f"{name} {sc.label}", *some]]
+         f"{name} {sc.label}", *some, *masks]]

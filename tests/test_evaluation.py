@@ -185,6 +185,36 @@ print(_volume_iou(many, shifted, 4000, np.random.default_rng(0)))
     assert same == 1.0 and shifted == pytest.approx(1 / 3, abs=0.03)
 
 
+def test_inside_tests_only_the_points_in_a_meshs_bounds_and_matches_the_solids():
+    """eval's volume IoU casts rays only from the points in each mesh's bounds: the answer is still
+    every point's, here against two boxes' analytic insides."""
+    import trimesh
+
+    from refmodel.evaluate import inside_any
+
+    centers, extents = np.array([[0.3, 0.0, 0.0], [-0.2, 0.1, 0.05]]), np.array([[0.2, 0.3, 0.1], [0.25, 0.1, 0.3]])
+    meshes = [trimesh.creation.box(extents=e).apply_translation(c) for c, e in zip(centers, extents)]
+    pts = np.random.default_rng(0).uniform(-0.5, 0.5, (20000, 3))
+    solid = np.any([np.all(np.abs(pts - c) < e / 2, axis=1) for c, e in zip(centers, extents)], axis=0)
+    assert solid.sum() > 200 and np.array_equal(inside_any(meshes, pts), solid)
+
+
+@pytest.mark.heavy
+def test_a_short_split_is_scored_here_as_its_worker_would(tiny_dataset, tmp_path, monkeypatch):
+    """A split of at most FRAMES_PER_WORKER frames skips the worker process: the same metrics."""
+    from refmodel import evaluate
+
+    pred = tmp_path / "oracle"
+    assert _run("predict", "--oracle", "--data", str(tiny_dataset), "--split", "test", "--out", str(pred),
+                "--no-progress").returncode == 0
+    _rewrite_predictions(pred, lambda k, p: p["box"].update(size=[1.15 * x for x in p["box"]["size"]]))
+    here = evaluate.evaluate(tiny_dataset, pred, "test", progress=False)
+    assert here["frames"] == 2 <= evaluate.FRAMES_PER_WORKER and len(set(here["shape_map"].values())) > 1, here["shape_map"]
+    monkeypatch.setattr(evaluate, "FRAMES_PER_WORKER", 1)  # a worker a frame
+    assert json.dumps(evaluate.evaluate(tiny_dataset, pred, "test", progress=False), sort_keys=True) == \
+        json.dumps(here, sort_keys=True)
+
+
 def test_adjusted_rand_index_by_hand():
     from refmodel.metrics import adjusted_rand_index as ari
 

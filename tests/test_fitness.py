@@ -150,6 +150,7 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     assert list(masks) == ["untrained", "n2", "n2-seed1", "n4", "n4-seed1"]
     for name, row in masks.items():
         assert row["seg_test"]["mask"]["source"] == "predicted" and 0 <= row["seg_test"]["mask"]["iou"] <= 1, name
+        assert "shape_map" not in row["seg_test"], name  # eval --mask-only: a segmentation model's masks alone
         assert not FIXTURES.is_dir() or 0 <= row["seg_real"]["mask"]["iou"] <= 1, name
         assert row["seg_train"]["frames"] == 2 and not (seg / "runs" / name / "checkpoint.pt").exists()
     assert not (seg / "data").exists() and all((seg / "runs" / n / "seg" / "checkpoint.pt").exists() for n in masks)
@@ -166,13 +167,13 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     r = subprocess.run([*seg_cmd, "--snapshots", "2"], cwd=REPO, capture_output=True, text=True, env=env)
     assert r.returncode != 0 and r.stderr.strip() == ("fitness: --snapshots, --no-bg and --sensor are the detector's; "
                                                       "--segment-only trains none"), r.stderr
-    # another segmentation budget: its own table and plot beside the first
-    seg4 = [*cmd[:4], str(tmp_path / "seg4"), *cmd[5:], "--data", str(work / "data"), "--segment-only", "--seeds", "2",
+    # another segmentation budget (one seed a size, the largest's second seed still there): its own table and plot
+    seg4 = [*cmd[:4], str(tmp_path / "seg4"), *cmd[5:], "--data", str(work / "data"), "--segment-only", "--seeds", "1",
             "--steps", "4"]
     r = subprocess.run(seg4, cwd=REPO, capture_output=True, text=True, env=env)
     assert r.returncode == 0, r.stderr[-3000:]
     assert [row.get("steps") for row in json.loads((tmp_path / "seg4" / "fitness-segment.json").read_text()).values()] \
-        == [None, 4, 4, 4, 4]
+        == [None, 4, 4, 4]
     four = (report / "FITNESS.md").read_text()
     assert four.startswith(final.rstrip()) and "## The segmentation model alone, 4 steps" in four
     assert four.count("<!-- fitness segment table-4steps -->") == 1 and "(images/fitness-segment-4steps.png)" in four

@@ -123,6 +123,18 @@ def test_the_segmentation_model_overfits_four_frames_and_the_oracle_scores_100_w
             assert m["mask"]["recall"] == 1.0 and "Ours-BG" in r.stdout
         if source == "predicted":
             assert m["mask"]["iou"] >= 0.9, m["mask"]  # the segmentation model memorized its 4 frames
+            # the mask alone (the fitness run's segmentation scores): the same figures, nothing else scored
+            r = refmodel("eval", "--data", tiny_dataset, "--pred", pred, "--split", "trainval", "--frames", "4",
+                         "--out", tmp_path / "mask-only", "--mask-only")
+            only = json.loads((tmp_path / "mask-only" / "metrics.json").read_text())
+            assert r.returncode == 0 and only["mask"] == m["mask"] and only["frames"] == 4, r.stderr[-2000:]
+            assert not {"shape_map", "part_map", "kinematics"} & set(only) and "Shape mAP" not in r.stdout
+            next(pred.rglob("mask.png")).unlink()
+            r = refmodel("eval", "--data", tiny_dataset, "--pred", pred, "--split", "trainval", "--frames", "4",
+                         "--out", tmp_path / "no-mask", "--mask-only")
+            assert r.returncode == 2 and r.stderr.strip() == f"error: {pred}: a frame without mask.png, --mask-only " \
+                                                              "has no mask to score", r.stderr[-2000:]
+            assert not (tmp_path / "no-mask").exists()
 
 
 @pytest.mark.heavy

@@ -65,3 +65,14 @@ def test_the_shape_checker_catches_each_kind_of_violation(tmp_path):
     assert "refmodel/kpf.py: a second definition of the box corner table" in bad
     assert "my_corners: box corners computed again" in bad
     assert structure_rules.violations() == []  # and the real tree has none
+
+
+def test_eval_and_view_start_without_torch():
+    """`refmodel eval` and `view` read predictions and frames only: torch (a second or two of every
+    start, and RoMa's torch._dynamo another) is imported by the commands that run a model."""
+    import subprocess
+
+    code = ("import sys; import refmodel.cli, refmodel.evaluate, refmodel.view, refmodel.frames, refmodel.checkpoint; "
+            "print(sorted({'torch', 'roma'} & set(sys.modules)))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0 and r.stdout.strip() == "[]", (r.stdout, r.stderr[-2000:])
