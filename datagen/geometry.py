@@ -137,15 +137,27 @@ def backproject(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
 
 def depth_normals(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
     """Unit surface normals (HxWx3, camera frame) of a z-depth map: the cross product of its lifted
-    grid's central differences, turned to the camera; 0 on the image border and where the pixel
-    or one of its four neighbours has no depth."""
+    grid's differences along x and y, turned to the camera. Each difference goes to the neighbour
+    nearer in depth, forward or backward, so a pixel beside a depth edge takes its own surface's
+    normal, not one across the edge (on a plane both give the same). 0 on the image border, where
+    the pixel has no depth, and where neither neighbour of an axis has."""
     P = backproject(depth, K)
-    c = P[1:-1, 1:-1]
-    n = np.cross(P[1:-1, 2:] - P[1:-1, :-2], P[2:, 1:-1] - P[:-2, 1:-1])
+    z = np.where(depth > 0, depth, np.inf)
+    c, zc = P[1:-1, 1:-1], z[1:-1, 1:-1]
+
+    def nearer(ahead: tuple, behind: tuple):
+        """The difference towards the nearer-in-depth neighbour, and where one has depth."""
+        jump_ahead, jump_behind = np.abs(z[ahead] - zc), np.abs(zc - z[behind])
+        d = np.where((jump_ahead <= jump_behind)[..., None], P[ahead] - c, c - P[behind])
+        return d, np.isfinite(np.minimum(jump_ahead, jump_behind))
+
+    with np.errstate(invalid="ignore"):  # inf - inf where the pixel and its neighbour have no depth
+        dx, okx = nearer((slice(1, -1), slice(2, None)), (slice(1, -1), slice(None, -2)))
+        dy, oky = nearer((slice(2, None), slice(1, -1)), (slice(None, -2), slice(1, -1)))
+    n = np.cross(dx, dy)
     n = n / np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
     n = np.where(((n * c).sum(-1) > 0)[..., None], -n, n)
-    d = depth > 0
-    ok = d[1:-1, 1:-1] & d[1:-1, 2:] & d[1:-1, :-2] & d[2:, 1:-1] & d[:-2, 1:-1]
+    ok = (depth[1:-1, 1:-1] > 0) & okx & oky
     out = np.zeros(depth.shape + (3,))
     out[1:-1, 1:-1] = np.where(ok[..., None], n, 0.0)
     return out

@@ -123,6 +123,10 @@ def test_normal_features_follow_the_surface_and_turn_with_the_cloud(tiny_dataset
         (tv, tu), R = t["pixels"].T, t["rotation"]
         np.testing.assert_allclose(t["features"][:, 3:], frame.normals()[tv, tu] @ R.T, atol=1e-5)
         turned += not np.allclose(R, np.eye(3))
-    assert np.median(np.concatenate(angles)) < 5 and turned > 0
+    angles = np.concatenate(angles)
+    assert np.median(angles) < 5 and turned > 0, np.median(angles)
+    # beside depth edges too: 12% of these small objects' points are over 30 degrees off (Cycles' pass mixes a
+    # silhouette pixel's surfaces), 19% with central differences across the edges
+    assert np.mean(angles > 30) < 0.15, np.mean(angles > 30)
     out = PartDetector(cfg.model)(*(collate([tested[0]])[k] for k in ("xyz", "features")))
     assert torch.isfinite(out["parts"]["center"]).all()

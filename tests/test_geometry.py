@@ -95,3 +95,29 @@ def test_seeded_streams_are_keyed_not_ordered():
     seeds = {seeding.frame_seed(0, "trainval", i, f) for i in range(50) for f in range(10)}
     assert len(seeds) == 500 and all(0 <= s < 2**31 for s in seeds)
     assert seeding.frame_seed(0, "test", 1, 2) == seeding.frame_seed(0, "test", 1, 2)
+
+
+def _plane_depth(K, normal, offset, shape):
+    """The z-depth of the plane normal . X = offset seen through K (each pixel's ray meets it)."""
+    H, W = shape
+    U, V = np.meshgrid(np.arange(W), np.arange(H))
+    rays = np.stack([(U - K[0, 2]) / K[0, 0], (V - K[1, 2]) / K[1, 1], np.ones((H, W))], -1)
+    return offset / (rays @ normal)
+
+
+def test_depth_normals_beside_a_depth_edge_are_their_own_surfaces():
+    """Two planes of other normals, one behind the other, a hole in the near one: every pixel with
+    depth (the image border aside) gets its plane's normal, the pixels along the step and around
+    the hole included (a central difference there mixes the two surfaces)."""
+    K = np.array([[60.0, 0, 32], [0, 60.0, 24], [0, 0, 1]])
+    near_n, far_n = g.normalize(np.array([0.2, -0.1, -1.0])), g.normalize(np.array([-0.3, 0.2, -1.0]))
+    near, far = _plane_depth(K, near_n, -2.0, (48, 64)), _plane_depth(K, far_n, -3.5, (48, 64))
+    depth = np.where(np.arange(64)[None, :] < 30, near, far)
+    depth[10:14, 8:12] = 0  # a hole
+    n = g.depth_normals(depth, K)
+    inner = np.zeros(depth.shape, bool)
+    inner[1:-1, 1:-1] = True
+    for where, want in ((inner & (depth > 0) & (np.arange(64)[None, :] < 30), near_n),
+                        (inner & (np.arange(64)[None, :] >= 30), far_n)):
+        assert np.allclose(n[where], want, atol=1e-6), np.abs(n[where] - want).max()
+    assert not n[depth == 0].any() and not n[0].any() and not n[:, -1].any()
