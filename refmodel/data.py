@@ -25,7 +25,6 @@ from .config import CATEGORIES, JOINT_TYPES, RefConfig
 from .frames import DataError, load_frame_as, object_mask, open_split, test_mask
 
 
-
 @lru_cache(maxsize=512)
 def _occupancy(path: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     try:

@@ -236,12 +236,13 @@ def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: in
     gt_parts, gt_inst = load_ground_truth(ds, refs)
     pr_parts, pr_inst, (source, trained) = load_predictions(Path(pred), refs)
     masks = mask_scores(ds, refs, Path(pred))
+    if mask_only and masks is None:
+        raise PredictionError(f"{pred}: a frame without {MASK_FILE}, --mask-only has no mask to score")
+    head = {"frames": len(refs),
+            "mask": {"source": source, "trained": trained, "label": mask_label(source, trained), **(masks or {})},
+            "depth": read_depths(Path(pred))}
     if mask_only:
-        if masks is None:
-            raise PredictionError(f"{pred}: a frame without {MASK_FILE}, --mask-only has no mask to score")
-        return {"frames": len(refs), "mask": {"source": source, "trained": trained,
-                                              "label": mask_label(source, trained), **masks},
-                "depth": read_depths(Path(pred))}
+        return head
     cache = shape_values(gt_inst, pr_inst, ShapeSampling(n_surface, n_volume, faces))
 
     def shape_value(kind):
@@ -250,10 +251,7 @@ def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: in
         return value
 
     preds_i = [i for v in pr_inst.values() for i in v]
-    results = {"frames": len(refs),
-               "mask": {"source": source, "trained": trained, "label": mask_label(source, trained), **(masks or {})},
-               "depth": read_depths(Path(pred)),
-               "shape_map": {}, "shape_ap": {}, "part_map": {}, "part_ap": {}, "part_precision": {}}
+    results = {**head, "shape_map": {}, "shape_ap": {}, "part_map": {}, "part_ap": {}, "part_precision": {}}
     for name, (kind, thr) in SHAPE_THRESHOLDS.items():
         aps, mean, _, _ = per_category_ap(preds_i, gt_inst, CATEGORIES, shape_value(kind), thr, kind != "cd")
         results["shape_map"][name], results["shape_ap"][name] = mean, aps

@@ -82,7 +82,8 @@ def _models(opts: PredictOptions):
 def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOptions()) -> dict:
     import torch
 
-    from .data import FrameDataset, collate, test_mask
+    from .data import FrameDataset, collate
+    from .frames import test_mask
     from .segment import predict_mask
 
     out = Path(out)

@@ -35,10 +35,10 @@ import yaml
 from datagen.io import OutputLock, OutputLocked
 from torch import nn
 
-from .config import RefConfig, TrainConfig, with_overrides
-from .criterion import Criterion
 from .checkpoint import (CheckpointError, checkpoint_config, read_checkpoint, restore, same_architecture,
                          save_checkpoint, snapshot_path)
+from .config import RefConfig, TrainConfig, with_overrides
+from .criterion import Criterion
 from .data import DataError, FrameDataset, SegmentDataset, collate, collate_images, to_device
 from .distributed import Processes
 from .model import PartDetector
