@@ -158,11 +158,14 @@ def frame_shape_values(gts: list, preds: list, sampling: ShapeSampling, rng) -> 
     return out, rng
 
 
-def load_ground_truth(ds, refs) -> tuple[dict, dict]:
-    """frame -> parts and frame -> instances (with their parts), camera frame."""
+def load_ground_truth(ds, refs, on_frame=None) -> tuple[dict, dict]:
+    """frame -> parts and frame -> instances (with their parts), camera frame; ``on_frame(ref,
+    frame)`` sees each frame as it is read (the mask score), so a frame is read once."""
     parts, instances = {}, {}
     for ref in refs:
         f = ds.load(ref)
+        if on_frame is not None:
+            on_frame(ref, f)
         key = frame_key(ref)
         inst = {i.id: i for i in f.instances}
         ps = []
@@ -201,28 +204,40 @@ def load_predictions(pred_root: Path, refs) -> tuple[dict, dict, tuple[str, str]
     return parts, instances, sources.pop()
 
 
-def mask_scores(ds, refs, pred_root: Path) -> dict | None:
-    """IoU, precision and recall of the frames' mask.png against the ground-truth foreground
-    (every object pixel), pooled over the split's pixels; None where predict wrote no masks."""
-    from PIL import Image
+class MaskScore:
+    """IoU, precision and recall of predict's mask.png against the ground-truth foreground (every
+    object pixel), pooled over the frames ``add`` is given; ``result`` None where a frame has no
+    mask (predict wrote none)."""
 
-    from .frames import object_mask
+    def __init__(self, pred_root: Path):
+        self.root, self.tp, self.fp, self.fn, self.missing = pred_root, 0, 0, 0, False
 
-    tp = fp = fn = 0
-    for ref in refs:
-        f = pred_root / frame_key(ref) / MASK_FILE
-        if not f.is_file():
-            return None
+    def add(self, ref, frame) -> None:
+        from PIL import Image
+
+        from .frames import object_mask
+
+        f = self.root / frame_key(ref) / MASK_FILE
+        if self.missing or not f.is_file():
+            self.missing = True
+            return
         try:
             with Image.open(f) as im:
                 pred = np.asarray(im) > 0
         except (OSError, ValueError) as e:
             raise PredictionError(f"{f}: not a readable PNG ({e.__class__.__name__})") from None
-        gt = object_mask(ds.load(ref))
+        gt = object_mask(frame)
         if pred.shape != gt.shape:
             raise PredictionError(f"{f}: mask is {pred.shape[1]}x{pred.shape[0]}, the frame {gt.shape[1]}x{gt.shape[0]}")
-        tp, fp, fn = tp + int((pred & gt).sum()), fp + int((pred & ~gt).sum()), fn + int((~pred & gt).sum())
-    return {"iou": tp / max(tp + fp + fn, 1), "precision": tp / max(tp + fp, 1), "recall": tp / max(tp + fn, 1)}
+        self.tp += int((pred & gt).sum())
+        self.fp += int((pred & ~gt).sum())
+        self.fn += int((~pred & gt).sum())
+
+    def result(self) -> dict | None:
+        if self.missing:
+            return None
+        tp, fp, fn = self.tp, self.fp, self.fn
+        return {"iou": tp / max(tp + fp + fn, 1), "precision": tp / max(tp + fp, 1), "recall": tp / max(tp + fn, 1)}
 
 
 def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: int | None = None, *,
@@ -233,9 +248,14 @@ def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: in
     from .frames import open_split
 
     ds, refs = open_split(data, split, frames)
-    gt_parts, gt_inst = load_ground_truth(ds, refs)
+    score = MaskScore(Path(pred))
+    if mask_only:  # no part is scored: the frames are read for their masks alone
+        for ref in refs:
+            score.add(ref, ds.load(ref))
+    else:
+        gt_parts, gt_inst = load_ground_truth(ds, refs, score.add)
     pr_parts, pr_inst, (source, trained) = load_predictions(Path(pred), refs)
-    masks = mask_scores(ds, refs, Path(pred))
+    masks = score.result()
     if mask_only and masks is None:
         raise PredictionError(f"{pred}: a frame without {MASK_FILE}, --mask-only has no mask to score")
     head = {"frames": len(refs),

@@ -79,9 +79,6 @@ def detect(model, batch: dict, cfg: RefConfig, generator: torch.Generator | None
 def part_meshes(model, batch: dict, parts: list[dict], cfg: RefConfig, generator=None) -> None:
     """Each part's mesh (normalized box space): the occupancy decoder on a grid, marching cubes
     at the iso level (0.3775 = sigmoid(-0.5)), quadric decimation to ``part_faces``."""
-    import trimesh
-    from skimage.measure import marching_cubes
-
     ic = cfg.infer
     if not parts:
         return
@@ -98,18 +95,27 @@ def part_meshes(model, batch: dict, parts: list[dict], cfg: RefConfig, generator
         planes = model.shape.encode(pts, valid)
         h = torch.as_tensor(p["shape"], dtype=torch.float32, device=dev)[None]
         logits = torch.cat([model.shape.decode(planes, q[None].to(dev), h)[0] for q in grid.split(65536)])
-        field = logits.cpu().numpy().reshape(n, n, n)
-        level = LOGIT_OF(ic.iso_level)
-        p["mesh"] = None
-        if field.max() <= level or field.min() >= level:
-            continue
-        verts, faces, _, _ = marching_cubes(np.pad(field, 1, constant_values=field.min()), level=level,
-                                            spacing=(1 / n,) * 3)
-        # padded index i sits at (i - 1 + 0.5) / n - 0.5
-        mesh = trimesh.Trimesh(verts - 0.5 - 0.5 / n, faces[:, ::-1], process=True)
-        if mesh.is_volume and mesh.volume < 0:
-            mesh.invert()
-        p["mesh"] = decimate(mesh, ic.part_faces)
+        mesh = field_mesh(logits.cpu().numpy().reshape(n, n, n), LOGIT_OF(ic.iso_level))
+        p["mesh"] = None if mesh is None else decimate(mesh, ic.part_faces)
+
+
+def field_mesh(field: np.ndarray, level: float):
+    """The closed surface where an (n, n, n) field over the cell centres of the unit cube about 0
+    crosses ``level`` (above: inside), outward; None where it does not cross. Padding the grid
+    with its minimum closes the surface at the cube's faces."""
+    import trimesh
+    from skimage.measure import marching_cubes
+
+    n = field.shape[0]
+    if field.max() <= level or field.min() >= level:
+        return None
+    verts, faces, _, _ = marching_cubes(np.pad(field, 1, constant_values=field.min()), level=level,
+                                        spacing=(1 / n,) * 3)
+    # padded index i sits at (i - 1 + 0.5) / n - 0.5
+    mesh = trimesh.Trimesh(verts - 0.5 - 0.5 / n, faces[:, ::-1], process=True)
+    if mesh.volume < 0:  # a closed surface turned inwards (``is_volume`` is False for one: never a test of it)
+        mesh.invert()
+    return mesh
 
 
 def decimate(mesh, faces: int):

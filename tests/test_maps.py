@@ -42,6 +42,11 @@ def test_maps_are_written_read_and_pass_the_deep_checks(mapped, plain):
 
     rep = validate(mapped, deep=True)
     assert rep.ok, rep.errors[:5]
+    # every pixel's depth-map normal against the pass, edges included: a small share is off (silhouettes)
+    normals = [c.normals for c in rep.deep]
+    assert all(n is not None and n.pixels > 0 for n in normals)
+    share = sum(n.off for n in normals) / sum(n.pixels for n in normals)
+    assert 0 < share < 0.05 and f"{share:.2%} of" in rep.summary(), rep.summary()
     ds = Dataset(mapped)
     for ref in ds.frames():
         f = ds.load(ref)
@@ -76,6 +81,9 @@ def test_each_map_check_catches_a_wrong_map(mapped, tmp_path, name, corrupt, say
     write_map_exr(frame, corrupt(read_map_exr(frame)).astype(np.float32))
     rep = validate(bad, deep=True)
     assert not rep.ok and any(says in str(e) for e in rep.errors), [str(e) for e in rep.errors[:3]]
+    if name == "normal" and "differs" in says:  # every turned normal is off
+        n = next(c.normals for c in rep.deep if frame.parent.as_posix().endswith(c.frame))
+        assert n.off > 0.9 * n.pixels
 
 
 def test_a_dataset_recorded_before_the_maps_key_validates_and_resumes_as_made(plain, tmp_path):

@@ -59,6 +59,21 @@ def test_6d_rotations_are_proper_and_round_trip():
     assert torch.allclose(R[..., 0], torch.nn.functional.normalize(x[:, :3], dim=-1), atol=1e-5)  # first column kept
 
 
+def test_a_part_field_becomes_a_closed_outward_mesh_where_it_crosses_the_level():
+    from refmodel.inference import field_mesh
+
+    n = 32
+    g = (np.arange(n) + 0.5) / n - 0.5
+    x, y, z = np.meshgrid(g, g, g, indexing="ij")
+    ball = 0.3 - np.sqrt(x ** 2 + y ** 2 + z ** 2)  # inside above 0: a ball of radius 0.3
+    m = field_mesh(ball, 0.0)
+    assert m.is_volume and abs(m.volume / (4 / 3 * np.pi * 0.3 ** 3) - 1) < 0.02
+    assert np.allclose(m.bounds, [[-0.3] * 3, [0.3] * 3], atol=0.01)
+    cube = field_mesh(np.ones((n, n, n)) + (x > 0), 1.5)  # the half x > 0, closed at the cube's face by the padding
+    assert cube.is_volume and abs(cube.volume - 0.5) < 0.02 and cube.bounds[1, 0] > 0.49
+    assert field_mesh(ball, 1.0) is None and field_mesh(ball, -1.0) is None  # no crossing: no mesh
+
+
 def test_matcher_finds_the_cheapest_assignment():
     g = torch.Generator().manual_seed(3)
     for trial in range(10):

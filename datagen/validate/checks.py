@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,6 +24,9 @@ from ..geometry import backproject, is_rotation, points_in_box
 from ..layout import DATASET_FILE, FRAME_FILES, LISTS, SCENE_FILE, iter_scenes, scene_frame_names
 from ..layout import frames as frames_of
 from ..roots import RootError, Roots
+
+if TYPE_CHECKING:
+    from .maps import NormalAgreement
 
 JOINT_TYPES = ("fixed", "revolute", "prismatic")
 
@@ -52,6 +56,7 @@ class FrameCheck:
     depth_median_mm: float
     part_agreement: float
     in_box_min: float | None  # the least share of a part's pixels inside its box (None: no part checked)
+    normals: NormalAgreement | None = None  # depth-map normals against normal.exr (None: the frame has none)
 
 
 @dataclass
@@ -79,6 +84,13 @@ class Report:
                          f"{max(c.depth_median_mm for c in d):.4f} mm, part-id agreement min "
                          f"{min(c.part_agreement for c in d) * 100:.2f}%, pixels inside their box min "
                          f"{min(boxes) * 100 if boxes else 100:.2f}%")
+            normals = [c.normals for c in d if c.normals is not None]
+            if normals:
+                from .maps import NORMAL_OFF_DEG
+
+                off, pixels = sum(n.off for n in normals), sum(n.pixels for n in normals)
+                lines.append(f"depth-map normals over {NORMAL_OFF_DEG:.0f} deg off normal.exr: {off / max(pixels, 1):.2%} "
+                             f"of {pixels} pixels on {len(normals)} frames (edges and creases; informational)")
         lines += [f"warning: {w}" for w in self.warnings[:20]]
         if len(self.warnings) > 20:
             lines.append(f"warning: ... and {len(self.warnings) - 20} more")
@@ -302,9 +314,9 @@ def deep_check(scene_dir: Path, frames: list[dict], rep: Report, hfov_deg: float
             frep.fail(where, f"part mask agrees with ray-cast part ids on {agree * 100:.2f}% of object pixels (< 99%)",
                       check="part_agreement", value=agree, limit=0.99)
         inside = _in_box(meta, depth, part, K, frep, where)
-        check_maps(scene_dir / meta["frame"], meta, depth, part, views[k], frep, where)
+        normals = check_maps(scene_dir / meta["frame"], meta, depth, part, views[k], frep, where)
         rep.deep.append(FrameCheck(f"{meta['split']}/{meta['scene']}/{meta['frame']}", med_mm, agree,
-                                   min(inside) if inside else None))
+                                   min(inside) if inside else None, normals))
     if spec.states:
         check_states(scene_dir, spec, {fr["meta"]["frame"]: fr for fr in frames}, lambda f: _FrameReport(rep, f))
 

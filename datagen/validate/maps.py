@@ -37,9 +37,24 @@ class _Frame:
     spec: object
 
 
-def check_maps(frame_dir: Path, meta: dict, depth: np.ndarray, part: np.ndarray, spec, rep, where: str) -> None:
-    """Every map the frame has; ``spec``: its scene's SceneSpec, ``rep``: a _FrameReport."""
+@dataclass(frozen=True)
+class NormalAgreement:
+    """Of a frame's pixels with both a depth-map normal and one in Cycles' pass, how many lie over
+    ``NORMAL_OFF_DEG`` apart: silhouettes and creases, which the smooth-region check leaves out."""
+
+    off: int
+    pixels: int
+
+
+NORMAL_OFF_DEG = 30.0
+
+
+def check_maps(frame_dir: Path, meta: dict, depth: np.ndarray, part: np.ndarray, spec, rep,
+               where: str) -> NormalAgreement | None:
+    """Every map the frame has; ``spec``: its scene's SceneSpec, ``rep``: a _FrameReport. Returns
+    the normal pass's agreement over every pixel (None without a readable normal.exr)."""
     fr = _Frame(meta, depth, part, np.asarray(meta["camera"]["K"], float), spec)
+    agreement = None
     for name in MAP_NAMES:
         path = frame_dir / f"{name}.exr"
         if not path.exists():
@@ -52,7 +67,11 @@ def check_maps(frame_dir: Path, meta: dict, depth: np.ndarray, part: np.ndarray,
         if m.shape != depth.shape + (3,) or not np.all(np.isfinite(m)):
             rep.fail(where, f"{name}.exr has shape {m.shape} or non-finite values, expected {depth.shape + (3,)}")
             continue
-        {"normal": _normal, "npcs": _npcs, "naocs": _naocs}[name](m, fr, rep, where)
+        if name == "normal":
+            agreement = _normal(m, fr, rep, where)
+        else:
+            {"npcs": _npcs, "naocs": _naocs}[name](m, fr, rep, where)
+    return agreement
 
 
 def smooth_normals(depth: np.ndarray, K: np.ndarray, surface: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -76,7 +95,7 @@ def smooth_normals(depth: np.ndarray, K: np.ndarray, surface: np.ndarray) -> tup
     return normals, mask
 
 
-def _normal(m, fr: _Frame, rep, where) -> None:
+def _normal(m, fr: _Frame, rep, where) -> NormalAgreement | None:
     depth, part, K = fr.depth, fr.part, fr.K
     hit = depth > 0
     length = np.linalg.norm(m, axis=-1)
@@ -85,16 +104,19 @@ def _normal(m, fr: _Frame, rep, where) -> None:
     if np.any(np.abs(length[hit & ~none] - 1) > 2e-3) or np.any(m[~hit] != 0) or none.sum() > NORMAL_NONE * hit.sum():
         rep.fail(where, f"normal.exr: normals are not unit length where depth is valid (but for at most "
                         f"{NORMAL_NONE:.1%} without one), or not 0 elsewhere")
-        return
+        return None
     nd, smooth = smooth_normals(depth, K, part.astype(np.int64))
+    cos = np.clip((nd * m).sum(-1), -1, 1)
+    both = hit & ~none & nd.any(-1)
+    agreement = NormalAgreement(int((cos[both] < np.cos(np.radians(NORMAL_OFF_DEG))).sum()), int(both.sum()))
     if smooth.sum() < 50:
-        return
-    angle = np.degrees(np.arccos(np.clip((nd[smooth] * m[smooth]).sum(-1), -1, 1)))
-    med = float(np.median(angle))
+        return agreement
+    med = float(np.median(np.degrees(np.arccos(cos[smooth]))))
     if med > NORMAL_MEDIAN_DEG:
         rep.fail(where, f"normal.exr differs from the depth map's normals by {med:.2f} deg (median on "
                         f"{int(smooth.sum())} smooth pixels, limit {NORMAL_MEDIAN_DEG})",
                  check="normal_median_deg", value=med, limit=NORMAL_MEDIAN_DEG)
+    return agreement
 
 
 def _coordinates(name: str, m, fr: _Frame, route, rep, where) -> None:
