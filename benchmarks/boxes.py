@@ -5,12 +5,12 @@ split, with the ground-truth mask (the detector alone) or none, and prints the c
 part AP at @25 and @50 under three distances -- the paper's, corners in order; corners up to the
 box's 24 symmetries; the centre alone, over the part's diagonal -- each with the model's
 objectness and with the boxes ranked by their true error (what a perfect objectness would give
-the same boxes); then the rotation error of the box nearest each part's centre: its angle, its
-up axis's, about which of the part's own axes the large errors turn (y: the yaw), and whether the
-predicted fronts follow the part or the camera; then how
-far a frame's raw queries differ from each other (queries that stayed alike give one box a frame
-and an objectness that cannot rank it); then naming apart from finding: the category of the query
-and of the fused part nearest each part.
+the same boxes), and the sampling error of AP@50 over the split's scenes; then the rotation
+error of the box nearest each part's centre: its angle, its up axis's, about which of the part's
+own axes the large errors turn (y: the yaw), and whether the predicted fronts follow the part or
+the camera; then how far a frame's raw queries differ from each other (queries that stayed alike
+give one box a frame and an objectness that cannot rank it); then naming apart from finding: the
+category of the query and of the fused part nearest each part.
 """
 from __future__ import annotations
 
@@ -170,6 +170,42 @@ def naming_lines(preds: list[dict], raws: dict, gts: dict) -> list[str]:
             f"(its instance's): {np.mean(voted):.0%}; the commonest category alone: {counts.max() / len(truth):.0%}"]
 
 
+def scene_bootstrap(preds: list[dict], gts: dict, draws: int = 100, seed: int = 0) -> np.ndarray:
+    """Class-agnostic AP@50 (corners in order) of the frames' scenes drawn with replacement, ``draws``
+    times: the figure's sampling error. A scene's frames share its models, so a split of few
+    scenes measures few models however many frames it has."""
+    from collections import defaultdict
+
+    from refmodel.metrics import agnostic_ap, mean_corner_distance
+
+    scenes = defaultdict(list)  # split/scene -> its frames
+    for key in gts:
+        scenes[key.rsplit("/", 1)[0]].append(key)
+    groups = list(scenes.values())
+    mine = defaultdict(list)
+    for p in preds:
+        mine[p["frame"]].append(p)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(draws):
+        g, ps = {}, []
+        for n, s in enumerate(rng.choice(len(groups), len(groups))):
+            for key in groups[s]:
+                copy = f"{key}#{n}"  # a scene drawn twice counts twice
+                g[copy] = [dict(x, frame=copy) for x in gts[key]]
+                ps += [dict(x, frame=copy) for x in mine[key]]
+        out.append(agnostic_ap(ps, g, mean_corner_distance, 0.5, False)[0])
+    return np.array(out)
+
+
+def bootstrap_line(preds: list[dict], gts: dict) -> str:
+    boot = 100 * scene_bootstrap(preds, gts)
+    scenes = len({k.rsplit("/", 1)[0] for k in gts})
+    lo, hi = np.percentile(boot, [5, 95])
+    return (f"AP@50 (corners in order) over the {scenes} scenes drawn with replacement {len(boot)} times: standard "
+            f"error {boot.std():.1f} points, 5th to 95th percentile {lo:.1f} to {hi:.1f}")
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(prog="python -m benchmarks boxes", description=__doc__.split("\n\n")[0])
     p.add_argument("--checkpoint", required=True, help="a refmodel train run's checkpoint.pt")
@@ -200,6 +236,6 @@ def main(argv=None) -> int:
     print(f"{len(gts)} frames of {a.split} ({read}) in {time.perf_counter() - t:.0f} s; "
           f"{len(preds) / max(len(gts), 1):.1f} parts a frame; recall @50 of the raw proposals "
           f"{100 * box_recall(raw_corners, gts, 0.5):.1f}%, of the fused parts {100 * box_recall(fused, gts, 0.5):.1f}%")
-    print("\n".join(ap_table(preds, gts) + rotation_lines(preds, gts) + query_lines(raws, gts)
+    print("\n".join(ap_table(preds, gts) + [bootstrap_line(preds, gts)] + rotation_lines(preds, gts) + query_lines(raws, gts)
                     + naming_lines(preds, raws, gts)))
     return 0

@@ -59,6 +59,7 @@ class SplitConfig(_Strict):
     train_frames: Optional[int] = Field(
         None, ge=0, description="trainval only: frames sampled into train.txt (the paper: 20,000), the rest go to "
                                 "val.txt; unset: every trainval frame trains")
+    cameras: Optional[int] = Field(None, ge=1, le=10, description="cameras a scene; unset: camera.per_scene")
 
 
 class FreezeConfig(_Strict):
@@ -399,7 +400,15 @@ class Config(_Strict):
         for k, v in SILENT_DEFAULTS.items():
             if d.get(k) == v:
                 del d[k]
+        for split in d["splits"].values():
+            if split.get("cameras") is None:  # unset: camera.per_scene, as before the key existed
+                del split["cameras"]
         return d
+
+    def cameras_per_scene(self, split: str) -> int:
+        """The cameras a scene of ``split`` gets: its own ``cameras``, else ``camera.per_scene``."""
+        s = self.splits.get(split)
+        return s.cameras if s is not None and s.cameras is not None else self.camera.per_scene
 
     def portable_json(self) -> dict:
         """The config with absolute folder paths left out (null): a dataset names no path of

@@ -194,7 +194,7 @@ def over_budget(a: argparse.Namespace, plan: Plan, data: Path) -> None:
     frames = 0
     if not complete(data):
         dc = load_config(DATA, plan.data_overrides)
-        frames = sum(s.scenes for s in dc.splits.values()) * dc.camera.per_scene
+        frames = sum(s.scenes * dc.cameras_per_scene(name) for name, s in dc.splits.items())
     hours = estimate_hours(plan, cfg, a.lanes, frames)
     if hours["total"] > a.budget_hours:
         parts = ", ".join(f"{k} {v:.1f} h" for k, v in hours.items() if k != "total")

@@ -5,6 +5,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -96,6 +97,7 @@ def test_the_boxes_section_takes_a_detectors_box_error_apart(tiny_dataset, tmp_p
                "--frames", "2")
     assert r.returncode == 0, r.stderr[-3000:]
     for row in ("corners in order", "up to the box's symmetries", "centre alone", "rotation error", "recall @50",
+                "scenes drawn with replacement",
                 "raw queries across a frame (std)", "objectness of the raw queries", "category of the raw query",
                 "fronts about the part's up axis"):
         assert row in r.stdout, (row, r.stdout)
@@ -115,6 +117,26 @@ def test_the_boxes_section_takes_a_detectors_box_error_apart(tiny_dataset, tmp_p
     assert one.returncode == 0 and "infer.runs=1, infer.queries=8" in one.stdout, one.stderr[-3000:]
     bad = _bench("boxes", "--checkpoint", run / "checkpoint.pt", "--data", tiny_dataset, "infer.runs=0")
     assert bad.returncode == 2 and len(bad.stdout.strip().splitlines()) == 1 and "infer.runs" in bad.stdout
+
+
+def test_the_scene_bootstrap_draws_whole_scenes_with_replacement():
+    from benchmarks.boxes import scene_bootstrap
+    from datagen.io import box_corners
+
+    def part(frame, x):
+        c, R, s = np.array([x, 0.0, 2.0]), np.eye(3), np.array([0.4, 0.4, 0.4])
+        return {"frame": frame, "category": "box", "ignore": False, "center": c, "rotation": R, "size": s,
+                "corners": box_corners(c, R, s), "score": 0.9}
+
+    # scene a: two frames, every part found; scene b: one frame, its part missed
+    gts = {"test/a/00": [part("test/a/00", 0.0)], "test/a/01": [part("test/a/01", 1.0)], "test/b/00": [part("test/b/00", 0.0)]}
+    preds = [part("test/a/00", 0.0), part("test/a/01", 1.0)]
+    from refmodel.metrics import agnostic_ap, mean_corner_distance
+
+    both = agnostic_ap(preds, gts, mean_corner_distance, 0.5, False)[0]  # a and b once each: 2 of 3 parts
+    draws = scene_bootstrap(preds, gts, draws=200)
+    assert 0 < both < 1 and set(np.round(draws, 9)) == {0.0, 1.0, round(both, 9)}  # aa, bb, ab: whole scenes
+    assert 0.15 < np.mean(draws == 1.0) < 0.35  # aa: a quarter of the draws
 
 
 def test_the_probe_section_fits_linear_probes_on_a_detectors_features(tiny_dataset, tmp_path):

@@ -223,3 +223,17 @@ def test_reduced_ray_cast_agrees_with_brute_force_within_2_percent(manifest, cac
                 checked += 1
     assert checked >= 15
     assert worst <= 0.02, worst
+
+
+def test_a_splits_own_camera_count_keeps_the_first_cameras_and_leaves_the_other_split(test_config, manifest, cache_dir):
+    """``splits.test.cameras``: more scenes of fewer cameras for the same test frames; unset, the
+    recorded config is the one recorded before the key."""
+    pools = {s: hdr_pool(s, None, 2, cache_dir, (16, 32)) for s in ("trainval", "test")}
+    one = test_config.model_copy(deep=True)
+    one.splits["test"].cameras = 1
+    assert "cameras" not in json.dumps(test_config.to_json()) and one.to_json()["splits"]["test"]["cameras"] == 1
+    for split, i in (("test", 0), ("trainval", 1)):
+        base, mine = sample_scene(test_config, manifest, split, i, pools[split]), sample_scene(one, manifest, split, i, pools[split])
+        assert len(base.cameras) == test_config.camera.per_scene
+        kept = 1 if split == "test" else test_config.camera.per_scene
+        assert [c.world_from_camera for c in mine.cameras] == [c.world_from_camera for c in base.cameras[:kept]]

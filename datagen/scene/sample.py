@@ -135,8 +135,9 @@ def sample_cameras(cfg: Config, spec: SceneSpec, geom: SceneGeometry, footprints
     boxes = [instance_boxes(i) for i in spec.instances]
     room = (spec.room.x, spec.room.z)
     cams, rejected = [], {}
-    for _ in range(cfg.camera.per_scene * cfg.camera.tries):
-        if len(cams) == cfg.camera.per_scene:
+    wanted = cfg.cameras_per_scene(spec.split)
+    for _ in range(wanted * cfg.camera.tries):
+        if len(cams) == wanted:
             break
         T, why = sample_camera(rc, cfg.camera, center, footprints, boxes, room)
         if T is None:
