@@ -5,14 +5,15 @@ shapes; benchmarks/generator.py), ``model ...`` for the reference model's step (
 later joint states cost a scene (benchmarks/states.py), ``sensor ...`` for what the stereo sensor's
 depth costs a frame (benchmarks/sensor.py), ``unions ...`` for the memory a mesh union keeps
 (benchmarks/unions.py), ``boxes ...`` for where a trained detector's boxes fail (benchmarks/boxes.py),
-``probe ...`` for what its features know of a part's yaw and category (benchmarks/probe.py)."""
+``probe ...`` for what its features know of a part's yaw and category (benchmarks/probe.py),
+``naming ...`` for whether a dataset's categories can be learnt to transfer at all (benchmarks/naming.py)."""
 import importlib
 import signal
 import sys
 
 from datagen.stopping import Stopped  # the stop signal datagen's generate raises inside a section
 
-COMMANDS = ("model", "learning", "maps", "states", "sensor", "unions", "boxes", "probe")  # each a module with main(argv)
+COMMANDS = ("model", "learning", "maps", "states", "sensor", "unions", "boxes", "probe", "naming")  # each a module with main(argv)
 
 
 def run() -> int:

@@ -139,6 +139,33 @@ def test_the_scene_bootstrap_draws_whole_scenes_with_replacement():
     assert 0.15 < np.mean(draws == 1.0) < 0.35  # aa: a quarter of the draws
 
 
+def test_the_naming_section_names_object_pixels_beside_the_commonest_category(tiny_dataset):
+    from collections import Counter
+
+    from datagen.io import Dataset
+
+    r = _bench("naming", "--data", tiny_dataset, "--config", REPO / "configs/model/cpu-tiny.yaml", "--train-split",
+               "trainval", "--splits", "test", "--frames", "2", "--steps", "3", "--no-progress", "segment.image_scale=1")
+    assert r.returncode == 0, r.stderr[-3000:]
+    lines = r.stdout.strip().splitlines()
+    assert lines[0].startswith("namer of ") and "3 steps" in lines[0] and len(lines) == 3, r.stdout
+    ds = Dataset(tiny_dataset)  # the baselines, from the frames' own labels at full size
+    for line, split in zip(lines[1:], ("trainval", "test")):
+        pixels, objects = Counter(), Counter()
+        for ref in ds.frames(split)[:2]:
+            f = ds.load(ref)
+            cats = {i.id: i.category for i in f.instances}
+            ids, n = np.unique(f.instance[f.instance > 0], return_counts=True)
+            for i, k in zip(ids, n):
+                pixels[cats[i]] += int(k)
+            objects.update({cats[i] for i in ids})
+        share = lambda c: 100 * max(c.values()) / sum(c.values())  # noqa: E731
+        assert "object pixels " in line and f"({share(pixels):.1f}); {sum(objects.values())} objects" in line, line
+        assert line.endswith(f"({share(objects):.1f})"), (line, objects)
+    bad = _bench("naming", "--data", tiny_dataset, "--splits", "nosuch")
+    assert bad.returncode == 2 and len(bad.stdout.strip().splitlines()) == 1 and "nosuch" in bad.stdout, bad.stdout
+
+
 def test_the_probe_section_fits_linear_probes_on_a_detectors_features(tiny_dataset, tmp_path):
     run = _tiny_detector(tiny_dataset, tmp_path)
     r = _bench("probe", "--checkpoint", run / "checkpoint.pt", "--data", tiny_dataset, "--fit-split", "trainval",

@@ -67,6 +67,18 @@ def test_generate_into_a_folder_of_other_files_refuses_and_writes_nothing(tmp_pa
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
 
 
+def test_a_split_of_its_own_camera_count(tmp_path, cache_dir, tiny_dataset):
+    """README: ``splits.test.cameras``: the test scene gets its own count, the frame the first camera's."""
+    out = tmp_path / "wide"
+    r = run("generate", "--config", "configs/test.yaml", "--out", str(out), "--no-progress", "splits.trainval.scenes=0",
+            "splits.test.scenes=1", "splits.test.cameras=1", f"cache_dir={cache_dir}", cache=cache_dir)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert sorted(p.name for p in (out / "test" / "000000").iterdir() if p.is_dir()) == ["00"]
+    assert json.loads((out / "dataset.json").read_text())["config"]["splits"]["test"]["cameras"] == 1
+    for name in ("rgb.png", "depth.exr", "part.png"):  # the default dataset's first test camera
+        assert (out / "test/000000/00" / name).read_bytes() == (tiny_dataset / "test/000000/00" / name).read_bytes()
+
+
 def test_build_procedural_and_shapes(tmp_path, cache_dir):
     r = run("assets", "build-procedural", "--count", "2", "--out", str(tmp_path / "lib"), cache=cache_dir)
     assert r.returncode == 0, r.stderr
