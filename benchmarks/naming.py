@@ -26,13 +26,13 @@ def labelled_frames(data: str, split: str, frames: int | None, cfg, depth_only: 
     from torch.nn import functional as F
 
     from refmodel.config import CATEGORIES
-    from refmodel.frames import open_split
+    from refmodel.frames import load_frame_as, open_split
     from refmodel.segment import network_input
 
     ds, refs = open_split(data, split, frames)
     X, Y = [], []
     for ref in refs:
-        f = ds.load(ref)
+        f = load_frame_as(ds, ref, cfg)  # a damaged frame is one DataError line; data.depth chooses the depth
         x = network_input(f.rgb, f.depth, cfg.segment)
         if depth_only:
             x[:3] = 0

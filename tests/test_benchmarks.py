@@ -139,7 +139,7 @@ def test_the_scene_bootstrap_draws_whole_scenes_with_replacement():
     assert 0.15 < np.mean(draws == 1.0) < 0.35  # aa: a quarter of the draws
 
 
-def test_the_naming_section_names_object_pixels_beside_the_commonest_category(tiny_dataset):
+def test_the_naming_section_names_object_pixels_beside_the_commonest_category(tiny_dataset, tmp_path):
     from collections import Counter
 
     from datagen.io import Dataset
@@ -164,6 +164,15 @@ def test_the_naming_section_names_object_pixels_beside_the_commonest_category(ti
         assert line.endswith(f"({share(objects):.1f})"), (line, objects)
     bad = _bench("naming", "--data", tiny_dataset, "--splits", "nosuch")
     assert bad.returncode == 2 and len(bad.stdout.strip().splitlines()) == 1 and "nosuch" in bad.stdout, bad.stdout
+    import shutil
+
+    damaged = tmp_path / "damaged"
+    shutil.copytree(tiny_dataset, damaged)
+    depth = sorted(damaged.glob("test/*/*/depth.exr"))[0]
+    depth.write_bytes(depth.read_bytes()[:100])  # cut short
+    bad = _bench("naming", "--data", damaged, "--train-split", "trainval", "--splits", "test", "--steps", "1")
+    assert bad.returncode == 2 and len(bad.stdout.strip().splitlines()) == 1 and "depth.exr" in bad.stdout, \
+        (bad.stdout, bad.stderr[-2000:])
 
 
 def test_the_probe_section_fits_linear_probes_on_a_detectors_features(tiny_dataset, tmp_path):
