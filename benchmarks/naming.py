@@ -105,6 +105,8 @@ def main(argv=None) -> int:
     p.add_argument("--train-split", default="train", help="a split, list name or list file the namer learns from")
     p.add_argument("--train-frames", type=int, default=None, help="its first N frames (default: all)")
     p.add_argument("--splits", nargs="+", default=["val", "test"], help="the splits it names (first --frames each)")
+    p.add_argument("--score-data", default=None, help="the dataset whose --splits are named (default --data): "
+                   "e.g. a wider test split generated on its own")
     p.add_argument("--frames", type=int, default=60)
     p.add_argument("--steps", type=int, default=3000, help="steps of the config's segment batch (8: 6 minutes here)")
     p.add_argument("--seed", type=int, default=0)
@@ -119,14 +121,15 @@ def main(argv=None) -> int:
     try:
         cfg = load_ref_config(a.config, a.overrides)
         X, Y = labelled_frames(a.data, a.train_split, a.train_frames, cfg, a.depth_only)
-        scored = {s: labelled_frames(a.data, s, a.frames, cfg, a.depth_only) for s in a.splits}
+        scored = {s: labelled_frames(a.score_data or a.data, s, a.frames, cfg, a.depth_only) for s in a.splits}
     except (DataError, ConfigError) as e:
         print(f"benchmarks naming: {e}")
         return 2
     model = train_namer(X, Y, cfg, a.steps, a.seed, not a.no_progress)
     seen = min(len(X), a.frames)
     rows = [(f"{a.train_split} (its first {seen}, learnt)", naming_scores(model, X[:seen], Y[:seen]))]
-    rows += [(s, naming_scores(model, *scored[s])) for s in a.splits]
+    where = f" of {a.score_data}" if a.score_data else ""
+    rows += [(s + where, naming_scores(model, *scored[s])) for s in a.splits]
     print(f"namer of {len(X)} frames of {a.train_split}, {a.steps} steps{', depth alone' if a.depth_only else ''}, "
           f"in {time.perf_counter() - t:.0f} s; named right, percent (the commonest category's share):")
     for name, r in rows:

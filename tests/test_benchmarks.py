@@ -162,6 +162,9 @@ def test_the_naming_section_names_object_pixels_beside_the_commonest_category(ti
         share = lambda c: 100 * max(c.values()) / sum(c.values())  # noqa: E731
         assert "object pixels " in line and f"({share(pixels):.1f}); {sum(objects.values())} objects" in line, line
         assert line.endswith(f"({share(objects):.1f})"), (line, objects)
+    other = _bench("naming", "--data", tiny_dataset, "--score-data", tmp_path / "nowhere", "--splits", "test")
+    assert other.returncode == 2 and len(other.stdout.strip().splitlines()) == 1 and "nowhere" in other.stdout, \
+        other.stdout  # --score-data names the splits of another dataset: here one that is not there
     bad = _bench("naming", "--data", tiny_dataset, "--splits", "nosuch")
     assert bad.returncode == 2 and len(bad.stdout.strip().splitlines()) == 1 and "nosuch" in bad.stdout, bad.stdout
     import shutil

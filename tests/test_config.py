@@ -65,6 +65,16 @@ def test_overrides_are_typed():
     assert cfg.render.samples == 3 and cfg.render.denoise is False and cfg.camera.distance == (1.5, 2.5)
 
 
+def test_a_dataset_records_silent_keys_only_where_they_are_set():
+    """SILENT_DEFAULTS (dotted, ``*`` a split): left out at their default, kept where set, at any depth."""
+    plain = load_config().to_json()
+    assert "states" not in plain and "sensor" not in plain
+    assert all("cameras" not in s for s in plain["splits"].values())
+    given = load_config(REPO / "configs" / "test.yaml", ["states=2", "splits.test.cameras=3"]).to_json()
+    assert given["states"] == 2 and given["splits"]["test"]["cameras"] == 3
+    assert "cameras" not in given["splits"]["trainval"]
+
+
 @pytest.mark.parametrize("package", ["datagen", "refmodel"])
 def test_missing_file_and_bad_yaml(package, tmp_path):
     """Both packages' config files: a file that cannot be used is one line naming it."""

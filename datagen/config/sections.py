@@ -1,20 +1,15 @@
-"""Configuration: YAML files validated into typed models.
+"""The config's sections: one strict pydantic model a YAML section (splits, assets, scene, ...).
 
-A config error is one line naming the key, the value given and what is allowed, so a
-user can fix a 300-line config without reading a traceback. Unknown keys are errors.
+Unknown keys are errors, and each range or table is checked where it is declared, so
+``loading`` can turn pydantic's first complaint into one line naming the key.
 """
 from __future__ import annotations
 
-import json
-import os
-from pathlib import Path
 from typing import Literal, Optional
 
-import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from .categories import CATEGORIES, JOINT_TYPES, PART_COUNT_RANGE
-from .sensors import SensorConfig
+from ..categories import CATEGORIES, JOINT_TYPES, PART_COUNT_RANGE
 
 
 class ConfigError(ValueError):
@@ -52,6 +47,12 @@ def _every_category(v: dict, what: str) -> dict:
     if missing:
         raise ValueError(f"{what} missing for {missing}")
     return v
+
+
+# Keys that change how a run runs, never a file it writes (docs/FORMAT.md): a resumed run or a
+# merged shard may differ in them from the rest of its dataset.
+RUNTIME_KEYS = ("workers", "cache_dir", "render.device", "render.threads")
+RENDER_RUNTIME_KEYS = tuple(k.split(".", 1)[1] for k in RUNTIME_KEYS if k.startswith("render."))
 
 
 class SplitConfig(_Strict):
@@ -279,7 +280,6 @@ class RenderConfig(_Strict):
         "blue_noise", description=("Cycles' sample sequence; blue noise spreads the error over neighbouring pixels, "
                                    "which the denoiser removes better (docs/RENDER.md)"))
 
-
     def output_json(self) -> dict:
         """The settings a frame's files depend on (scene.json's ``render``): all but how the
         worker runs (``RUNTIME_KEYS``' render keys, device and threads)."""
@@ -316,214 +316,3 @@ class ShapeConfig(_Strict):
     padding: float = Field(0.05, ge=0.0, le=0.5)
     alpha: float = Field(2.0, gt=0.0, le=50.0, description="alpha wrap: largest sealed gap, % of the box diagonal")
     offset: float = Field(0.1, gt=0.0, le=10.0, description="alpha wrap: distance off the surface, % of the diagonal")
-
-
-# Keys that change how a run runs, never a file it writes (docs/FORMAT.md): a resumed run or a
-# merged shard may differ in them from the rest of its dataset.
-RUNTIME_KEYS = ("workers", "cache_dir", "render.device", "render.threads")
-RENDER_RUNTIME_KEYS = tuple(k.split(".", 1)[1] for k in RUNTIME_KEYS if k.startswith("render."))
-
-MAX_STATES = 16  # config states: more frames of one scene than its cameras' worth would be another scene
-
-# Keys whose default changed after datasets were written without them: absent from a dataset's
-# recorded config, each reads as the value those datasets were made with (``as_recorded``), so an
-# old dataset validates and resumes as it was made.
-RECORDED_DEFAULTS = {"maps": []}
-
-# Keys written to a dataset's config only where they differ from this (Config.to_json): a
-# one-state dataset's dataset.json is byte for byte what it was before ``states`` existed.
-SILENT_DEFAULTS = {"states": 1, "sensor": SensorConfig().model_dump(mode="json")}
-
-PATH_KEYS = ("cache_dir", "assets.partnet_dir", "assets.manifest", "assets.reference", "materials.library",
-             "lighting.hdr_dir")
-
-
-class Config(_Strict):
-    seed: int = Field(0, ge=0, le=2**63 - 1)
-    name: str = "dataset"
-    splits: dict[str, SplitConfig] = Field(
-        default_factory=lambda: {"trainval": SplitConfig(scenes=6), "test": SplitConfig(scenes=2)}
-    )
-    workers: int = Field(1, ge=1, le=256)
-    cache_dir: Optional[str] = None
-    assets: AssetsConfig = AssetsConfig()
-    augment: AugmentConfig = AugmentConfig()
-    scene: SceneConfig = SceneConfig()
-    camera: CameraConfig = CameraConfig()
-    visibility: VisibilityConfig = VisibilityConfig()
-    render: RenderConfig = RenderConfig()
-    materials: MaterialsConfig = MaterialsConfig()
-    lighting: LightingConfig = LightingConfig()
-    shape: ShapeConfig = ShapeConfig()
-    states: int = Field(1, ge=1, le=MAX_STATES, description=(
-        "joint states a scene is rendered at (docs/FORMAT.md, 'Joint states'): 1 as ever; K > 1 renders every "
-        "camera again at K - 1 later states, each articulated instance moved, with scene flow between them"))
-    sensor: SensorConfig = Field(default_factory=SensorConfig, description=(
-        "a depth sensor beside the exact depth (docs/SENSOR.md): kind none (default) or stereo"))
-    maps: list[Literal["normal", "npcs", "naocs"]] = Field(
-        default_factory=lambda: ["normal", "npcs", "naocs"], description=(
-        "per-pixel maps a frame gets (docs/FORMAT.md; [] for none): normal.exr (surface normals, camera frame), "
-        "npcs.exr (normalized part space), naocs.exr (normalized object space at the closed state)"))
-
-    @field_validator("maps")
-    @classmethod
-    def _maps(cls, v):
-        if len(set(v)) != len(v):
-            raise ValueError(f"a map named twice in {v}")
-        return v
-
-    @field_validator("splits")
-    @classmethod
-    def _splits(cls, v):
-        bad = [s for s in v if s not in ("trainval", "test")]
-        if bad:
-            raise ValueError(f"unknown splits {bad}; allowed: ['trainval', 'test']")
-        return v
-
-    @model_validator(mode="after")
-    def _pools(self):
-        for split in self.splits:
-            if split not in self.lighting.pool:
-                raise ValueError(f"lighting.pool has no entry for split {split!r}")
-        return self
-
-    def resolved_cache_dir(self) -> Path:
-        d = Path(self.cache_dir or os.environ.get("DATAGEN_CACHE") or "~/.cache/datagen").expanduser()
-        if d.exists() and not d.is_dir():
-            raise ConfigError(f"config error: cache_dir {str(d)!r} is not a folder (cache_dir, --cache-dir or DATAGEN_CACHE)")
-        return d
-
-    def to_json(self) -> dict:
-        """The config as JSON; keys at the value that adds nothing (``SILENT_DEFAULTS``) left out, so
-        a dataset that uses none of them records the config it recorded before they existed."""
-        d = json.loads(self.model_dump_json())
-        for k, v in SILENT_DEFAULTS.items():
-            if d.get(k) == v:
-                del d[k]
-        for split in d["splits"].values():
-            if split.get("cameras") is None:  # unset: camera.per_scene, as before the key existed
-                del split["cameras"]
-        return d
-
-    def cameras_per_scene(self, split: str) -> int:
-        """The cameras a scene of ``split`` gets: its own ``cameras``, else ``camera.per_scene``."""
-        s = self.splits.get(split)
-        return s.cameras if s is not None and s.cameras is not None else self.camera.per_scene
-
-    def portable_json(self) -> dict:
-        """The config with absolute folder paths left out (null): a dataset names no path of
-        the machine that made it; those folders are named roots there (roots.py)."""
-        d = self.to_json()
-        for dotted in PATH_KEYS:
-            *head, last = dotted.split(".")
-            node = d
-            for k in head:
-                node = node[k]
-            if node[last] and os.path.isabs(os.path.expanduser(node[last])):
-                node[last] = None
-        return d
-
-    def identity_json(self) -> dict:
-        """What a dataset's files depend on: the portable config without ``RUNTIME_KEYS``."""
-        return without_runtime_keys(self.portable_json())
-
-    def identity_hash(self) -> str:
-        """A short hash of ``identity_json`` (dataset.json's ``config_hash``)."""
-        import hashlib
-
-        return hashlib.sha256(json.dumps(self.identity_json(), sort_keys=True).encode()).hexdigest()[:16]
-
-
-def without_runtime_keys(d: dict) -> dict:
-    d = json.loads(json.dumps(d))
-    for dotted in RUNTIME_KEYS:
-        *head, last = dotted.split(".")
-        node = d
-        for k in head:
-            node = node.get(k, {})
-        node.pop(last, None)
-    return d
-
-
-def first_difference(a, b, prefix: str = "") -> tuple[str, object, object] | None:
-    """The first dotted key (in ``a``'s order, then ``b``'s) whose values differ, with both values."""
-    if isinstance(a, dict) and isinstance(b, dict):
-        for k in list(a) + [k for k in b if k not in a]:
-            if k not in a or k not in b:
-                return f"{prefix}{k}", a.get(k, "<unset>"), b.get(k, "<unset>")
-            d = first_difference(a[k], b[k], f"{prefix}{k}.")
-            if d is not None:
-                return d
-        return None
-    return None if a == b else (prefix.rstrip("."), a, b)
-
-
-def _format_error(err: ValidationError) -> str:
-    e = err.errors()[0]
-    key = ".".join(str(p) for p in e["loc"]) or "<root>"
-    value = e.get("input")
-    msg = e["msg"].removeprefix("Value error, ")
-    if e["type"] == "extra_forbidden":
-        return f"config error: unknown key '{key}' (value {value!r}); check the spelling against configs/paper.yaml"
-    if e["type"] == "missing":
-        return f"config error: missing key '{key}'"
-    shown = json.dumps(value) if isinstance(value, (int, float, str, list, bool, type(None))) else repr(value)
-    return f"config error: {key} = {shown}: {msg}"
-
-
-def parse_value(text: str):
-    """A dotted override's value, read as YAML so `3`, `0.5`, `true`, `[1, 2]` get their types."""
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError:
-        return text
-
-
-def apply_override(data: dict, dotted: str) -> None:
-    if "=" not in dotted:
-        raise ConfigError(f"config error: override {dotted!r} is not of the form key.sub=value")
-    key, raw = dotted.split("=", 1)
-    parts = key.strip().split(".")
-    node = data
-    for p in parts[:-1]:
-        if p not in node or node[p] is None:
-            node[p] = {}
-        if not isinstance(node[p], dict):
-            raise ConfigError(f"config error: override {key!r}: '{p}' is not a section")
-        node = node[p]
-    node[parts[-1]] = parse_value(raw)
-
-
-def as_recorded(d: dict) -> dict:
-    """A dataset's recorded config (dataset.json) with ``RECORDED_DEFAULTS`` filled in where absent."""
-    return {**json.loads(json.dumps(RECORDED_DEFAULTS)), **d} if isinstance(d, dict) else d
-
-
-def load_config(path: str | Path | None = None, overrides: list[str] | tuple = (), data: dict | None = None) -> Config:
-    """Load and validate a config; raise ConfigError with a one-line message."""
-    if data is None:
-        data = {}
-        if path is not None:
-            p = Path(path)
-            if not p.exists():
-                raise ConfigError(f"config error: file {str(p)!r} does not exist")
-            try:
-                loaded = yaml.safe_load(p.read_text())
-            except yaml.YAMLError as e:
-                raise ConfigError(f"config error: {p}: not valid YAML ({e.__class__.__name__})") from None
-            except UnicodeDecodeError:
-                raise ConfigError(f"config error: {p}: not UTF-8 text") from None
-            except OSError as e:
-                raise ConfigError(f"config error: {p}: cannot be read ({e.strerror})") from None
-            if loaded is None:
-                loaded = {}
-            if not isinstance(loaded, dict):
-                raise ConfigError(f"config error: {p}: top level must be a mapping")
-            data = loaded
-    data = json.loads(json.dumps(data))
-    for o in overrides:
-        apply_override(data, o)
-    try:
-        return Config.model_validate(data)
-    except ValidationError as e:
-        raise ConfigError(_format_error(e)) from None
