@@ -198,12 +198,14 @@ def scene_bootstrap(preds: list[dict], gts: dict, draws: int = 100, seed: int = 
     return np.array(out)
 
 
-def bootstrap_line(preds: list[dict], gts: dict) -> str:
-    boot = 100 * scene_bootstrap(preds, gts)
+def bootstrap_lines(preds: list[dict], gts: dict, draws: int = 100) -> list[str]:
+    if draws == 0:
+        return []
+    boot = 100 * scene_bootstrap(preds, gts, draws)
     scenes = len({k.rsplit("/", 1)[0] for k in gts})
     lo, hi = np.percentile(boot, [5, 95])
-    return (f"AP@50 (corners in order) over the {scenes} scenes drawn with replacement {len(boot)} times: standard "
-            f"error {boot.std():.1f} points, 5th to 95th percentile {lo:.1f} to {hi:.1f}")
+    return [f"AP@50 (corners in order) over the {scenes} scenes drawn with replacement {len(boot)} times: standard "
+            f"error {boot.std():.1f} points, 5th to 95th percentile {lo:.1f} to {hi:.1f}"]
 
 
 def main(argv=None) -> int:
@@ -215,9 +217,13 @@ def main(argv=None) -> int:
     p.add_argument("--mask", choices=("gt", "none"), default="gt",
                    help="the cloud's foreground: the ground truth's (the detector alone) or none")
     p.add_argument("--no-fusion", action="store_true", help="one run of the training queries and box NMS")
+    p.add_argument("--draws", type=int, default=100, help="scene resamples for AP@50's sampling error (0: none)")
     p.add_argument("overrides", nargs="*", metavar="key=value",
                    help="the checkpoint's config changed at test, e.g. infer.queries=64 infer.iou_threshold=0.1")
     a = p.parse_args(argv)
+    if a.draws < 0:
+        print(f"benchmarks boxes: --draws {a.draws}: a count of resamples, 0 or more")
+        return 2
     from refmodel.config import ConfigError
     from refmodel.data import DataError
     from refmodel.train import CheckpointError
@@ -236,6 +242,6 @@ def main(argv=None) -> int:
     print(f"{len(gts)} frames of {a.split} ({read}) in {time.perf_counter() - t:.0f} s; "
           f"{len(preds) / max(len(gts), 1):.1f} parts a frame; recall @50 of the raw proposals "
           f"{100 * box_recall(raw_corners, gts, 0.5):.1f}%, of the fused parts {100 * box_recall(fused, gts, 0.5):.1f}%")
-    print("\n".join(ap_table(preds, gts) + [bootstrap_line(preds, gts)] + rotation_lines(preds, gts) + query_lines(raws, gts)
-                    + naming_lines(preds, raws, gts)))
+    print("\n".join(ap_table(preds, gts) + bootstrap_lines(preds, gts, a.draws) + rotation_lines(preds, gts)
+                    + query_lines(raws, gts) + naming_lines(preds, raws, gts)))
     return 0

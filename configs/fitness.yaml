@@ -16,8 +16,9 @@ seed: 0
 splits:
   trainval: {scenes: 54, train_frames: 480}   # 540 frames: 480 in train.txt (the experiment's 1x / 4x / 16x are
                            # the first 30 / 120 / 480 of its stratified order), 60 in val.txt: seen models, unseen views
-  test: {scenes: 6}        # 60 frames of models, textures and HDR maps that trainval never uses: 12 of the 20
-                           # test models; {scenes: 30, cameras: 2} shows all 20 in 60 frames (FITNESS.md, 2026-12-25)
+  test: {scenes: 30, cameras: 2}   # 60 frames of models, textures and HDR maps that trainval never uses, all 20
+                           # test models in about 80 placements; before 2026-12-25 {scenes: 6} of 10 cameras showed 12
+                           # of them in 18, and AP@50's sampling error over scenes was twice this split's (FITNESS.md)
 workers: 1
 maps: []                   # the reference model reads none of them (and a run before they were a default reads so)
 assets:

@@ -113,8 +113,9 @@ def test_the_boxes_section_takes_a_detectors_box_error_apart(tiny_dataset, tmp_p
     bad = _bench("boxes", "--checkpoint", tmp_path / "none.pt", "--data", tiny_dataset)
     assert bad.returncode == 2 and len(bad.stdout.strip().splitlines()) == 1 and "none.pt" in bad.stdout
     one = _bench("boxes", "--checkpoint", run / "checkpoint.pt", "--data", tiny_dataset, "--split", "trainval",
-                 "--frames", "1", "infer.runs=1", "infer.queries=8")  # inference settings tried without training
-    assert one.returncode == 0 and "infer.runs=1, infer.queries=8" in one.stdout, one.stderr[-3000:]
+                 "--frames", "1", "--draws", "0", "infer.runs=1", "infer.queries=8")  # inference settings tried
+    assert one.returncode == 0 and "infer.runs=1, infer.queries=8" in one.stdout, one.stderr[-3000:]  # untrained
+    assert "drawn with replacement" not in one.stdout  # --draws 0: no sampling error
     bad = _bench("boxes", "--checkpoint", run / "checkpoint.pt", "--data", tiny_dataset, "infer.runs=0")
     assert bad.returncode == 2 and len(bad.stdout.strip().splitlines()) == 1 and "infer.runs" in bad.stdout
 
