@@ -28,7 +28,9 @@ def real_list(job: Job) -> Path:
 
 
 def overrides(models: Path) -> list[str]:
-    return ["assets.source=partnet", f"assets.partnet_dir={models}", "scene.cover=models", f"camera.per_scene={REAL_CAMERAS}"]
+    """One camera a scene in both splits, whatever the fitness config gives a split of its own."""
+    return ["assets.source=partnet", f"assets.partnet_dir={models}", "scene.cover=models", f"camera.per_scene={REAL_CAMERAS}",
+            *(f"splits.{s}.cameras={REAL_CAMERAS}" for s in ("trainval", "test"))]
 
 
 def generate_real(job: Job) -> Path | None:
