@@ -279,3 +279,15 @@ def test_sensor_adds_a_model_trained_on_it_and_a_score_and_refuses_frames_withou
                         str(tiny_dataset), "--sensor", "--no-progress"], cwd=REPO, capture_output=True, text=True)
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1, r.stderr[-2000:]
     assert "has no sensor depth" in r.stderr and "sensor.kind=stereo" in r.stderr and not work.exists()
+
+
+def test_the_real_split_renders_one_camera_a_scene_whatever_a_split_of_the_fitness_config_has(tmp_path):
+    """configs/fitness.yaml gives its test split 2 cameras of its own; the real models get one a scene."""
+    import fitness_real
+
+    from datagen.config import load_config
+
+    plain = load_config(fitness_plan.DATA)
+    assert plain.cameras_per_scene("test") > 1  # what the real split's overrides must undo
+    cfg = load_config(fitness_plan.DATA, fitness_real.overrides(tmp_path))
+    assert [cfg.cameras_per_scene(s) for s in ("trainval", "test")] == [fitness_real.REAL_CAMERAS] * 2 == [1, 1]
