@@ -10,11 +10,3 @@ from .sections import (DEFAULT_SIZES, RENDER_RUNTIME_KEYS, RUNTIME_KEYS, AssetsC
                        CategoryRule, ConfigError, FreezeConfig, LightingConfig, MaterialsConfig, ProceduralConfig,
                        Range, RenderConfig, RoomConfig, SceneConfig, ShapeConfig, SizeRange, SplitConfig,
                        VisibilityConfig)
-
-__all__ = [
-    "MAX_STATES", "PATH_KEYS", "RECORDED_DEFAULTS", "RENDER_RUNTIME_KEYS", "RUNTIME_KEYS", "SILENT_DEFAULTS",
-    "Config", "as_recorded", "first_difference", "without_runtime_keys", "apply_override", "load_config",
-    "parse_value", "DEFAULT_SIZES", "AssetsConfig", "AugmentConfig", "CameraConfig", "CategoryRule", "ConfigError",
-    "FreezeConfig", "LightingConfig", "MaterialsConfig", "ProceduralConfig", "Range", "RenderConfig", "RoomConfig",
-    "SceneConfig", "ShapeConfig", "SizeRange", "SplitConfig", "VisibilityConfig",
-]

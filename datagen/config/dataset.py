@@ -92,7 +92,9 @@ class Config(_Strict):
         a dataset that uses none of them records the config it recorded before they existed."""
         d = json.loads(self.model_dump_json())
         for dotted, v in SILENT_DEFAULTS.items():
-            drop_if_equal(d, dotted.split("."), v)
+            for node, k in slots(d, dotted):
+                if node[k] == v:
+                    del node[k]
         return d
 
     def cameras_per_scene(self, split: str) -> int:
@@ -105,12 +107,9 @@ class Config(_Strict):
         the machine that made it; those folders are named roots there (roots.py)."""
         d = self.to_json()
         for dotted in PATH_KEYS:
-            *head, last = dotted.split(".")
-            node = d
-            for k in head:
-                node = node[k]
-            if node[last] and os.path.isabs(os.path.expanduser(node[last])):
-                node[last] = None
+            for node, k in slots(d, dotted):
+                if node[k] and os.path.isabs(os.path.expanduser(node[k])):
+                    node[k] = None
         return d
 
     def identity_json(self) -> dict:
@@ -124,26 +123,22 @@ class Config(_Strict):
         return hashlib.sha256(json.dumps(self.identity_json(), sort_keys=True).encode()).hexdigest()[:16]
 
 
-def drop_if_equal(node: dict, path: list[str], value) -> None:
-    """Delete the key at ``path`` (``*`` matches every key of a mapping) wherever it equals ``value``."""
-    head, rest = path[0], path[1:]
-    keys = list(node) if head == "*" else [head] if head in node else []
-    for k in keys:
-        if not rest:
-            if node[k] == value:
-                del node[k]
-        elif isinstance(node[k], dict):
-            drop_if_equal(node[k], rest, value)
+def slots(d: dict, dotted: str) -> list[tuple[dict, str]]:
+    """(mapping, key) for every place in ``d`` that a dotted key names (``*``: every key of that
+    mapping); a key that is absent names none. The one walk of SILENT_DEFAULTS, PATH_KEYS and
+    RUNTIME_KEYS."""
+    *head, last = dotted.split(".")
+    nodes = [d]
+    for part in head:
+        nodes = [n[k] for n in nodes for k in (list(n) if part == "*" else [part]) if isinstance(n.get(k), dict)]
+    return [(n, k) for n in nodes for k in (list(n) if last == "*" else [last]) if k in n]
 
 
 def without_runtime_keys(d: dict) -> dict:
     d = json.loads(json.dumps(d))
     for dotted in RUNTIME_KEYS:
-        *head, last = dotted.split(".")
-        node = d
-        for k in head:
-            node = node.get(k, {})
-        node.pop(last, None)
+        for node, k in slots(d, dotted):
+            del node[k]
     return d
 
 
