@@ -9,7 +9,9 @@ The format is docs/FORMAT.md; where the files lie is ``datagen.layout``. The box
 (``BOX_CORNER_SIGNS``, ``box_corners``, ``BOX_EDGES``) is defined here, once, for the generator
 and every reader. ``OutputLock`` (from ``datagen.fileio``) is here for the consumers that write
 folders of their own (``refmodel``'s trainers), since they take nothing else of ``datagen``;
-``FileError`` too, what a damaged occupancy.npz or frame list raises (``FrameError``: a frame).
+``FileError`` too, what a damaged occupancy.npz or frame list raises (``FrameError``: a frame);
+and ``datagen.settings``' YAML file reader and dotted overrides, which a consumer's own config
+reads the same way (``ConfigError``, ``read_mapping``, ``apply_override``).
 """
 from __future__ import annotations
 
@@ -22,6 +24,7 @@ from . import layout
 from .fileio import FileError, OutputLock, OutputLocked  # noqa: F401 (the lock and the file error: re-exported)
 from .fileio import read_depth_exr, read_json, read_json_object, read_png, read_problem
 from .layout import DATASET_FILE, MAP_NAMES, SPLITS
+from .settings import ConfigError, apply_override, read_mapping  # noqa: F401 (a consumer's config reader: re-exported)
 from .geometry import backproject, depth_normals
 
 # A box (c, R, s): corner k is c + R diag(s) BOX_CORNER_SIGNS[k], the signs in binary xyz order

@@ -9,16 +9,14 @@ import json
 from pathlib import Path
 from typing import Annotated, Literal, Optional
 
-import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+# a config's YAML file and its key.sub=value overrides are read as the generator reads its own
+from datagen.io import ConfigError, apply_override, read_mapping
 
 CATEGORIES = ("dishwasher", "trashcan", "safe", "oven", "storage", "table", "microwave", "refrigerator",
               "washing_machine", "box")
 JOINT_TYPES = ("fixed", "revolute", "prismatic")  # the fourth class is "not a part"
-
-
-class ConfigError(ValueError):
-    pass
 
 
 class _Strict(BaseModel):
@@ -229,26 +227,8 @@ def with_overrides(cfg: RefConfig, overrides=()) -> RefConfig:
 
 def _apply(data: dict, overrides) -> dict:
     for o in overrides:
-        key, sep, raw = o.partition("=")
-        if not sep:
-            raise ConfigError(f"config error: override {o!r} is not of the form key.sub=value")
-        node = data
-        *head, last = key.strip().split(".")
-        for k in head:
-            node = node.setdefault(k, {})
-            if not isinstance(node, dict):
-                raise ConfigError(f"config error: override {key!r}: '{k}' is not a section")
-        node[last] = _value(raw)
+        apply_override(data, o)
     return data
-
-
-def _value(text: str):
-    """An override's value read as YAML (`3`, `0.5`, `[1, 2]` get their types); text that is
-    not YAML stays a string, for validation to name the key it does not fit."""
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError:
-        return text
 
 
 def _validate(data: dict) -> RefConfig:
@@ -264,19 +244,4 @@ def validate_config(data: dict) -> RefConfig:
 
 
 def load_ref_config(path: str | Path | None, overrides=()) -> RefConfig:
-    data = {}
-    if path is not None:
-        p = Path(path)
-        if not p.exists():
-            raise ConfigError(f"config error: file {str(p)!r} does not exist")
-        try:
-            data = yaml.safe_load(p.read_text()) or {}
-        except yaml.YAMLError as e:
-            raise ConfigError(f"config error: {p}: not valid YAML ({e.__class__.__name__})") from None
-        except UnicodeDecodeError:
-            raise ConfigError(f"config error: {p}: not UTF-8 text") from None
-        except OSError as e:
-            raise ConfigError(f"config error: {p}: cannot be read ({e.strerror})") from None
-        if not isinstance(data, dict):
-            raise ConfigError(f"config error: {p}: top level must be a mapping")
-    return _validate(_apply(data, overrides))
+    return _validate(_apply(read_mapping(path) if path is not None else {}, overrides))

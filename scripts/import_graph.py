@@ -21,7 +21,7 @@ REPO = Path(__file__).resolve().parents[1]
 # The stages bottom to top; equal ranks may not import each other.
 RANKS = {
     "categories": 0, "seeding": 0, "geometry": 0, "mesh": 0, "roots": 0, "fileio": 0, "layout": 0, "colour": 0,
-    "native": 0, "faults": 0, "stopping": 0, "sensors": 0, "config": 1, "io": 2,
+    "native": 0, "faults": 0, "stopping": 0, "sensors": 0, "settings": 0, "config": 1, "io": 2,
     "assets": 3, "articulation": 4, "camera": 5, "visibility": 5, "scene": 6, "sensor": 6.5, "render": 7, "shape": 7,
     "export": 8, "validate": 9, "job": 10, "executors": 11, "record": 12, "pipeline": 13, "merge": 14,
     "report": 15, "formats": 15, "cli": 16, "__main__": 17,

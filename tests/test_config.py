@@ -94,6 +94,22 @@ def test_missing_file_and_bad_yaml(package, tmp_path):
         load(latin)
     with pytest.raises(error, match="cannot be read"):
         load(tmp_path)
+    listed = tmp_path / "list.yaml"
+    listed.write_text("- seed\n")
+    with pytest.raises(error, match="list.yaml: top level must be a mapping"):
+        load(listed)
+    empty = tmp_path / "empty.yaml"
+    empty.write_text("")
+    assert load(empty).seed == 0
+    # the overrides, read by one function for both packages (datagen.settings)
+    with pytest.raises(error, match="'seed' is not of the form key.sub=value"):
+        load(empty, ["seed"])
+    with pytest.raises(error, match="'seed.x': 'seed' is not a section"):
+        load(empty, ["seed=1", "seed.x=1"])
+    section, key, value = {"datagen": ("render", "samples", 3), "refmodel": ("train", "max_steps", 7)}[package]
+    nulled = tmp_path / "nulled.yaml"
+    nulled.write_text(f"{section}:\n")  # a null section an override fills
+    assert getattr(getattr(load(nulled, [f"{section}.{key}={value}"]), section), key) == value
 
 
 def test_cli_config_error_exits_2_and_writes_nothing(tmp_path):

@@ -13,7 +13,8 @@ from typing import Literal, Optional
 from pydantic import Field, field_validator, model_validator
 
 from ..sensors import SensorConfig
-from .sections import (AssetsConfig, AugmentConfig, CameraConfig, ConfigError, LightingConfig, MaterialsConfig,
+from ..settings import ConfigError
+from .sections import (AssetsConfig, AugmentConfig, CameraConfig, LightingConfig, MaterialsConfig,
                        RUNTIME_KEYS, RenderConfig, SceneConfig, ShapeConfig, SplitConfig, VisibilityConfig, _Strict)
 
 MAX_STATES = 16  # config states: more frames of one scene than its cameras' worth would be another scene

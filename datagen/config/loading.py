@@ -8,11 +8,10 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import yaml
 from pydantic import ValidationError
 
+from ..settings import ConfigError, apply_override, read_mapping
 from .dataset import Config
-from .sections import ConfigError
 
 
 def _format_error(err: ValidationError) -> str:
@@ -28,50 +27,10 @@ def _format_error(err: ValidationError) -> str:
     return f"config error: {key} = {shown}: {msg}"
 
 
-def parse_value(text: str):
-    """A dotted override's value, read as YAML so `3`, `0.5`, `true`, `[1, 2]` get their types."""
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError:
-        return text
-
-
-def apply_override(data: dict, dotted: str) -> None:
-    if "=" not in dotted:
-        raise ConfigError(f"config error: override {dotted!r} is not of the form key.sub=value")
-    key, raw = dotted.split("=", 1)
-    parts = key.strip().split(".")
-    node = data
-    for p in parts[:-1]:
-        if p not in node or node[p] is None:
-            node[p] = {}
-        if not isinstance(node[p], dict):
-            raise ConfigError(f"config error: override {key!r}: '{p}' is not a section")
-        node = node[p]
-    node[parts[-1]] = parse_value(raw)
-
-
 def load_config(path: str | Path | None = None, overrides: list[str] | tuple = (), data: dict | None = None) -> Config:
     """Load and validate a config; raise ConfigError with a one-line message."""
     if data is None:
-        data = {}
-        if path is not None:
-            p = Path(path)
-            if not p.exists():
-                raise ConfigError(f"config error: file {str(p)!r} does not exist")
-            try:
-                loaded = yaml.safe_load(p.read_text())
-            except yaml.YAMLError as e:
-                raise ConfigError(f"config error: {p}: not valid YAML ({e.__class__.__name__})") from None
-            except UnicodeDecodeError:
-                raise ConfigError(f"config error: {p}: not UTF-8 text") from None
-            except OSError as e:
-                raise ConfigError(f"config error: {p}: cannot be read ({e.strerror})") from None
-            if loaded is None:
-                loaded = {}
-            if not isinstance(loaded, dict):
-                raise ConfigError(f"config error: {p}: top level must be a mapping")
-            data = loaded
+        data = read_mapping(path) if path is not None else {}
     data = json.loads(json.dumps(data))
     for o in overrides:
         apply_override(data, o)

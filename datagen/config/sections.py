@@ -12,10 +12,6 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 from ..categories import CATEGORIES, JOINT_TYPES, PART_COUNT_RANGE
 
 
-class ConfigError(ValueError):
-    """A config value is missing, unknown, mistyped or out of range."""
-
-
 class _Strict(BaseModel):
     model_config = ConfigDict(extra="forbid", validate_assignment=True)
 
