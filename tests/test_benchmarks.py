@@ -53,6 +53,8 @@ def test_the_model_section_runs_at_tiny_size(tiny_dataset):
     for stage in ("fps", "ball query", "encoder attention", "matcher", "shape decoder", "backward"):
         assert f"{stage} " in stages and f"{stage} not seen" not in stages, stage  # every stage in the profile
     assert "data share" in r.stdout
+    # the part grid in predict's chunks gives the logits the large chunks give, to the bit
+    assert "cpu-tiny part mesh grid (32768 points)" in r.stdout and "logits the same bits" in r.stdout
 
 
 def test_an_unknown_section_is_one_clear_error():
