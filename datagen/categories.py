@@ -28,6 +28,9 @@ PARTNET_TO_CATEGORY = {
 
 CATEGORY_TO_PARTNET = {v: k for k, v in PARTNET_TO_CATEGORY.items()}
 
+# The joint types a frame's parts have (docs/FORMAT.md), in the order readers number them.
+FRAME_JOINT_TYPES = ("fixed", "revolute", "prismatic")
+
 # Articulated-part counts of the paper's dataset table (min, max).
 PART_COUNT_RANGE = {
     "dishwasher": (1, 2),

@@ -11,7 +11,8 @@ and every reader. ``OutputLock`` (from ``datagen.fileio``) is here for the consu
 folders of their own (``refmodel``'s trainers), since they take nothing else of ``datagen``;
 ``FileError`` too, what a damaged occupancy.npz or frame list raises (``FrameError``: a frame);
 and ``datagen.settings``' YAML file reader and dotted overrides, which a consumer's own config
-reads the same way (``ConfigError``, ``read_mapping``, ``apply_override``).
+reads the same way (``ConfigError``, ``read_mapping``, ``apply_override``); the labels'
+vocabulary, ``CATEGORIES`` and ``FRAME_JOINT_TYPES``, in the order a reader numbers them.
 """
 from __future__ import annotations
 
@@ -21,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from . import layout
+from .categories import CATEGORIES, FRAME_JOINT_TYPES  # noqa: F401 (the vocabulary of a frame's labels: re-exported)
 from .fileio import FileError, OutputLock, OutputLocked  # noqa: F401 (the lock and the file error: re-exported)
 from .fileio import read_depth_exr, read_json, read_json_object, read_png, read_problem
 from .layout import DATASET_FILE, MAP_NAMES, SPLITS

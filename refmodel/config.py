@@ -11,12 +11,11 @@ from typing import Annotated, Literal, Optional
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
-# a config's YAML file and its key.sub=value overrides are read as the generator reads its own
-from datagen.io import ConfigError, apply_override, read_mapping
-
-CATEGORIES = ("dishwasher", "trashcan", "safe", "oven", "storage", "table", "microwave", "refrigerator",
-              "washing_machine", "box")
-JOINT_TYPES = ("fixed", "revolute", "prismatic")  # the fourth class is "not a part"
+# A config's YAML file and its key.sub=value overrides are read as the generator reads its own. The
+# category and joint-type heads number the dataset's vocabulary in its order (the joint head's
+# fourth class: "not a part").
+from datagen.io import CATEGORIES, ConfigError, apply_override, read_mapping  # noqa: F401 (CATEGORIES: for refmodel)
+from datagen.io import FRAME_JOINT_TYPES as JOINT_TYPES  # noqa: F401 (for refmodel)
 
 
 class _Strict(BaseModel):

@@ -18,14 +18,13 @@ from pathlib import Path
 
 import numpy as np
 
+from ..categories import FRAME_JOINT_TYPES as JOINT_TYPES
 from ..fileio import FileError, JsonFileError, read_depth_exr, read_json_object, read_png, read_problem
 from ..geometry import backproject, is_rotation, points_in_box
 from ..layout import DATASET_FILE, FRAME_FILES, LISTS, SCENE_FILE, iter_scenes, scene_frame_names
 from ..layout import frames as frames_of
 from ..roots import RootError, Roots
 from .report import FrameCheck, Report
-
-JOINT_TYPES = ("fixed", "revolute", "prismatic")
 
 
 def _rigid_ok(T) -> bool:
