@@ -1,6 +1,6 @@
 """The reference model's costs: seconds per training step and peak memory, parameter counts,
 where a step's time goes (by stage), the split between waiting for data and the model on real
-frames, what decoding a part's mesh grid costs in predict's chunks and in large ones, seconds per
+frames, what decoding a part's mesh grid costs in predict's CPU chunks and in a GPU's, seconds per
 frame for predict (with and without query oversampling + part fusion) and eval.
 
     python -m benchmarks model [--data DIR] [--configs cpu-tiny paper] [--batches 1 4] [--steps 3]
@@ -178,36 +178,36 @@ def predict_cost(data: Path, frames: int) -> dict:
     return out
 
 
-def decode_cost(name: str, repeats: int = 3) -> dict:
-    """Milliseconds to decode one part's occupancy grid (``infer.mesh_resolution`` cubed, a freshly
-    initialized shape decoder of config ``name``) in predict's CPU chunks and in chunks of 65,536,
-    and whether the logits are the same bits."""
+def decode_cost(name: str, repeats: int = 7) -> dict:
+    """Median milliseconds to decode one part's occupancy grid (``infer.mesh_resolution`` cubed, a freshly
+    initialized shape decoder of config ``name``) in predict's CPU chunks and in a GPU's, and
+    whether the logits are the same bits."""
+    import numpy as np
     import torch
 
     from refmodel.config import load_ref_config
-    from refmodel.inference import DECODE_CHUNK_CPU
+    from refmodel.inference import DECODE_CHUNK_CPU, DECODE_CHUNK_GPU, decode_grid
     from refmodel.shape import ShapeDecoder
 
     cfg = load_ref_config(REPO / "configs" / "model" / f"{name}.yaml")
     g = torch.Generator().manual_seed(0)
     torch.manual_seed(0)
     dec = ShapeDecoder(cfg.model).eval()
-    query = torch.rand(1, cfg.infer.mesh_resolution ** 3, 3, generator=g) - 0.5
+    query = torch.rand(cfg.infer.mesh_resolution ** 3, 3, generator=g) - 0.5
     h = torch.randn(1, cfg.model.shape_dim, generator=g)
-    out = {"points": query.shape[1]}
+    out = {"points": len(query)}
     with torch.no_grad():
         planes = dec.encode(torch.rand(1, cfg.data.shape_points, 3, generator=g) - 0.5,
                             torch.ones(1, cfg.data.shape_points, dtype=torch.bool))
-        logits = {}
-        for chunk in (DECODE_CHUNK_CPU, 65536):
-            def run():
-                return torch.cat([dec.decode(planes, q, h) for q in query.split(chunk, 1)], 1)
-            run()
-            t = time.perf_counter()
-            for _ in range(repeats):
-                logits[chunk] = run()
-            out[chunk] = (time.perf_counter() - t) / repeats * 1e3
-    out["same"] = torch.equal(logits[DECODE_CHUNK_CPU], logits[65536])
+        logits, ms = {}, {DECODE_CHUNK_CPU: [], DECODE_CHUNK_GPU: []}
+        for k in range(repeats + 1):  # timed alternately (the machine's load drifts); the first round warms up
+            for chunk in ms:
+                t = time.perf_counter()
+                logits[chunk] = decode_grid(dec, planes, query, h, chunk)
+                if k:
+                    ms[chunk].append((time.perf_counter() - t) * 1e3)
+    out.update({chunk: float(np.median(v)) for chunk, v in ms.items()})
+    out["same"] = torch.equal(logits[DECODE_CHUNK_CPU], logits[DECODE_CHUNK_GPU])
     return out
 
 
@@ -239,12 +239,13 @@ def main(argv=None) -> int:
             print(f"[model] {name:9s} batch {b}: {r['seconds_per_step']:.2f} s/step, peak resident {r['peak_rss_mb']:.0f} MB")
         counts = rows[-1]["parameters"]
         print(f"[model] {name} parameters: " + ", ".join(f"{k} {v / 1e6:.2f} M" for k, v in counts.items()))
-    from refmodel.inference import DECODE_CHUNK_CPU
+    from refmodel.inference import DECODE_CHUNK_CPU as CPU
+    from refmodel.inference import DECODE_CHUNK_GPU as GPU
 
     for name in a.configs:
         r = decode_cost(name)
-        print(f"[model] {name} part mesh grid ({r['points']} points): {r[DECODE_CHUNK_CPU]:.1f} ms in chunks of "
-              f"{DECODE_CHUNK_CPU}, {r[65536]:.1f} ms in chunks of 65536 (x{r[65536] / r[DECODE_CHUNK_CPU]:.2f}), "
+        print(f"[model] {name} part mesh grid ({r['points']} points): {r[CPU]:.1f} ms in chunks of {CPU}, "
+              f"{r[GPU]:.1f} ms in chunks of {GPU} (x{r[GPU] / r[CPU]:.2f}), "
               f"logits {'the same bits' if r['same'] else 'NOT the same'}")
     if a.profile:
         stages, total = stage_profile(a.profile, a.profile_batch)

@@ -75,9 +75,17 @@ def detect(model, batch: dict, cfg: RefConfig, generator: torch.Generator | None
     return props
 
 
-# Grid points a decoder call on a CPU: a chunk's activations (4,096 x 64 floats, 1 MB) stay in the
-# cache, and the same logits come twice as fast as in chunks of 65,536 (python -m benchmarks model)
+# Grid points a decoder call: on a CPU a chunk's activations are 1 MB a layer (4,096 x 64 floats)
+# for a GPU chunk's 16, and the same logits come 1.2 to 1.9 times as fast (python -m benchmarks model)
 DECODE_CHUNK_CPU = 4096
+DECODE_CHUNK_GPU = 65536
+
+
+def decode_grid(shape, planes: dict, points: torch.Tensor, h: torch.Tensor, chunk: int) -> torch.Tensor:
+    """One part's occupancy logits (T,) at ``points`` (T, 3; on any device), ``chunk`` points a
+    decoder call on the device of ``h`` and the planes."""
+    dev = h.device
+    return torch.cat([shape.decode(planes, q[None].to(dev), h)[0] for q in points.split(chunk)])
 
 
 @torch.no_grad()
@@ -91,7 +99,7 @@ def part_meshes(model, batch: dict, parts: list[dict], cfg: RefConfig, generator
     g = (np.arange(n) + 0.5) / n - 0.5
     grid = torch.as_tensor(np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3), dtype=torch.float32)
     dev = batch["xyz"].device
-    chunk = DECODE_CHUNK_CPU if dev.type == "cpu" else 65536
+    chunk = DECODE_CHUNK_CPU if dev.type == "cpu" else DECODE_CHUNK_GPU
     for p in parts:
         c = torch.as_tensor(p["center"], dtype=torch.float32, device=dev)[None]
         R = torch.as_tensor(p["rotation"], dtype=torch.float32, device=dev)[None]
@@ -100,7 +108,7 @@ def part_meshes(model, batch: dict, parts: list[dict], cfg: RefConfig, generator
                                        cfg.data.shape_points, generator)
         planes = model.shape.encode(pts, valid)
         h = torch.as_tensor(p["shape"], dtype=torch.float32, device=dev)[None]
-        logits = torch.cat([model.shape.decode(planes, q[None].to(dev), h)[0] for q in grid.split(chunk)])
+        logits = decode_grid(model.shape, planes, grid, h, chunk)
         mesh = field_mesh(logits.cpu().numpy().reshape(n, n, n), LOGIT_OF(ic.iso_level))
         p["mesh"] = None if mesh is None else decimate(mesh, ic.part_faces)
 
