@@ -189,7 +189,7 @@ def load_predictions(pred_root: Path, refs) -> tuple[dict, dict, tuple[str, str]
     parts, instances, sources = {}, {}, set()
     for ref in refs:
         key = frame_key(ref)
-        ps, source, trained = read_prediction(pred_root / key / PREDICTION_FILE)
+        ps, source, trained = read_prediction(pred_root / key / PREDICTION_FILE, key)
         sources.add((source, trained))
         for p in ps:
             p["frame"] = key

@@ -2,10 +2,11 @@
 read back -- and checked, since they may come from anywhere -- by ``refmodel eval``.
 
 ``read_prediction`` refuses a file that is not valid JSON, has another format version, or
-holds a part with a missing key, a non-finite number, a negative score, a size that is
-not positive, a joint axis of zero length, a box rotation that is not a proper rotation, an
-unknown category or joint type, or a mesh file that is not there: one line naming the file,
-the part and the key (``PredictionError``).
+names another frame than its folder's, holds a part with a missing key, a non-finite number,
+a negative score, a size that is not positive, a joint axis of zero length, a box rotation that
+is not a proper rotation, an unknown category or joint type, or a mesh file that is not there,
+or two parts of one instance with different categories: one line naming the file, the part and
+the key (``PredictionError``).
 """
 from __future__ import annotations
 
@@ -144,9 +145,22 @@ def _read_part(path: Path, k: int, record) -> dict:
             "mesh_path": path.parent / mesh if mesh else None}
 
 
-def read_prediction(path: Path) -> tuple[list[dict], str, str]:
+def _one_category_an_instance(path: Path, parts: list[dict]) -> None:
+    """Eval names an instance by its parts' category and scores each part under it: a file whose
+    instance mixes categories would be scored two ways at once."""
+    first: dict[int, int] = {}
+    for k, p in enumerate(parts):
+        j = first.setdefault(p["instance"], k)
+        if p["category"] != parts[j]["category"]:
+            raise PredictionError(f"{path}: part {k}: category is {json.dumps(p['category'])} where part {j} of the same "
+                                  f"instance {p['instance']} has {json.dumps(parts[j]['category'])} (an instance has one)")
+
+
+def read_prediction(path: Path, frame: str | None = None) -> tuple[list[dict], str, str]:
     """One frame's predicted parts (camera frame), the mask source it records and the one its
-    model was trained on ("unrecorded" where the file does not say)."""
+    model was trained on ("unrecorded" where the file does not say). ``frame``: the key of the
+    frame whose folder holds the file, which its own ``frame`` must name where it has one (a file
+    copied into another frame's folder would be scored against that frame)."""
     if not path.is_file():
         raise PredictionError(f"{path} is missing (predict every frame of the split)")
     try:
@@ -161,11 +175,15 @@ def read_prediction(path: Path) -> tuple[list[dict], str, str]:
         raise PredictionError(f"{path}: format is {json.dumps(d.get('format'))}, expected {json.dumps(PRED_FORMAT)}")
     if not isinstance(d.get("parts"), list):
         raise PredictionError(f"{path}: parts is missing or not a list")
+    if frame is not None and "frame" in d and d["frame"] != frame:
+        raise PredictionError(f"{path}: frame is {json.dumps(d['frame'])}, but the file is in {frame}'s folder")
     mask, trained = d.get("mask", "unrecorded"), d.get("trained_mask", "unrecorded")
     for key, value in (("mask", mask), ("trained_mask", trained)):
         if value not in (*MASK_SOURCES, "unrecorded"):
             raise PredictionError(f"{path}: {key} is {json.dumps(value)}, expected one of {list(MASK_SOURCES)}")
-    return [_read_part(path, k, r) for k, r in enumerate(d["parts"])], mask, trained
+    parts = [_read_part(path, k, r) for k, r in enumerate(d["parts"])]
+    _one_category_an_instance(path, parts)
+    return parts, mask, trained
 
 
 def write_proposals(folder: Path, boxes: dict) -> None:

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .predictions import PREDICTION_FILE, PredictionError, read_prediction
+from .predictions import PREDICTION_FILE, PredictionError, frame_key, read_prediction
 
 PALETTE = np.array([[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180],
                     [70, 240, 240], [240, 50, 230], [210, 245, 60], [250, 190, 212]], np.uint8)
@@ -72,7 +72,7 @@ def write_recording(pred: str | Path, data: str | Path, out: str | Path, split: 
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
     try:
         for k, ref in enumerate(refs):
-            parts, _, _ = read_prediction(pred / ref.split / ref.scene / ref.frame / PREDICTION_FILE)
+            parts, _, _ = read_prediction(pred / frame_key(ref) / PREDICTION_FILE, frame_key(ref))
             frame = ds.load(ref)
             T = frame.world_from_camera
             rec.set_time("frame", sequence=k)

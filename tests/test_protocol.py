@@ -262,7 +262,16 @@ BAD_PREDICTIONS = {
                                      f.write_text(json.dumps(d))), ["part 0: box.rotation is not a proper rotation"]),
     "score": (lambda f, d: (d["parts"][0].__setitem__("score", -0.5), f.write_text(json.dumps(d))),
               ["part 0: score is -0.5, negative"]),
+    "another frame's": (lambda f, d: f.write_text(json.dumps({**d, "frame": "test/000099/00"})),
+                        ['frame is "test/000099/00", but the file is in test/', "folder"]),
+    "mixed categories": (lambda f, d: (_rename_second_part_of_first_instance(d), f.write_text(json.dumps(d))),
+                         ["category is", "where part 0 of the same instance", "(an instance has one)"]),
 }
+
+
+def _rename_second_part_of_first_instance(d):
+    k = [j for j, p in enumerate(d["parts"]) if p["instance"] == d["parts"][0]["instance"]][1]
+    d["parts"][k]["category"] = next(c for c in ("oven", "table") if c != d["parts"][0]["category"])
 
 
 @pytest.mark.heavy

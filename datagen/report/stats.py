@@ -220,7 +220,7 @@ def plots(raw: dict) -> dict[str, str]:
     for k, name in enumerate(("x (width)", "y (height)", "z (depth)")):
         ax.hist(stretch[:, k], bins=30, alpha=0.6, label=name)
     ax.set_title("per-axis stretch of instances: scale / geometric mean of the three")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper right")  # "best" searches every bar: slow, and warns
     out["Per-axis stretch (anisotropic resize)"] = _png(fig)
     fig, axes = plt.subplots(1, 3, figsize=(12, 3))
     axes[0].hist([i["parts"] for i in inst], bins=np.arange(0.5, 15.5, 1), color="C0")
@@ -229,7 +229,7 @@ def plots(raw: dict) -> dict[str, str]:
     axes[1].set_title("instances per frame")
     axes[2].hist([i["visible_fraction"] for i in inst], bins=20, alpha=0.7, label="visible", color="C2")
     axes[2].hist([i["truncated_fraction"] for i in inst], bins=20, alpha=0.7, label="truncated", color="C3")
-    axes[2].legend()
+    axes[2].legend(loc="upper center")
     axes[2].set_title("visible and truncated fractions")
     out["Parts, instances and visibility"] = _png(fig)
     fig, axes = plt.subplots(1, 3, figsize=(12, 3))
