@@ -67,6 +67,16 @@ def test_generate_into_a_folder_of_other_files_refuses_and_writes_nothing(tmp_pa
     assert sorted(p.name for p in out.iterdir()) == ["notes.txt"]
 
 
+def test_generate_without_a_config_reads_the_default_from_any_folder(tmp_path, cache_dir):
+    """The default --config was configs/default.yaml of the working directory: anywhere but the
+    repository's root, a plain ``datagen generate --out o`` failed with 'does not exist'."""
+    r = subprocess.run([sys.executable, "-m", "datagen", "generate", "--out", "o", "--scenes", "0", "--no-progress"],
+                       capture_output=True, text=True, cwd=tmp_path, env={**__import__("os").environ,
+                                                                          "DATAGEN_CACHE": str(cache_dir)})
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert json.loads((tmp_path / "o" / "dataset.json").read_text())["config"]["name"] == "default"
+
+
 def test_a_split_of_its_own_camera_count(tmp_path, cache_dir, tiny_dataset):
     """README: ``splits.test.cameras``: the test scene gets its own count, the frame the first camera's."""
     out = tmp_path / "wide"

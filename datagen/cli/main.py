@@ -28,7 +28,9 @@ def _quiet() -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
 
 
-DEFAULT_CONFIG = "configs/default.yaml"
+# the repository's, wherever the command runs (make setup installs the package editable from it):
+# a path relative to the working directory failed everywhere but the repository's root
+DEFAULT_CONFIG = str(Path(__file__).resolve().parents[2] / "configs" / "default.yaml")
 
 
 def _config(args, extra_overrides=(), recorded: dict | None = None):
@@ -331,7 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     def cfg_args(sp, default=DEFAULT_CONFIG):
-        sp.add_argument("--config", default=default, help=f"YAML config (default: {DEFAULT_CONFIG}"
+        sp.add_argument("--config", default=default, help="YAML config (default: the repository's configs/default.yaml"
                         + ("; with --resume, the one the dataset was made with)" if default is None else ")"))
         sp.add_argument("--seed", type=int, help="global seed (overrides the config)")
         sp.add_argument("--cache-dir", help="the asset and shape cache (overrides cache_dir; on a cluster, a folder "
