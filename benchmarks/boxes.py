@@ -10,7 +10,8 @@ error of the box nearest each part's centre: its angle, its up axis's, about whi
 own axes the large errors turn (y: the yaw), and whether the predicted fronts follow the part or
 the camera; then how far a frame's raw queries differ from each other (queries that stayed alike
 give one box a frame and an objectness that cannot rank it); then naming apart from finding: the
-category of the query and of the fused part nearest each part.
+category of the query and of the fused part nearest each part; then grouping apart from both: how the
+parts it found are put into instances, and how far apart their instance embeddings lie.
 """
 from __future__ import annotations
 
@@ -170,6 +171,34 @@ def naming_lines(preds: list[dict], raws: dict, gts: dict) -> list[str]:
             f"(its instance's): {np.mean(voted):.0%}; the commonest category alone: {counts.max() / len(truth):.0%}"]
 
 
+def grouping_lines(preds: list[dict], gts: dict) -> list[str]:
+    """Grouping apart from finding: over the class-agnostic matches at @50, the adjusted Rand index of
+    the model's instances against the true ones, and the distance between the instance embeddings of
+    two matched parts of one frame, of one true instance and of two. Grouping joins parts closer
+    than tau_z (the paper's 1.0): embeddings that have not spread put every part in one instance."""
+    from itertools import combinations
+
+    from refmodel.metrics import agnostic_ap, grouping, mean_corner_distance
+
+    _, pairs = agnostic_ap(preds, gts, mean_corner_distance, 0.5, False)
+    frames: dict = {}
+    for p, g in pairs:
+        frames.setdefault(p["frame"], []).append((p, g))
+    same, apart = [], []
+    for matched in frames.values():
+        for (p, g), (q, h) in combinations(matched, 2):
+            d = float(np.linalg.norm(np.asarray(p["embed"]) - np.asarray(q["embed"])))
+            (same if g["instance"] == h["instance"] else apart).append(d)
+    gr = grouping(pairs)
+    if not gr["frames"]:
+        return ["grouping: no frame has two parts matched at @50"]
+    median = lambda x: f"{np.median(x):.3f} ({len(x)} pairs)" if x else "– (no pair)"  # noqa: E731
+    return [f"grouping of the parts matched at @50: adjusted Rand index {gr['ari']:.2f} over {gr['frames']} frames, "
+            f"{gr['pred_instances_per_frame']:.2f} instances a frame for {gr['gt_instances_per_frame']:.2f}; "
+            f"instance embeddings of two matched parts a median {median(same)} apart in one true instance, "
+            f"{median(apart)} in two"]
+
+
 def scene_bootstrap(preds: list[dict], gts: dict, draws: int = 100, seed: int = 0) -> np.ndarray:
     """Class-agnostic AP@50 (corners in order) of the frames' scenes drawn with replacement, ``draws``
     times: the figure's sampling error. A scene's frames share its models, so a split of few
@@ -243,5 +272,5 @@ def main(argv=None) -> int:
           f"{len(preds) / max(len(gts), 1):.1f} parts a frame; recall @50 of the raw proposals "
           f"{100 * box_recall(raw_corners, gts, 0.5):.1f}%, of the fused parts {100 * box_recall(fused, gts, 0.5):.1f}%")
     print("\n".join(ap_table(preds, gts) + bootstrap_lines(preds, gts, a.draws) + rotation_lines(preds, gts)
-                    + query_lines(raws, gts) + naming_lines(preds, raws, gts)))
+                    + query_lines(raws, gts) + naming_lines(preds, raws, gts) + grouping_lines(preds, gts)))
     return 0

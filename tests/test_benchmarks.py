@@ -101,7 +101,7 @@ def test_the_boxes_section_takes_a_detectors_box_error_apart(tiny_dataset, tmp_p
     for row in ("corners in order", "up to the box's symmetries", "centre alone", "rotation error", "recall @50",
                 "scenes drawn with replacement",
                 "raw queries across a frame (std)", "objectness of the raw queries", "category of the raw query",
-                "fronts about the part's up axis"):
+                "fronts about the part's up axis", "grouping"):
         assert row in r.stdout, (row, r.stdout)
     from collections import Counter
 
@@ -140,6 +140,27 @@ def test_the_scene_bootstrap_draws_whole_scenes_with_replacement():
     draws = scene_bootstrap(preds, gts, draws=200)
     assert 0 < both < 1 and set(np.round(draws, 9)) == {0.0, 1.0, round(both, 9)}  # aa, bb, ab: whole scenes
     assert 0.15 < np.mean(draws == 1.0) < 0.35  # aa: a quarter of the draws
+
+
+def test_the_grouping_line_tells_spread_embeddings_from_collapsed_ones():
+    from benchmarks.boxes import grouping_lines
+    from datagen.io import box_corners
+
+    def part(x, instance, embed):
+        c, R, s = np.array([x, 0.0, 2.0]), np.eye(3), np.array([0.4, 0.4, 0.4])
+        return {"frame": "test/a/00", "category": "box", "ignore": False, "center": c, "rotation": R, "size": s,
+                "corners": box_corners(c, R, s), "score": 0.9, "instance": instance, "embed": np.array(embed)}
+
+    # two true instances of two parts each, every box perfect
+    gts = {"test/a/00": [part(x, 1 + (x > 1), [0.0]) for x in (0.0, 0.5, 2.0, 2.5)]}
+    spread = [part(x, 1 + (x > 1), [3.0 * (x > 1) + 0.1 * (x % 1 > 0)]) for x in (0.0, 0.5, 2.0, 2.5)]
+    line, = grouping_lines(spread, gts)
+    assert "adjusted Rand index 1.00 over 1 frames, 2.00 instances a frame for 2.00" in line, line
+    assert "a median 0.100 (2 pairs) apart in one true instance, 3.000 (4 pairs) in two" in line, line
+    collapsed = [dict(p, instance=1, embed=np.array([0.001 * k])) for k, p in enumerate(spread)]
+    line, = grouping_lines(collapsed, gts)
+    assert "adjusted Rand index 0.00 over 1 frames, 1.00 instances a frame for 2.00" in line, line
+    assert grouping_lines(spread[:1], gts) == ["grouping: no frame has two parts matched at @50"]
 
 
 def test_the_naming_section_names_object_pixels_beside_the_commonest_category(tiny_dataset, tmp_path):
