@@ -39,7 +39,8 @@ MASK_SOURCES = {"predicted": "predicted mask (segmentation model, the paper's 'O
 
 
 class DataConfig(_Strict):
-    points: int = Field(32768, ge=64, description="N_P: points lifted from the RGBD frame")
+    points: int = Field(32768, ge=64, le=2**20, description=(
+        "N_P: points lifted from the RGBD frame (at most 2^20, about a million: 10^8 ran for minutes before its first step)"))
     mask: Literal["predicted", "none", "gt"] = Field("predicted", description=(
         "the test cloud's foreground: the segmentation model's mask ('Ours'), every valid depth pixel ('Ours-BG'), "
         "or the segmentation model's target, every object pixel (an upper bound, never the paper's row); training "

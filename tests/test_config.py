@@ -25,6 +25,15 @@ def test_shipped_model_configs_load(name):
     assert cfg.name == name.removesuffix(".yaml") and cfg.data.mask == "predicted"
 
 
+def test_a_model_config_refuses_more_points_than_a_frame_could_give():
+    from refmodel.config import ConfigError as RefConfigError
+    from refmodel.config import load_ref_config
+
+    with pytest.raises(RefConfigError) as e:  # 10^8 lifted points ran for minutes before the first step
+        load_ref_config(REPO / "configs" / "model" / "cpu-tiny.yaml", ["data.points=100000000"])
+    assert str(e.value) == "config error: data.points = 100000000: Input should be less than or equal to 1048576"
+
+
 def test_paper_config_has_the_papers_numbers():
     cfg = load_config(REPO / "configs" / "paper.yaml")
     assert (cfg.camera.width, cfg.camera.height, cfg.camera.hfov_deg) == (640, 360, 86.64)
@@ -48,6 +57,15 @@ def test_paper_config_has_the_papers_numbers():
     ("render.device=tpu", "render.device", "'auto', 'cpu' or 'gpu'"),
     ("seed=-1", "seed", "greater than or equal to 0"),
     ("scene.gap=[0.8,0.1]", "scene.gap", "min <= max"),
+    # each of these failed every scene of a split at generation (a pool of none, a range reversed), or in a
+    # traceback (a 1 x 1 HDR map divided by zero), where it now stops the config
+    ("lighting.pool.test=0", "lighting.pool", "at least 1"),
+    ("materials.room_pool.test=-2", "materials.room_pool", "at least 1"),
+    ("lighting.pool.val=2", "lighting.pool", "unknown splits ['val']"),
+    ("materials.randomize_splits=[train]", "materials.randomize_splits", "unknown splits ['train']"),
+    ("materials.per_instance=[3,1]", "materials.per_instance", "1 <= min <= max"),
+    ("lighting.resolution=[1,1]", "lighting.resolution", "at least 4 pixels"),
+    ("shape.surface_sigmas=[-0.1,0.01]", "shape.surface_sigmas", "above 0"),
 ])
 def test_bad_values_give_one_line_naming_key_value_and_allowed(override, key, allowed):
     with pytest.raises(ConfigError) as e:
@@ -57,6 +75,12 @@ def test_bad_values_give_one_line_naming_key_value_and_allowed(override, key, al
     assert key in msg and allowed in msg
     value = override.split("=", 1)[1]
     assert value.strip("[]").split(",")[0] in msg
+
+
+def test_a_check_across_sections_is_its_own_line_not_the_whole_config():
+    with pytest.raises(ConfigError) as e:  # it printed "<root> = {...every key of the config...}: ..."
+        load_config(REPO / "configs" / "default.yaml", ["lighting.pool={trainval: 3}"])
+    assert str(e.value) == "config error: lighting.pool has no entry for split 'test'"
 
 
 def test_overrides_are_typed():

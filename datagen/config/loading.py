@@ -23,6 +23,8 @@ def _format_error(err: ValidationError) -> str:
         return f"config error: unknown key '{key}' (value {value!r}); check the spelling against configs/paper.yaml"
     if e["type"] == "missing":
         return f"config error: missing key '{key}'"
+    if not e["loc"]:  # a check across sections: its message names the keys (the input is the whole config)
+        return f"config error: {msg}"
     shown = json.dumps(value) if isinstance(value, (int, float, str, list, bool, type(None))) else repr(value)
     return f"config error: {key} = {shown}: {msg}"
 

@@ -282,12 +282,46 @@ class RenderConfig(_Strict):
         return self.model_dump(exclude=set(RENDER_RUNTIME_KEYS))
 
 
+SPLITS = ("trainval", "test")
+
+
+def _split_counts(v: dict) -> dict:
+    """A count a split, each at least 1: a pool of none made every scene of its split fail."""
+    bad = [k for k in v if k not in SPLITS]
+    if bad:
+        raise ValueError(f"unknown splits {bad}; allowed: {list(SPLITS)}")
+    low = {k: n for k, n in v.items() if n < 1}
+    if low:
+        raise ValueError(f"every split's count must be at least 1, got {low}")
+    return v
+
+
 class MaterialsConfig(_Strict):
     library: Optional[str] = None
     randomize_splits: list[str] = Field(default_factory=lambda: ["trainval"])
     room_pool: dict[str, int] = Field(default_factory=lambda: {"trainval": 353, "test": 85})
     part_pool: int = Field(2923, ge=1, description="procedural part materials (trainval)")
     per_instance: tuple[int, int] = (1, 3)
+
+    @field_validator("room_pool")
+    @classmethod
+    def _pool(cls, v):
+        return _split_counts(v)
+
+    @field_validator("randomize_splits")
+    @classmethod
+    def _splits(cls, v):
+        bad = [k for k in v if k not in SPLITS]
+        if bad:
+            raise ValueError(f"unknown splits {bad}; allowed: {list(SPLITS)}")
+        return v
+
+    @field_validator("per_instance")
+    @classmethod
+    def _per_instance(cls, v):
+        if not 1 <= v[0] <= v[1]:
+            raise ValueError("must satisfy 1 <= min <= max")
+        return v
 
 
 class LightingConfig(_Strict):
@@ -296,6 +330,18 @@ class LightingConfig(_Strict):
     resolution: tuple[int, int] = (128, 256)
     strength: Range = (0.6, 1.6)
     interior_light_probability: float = Field(0.5, ge=0.0, le=1.0)
+
+    @field_validator("pool")
+    @classmethod
+    def _pool(cls, v):
+        return _split_counts(v)
+
+    @field_validator("resolution")
+    @classmethod
+    def _resolution(cls, v):
+        if min(v) < 4:  # a map of 1 x 1 pixels divided by zero
+            raise ValueError("must be [height, width], each at least 4 pixels")
+        return v
 
     @field_validator("strength")
     @classmethod
@@ -308,7 +354,15 @@ class ShapeConfig(_Strict):
     resolution: int = Field(128, ge=16, le=512)
     faces_per_instance: int = Field(10000, ge=100, le=10_000_000)
     occupancy_points: int = Field(100_000, ge=8, le=10_000_000)
-    surface_sigmas: tuple[float, float] = (0.1, 0.01)
+    surface_sigmas: tuple[float, float] = Field((0.1, 0.01), description="near-surface samples' noise along the "
+                                                "normal, in the part's normalized box (sides 1): [wide, narrow], each above 0")
     padding: float = Field(0.05, ge=0.0, le=0.5)
     alpha: float = Field(2.0, gt=0.0, le=50.0, description="alpha wrap: largest sealed gap, % of the box diagonal")
     offset: float = Field(0.1, gt=0.0, le=10.0, description="alpha wrap: distance off the surface, % of the diagonal")
+
+    @field_validator("surface_sigmas")
+    @classmethod
+    def _sigmas(cls, v):
+        if min(v) <= 0:
+            raise ValueError("each noise scale must be above 0")
+        return v
