@@ -15,7 +15,8 @@ from pydantic import Field, field_validator, model_validator
 from ..sensors import SensorConfig
 from ..settings import ConfigError
 from .sections import (AssetsConfig, AugmentConfig, CameraConfig, LightingConfig, MaterialsConfig,
-                       RUNTIME_KEYS, RenderConfig, SceneConfig, ShapeConfig, SplitConfig, VisibilityConfig, _Strict)
+                       RUNTIME_KEYS, RenderConfig, SceneConfig, ShapeConfig, SplitConfig, VisibilityConfig, _Strict,
+                       known_splits)
 
 MAX_STATES = 16  # config states: more frames of one scene than its cameras' worth would be another scene
 
@@ -70,9 +71,7 @@ class Config(_Strict):
     @field_validator("splits")
     @classmethod
     def _splits(cls, v):
-        bad = [s for s in v if s not in ("trainval", "test")]
-        if bad:
-            raise ValueError(f"unknown splits {bad}; allowed: ['trainval', 'test']")
+        known_splits(v)
         return v
 
     @model_validator(mode="after")

@@ -285,11 +285,15 @@ class RenderConfig(_Strict):
 SPLITS = ("trainval", "test")
 
 
-def _split_counts(v: dict) -> dict:
-    """A count a split, each at least 1: a pool of none made every scene of its split fail."""
-    bad = [k for k in v if k not in SPLITS]
+def known_splits(names) -> None:
+    bad = [k for k in names if k not in SPLITS]
     if bad:
         raise ValueError(f"unknown splits {bad}; allowed: {list(SPLITS)}")
+
+
+def _split_counts(v: dict) -> dict:
+    """A count a split, each at least 1: a pool of none made every scene of its split fail."""
+    known_splits(v)
     low = {k: n for k, n in v.items() if n < 1}
     if low:
         raise ValueError(f"every split's count must be at least 1, got {low}")
@@ -311,9 +315,7 @@ class MaterialsConfig(_Strict):
     @field_validator("randomize_splits")
     @classmethod
     def _splits(cls, v):
-        bad = [k for k in v if k not in SPLITS]
-        if bad:
-            raise ValueError(f"unknown splits {bad}; allowed: {list(SPLITS)}")
+        known_splits(v)
         return v
 
     @field_validator("per_instance")
