@@ -79,6 +79,15 @@ def _models(opts: PredictOptions):
     return model, cfg, seg, trained, trained_depth
 
 
+def _refuse_dataset_out(data: Path, out: Path) -> None:
+    """Predictions mirror the dataset's frame folders: written into a dataset, each frame's
+    prediction.json, mask.png and meshes would land among its own files."""
+    from .frames import DataError
+
+    if out.resolve() == data.resolve() or (out / "dataset.json").is_file():
+        raise DataError(f"--out {out}: a dataset's folder; predictions go in a folder of their own")
+
+
 def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOptions()) -> dict:
     import torch
 
@@ -87,6 +96,7 @@ def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOpt
     from .segment import predict_mask
 
     out = Path(out)
+    _refuse_dataset_out(Path(data), out)
     (out / DONE_FILE).unlink(missing_ok=True)  # predicted again: not done until every frame is
     model, cfg, seg, trained, trained_depth = _models(opts)
     source = cfg.data.mask

@@ -288,6 +288,18 @@ def test_a_bad_prediction_file_is_one_line_naming_file_part_and_key(case, tiny_d
 
 
 @pytest.mark.heavy
+def test_predict_refuses_to_write_into_a_dataset(tiny_dataset, tmp_path):
+    """Predictions mirror the frame folders: into the dataset, they landed among its own files."""
+    other = tmp_path / "other"
+    other.mkdir()
+    (other / "dataset.json").write_text("{}")
+    for out in (tiny_dataset, other):
+        r = refmodel("predict", "--oracle", "--data", tiny_dataset, "--split", "test", "--frames", "1", "--out", out)
+        one_line(r, f"--out {out}: a dataset's folder", "a folder of their own")
+    assert not list(tiny_dataset.rglob("prediction.json")) and sorted(p.name for p in other.iterdir()) == ["dataset.json"]
+
+
+@pytest.mark.heavy
 def test_scores_above_one_rank_as_confidences(tiny_dataset, oracle, tmp_path):
     """Part fusion scores a part found in more runs than N_Q above 1 (the paper's KPF); eval ranks by
     it: every true part at 1.5 and a false one (a true one 1 m off) at 2 puts a false positive first,
