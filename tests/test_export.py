@@ -92,6 +92,16 @@ def test_ignored_instances_are_crowd_or_left_out(tiny_dataset, tmp_path):
     assert counts["crowd"][1] == ignored and counts["omit"] == (counts["crowd"][0] - ignored, 0)
 
 
+@pytest.mark.parametrize("fmt", ["coco", "opd", "ditto", "paris"])
+def test_an_export_into_a_dataset_is_refused_and_writes_nothing(fmt, tiny_dataset):
+    """Into the dataset's own folder, Ditto's and PARIS's split folders landed among its scenes."""
+    before = sorted(p.relative_to(tiny_dataset) for p in tiny_dataset.rglob("*"))
+    r = datagen("export", fmt, tiny_dataset, "--out", tiny_dataset)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        f"error: --out {tiny_dataset}: a dataset's folder; an export goes in a folder of its own"], r.stderr[-2000:]
+    assert sorted(p.relative_to(tiny_dataset) for p in tiny_dataset.rglob("*")) == before
+
+
 # --- OPD ------------------------------------------------------------------------------------
 
 MOTION_TYPE = {"rotation": 0, "translation": 1}  # OPD's motion_dataset_mapper.py

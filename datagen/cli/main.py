@@ -297,6 +297,10 @@ def cmd_export(args) -> int:
     d = Path(args.data)
     if not (d / "dataset.json").is_file():
         raise UsageError(f"{d}: not a dataset folder (dataset.json is missing)")
+    out = Path(args.out)
+    # into a dataset, Ditto's and PARIS's split folders would be the dataset's own, among its scenes
+    if out.resolve() == d.resolve() or (out / "dataset.json").is_file():
+        raise UsageError(f"--out {out}: a dataset's folder; an export goes in a folder of its own")
     try:
         written = _export(args, d)
     except FrameError as e:
