@@ -74,7 +74,12 @@ def checkpoint_config(state: dict, path: Path) -> RefConfig:
         raise CheckpointError(f"checkpoint {path}: its {str(e).removeprefix('config error: ')}") from None
 
 
-def restore(module: nn.Module, weights: dict, path: Path) -> None:
+def restore(module: nn.Module, weights: dict, path: Path, what: str = "model") -> None:
+    """The weights into ``module`` (a ``what``: "detector", "segmentation model"), or one line: a
+    checkpoint that shares no weight with it is the other command's."""
+    if isinstance(weights, dict) and weights and not set(weights) & set(module.state_dict()):
+        raise CheckpointError(f"checkpoint {path}: not a {what}'s (none of its weights is one; refmodel train "
+                              "writes a detector's checkpoint, train-seg a segmentation model's)")
     try:
         module.load_state_dict(weights)
     except (RuntimeError, TypeError, AttributeError) as e:

@@ -230,7 +230,7 @@ def _resume(task: Task, opt, ckpt: Path, given: dict, device) -> dict:
     state = read_checkpoint(ckpt, device)
     same_architecture(state["config"].get(task.config_section, {}), given[task.config_section], ckpt,
                       task.config_section)
-    restore(task.model, state["model"], ckpt)
+    restore(task.model, state["model"], ckpt, "detector" if task.config_section == "model" else "segmentation model")
     opt.load_state_dict(state["optimizer"])
     return state
 
@@ -436,7 +436,7 @@ def load_detector(checkpoint: str | Path, device=None) -> tuple[PartDetector, Re
     state = read_checkpoint(path, device or "cpu")
     cfg = checkpoint_config(state, path)
     model = PartDetector(cfg.model)
-    restore(model, state["model"], path)
+    restore(model, state["model"], path, "detector")
     return model.to(device or "cpu").eval(), cfg
 
 
@@ -446,5 +446,5 @@ def load_segmenter(checkpoint: str | Path, device=None) -> DeepLabV3Plus:
     state = read_checkpoint(path, device or "cpu")
     cfg = checkpoint_config(state, path)
     model = DeepLabV3Plus(cfg.segment)
-    restore(model, state["model"], path)
+    restore(model, state["model"], path, "segmentation model")
     return model.to(device or "cpu").eval()

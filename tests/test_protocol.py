@@ -332,7 +332,8 @@ class _Planted:
 
 
 @pytest.mark.heavy
-@pytest.mark.parametrize("case", ["planted pickle", "corrupted", "truncated", "text", "not a checkpoint"])
+@pytest.mark.parametrize("case", ["planted pickle", "corrupted", "truncated", "text", "not a checkpoint",
+                                  "a segmentation model's"])
 def test_a_bad_checkpoint_is_one_line_and_never_runs_code(case, tiny_dataset, one_step_run, tmp_path):
     bad, marker = tmp_path / "bad.pt", tmp_path / "code-ran"
     good = (one_step_run / "checkpoint.pt").read_bytes()
@@ -350,6 +351,10 @@ def test_a_bad_checkpoint_is_one_line_and_never_runs_code(case, tiny_dataset, on
     elif case == "text":  # read as pickle opcodes, it was refused as "could run code"
         bad.write_text("x\n")
         needle = "truncated or not a checkpoint (not the zip archive torch.save writes)"
+    elif case == "a segmentation model's":  # train-seg's weights under --checkpoint: a missing-keys dump
+        state = torch.load(one_step_run / "checkpoint.pt", weights_only=True)
+        torch.save({**state, "model": {"aspp.0.branches.0.0.weight": torch.zeros(8, 8, 1, 1)}}, bad)
+        needle = "not a detector's (none of its weights is one; refmodel train writes a detector's checkpoint"
     else:
         torch.save({"weights": torch.zeros(3)}, bad)
         needle = "not a refmodel checkpoint"
