@@ -13,7 +13,7 @@ import sys
 
 from datagen.stopping import Stopped  # the stop signal datagen's generate raises inside a section
 
-COMMANDS = ("model", "learning", "maps", "states", "sensor", "unions", "boxes", "probe", "naming")  # each a module with main(argv)
+from . import COMMANDS
 
 
 def run() -> int:

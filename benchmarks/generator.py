@@ -420,7 +420,9 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     bad = [s for s in args.sections if s not in SECTIONS]
     if bad:  # argparse checks a list default against choices, so the check is here
-        p.error(f"unknown section {bad[0]!r}; choose from {', '.join(SECTIONS)}")
+        from . import COMMANDS
+
+        p.error(f"unknown section {bad[0]!r}; choose from {', '.join(SECTIONS)}, or a command: {', '.join(COMMANDS)}")
     base, max_parts, workers, grid = list(args.set), None, tuple(args.scale_workers), None
     if args.tiny:
         from .quality import TINY_GRID

@@ -60,6 +60,7 @@ def test_the_model_section_runs_at_tiny_size(tiny_dataset):
 def test_an_unknown_section_is_one_clear_error():
     r = _bench("rendr")
     assert r.returncode == 2 and "unknown section 'rendr'" in r.stderr
+    assert "or a command: model, learning," in r.stderr and "naming" in r.stderr  # not the generator's sections alone
 
 
 def test_an_unknown_model_config_or_a_count_below_1_is_one_clear_error():
