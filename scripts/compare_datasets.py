@@ -84,6 +84,9 @@ def main(argv=None) -> int:
     p.add_argument("--rtol", type=float, default=1e-12,
                    help="largest difference of numbers in JSON (relative above 1, absolute below)")
     args = p.parse_args(argv)
+    for d in (args.a, args.b):  # a mistyped folder read as an empty dataset: every file "only in" the other
+        if not (d / "dataset.json").is_file():
+            p.error(f"{d}: not a dataset folder (dataset.json is missing)")
     return compare(args.a, args.b, args.rtol)
 
 

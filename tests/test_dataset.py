@@ -52,6 +52,27 @@ def test_same_seed_same_labels_whatever_the_workers(tiny_dataset, test_config, t
             assert a[k][name] == b[k][name], (k, name)
 
 
+def test_compare_datasets_tells_identical_close_and_different_folders(tiny_dataset, tmp_path):
+    """scripts/compare_datasets.py, which the determinism figures of docs/FITNESS.md quote."""
+    script = [sys.executable, str(REPO / "scripts" / "compare_datasets.py")]
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_dataset, copy)
+    r = subprocess.run([*script, tiny_dataset, copy], capture_output=True, text=True)
+    assert r.returncode == 0 and "byte-identical" in r.stdout, r.stdout[-2000:]
+    f = sorted(copy.glob("test/*/*/frame.json"))[0]
+    d = json.loads(f.read_text())
+    d["camera"]["K"][0][0] += 1e-11  # a number off in the last digits: close, within the default tolerance
+    f.write_text(json.dumps(d))
+    r = subprocess.run([*script, tiny_dataset, copy], capture_output=True, text=True)
+    assert r.returncode == 0 and "1 JSON files differ only in numbers" in r.stdout, r.stdout[-2000:]
+    d["camera"]["K"][0][0] += 1.0
+    f.write_text(json.dumps(d))
+    r = subprocess.run([*script, tiny_dataset, copy], capture_output=True, text=True)
+    assert r.returncode == 1 and f"DIFFERENT {f.relative_to(copy).as_posix()}" in r.stdout, r.stdout[-2000:]
+    r = subprocess.run([*script, tmp_path / "typo", copy], capture_output=True, text=True)
+    assert r.returncode == 2 and "typo: not a dataset folder" in r.stderr, r.stderr
+
+
 def test_other_seed_other_scenes(tiny_dataset, test_config, tmp_path):
     cfg = test_config.model_copy(deep=True)
     cfg.seed = 1
