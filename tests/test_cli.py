@@ -112,6 +112,17 @@ def test_index_a_partnet_folder(tmp_path, cache_dir):
         (m["id"], m["checksum"], m["split"]) for m in committed["models"]}
 
 
+@needs_fixtures
+def test_indexing_a_folder_one_level_off_is_one_line_and_writes_nothing(tmp_path, cache_dir):
+    """The fixtures' parent (or one model's folder) was indexed as an empty manifest, exit 0."""
+    for root in (FIXTURES.parent, sorted(FIXTURES.iterdir())[0]):
+        r = run("assets", "index", "--partnet-dir", str(root), "--out", str(tmp_path / "pm.json"), cache=cache_dir)
+        assert r.returncode == 2 and r.stderr.strip().splitlines()[-1] == (
+            f"asset error: {root}: holds no model folder (<id>/mobility.urdf or <id>/meta.json); give the folder "
+            "that holds the models' folders"), r.stderr[-2000:]
+        assert not (tmp_path / "pm.json").exists()
+
+
 def test_debug_scene_fresh_and_stats(tmp_path, cache_dir, tiny_dataset):
     r = run("debug-scene", "--config", "configs/test.yaml", "--split", "test", "--index", "0", "--out",
             str(tmp_path / "dbg"), f"cache_dir={cache_dir}", cache=cache_dir)
