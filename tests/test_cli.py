@@ -114,12 +114,13 @@ def test_index_a_partnet_folder(tmp_path, cache_dir):
 
 @needs_fixtures
 def test_indexing_a_folder_one_level_off_is_one_line_and_writes_nothing(tmp_path, cache_dir):
-    """The fixtures' parent (or one model's folder) was indexed as an empty manifest, exit 0."""
+    """The fixtures' parent (or one model's folder) was indexed as an empty manifest, exit 0, where
+    generate with the same folder refused it."""
     for root in (FIXTURES.parent, sorted(FIXTURES.iterdir())[0]):
         r = run("assets", "index", "--partnet-dir", str(root), "--out", str(tmp_path / "pm.json"), cache=cache_dir)
         assert r.returncode == 2 and r.stderr.strip().splitlines()[-1] == (
-            f"asset error: {root}: holds no model folder (<id>/mobility.urdf or <id>/meta.json); give the folder "
-            "that holds the models' folders"), r.stderr[-2000:]
+            f"asset error: {root}: no usable PartNet-Mobility model (a model is a folder <id>/ with mobility.urdf "
+            "and meta.json)"), r.stderr[-2000:]
         assert not (tmp_path / "pm.json").exists()
 
 

@@ -154,9 +154,6 @@ def index_models(root: str | Path, source: str, freeze: FreezeConfig | None = No
         raise AssetError(f"{root}: {'not a folder' if root.exists() else 'asset folder does not exist'}")
     dirs = sorted((d for d in root.iterdir() if (d / "mobility.urdf").exists() or (d / "meta.json").exists()),
                   key=lambda d: (len(d.name), d.name))
-    if not dirs:  # a folder one level off (PartNet-Mobility's parent, or one model's) indexed as an empty manifest
-        raise AssetError(f"{root}: holds no model folder (<id>/mobility.urdf or <id>/meta.json); give the folder "
-                         "that holds the models' folders")
     if progress:
         from tqdm import tqdm
 

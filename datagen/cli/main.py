@@ -173,6 +173,7 @@ def cmd_assets_build(args) -> int:
 
 def cmd_assets_index(args) -> int:
     from ..assets.fit import fit_markdown, paper_fit
+    from ..assets.library import require_models
     from ..assets.manifest import Manifest, index_hdris, index_models, index_textures
 
     cfg = _config(args)
@@ -180,8 +181,9 @@ def cmd_assets_index(args) -> int:
         if folder and not Path(folder).is_dir():  # before the models' minutes of indexing
             raise UsageError(f"{option} {folder}: not a folder")
     reference = Manifest.read(args.manifest) if args.manifest else None
-    man = index_models(args.partnet_dir, "partnet", cfg.assets.freeze, args.test_fraction, progress=True,
-                       rules=cfg.assets.rules, reference=reference)
+    man = require_models(index_models(args.partnet_dir, "partnet", cfg.assets.freeze, args.test_fraction,
+                                      progress=True, rules=cfg.assets.rules, reference=reference),
+                         Path(args.partnet_dir).absolute())
     if args.textures:
         man.textures = index_textures(args.textures, args.test_fraction)
     if args.hdris:
