@@ -58,13 +58,15 @@ def _log_parts(rec, root: str, parts: list[dict], world: np.ndarray, meshes: lis
 def write_recording(pred: str | Path, data: str | Path, out: str | Path, split: str = "test",
                     frames: int | None = None) -> int:
     """The recording of the split's predicted frames (the first ``frames``); how many it holds."""
-    from .frames import open_split
+    from .frames import DataError, open_split
 
     rr = rerun_sdk()
     pred, out = Path(pred), Path(out)
     if not pred.is_dir() or not any(pred.rglob(PREDICTION_FILE)):
         raise PredictionError(f"{pred}: not a predictions folder (no {PREDICTION_FILE}; refmodel predict --out)")
     ds, refs = open_split(data, split, frames)
+    if out.is_dir():  # the finished recording could not replace it, and its temporary file was left behind
+        raise DataError(f"--out {out}: a folder; give the recording's file name (pred.rrd)")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".{out.name}.tmp")
     rec = rr.RecordingStream("refmodel", recording_id=f"refmodel-view-{pred.name}")

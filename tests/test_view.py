@@ -87,10 +87,20 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(tiny_dataset, tmp_path
             (("datagen", "view", tiny_dataset, "--out", out, "--scene", "99"),
              f"error: {tiny_dataset}: no scene 99 in the dataset (it has 0, 1)"),
             (("refmodel", "view", tmp_path, "--data", tiny_dataset, "--out", out),
-             f"error: {tmp_path}: not a predictions folder (no prediction.json; refmodel predict --out)")):
+             f"error: {tmp_path}: not a predictions folder (no prediction.json; refmodel predict --out)"),
+            # a folder for --out: the recording could not replace it, and its temporary file stayed
+            (("datagen", "view", tiny_dataset, "--out", tmp_path),
+             f"error: --out {tmp_path}: a folder; give the recording's file name (scene.rrd)")):
         r = _run(*argv)
         assert r.returncode == 2 and r.stderr.strip().splitlines() == [says], (argv, r.stderr[-2000:])
-    assert not list(tmp_path.glob("*.rrd")) and not list(tmp_path.glob(".*.tmp"))
+    assert not list(tmp_path.glob("*.rrd")) and not list(tmp_path.parent.glob(".*.tmp"))
+    pred = tmp_path / "oracle"
+    assert _run("refmodel", "predict", "--oracle", "--data", tiny_dataset, "--split", "test", "--frames", "1",
+                "--out", pred, "--no-progress").returncode == 0
+    r = _run("refmodel", "view", pred, "--data", tiny_dataset, "--frames", "1", "--out", tmp_path)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        f"error: --out {tmp_path}: a folder; give the recording's file name (pred.rrd)"], r.stderr[-2000:]
+    assert not list(tmp_path.parent.glob(".*.tmp"))
     # rerun-sdk missing: a module of that name that cannot be imported stands first on the path
     fake = tmp_path / "no-rerun" / "rerun"
     fake.mkdir(parents=True)

@@ -132,6 +132,8 @@ def write_recording(root: str | Path, out: str | Path, split: str | None = None,
     ds = Dataset(root)
     refs = select_frames(ds, split, scene)[:frames]
     out = Path(out)
+    if out.is_dir():  # the finished recording could not replace it, and its temporary file was left behind
+        raise ViewError(f"--out {out}: a folder; give the recording's file name (scene.rrd)")
     out.parent.mkdir(parents=True, exist_ok=True)
     rec = rr.RecordingStream("datagen", recording_id=f"datagen-view-{root.name}")
     tmp = out.with_name(f".{out.name}.tmp")
