@@ -55,6 +55,24 @@ def test_a_file_where_a_folder_must_be_is_one_line(tmp_path, tiny_dataset):
         assert r.returncode == 2 and r.stderr.strip().splitlines() == [says], (argv, r.stderr[-2000:])
 
 
+def test_a_folder_or_a_format_the_writer_lacks_where_a_file_must_be_is_one_line_before_the_work(tmp_path):
+    """index's --out a folder failed after every model was indexed ('.x.tmp1234: Is a directory'), and
+    preview's after every model was rendered (PIL's traceback, 'unknown file extension')."""
+    folder = tmp_path / "d"
+    folder.mkdir()
+    manifest = REPO / "assets_manifest" / "fixtures.json"
+    for argv, says in (
+            (("assets", "index", "--partnet-dir", tmp_path, "--out", folder),
+             f"error: --out {folder}: a folder; give the file's name (my-index.json)"),
+            (("assets", "preview", "--manifest", manifest, "--out", folder),
+             f"error: --out {folder}: a folder; give the file's name (fronts.png)"),
+            (("assets", "preview", "--manifest", manifest, "--out", tmp_path / "sheet.xyz"),
+             f"error: --out {tmp_path / 'sheet.xyz'}: expected a .png or .jpg or .jpeg file (fronts.png)")):
+        r = subprocess.run([sys.executable, "-m", "datagen", *map(str, argv)], capture_output=True, text=True, cwd=REPO)
+        assert r.returncode == 2 and r.stderr.strip().splitlines() == [says], (argv, r.stderr[-2000:])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d"] and not list(folder.iterdir())
+
+
 def test_generate_into_a_folder_of_other_files_refuses_and_writes_nothing(tmp_path):
     """It wrote its scenes beside whatever the folder held."""
     out = tmp_path / "papers"

@@ -10,14 +10,10 @@ import time
 import warnings
 from pathlib import Path
 
-from .args import at_least, fraction
+from .args import UsageError, at_least, file_out, fraction
 
 EXIT_CONFIG = 2
 EXIT_DISK = 3
-
-
-class UsageError(ValueError):
-    """A command's input is missing or of the wrong kind; printed as one line, exit code 2."""
 
 
 def _quiet() -> None:
@@ -176,6 +172,7 @@ def cmd_assets_index(args) -> int:
     from ..assets.library import require_models
     from ..assets.manifest import Manifest, index_hdris, index_models, index_textures
 
+    file_out(args.out, "my-index.json")
     cfg = _config(args)
     for option, folder in (("--textures", args.textures), ("--hdris", args.hdris)):
         if folder and not Path(folder).is_dir():  # before the models' minutes of indexing
@@ -234,6 +231,7 @@ def cmd_assets_shapes(args) -> int:
 def cmd_assets_preview(args) -> int:
     from ..report.preview import contact_sheet
 
+    file_out(args.out, "fronts.png", (".png", ".jpg", ".jpeg"))
     extra = ["assets.source=manifest", f"assets.manifest={args.manifest}"] if args.manifest else []
     cfg = _config(args, extra)
     per = None if args.all or args.manifest else 1
