@@ -418,6 +418,8 @@ def main(argv=None) -> int:
     p.add_argument("--cache", help="cache folder (default: the config's)")
     p.add_argument("--json", help="write all figures to this file")
     args = p.parse_args(argv)
+    if args.json and Path(args.json).is_dir():  # else found when the figures are in, after every section ran
+        p.error(f"--json {args.json}: a folder; give the file's name (figures.json)")
     bad = [s for s in args.sections if s not in SECTIONS]
     if bad:  # argparse checks a list default against choices, so the check is here
         from . import COMMANDS

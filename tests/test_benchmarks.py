@@ -61,6 +61,8 @@ def test_an_unknown_section_is_one_clear_error():
     r = _bench("rendr")
     assert r.returncode == 2 and "unknown section 'rendr'" in r.stderr
     assert "or a command: model, learning," in r.stderr and "naming" in r.stderr  # not the generator's sections alone
+    r = _bench("scene", "--json", REPO)  # a folder for the figures' file: refused before the sections run
+    assert r.returncode == 2 and f"--json {REPO}: a folder" in r.stderr and "figures" not in r.stdout
 
 
 def test_an_unknown_model_config_or_a_count_below_1_is_one_clear_error():
