@@ -290,8 +290,8 @@ class OutputLock:
     One per writer of a folder: ``datagen generate`` and ``merge`` (``.datagen.lock``),
     ``refmodel``'s trainers and ``scripts/fitness.py`` (their own names, ``owner`` in the message)."""
 
-    def __init__(self, out: Path, owner: str = "datagen run", name: str = ".datagen.lock"):
-        self.path, self.owner = Path(out) / name, owner
+    def __init__(self, out: Path, owner: str = "datagen run", name: str = ".datagen.lock", option: str = "--out"):
+        self.path, self.owner, self.option = Path(out) / name, owner, option
         self.fd = None
 
     def __enter__(self):
@@ -304,7 +304,7 @@ class OutputLock:
                 holder = os.read(fd, 64).decode().strip() or "?"
                 os.close(fd)
                 raise OutputLocked(f"{self.path.parent} is being written by another {self.owner} (pid {holder}); "
-                                   "wait for it to end or choose another --out") from None
+                                   f"wait for it to end or choose another {self.option}") from None
             if names_file(self.path, fd):
                 break
             os.close(fd)  # the file a holder removed as it let go, after this opened it: lock the path's file

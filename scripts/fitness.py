@@ -97,16 +97,25 @@ def parse(argv) -> argparse.Namespace:
     for name in ("steps", "seeds", "own_frames", "lanes"):
         value = getattr(a, name)
         if value is not None and value < 1:
-            raise SystemExit(f"fitness: --{name.replace('_', '-')} {value}: must be at least 1")
+            refuse(f"--{name.replace('_', '-')} {value}: must be at least 1")
     try:
         a.snapshots = tuple(sorted({int(x) for x in a.snapshots.split(",") if x.strip()}))
     except ValueError:
-        raise SystemExit(f"fitness: --snapshots {a.snapshots}: must be steps, comma-separated (6000,12000)") from None
+        refuse(f"--snapshots {a.snapshots}: must be steps, comma-separated (6000,12000)")
     if any(k < 1 for k in a.snapshots):
-        raise SystemExit(f"fitness: --snapshots {','.join(map(str, a.snapshots))}: steps must be at least 1")
+        refuse(f"--snapshots {','.join(map(str, a.snapshots))}: steps must be at least 1")
     if a.segment_only and (a.snapshots or a.no_bg or a.sensor):
-        raise SystemExit("fitness: --snapshots, --no-bg and --sensor are the detector's; --segment-only trains none")
+        refuse("--snapshots, --no-bg and --sensor are the detector's; --segment-only trains none")
+    for option, folder in (("--work", a.work), ("--report", a.report), ("--data", a.data)):
+        if folder and Path(folder).exists() and not Path(folder).is_dir():  # a traceback once a step wrote there
+            refuse(f"{option} {folder}: a file is where a folder must be")
     return a
+
+
+def refuse(message: str):
+    """An input the run cannot use: one line, exit 2, before anything is written."""
+    print(f"fitness: {message}", file=sys.stderr)
+    raise SystemExit(2)
 
 
 def plan_of(a: argparse.Namespace) -> Plan:
@@ -142,12 +151,11 @@ def main(argv=None) -> int:
 
         budget = load_ref_config(MODEL, plan.model_overrides).train.max_steps
         if max(plan.snapshots) >= budget:
-            raise SystemExit(f"fitness: --snapshots {','.join(map(str, plan.snapshots))}: steps must be below the "
-                             f"detector's budget ({budget} steps), whose last checkpoint is scored anyway")
+            refuse(f"--snapshots {','.join(map(str, plan.snapshots))}: steps must be below the detector's budget "
+                   f"({budget} steps), whose last checkpoint is scored anyway")
     if plan.sensor and sensor_missing(data):
-        print(f"fitness: --sensor: {data / 'dataset.json'} has no sensor depth (config sensor.kind is none): "
-              f"--data a dataset generated with {' '.join(plan.sensor_data)}, or a new --work", file=sys.stderr)
-        raise SystemExit(2)
+        refuse(f"--sensor: {data / 'dataset.json'} has no sensor depth (config sensor.kind is none): --data a "
+               f"dataset generated with {' '.join(plan.sensor_data)}, or a new --work")
     if not (a.status or a.report_only or a.only):
         over_budget(a, plan, data)
     if a.status:
@@ -170,14 +178,14 @@ def main(argv=None) -> int:
                 train_lane(Job(plan, work, data, Steps(work, 0, False)), mine)
             return 0
         # the lock: a second driver would train into the same folders
-        with OutputLock(work, "fitness run", ".fitness.lock"), stop_on_signals():
+        with OutputLock(work, "fitness run", ".fitness.lock", "--work"), stop_on_signals():
             if plan.segment_only:
                 total = 1 + 3 * len(runs) + 3
                 return run_segment(a, Job(plan, work, data, Steps(work, total, not a.no_progress)))
             total = 1 + (len(SCORES) + len(plan.snapshots)) * len(runs) + 1 + len(SCORES) + 1
             return run_all(a, Job(plan, work, data, Steps(work, total, not a.no_progress)))
     except OutputLocked as e:
-        raise SystemExit(f"fitness: {e}") from None
+        refuse(str(e))
     except Stopped as e:  # the lanes are stopped (in_lanes), each step keeps what it had done
         print(f"fitness: {f'lane {a.only}' if a.only else 'run'} stopped by {e.name}; run the same command to go on",
               file=sys.stderr)
@@ -198,10 +206,8 @@ def over_budget(a: argparse.Namespace, plan: Plan, data: Path) -> None:
     hours = estimate_hours(plan, cfg, a.lanes, frames)
     if hours["total"] > a.budget_hours:
         parts = ", ".join(f"{k} {v:.1f} h" for k, v in hours.items() if k != "total")
-        print(f"fitness: this plan needs about {hours['total']:.1f} h on 2 cores ({parts}), over its budget of "
-              f"{a.budget_hours:g} h: fewer --steps, --seeds or --own-frames, --no-bg, or --budget-hours H",
-              file=sys.stderr)
-        raise SystemExit(2)
+        refuse(f"this plan needs about {hours['total']:.1f} h on 2 cores ({parts}), over its budget of "
+               f"{a.budget_hours:g} h: fewer --steps, --seeds or --own-frames, --no-bg, or --budget-hours H")
 
 
 def run_all(a: argparse.Namespace, job: Job) -> int:

@@ -165,7 +165,7 @@ def test_a_tiny_fitness_run_writes_its_table_plot_and_pictures_and_resumes(tmp_p
     assert lines[0].endswith(": 4 segmentation models of 3 steps in 2 lanes") and "mask IoU" in lines[1], lines
     assert all(" 3 / 3 " in x and "seg_test " in x for x in lines[3:7]), lines
     r = subprocess.run([*seg_cmd, "--snapshots", "2"], cwd=REPO, capture_output=True, text=True, env=env)
-    assert r.returncode != 0 and r.stderr.strip() == ("fitness: --snapshots, --no-bg and --sensor are the detector's; "
+    assert r.returncode == 2 and r.stderr.strip() == ("fitness: --snapshots, --no-bg and --sensor are the detector's; "
                                                       "--segment-only trains none"), r.stderr
     # another segmentation budget (one seed a size, the largest's second seed still there): its own table and plot
     seg4 = [*cmd[:4], str(tmp_path / "seg4"), *cmd[5:], "--data", str(work / "data"), "--segment-only", "--seeds", "1",

@@ -74,9 +74,9 @@ def test_a_second_driver_on_the_same_work_folder_stops_at_once_with_one_line(tmp
     with OutputLock(tmp_path, "fitness run", ".fitness.lock"):  # what a running driver holds
         r = subprocess.run([sys.executable, str(REPO / "scripts" / "fitness.py"), "--tiny", "--work", str(tmp_path),
                             "--no-progress"], cwd=REPO, capture_output=True, text=True)
-    assert r.returncode == 1 and r.stderr.strip() == (
+    assert r.returncode == 2 and r.stderr.strip() == (
         f"fitness: {tmp_path} is being written by another fitness run (pid {os.getpid()}); wait for it to end or "
-        "choose another --out"), r.stderr[-2000:]
+        "choose another --work"), r.stderr[-2000:]
     assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing begun, the lock file gone with its holder
 
 
@@ -170,7 +170,21 @@ def test_snapshots_must_be_steps_below_the_budget_and_counts_at_least_1():
                                 ("--own-frames", "0", "--own-frames 0: must be at least 1")):
         r = subprocess.run([sys.executable, str(REPO / "scripts" / "fitness.py"), option, value, "--status"],
                            cwd=REPO, capture_output=True, text=True)
-        assert r.returncode == 1 and len(r.stderr.strip().splitlines()) == 1 and says in r.stderr, r.stderr[-2000:]
+        assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1 and says in r.stderr, r.stderr[-2000:]
+
+
+def test_a_file_for_the_work_report_or_data_folder_is_one_line_exit_2(tmp_path):
+    import subprocess
+
+    f = tmp_path / "f.txt"
+    f.write_text("x")
+    for option, extra in (("--report", ["--report-only", "--work", str(tmp_path / "w")]), ("--work", ["--status"]),
+                          ("--data", ["--status", "--work", str(tmp_path / "w")])):
+        r = subprocess.run([sys.executable, str(REPO / "scripts" / "fitness.py"), *extra, option, str(f)],
+                           cwd=REPO, capture_output=True, text=True)  # --report a file: a traceback before
+        assert r.returncode == 2 and r.stderr.strip() == f"fitness: {option} {f}: a file is where a folder must be", \
+            r.stderr[-2000:]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["f.txt"]
 
 
 def test_status_into_a_closed_pipe_ends_without_a_traceback(tmp_path):
