@@ -5,9 +5,9 @@ Unknown keys are errors, and each range or table is checked where it is declared
 """
 from __future__ import annotations
 
-from typing import Literal, Optional
+from typing import Annotated, Literal, Optional
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
 from ..categories import CATEGORIES, JOINT_TYPES, PART_COUNT_RANGE
 
@@ -70,18 +70,20 @@ class FreezeConfig(_Strict):
     min_size: float = Field(0.0, ge=0.0, description="freeze parts whose largest side is below this (metres)")
 
 
+def _count_range(v: tuple[int, int]) -> tuple[int, int]:
+    if not 1 <= v[0] <= v[1]:
+        raise ValueError("must satisfy 1 <= min <= max")
+    return v
+
+
+CountRange = Annotated[tuple[int, int], AfterValidator(_count_range)]  # [min, max] of a count, min at least 1
+
+
 class CategoryRule(_Strict):
     """What a real model of a category may keep (the paper's dataset table)."""
 
     joint_types: list[Literal["revolute", "prismatic"]]
-    parts: tuple[int, int] = Field(description="articulated parts after freezing: [min, max]")
-
-    @field_validator("parts")
-    @classmethod
-    def _parts(cls, v):
-        if not 1 <= v[0] <= v[1]:
-            raise ValueError("must satisfy 1 <= min <= max")
-        return v
+    parts: CountRange = Field(description="articulated parts after freezing: [min, max]")
 
 
 def _default_rules() -> dict:
@@ -300,17 +302,16 @@ def _split_counts(v: dict) -> dict:
     return v
 
 
+# a count a split (a pool of HDR maps or room materials): named splits, each at least 1
+SplitCounts = Annotated[dict[str, int], AfterValidator(_split_counts)]
+
+
 class MaterialsConfig(_Strict):
     library: Optional[str] = None
     randomize_splits: list[str] = Field(default_factory=lambda: ["trainval"])
-    room_pool: dict[str, int] = Field(default_factory=lambda: {"trainval": 353, "test": 85})
+    room_pool: SplitCounts = Field(default_factory=lambda: {"trainval": 353, "test": 85})
     part_pool: int = Field(2923, ge=1, description="procedural part materials (trainval)")
-    per_instance: tuple[int, int] = (1, 3)
-
-    @field_validator("room_pool")
-    @classmethod
-    def _pool(cls, v):
-        return _split_counts(v)
+    per_instance: CountRange = (1, 3)
 
     @field_validator("randomize_splits")
     @classmethod
@@ -318,25 +319,13 @@ class MaterialsConfig(_Strict):
         known_splits(v)
         return v
 
-    @field_validator("per_instance")
-    @classmethod
-    def _per_instance(cls, v):
-        if not 1 <= v[0] <= v[1]:
-            raise ValueError("must satisfy 1 <= min <= max")
-        return v
-
 
 class LightingConfig(_Strict):
     hdr_dir: Optional[str] = None
-    pool: dict[str, int] = Field(default_factory=lambda: {"trainval": 12, "test": 4})
+    pool: SplitCounts = Field(default_factory=lambda: {"trainval": 12, "test": 4})
     resolution: tuple[int, int] = (128, 256)
     strength: Range = (0.6, 1.6)
     interior_light_probability: float = Field(0.5, ge=0.0, le=1.0)
-
-    @field_validator("pool")
-    @classmethod
-    def _pool(cls, v):
-        return _split_counts(v)
 
     @field_validator("resolution")
     @classmethod
