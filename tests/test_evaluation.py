@@ -241,10 +241,16 @@ def test_the_decomposition_tells_naming_and_grouping_from_finding(tiny_dataset, 
     oracle = tmp_path / "oracle"
     assert _run("predict", "--oracle", "--data", str(tiny_dataset), "--split", "trainval", "--out", str(oracle),
                 "--no-progress").returncode == 0
-    runs = {}
+    runs, first = {}, {}
+
+    def one_instance(k, p):  # every part of a frame in one instance, named as its first (an instance has one name)
+        if k == 0:
+            first["category"] = p["category"]
+        p.update(instance=1, category=first["category"])
+
     for name, change in (("named", lambda k, p: p.update(category=CATEGORIES[(CATEGORIES.index(p["category"]) + 1)
                                                                                 % len(CATEGORIES)])),
-                         ("grouped", lambda k, p: p.update(instance=1))):
+                         ("grouped", one_instance)):
         pred = tmp_path / name
         shutil.copytree(oracle, pred)
         _rewrite_predictions(pred, change)
