@@ -10,6 +10,7 @@ from typing import Annotated, Literal, Optional
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
 from ..categories import CATEGORIES, JOINT_TYPES, PART_COUNT_RANGE
+from ..layout import SPLITS
 
 
 class _Strict(BaseModel):
@@ -282,9 +283,6 @@ class RenderConfig(_Strict):
         """The settings a frame's files depend on (scene.json's ``render``): all but how the
         worker runs (``RUNTIME_KEYS``' render keys, device and threads)."""
         return self.model_dump(exclude=set(RENDER_RUNTIME_KEYS))
-
-
-SPLITS = ("trainval", "test")
 
 
 def known_splits(names) -> None:
