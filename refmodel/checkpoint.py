@@ -74,7 +74,7 @@ def checkpoint_config(state: dict, path: Path) -> RefConfig:
         raise CheckpointError(f"checkpoint {path}: its {str(e).removeprefix('config error: ')}") from None
 
 
-def restore(module: nn.Module, weights: dict, path: Path, what: str = "model") -> None:
+def restore(module: nn.Module, weights: dict, path: Path, what: str) -> None:
     """The weights into ``module`` (a ``what``: "detector", "segmentation model"), or one line: a
     checkpoint that shares no weight with it is the other command's."""
     if isinstance(weights, dict) and weights and not set(weights) & set(module.state_dict()):

@@ -74,7 +74,8 @@ def write_recording(pred: str | Path, data: str | Path, out: str | Path, split: 
     rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
     try:
         for k, ref in enumerate(refs):
-            parts, _, _ = read_prediction(pred / frame_key(ref) / PREDICTION_FILE, frame_key(ref))
+            key = frame_key(ref)
+            parts, _, _ = read_prediction(pred / key / PREDICTION_FILE, key)
             frame = ds.load(ref)
             T = frame.world_from_camera
             rec.set_time("frame", sequence=k)

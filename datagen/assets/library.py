@@ -71,16 +71,16 @@ def resolve_manifest(cfg: Config, progress: bool = True) -> Manifest:
     reference = Manifest.read(cfg.assets.reference) if cfg.assets.reference else None
     man = index_models(root, "partnet", cfg.assets.freeze, cfg.assets.test_fraction, progress=progress,
                        rules=cfg.assets.rules, reference=reference)
-    return require_models(man, root)
+    return require_models(man)
 
 
-def require_models(man: Manifest, root) -> Manifest:
+def require_models(man: Manifest) -> Manifest:
     """A PartNet-Mobility index with a usable model, or one line why not: else every scene is
     skipped and a run "succeeds" with no frame, and an index of a folder one level off is empty."""
     if not man.models:
         why = (f"{len(man.skipped)} skipped, the first: {man.skipped[0]['reason']}" if man.skipped else
                "a model is a folder <id>/ with mobility.urdf and meta.json")
-        raise AssetError(f"{root}: no usable PartNet-Mobility model ({why})")
+        raise AssetError(f"{man.root}: no usable PartNet-Mobility model ({why})")
     return man
 
 

@@ -179,8 +179,7 @@ def cmd_assets_index(args) -> int:
             raise UsageError(f"{option} {folder}: not a folder")
     reference = Manifest.read(args.manifest) if args.manifest else None
     man = require_models(index_models(args.partnet_dir, "partnet", cfg.assets.freeze, args.test_fraction,
-                                      progress=True, rules=cfg.assets.rules, reference=reference),
-                         Path(args.partnet_dir).absolute())
+                                      progress=True, rules=cfg.assets.rules, reference=reference))
     if args.textures:
         man.textures = index_textures(args.textures, args.test_fraction)
     if args.hdris:
