@@ -123,7 +123,9 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     if not (REPO / "configs" / "model" / f"{a.config}.yaml").is_file():
         p.error(f"no model config {a.config!r} (configs/model/{a.config}.yaml)")
-    if not Path(a.data, "dataset.json").is_file():
+    from datagen.io import is_dataset
+
+    if not is_dataset(a.data):
         p.error(f"--data {a.data}: no dataset.json there")
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(a.out) if a.out else Path(tmp)

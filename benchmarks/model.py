@@ -23,6 +23,7 @@ import time
 from pathlib import Path
 
 from datagen.cli.args import at_least
+from datagen.io import is_dataset
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -251,7 +252,7 @@ def main(argv=None) -> int:
         stages, total = stage_profile(a.profile, a.profile_batch)
         print(f"[model] {a.profile} batch {a.profile_batch}, one training step {total:.2f} s, by stage (inclusive): "
               + ", ".join(f"{k} {stages[k]:.4f} s" if k in stages else f"{k} not seen" for k in STAGES))
-    if Path(a.data, "dataset.json").is_file():
+    if is_dataset(a.data):
         r = loader_split(a.loader_config, Path(a.data), a.loader_steps)
         print(f"[model] {a.loader_config} on {a.data}, {r['workers']} loader workers: data {r['data_s']:.3f} s + model "
               f"{r['model_s']:.2f} s a step, data share {100 * r['data_share']:.1f}%")

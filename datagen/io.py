@@ -26,6 +26,7 @@ from .categories import CATEGORIES, FRAME_JOINT_TYPES  # noqa: F401 (the vocabul
 from .fileio import FileError, OutputLock, OutputLocked  # noqa: F401 (the lock and the file error: re-exported)
 from .fileio import read_depth_exr, read_json, read_json_object, read_png, read_problem
 from .layout import DATASET_FILE, MAP_NAMES, SPLITS
+from .layout import is_dataset  # noqa: F401 (a consumer's test of a folder: re-exported)
 from .settings import ConfigError, apply_override, read_mapping  # noqa: F401 (a consumer's config reader: re-exported)
 from .geometry import backproject, depth_normals
 

@@ -33,6 +33,11 @@ LISTS = {"train": TRAIN_LIST, "val": VAL_LIST}
 SCENE_TMP_PREFIX = ".tmp-"
 
 
+def is_dataset(folder: str | Path) -> bool:
+    """A folder holds a dataset when its dataset.json does (generate writes it first)."""
+    return (Path(folder) / DATASET_FILE).is_file()
+
+
 def scene_id(index: int) -> str:
     return f"{index:06d}"
 

@@ -13,7 +13,7 @@ from pathlib import Path
 from .assets.library import resolve_manifest
 from .config import Config
 from .fileio import OutputLock, read_json_object
-from .layout import DATASET_FILE, SPLITS, iter_scenes
+from .layout import DATASET_FILE, SPLITS, clean_stale_tmp, is_dataset, iter_scenes, scene_tmp_dir
 from .record import ConfigMismatch, config_of, hdr_pools, missing_categories, shard_of, write_dataset_json
 
 
@@ -26,24 +26,23 @@ def merge(out: str | Path, shard_dirs: list[str | Path], cfg: Config | None = No
     shard_dirs = [Path(d) for d in shard_dirs]
     metas, configs = [], []
     for d in shard_dirs:
-        if not (d / DATASET_FILE).is_file():
+        if not is_dataset(d):
             raise FileNotFoundError(f"{d}: not a dataset folder (dataset.json is missing)")
         metas.append(read_json_object(d / DATASET_FILE))
         configs.append(config_of(metas[-1], d / DATASET_FILE))
     _same_configs(shard_dirs, configs)
     shards = check_shard_set(shard_dirs, metas, partial)
+    _check_out(out, shard_dirs, configs[0])
     cfg = cfg or configs[0]
     out.mkdir(parents=True, exist_ok=True)
     with OutputLock(out):
+        for folder in [*SPLITS, "assets"]:  # what an interrupted merge left half-copied
+            clean_stale_tmp(out / folder)
         for d in shard_dirs:
             for split, sc in iter_scenes(d):
-                dst = out / split / sc.name
-                if not dst.exists():
-                    dst.parent.mkdir(parents=True, exist_ok=True)
-                    shutil.copytree(sc, dst, copy_function=os.link if _same_fs(sc, out) else shutil.copy2)
+                _copy_whole(sc, out / split / sc.name, link=_same_fs(sc, out))
             for a in (d / "assets").iterdir() if (d / "assets").is_dir() else []:
-                if not (out / "assets" / a.name).exists():
-                    shutil.copytree(a, out / "assets" / a.name)
+                _copy_whole(a, out / "assets" / a.name, link=False)
         man = resolve_manifest(cfg, progress=False)
         splits = [s for s in SPLITS if s in cfg.splits]
         failures = [f for m in metas for f in m.get("skipped_scenes", [])]
@@ -53,6 +52,36 @@ def merge(out: str | Path, shard_dirs: list[str | Path], cfg: Config | None = No
                                   runs=[r for m in metas for r in m.get("runs", [])], complete=whole,
                                   extra=None if whole else {"partial_merge": shards})
     return data
+
+
+def _check_out(out: Path, shard_dirs: list[Path], cfg: Config) -> None:
+    """Merging into a shard would overwrite its record (it would be a shard no more), and into
+    another run's dataset would keep that run's scenes under this run's record; a folder with an
+    earlier merge of this run (a partial one, or one interrupted) goes on."""
+    from .config import first_difference
+
+    if any(out.resolve() == d.resolve() for d in shard_dirs):
+        raise ConfigMismatch(f"{out}: one of the shards; merge into a folder of its own")
+    if not is_dataset(out):
+        return
+    meta = read_json_object(out / DATASET_FILE)
+    if meta.get("shard"):  # generate --shard's record (a merge's names none)
+        raise ConfigMismatch(f"{out}: a shard's folder ({'/'.join(map(str, meta['shard']))}); merge into a folder "
+                             "of its own")
+    diff = first_difference(cfg.identity_json(), config_of(meta, out / DATASET_FILE).identity_json())
+    if diff is not None:
+        raise ConfigMismatch(f"{out}: holds a dataset of another config ({diff[0]}); merge into a folder of its own")
+
+
+def _copy_whole(src: Path, dst: Path, link: bool) -> None:
+    """Copy a scene's or an asset's folder under a temporary name and rename it when whole, so that
+    an interrupted merge leaves no half folder that the next one would take as copied."""
+    if dst.exists():
+        return
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    tmp = scene_tmp_dir(dst.parent, dst.name)
+    shutil.copytree(src, tmp, copy_function=os.link if link else shutil.copy2)
+    tmp.rename(dst)
 
 
 def _same_configs(dirs: list[Path], configs: list[Config]) -> None:

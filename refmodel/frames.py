@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from datagen.io import Dataset, Frame, FrameError, FrameRef
+from datagen.io import Dataset, Frame, FrameError, FrameRef, is_dataset
 
 from .config import RefConfig
 
@@ -21,7 +21,7 @@ def open_split(root: str | Path, split: str, frames: int | None = None) -> tuple
     """A dataset folder and the frames of one of its splits or lists (``train``, ``val``, or a list
     file's path ending in .txt: a subset chosen elsewhere), the first ``frames``, or one line why not."""
     root = Path(root)
-    if not (root / "dataset.json").is_file():
+    if not is_dataset(root):
         raise DataError(f"{root}: not a dataset (dataset.json is missing)")
     try:
         ds = Dataset(root)

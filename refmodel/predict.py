@@ -82,9 +82,11 @@ def _models(opts: PredictOptions):
 def _refuse_dataset_out(data: Path, out: Path) -> None:
     """Predictions mirror the dataset's frame folders: written into a dataset, each frame's
     prediction.json, mask.png and meshes would land among its own files."""
+    from datagen.io import is_dataset
+
     from .frames import DataError
 
-    if out.resolve() == data.resolve() or (out / "dataset.json").is_file():
+    if out.resolve() == data.resolve() or is_dataset(out):
         raise DataError(f"--out {out}: a dataset's folder; predictions go in a folder of their own")
 
 

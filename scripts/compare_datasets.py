@@ -14,6 +14,8 @@ import json
 import sys
 from pathlib import Path
 
+from datagen.layout import is_dataset
+
 
 def files(root: Path) -> dict[str, Path]:
     return {p.relative_to(root).as_posix(): p for p in sorted(root.rglob("*")) if p.is_file()}
@@ -85,7 +87,7 @@ def main(argv=None) -> int:
                    help="largest difference of numbers in JSON (relative above 1, absolute below)")
     args = p.parse_args(argv)
     for d in (args.a, args.b):  # a mistyped folder read as an empty dataset: every file "only in" the other
-        if not (d / "dataset.json").is_file():
+        if not is_dataset(d):
             p.error(f"{d}: not a dataset folder (dataset.json is missing)")
     return compare(args.a, args.b, args.rtol)
 

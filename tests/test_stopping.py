@@ -212,6 +212,34 @@ def test_merge_refuses_a_duplicate_or_missing_shard_and_partial_records_it(cache
                                                                   "unfinished": []}
     r = datagen("validate", tmp_path / "m4", "--no-progress")
     assert "did not finish (complete: false)" in r.stdout, r.stdout[-2000:]
+    merge_resumes_and_keeps_its_inputs(tmp_path / "m4", shards[0], dup)
+
+
+def merge_resumes_and_keeps_its_inputs(merged: Path, shard: Path, other_shard: Path):
+    """An interrupted merge (a scene half-copied under its temporary name) goes on to the same
+    files; a shard, a shard's folder or another config's dataset as the output is refused."""
+    before = sorted(p.relative_to(merged).as_posix() for p in merged.rglob("*") if p.is_file())
+    scene = next((merged / "trainval").iterdir())
+    half = scene.parent / f".tmp-{scene.name}-99999"
+    scene.rename(half)
+    rgb = next(half.glob("*/rgb.png"))
+    rgb.unlink()  # a hard link to the shard's file: not written through
+    rgb.write_bytes(b"half")
+    r = datagen("merge", merged, shard, "--partial")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert sorted(p.relative_to(merged).as_posix() for p in merged.rglob("*") if p.is_file()) == before
+    r = datagen("merge", shard, shard, "--partial")
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        f"error: {shard}: one of the shards; merge into a folder of its own"], r.stderr
+    r = datagen("merge", other_shard, shard, "--partial")
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        f"error: {other_shard}: a shard's folder (0/2); merge into a folder of its own"], r.stderr
+    meta = json.loads((merged / "dataset.json").read_text())
+    meta["config"]["seed"] = 7
+    (merged / "dataset.json").write_text(json.dumps(meta))
+    r = datagen("merge", merged, shard, "--partial")
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        f"error: {merged}: holds a dataset of another config (seed); merge into a folder of its own"], r.stderr
 
 
 def test_build_shapes_stops_its_pool_on_sigterm(tmp_path, short_tmp):

@@ -258,11 +258,11 @@ def cmd_debug_scene(args) -> int:
 
 
 def cmd_stats(args) -> int:
-    from ..layout import DATASET_FILE, SPLITS
+    from ..layout import SPLITS, is_dataset
     from ..report.stats import write_report
 
     d = Path(args.dir)
-    if not (d / DATASET_FILE).is_file() and not any((d / s).is_dir() for s in SPLITS):
+    if not is_dataset(d) and not any((d / s).is_dir() for s in SPLITS):
         raise UsageError(f"{d}: not a dataset folder (no dataset.json, no trainval/ or test/)")
     paths, skipped = write_report(d, Path(args.out))
     for w in skipped:
@@ -291,14 +291,14 @@ def cmd_view(args) -> int:
 
 
 def cmd_export(args) -> int:
-    from ..io import FrameError
+    from ..io import FrameError, is_dataset
 
     d = Path(args.data)
-    if not (d / "dataset.json").is_file():
+    if not is_dataset(d):
         raise UsageError(f"{d}: not a dataset folder (dataset.json is missing)")
     out = Path(args.out)
     # into a dataset, Ditto's and PARIS's split folders would be the dataset's own, among its scenes
-    if out.resolve() == d.resolve() or (out / "dataset.json").is_file():
+    if out.resolve() == d.resolve() or is_dataset(out):
         raise UsageError(f"--out {out}: a dataset's folder; an export goes in a folder of its own")
     try:
         written = _export(args, d)

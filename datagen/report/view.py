@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import Dataset, Frame
+from ..io import Dataset, Frame, is_dataset
 
 PALETTE = np.array([[230, 25, 75], [60, 180, 75], [255, 225, 25], [0, 130, 200], [245, 130, 48], [145, 30, 180],
                     [70, 240, 240], [240, 50, 230], [210, 245, 60], [250, 190, 212]], np.uint8)
@@ -127,7 +127,7 @@ def write_recording(root: str | Path, out: str | Path, split: str | None = None,
 
     rr = rerun_sdk()
     root = Path(root)
-    if not (root / "dataset.json").is_file():
+    if not is_dataset(root):
         raise ViewError(f"{root}: not a dataset (no dataset.json)")
     ds = Dataset(root)
     refs = select_frames(ds, split, scene)[:frames]
