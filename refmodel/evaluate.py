@@ -186,11 +186,13 @@ def load_ground_truth(ds, refs, on_frame=None) -> tuple[dict, dict]:
 def load_predictions(pred_root: Path, refs) -> tuple[dict, dict, tuple[str, str]]:
     """frame -> predicted parts and frame -> predicted instances (camera frame), and the one mask
     source the frames were predicted with and the one their model was trained on."""
-    parts, instances, sources = {}, {}, set()
+    parts, instances, sources, runs = {}, {}, set(), {}
     for ref in refs:
         key = frame_key(ref)
-        ps, source, trained = read_prediction(pred_root / key / PREDICTION_FILE, key)
-        sources.add((source, trained))
+        got = read_prediction(pred_root / key / PREDICTION_FILE, key)
+        ps = got.parts
+        sources.add((got.mask, got.trained))
+        runs.setdefault(got.predicted_by, key)
         for p in ps:
             p["frame"] = key
         parts[key] = ps
@@ -198,6 +200,10 @@ def load_predictions(pred_root: Path, refs) -> tuple[dict, dict, tuple[str, str]
         instances[key] = [{"frame": key, "id": i, "category": next(p["category"] for p in ps if p["instance"] == i),
                            "score": float(np.mean([p["score"] for p in ps if p["instance"] == i])),
                            "parts": [p for p in ps if p["instance"] == i]} for i in ids]
+    if len(runs) > 1:  # a folder predicted again with another model or fewer frames
+        (a, fa), (b, fb) = list(runs.items())[:2]
+        raise PredictionError(f"{pred_root}: frames of two predict runs (predicted_by {a} in {fa}, {b} in {fb}); "
+                              "predict the split into a folder of its own")
     if len(sources) > 1:
         raise PredictionError(f"{pred_root}: frames predicted with different masks (test, trained) {sorted(sources)}; "
                               "predict the split with one --mask and one checkpoint")

@@ -11,6 +11,8 @@ of the evaluation path.
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import shutil
 import sys
 import time
@@ -70,13 +72,33 @@ def _models(opts: PredictOptions):
                                   "differ from the checkpoint's config")
     seg = None
     if cfg.data.mask == "predicted":
-        seg_ckpt = opts.seg_checkpoint or (Path(opts.checkpoint).parent / "seg" / "checkpoint.pt"
-                                           if opts.checkpoint else None)
+        seg_ckpt = _seg_checkpoint(opts)
         if seg_ckpt is None or not Path(seg_ckpt).is_file():
             raise PredictionError(f"data.mask is predicted: pass --seg-checkpoint (refmodel train-seg; looked for "
                                   f"{seg_ckpt}), or --mask none / --mask gt")
         seg = load_segmenter(seg_ckpt)
     return model, cfg, seg, trained, trained_depth
+
+
+def _seg_checkpoint(opts: PredictOptions) -> Path | None:
+    """The segmentation model's checkpoint: given, or the one beside the detector's (train's seg/)."""
+    if opts.seg_checkpoint:
+        return Path(opts.seg_checkpoint)
+    return Path(opts.checkpoint).parent / "seg" / "checkpoint.pt" if opts.checkpoint else None
+
+
+def run_identity(opts: PredictOptions, cfg: RefConfig) -> str:
+    """What makes a run's predictions: its checkpoints' bytes and the data and inference settings
+    (eval refuses a folder whose frames name two). The same models and settings give the same id,
+    so a run stopped and started again writes the files it would have."""
+    h = hashlib.sha256()
+    for path in (None if opts.oracle else opts.checkpoint,
+                 _seg_checkpoint(opts) if cfg.data.mask == "predicted" else None):
+        h.update(hashlib.sha256(Path(path).read_bytes()).digest() if path else b"-")
+    settings = {"oracle": opts.oracle, "fusion": opts.fusion, "data": cfg.data.model_dump(mode="json"),
+                "infer": cfg.infer.model_dump(mode="json")}
+    h.update(json.dumps(settings, sort_keys=True).encode())
+    return h.hexdigest()[:16]
 
 
 def _refuse_dataset_out(data: Path, out: Path) -> None:
@@ -102,6 +124,7 @@ def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOpt
     (out / DONE_FILE).unlink(missing_ok=True)  # predicted again: not done until every frame is
     model, cfg, seg, trained, trained_depth = _models(opts)
     source = cfg.data.mask
+    by = run_identity(opts, cfg)
     used: dict[str, np.ndarray] = {}
 
     def predicted(frame, ref):
@@ -132,7 +155,7 @@ def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOpt
             mask = test_mask(frame, source, used.pop(frame_key(ref), None))
         times.append(time.perf_counter() - t)
         _write_mask(fdir / MASK_FILE, mask)
-        write_prediction(fdir, frame_key(ref), records, source, trained)
+        write_prediction(fdir, frame_key(ref), records, source, trained, by)
         if opts.vis:
             from .visualize import draw_prediction
 
@@ -145,8 +168,6 @@ def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOpt
 
 
 def write_done(out: Path, summary: dict) -> None:
-    import json
-
     tmp = out / f".{DONE_FILE}.tmp"
     tmp.write_text(json.dumps(summary))
     tmp.replace(out / DONE_FILE)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -60,12 +61,16 @@ def read_depths(pred_root: Path) -> dict:
 
 
 def write_prediction(folder: Path, key: str, records: list[dict], mask_source: str,
-                     trained_mask: str | None = None) -> None:
+                     trained_mask: str | None = None, predicted_by: str | None = None) -> None:
     """prediction.json, written to a temporary name and renamed (never half a file). ``trained_mask``:
-    the foreground the model was trained on (its config's data.mask), where known."""
+    the foreground the model was trained on (its config's data.mask), where known; ``predicted_by``:
+    the run's identity (refmodel predict's: its models and settings), so that frames of two runs
+    are never scored as one."""
     data = {"format": PRED_FORMAT, "frame": key, "mask": mask_source, "parts": records}
     if trained_mask is not None:
         data["trained_mask"] = trained_mask
+    if predicted_by is not None:
+        data["predicted_by"] = predicted_by
     tmp = folder / f".{PREDICTION_FILE}.tmp"
     tmp.write_text(json.dumps(data, indent=1))
     tmp.replace(folder / PREDICTION_FILE)
@@ -156,11 +161,21 @@ def _one_category_an_instance(path: Path, parts: list[dict]) -> None:
                                   f"instance {p['instance']} has {json.dumps(parts[j]['category'])} (an instance has one)")
 
 
-def read_prediction(path: Path, frame: str | None = None) -> tuple[list[dict], str, str]:
-    """One frame's predicted parts (camera frame), the mask source it records and the one its
-    model was trained on ("unrecorded" where the file does not say). ``frame``: the key of the
-    frame whose folder holds the file, which its own ``frame`` must name where it has one (a file
-    copied into another frame's folder would be scored against that frame)."""
+@dataclass(frozen=True)
+class FramePrediction:
+    """One frame's prediction.json: its parts (camera frame), the mask source it records and the
+    one its model was trained on ("unrecorded" where the file does not say), and the run that
+    wrote it (None where the file does not say)."""
+    parts: list[dict]
+    mask: str
+    trained: str
+    predicted_by: str | None
+
+
+def read_prediction(path: Path, frame: str | None = None) -> FramePrediction:
+    """One frame's prediction (``FramePrediction``). ``frame``: the key of the frame whose folder
+    holds the file, which its own ``frame`` must name where it has one (a file copied into another
+    frame's folder would be scored against that frame)."""
     if not path.is_file():
         raise PredictionError(f"{path} is missing (predict every frame of the split)")
     try:
@@ -181,9 +196,12 @@ def read_prediction(path: Path, frame: str | None = None) -> tuple[list[dict], s
     for key, value in (("mask", mask), ("trained_mask", trained)):
         if value not in (*MASK_SOURCES, "unrecorded"):
             raise PredictionError(f"{path}: {key} is {json.dumps(value)}, expected one of {list(MASK_SOURCES)}")
+    by = d.get("predicted_by")
+    if by is not None and not isinstance(by, str):
+        raise PredictionError(f"{path}: predicted_by is {json.dumps(by)}, expected a string")
     parts = [_read_part(path, k, r) for k, r in enumerate(d["parts"])]
     _one_category_an_instance(path, parts)
-    return parts, mask, trained
+    return FramePrediction(parts, mask, trained, by)
 
 
 def write_proposals(folder: Path, boxes: dict) -> None:

@@ -75,7 +75,7 @@ def write_recording(pred: str | Path, data: str | Path, out: str | Path, split: 
     try:
         for k, ref in enumerate(refs):
             key = frame_key(ref)
-            parts, _, _ = read_prediction(pred / key / PREDICTION_FILE, key)
+            parts = read_prediction(pred / key / PREDICTION_FILE, key).parts
             frame = ds.load(ref)
             T = frame.world_from_camera
             rec.set_time("frame", sequence=k)

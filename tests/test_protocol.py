@@ -300,6 +300,25 @@ def test_predict_refuses_to_write_into_a_dataset(tiny_dataset, tmp_path):
 
 
 @pytest.mark.heavy
+def test_eval_refuses_the_frames_of_two_predict_runs(tiny_dataset, oracle, tmp_path):
+    """A folder predicted again with other settings (or another checkpoint) and fewer frames held
+    frames of both runs, scored as one; the same run again writes the same files."""
+    pred = tmp_path / "pred"
+    shutil.copytree(oracle, pred)
+    first, _ = _first_prediction(pred)
+    before = first.read_bytes()
+    args = ("predict", "--oracle", "--data", tiny_dataset, "--split", "test", "--frames", "1", "--out", pred,
+            "--no-progress")
+    r = refmodel(*args)
+    assert r.returncode == 0 and first.read_bytes() == before, r.stderr[-2000:]
+    r = refmodel(*args, "infer.runs=2")
+    assert r.returncode == 0, r.stderr[-2000:]
+    r = refmodel("eval", "--data", tiny_dataset, "--pred", pred, "--out", tmp_path / "out")
+    one_line(r, f"{pred}: frames of two predict runs (predicted_by", "predict the split into a folder of its own")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.heavy
 def test_scores_above_one_rank_as_confidences(tiny_dataset, oracle, tmp_path):
     """Part fusion scores a part found in more runs than N_Q above 1 (the paper's KPF); eval ranks by
     it: every true part at 1.5 and a false one (a true one 1 m off) at 2 puts a false positive first,
