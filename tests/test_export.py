@@ -1,6 +1,7 @@
 """datagen export: COCO files checked with pycocotools itself; OPD's layout read the way OPD's loader and
 mapper read it (their field names and shapes, from motlib/data), mapped back to our frames."""
 import json
+import shutil
 import subprocess
 import sys
 
@@ -15,6 +16,7 @@ from pycocotools.coco import COCO  # noqa: E402
 from pycocotools.cocoeval import COCOeval  # noqa: E402
 
 from datagen.io import Dataset  # noqa: E402
+from datagen.formats import EXPORT_STAMP  # noqa: E402
 
 from conftest import REPO  # noqa: E402
 
@@ -39,7 +41,8 @@ def _bbox_area(mask):
 
 
 def test_coco_masks_boxes_and_areas_are_the_frames_own(tiny_dataset, coco_dir):
-    files = sorted(coco_dir.glob("*.json"))
+    files = sorted(f for f in coco_dir.glob("*.json") if f.name != EXPORT_STAMP)
+    assert (coco_dir / EXPORT_STAMP).is_file()  # which dataset and format the folder holds
     assert [f.name for f in files] == ["instances_test.json", "instances_train.json", "parts_test.json",
                                        "parts_train.json"]  # no val.txt frames in the tiny dataset
     ds = Dataset(tiny_dataset)
@@ -100,6 +103,31 @@ def test_an_export_into_a_dataset_is_refused_and_writes_nothing(fmt, tiny_datase
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [
         f"error: --out {tiny_dataset}: a dataset's folder; an export goes in a folder of its own"], r.stderr[-2000:]
     assert sorted(p.relative_to(tiny_dataset) for p in tiny_dataset.rglob("*")) == before
+
+
+def test_an_export_goes_to_its_own_folder_or_to_the_same_export_again(tiny_dataset, tmp_path):
+    """Into another dataset's or format's export, both exports' files were read as one (a Ditto or
+    OPD trainer loads every sample of the folder); the same export again writes the same files."""
+    out = tmp_path / "coco"
+    assert datagen("export", "coco", tiny_dataset, "--out", out, "--split", "test").returncode == 0
+    files = {p.name: p.read_bytes() for p in out.iterdir()}
+    r = datagen("export", "coco", tiny_dataset, "--out", out, "--split", "test")
+    assert r.returncode == 0 and {p.name: p.read_bytes() for p in out.iterdir()} == files, r.stderr[-2000:]
+    r = datagen("export", "opd", tiny_dataset, "--out", out)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        f"error: --out {out}: holds a coco export of {tiny_dataset.resolve()}; export opd of {tiny_dataset} into a "
+        "folder of its own"], r.stderr[-2000:]
+    other = tmp_path / "other"
+    shutil.copytree(tiny_dataset, other)
+    r = datagen("export", "coco", other, "--out", out, "--split", "test")
+    assert r.returncode == 2 and f"holds a coco export of {tiny_dataset.resolve()}" in r.stderr, r.stderr[-2000:]
+    stray = tmp_path / "stray"
+    stray.mkdir()
+    (stray / "notes.txt").write_text("mine")
+    r = datagen("export", "coco", tiny_dataset, "--out", stray)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        f"error: --out {stray}: not empty and not an export of this dataset; export into a folder of its own"]
+    assert [p.name for p in stray.iterdir()] == ["notes.txt"] and {p.name for p in out.iterdir()} == set(files)
 
 
 # --- OPD ------------------------------------------------------------------------------------

@@ -300,10 +300,15 @@ def cmd_export(args) -> int:
     # into a dataset, Ditto's and PARIS's split folders would be the dataset's own, among its scenes
     if out.resolve() == d.resolve() or is_dataset(out):
         raise UsageError(f"--out {out}: a dataset's folder; an export goes in a folder of its own")
+    from ..formats import ExportFolderError, export_folder
+
     try:
-        written = _export(args, d)
+        with export_folder(out, d, args.format):
+            written = _export(args, d)
     except FrameError as e:
         raise UsageError(f"{e}; the export stopped there (datagen validate {d} lists every frame that cannot be read)") from None
+    except ExportFolderError as e:
+        raise UsageError(str(e)) from None
     for p in written:
         print(f"wrote {p}")
     return 0
