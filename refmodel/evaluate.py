@@ -183,16 +183,20 @@ def load_ground_truth(ds, refs, on_frame=None) -> tuple[dict, dict]:
     return parts, instances
 
 
-def load_predictions(pred_root: Path, refs) -> tuple[dict, dict, tuple[str, str]]:
+def load_predictions(pred_root: Path, refs, dataset: str | None = None) -> tuple[dict, dict, tuple[str, str]]:
     """frame -> predicted parts and frame -> predicted instances (camera frame), and the one mask
-    source the frames were predicted with and the one their model was trained on."""
+    source the frames were predicted with and the one their model was trained on. ``dataset``:
+    the scored dataset's config hash, which every file that names one must name."""
     parts, instances, sources, runs = {}, {}, set(), {}
     for ref in refs:
         key = frame_key(ref)
         got = read_prediction(pred_root / key / PREDICTION_FILE, key)
-        ps = got.parts
-        sources.add((got.mask, got.trained))
-        runs.setdefault(got.predicted_by, key)
+        ps, prov = got.parts, got.prov
+        sources.add((prov.mask, prov.trained))
+        runs.setdefault(prov.predicted_by, key)
+        if dataset and prov.dataset and prov.dataset != dataset:
+            raise PredictionError(f"{pred_root / key / PREDICTION_FILE}: predicted from another dataset (config hash "
+                                  f"{prov.dataset}, this one's {dataset}); predict this dataset's frames")
         for p in ps:
             p["frame"] = key
         parts[key] = ps
@@ -260,7 +264,7 @@ def evaluate(data: str | Path, pred: str | Path, split: str = "test", frames: in
             score.add(ref, ds.load(ref))
     else:
         gt_parts, gt_inst = load_ground_truth(ds, refs, score.add)
-    pr_parts, pr_inst, (source, trained) = load_predictions(Path(pred), refs)
+    pr_parts, pr_inst, (source, trained) = load_predictions(Path(pred), refs, ds.info.get("config_hash"))
     masks = score.result()
     if mask_only and masks is None:
         raise PredictionError(f"{pred}: a frame without {MASK_FILE}, --mask-only has no mask to score")

@@ -22,7 +22,8 @@ from pathlib import Path
 import numpy as np
 
 from .config import JOINT_TYPES, RefConfig, with_overrides
-from .predictions import DONE_FILE, MASK_FILE, PredictionError, frame_key, part_record, write_prediction, write_proposals
+from .predictions import (DONE_FILE, MASK_FILE, PredictionError, Provenance, frame_key, part_record, write_prediction,
+                          write_proposals)
 
 
 @dataclass(frozen=True)
@@ -124,7 +125,6 @@ def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOpt
     (out / DONE_FILE).unlink(missing_ok=True)  # predicted again: not done until every frame is
     model, cfg, seg, trained, trained_depth = _models(opts)
     source = cfg.data.mask
-    by = run_identity(opts, cfg)
     used: dict[str, np.ndarray] = {}
 
     def predicted(frame, ref):
@@ -132,6 +132,7 @@ def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOpt
         return used[frame_key(ref)]
 
     ds = FrameDataset(data, opts.split, cfg, train=False, frames=opts.frames, masks=predicted if seg else None)
+    prov = Provenance(source, trained or "unrecorded", run_identity(opts, cfg), ds.ds.info.get("config_hash"))
     gen = torch.Generator().manual_seed(cfg.seed)
     times = []
     it = range(len(ds))
@@ -155,7 +156,7 @@ def predict(data: str | Path, out: str | Path, opts: PredictOptions = PredictOpt
             mask = test_mask(frame, source, used.pop(frame_key(ref), None))
         times.append(time.perf_counter() - t)
         _write_mask(fdir / MASK_FILE, mask)
-        write_prediction(fdir, frame_key(ref), records, source, trained, by)
+        write_prediction(fdir, frame_key(ref), records, prov)
         if opts.vis:
             from .visualize import draw_prediction
 

@@ -60,17 +60,27 @@ def read_depths(pred_root: Path) -> dict:
     return {"source": d.get("depth", "exact"), "trained": d.get("trained_depth") or d.get("depth", "exact")}
 
 
-def write_prediction(folder: Path, key: str, records: list[dict], mask_source: str,
-                     trained_mask: str | None = None, predicted_by: str | None = None) -> None:
-    """prediction.json, written to a temporary name and renamed (never half a file). ``trained_mask``:
-    the foreground the model was trained on (its config's data.mask), where known; ``predicted_by``:
-    the run's identity (refmodel predict's: its models and settings), so that frames of two runs
-    are never scored as one."""
-    data = {"format": PRED_FORMAT, "frame": key, "mask": mask_source, "parts": records}
-    if trained_mask is not None:
-        data["trained_mask"] = trained_mask
-    if predicted_by is not None:
-        data["predicted_by"] = predicted_by
+@dataclass(frozen=True)
+class Provenance:
+    """Where a frame's prediction comes from (docs/PREDICTIONS.md): the input's foreground
+    (``mask``), the one the model was trained on (``trained``: "unrecorded" where a file does not
+    say), the run that wrote it (``predicted_by``: refmodel predict's models and settings) and the
+    dataset it read (``dataset``: its dataset.json's config_hash); None where not known. With them
+    eval never scores two runs' frames, or another dataset's, as one."""
+    mask: str
+    trained: str = "unrecorded"
+    predicted_by: str | None = None
+    dataset: str | None = None
+
+
+def write_prediction(folder: Path, key: str, records: list[dict], prov: Provenance) -> None:
+    """prediction.json, written to a temporary name and renamed (never half a file)."""
+    data = {"format": PRED_FORMAT, "frame": key, "mask": prov.mask, "parts": records}
+    if prov.trained != "unrecorded":
+        data["trained_mask"] = prov.trained
+    for key_, value in (("predicted_by", prov.predicted_by), ("dataset", prov.dataset)):
+        if value is not None:
+            data[key_] = value
     tmp = folder / f".{PREDICTION_FILE}.tmp"
     tmp.write_text(json.dumps(data, indent=1))
     tmp.replace(folder / PREDICTION_FILE)
@@ -163,13 +173,9 @@ def _one_category_an_instance(path: Path, parts: list[dict]) -> None:
 
 @dataclass(frozen=True)
 class FramePrediction:
-    """One frame's prediction.json: its parts (camera frame), the mask source it records and the
-    one its model was trained on ("unrecorded" where the file does not say), and the run that
-    wrote it (None where the file does not say)."""
+    """One frame's prediction.json: its parts (camera frame) and where they come from."""
     parts: list[dict]
-    mask: str
-    trained: str
-    predicted_by: str | None
+    prov: Provenance
 
 
 def read_prediction(path: Path, frame: str | None = None) -> FramePrediction:
@@ -196,12 +202,12 @@ def read_prediction(path: Path, frame: str | None = None) -> FramePrediction:
     for key, value in (("mask", mask), ("trained_mask", trained)):
         if value not in (*MASK_SOURCES, "unrecorded"):
             raise PredictionError(f"{path}: {key} is {json.dumps(value)}, expected one of {list(MASK_SOURCES)}")
-    by = d.get("predicted_by")
-    if by is not None and not isinstance(by, str):
-        raise PredictionError(f"{path}: predicted_by is {json.dumps(by)}, expected a string")
+    for key in ("predicted_by", "dataset"):
+        if d.get(key) is not None and not isinstance(d[key], str):
+            raise PredictionError(f"{path}: {key} is {json.dumps(d[key])}, expected a string")
     parts = [_read_part(path, k, r) for k, r in enumerate(d["parts"])]
     _one_category_an_instance(path, parts)
-    return FramePrediction(parts, mask, trained, by)
+    return FramePrediction(parts, Provenance(mask, trained, d.get("predicted_by"), d.get("dataset")))
 
 
 def write_proposals(folder: Path, boxes: dict) -> None:

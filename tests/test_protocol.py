@@ -264,6 +264,8 @@ BAD_PREDICTIONS = {
               ["part 0: score is -0.5, negative"]),
     "another frame's": (lambda f, d: f.write_text(json.dumps({**d, "frame": "test/000099/00"})),
                         ['frame is "test/000099/00", but the file is in test/', "folder"]),
+    "another dataset's": (lambda f, d: f.write_text(json.dumps({**d, "dataset": "0123456789abcdef"})),
+                          ["predicted from another dataset (config hash 0123456789abcdef, this one's"]),
     "mixed categories": (lambda f, d: (_rename_second_part_of_first_instance(d), f.write_text(json.dumps(d))),
                          ["category is", "where part 0 of the same instance", "(an instance has one)"]),
 }
