@@ -285,6 +285,8 @@ def fit(task: Task, cfg: RefConfig, out: Path, name: str, resume: bool, progress
         sched = Schedule.of(len(task.dataset), tc, procs.world)
         opt = build_optimizer(task.model.to(procs.device), tc)
         ckpt, given = out / name, json.loads(cfg.model_dump_json())
+        if not resume and ckpt.exists():  # its log would go on with this run's lines, its checkpoint be replaced
+            raise DataError(f"--out {out}: holds a run ({name}); --resume goes on from it, or train into another --out")
         saved = _resume(task, opt, ckpt, given, procs.device) if resume and ckpt.exists() else None
         step = saved["step"] if saved else 0
         seed_draws(cfg.seed, step, procs, saved)
@@ -353,11 +355,31 @@ def _epoch_batches(task: Task, cfg: RefConfig, sched: Schedule, epoch: int, step
         yield _Micro(micro, time.perf_counter() - t0)
 
 
+def keep_log_to(path: Path, step: int) -> None:
+    """A run resumed from its checkpoint at ``step`` logs again what it did after it (a killed run
+    logged steps past its last checkpoint): the log keeps its lines up to ``step``, so each step
+    is logged once. A fresh run (step 0) starts an empty log."""
+    if not path.exists():
+        return
+    kept = []
+    for line in path.read_text().splitlines():
+        try:
+            if json.loads(line)["step"] <= step:
+                kept.append(line)
+        except (ValueError, KeyError, TypeError):  # a line cut by the kill
+            continue
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text("".join(f"{x}\n" for x in kept))
+    tmp.replace(path)
+
+
 class _RunLog:
     """The first process's log.jsonl and progress bar."""
 
     def __init__(self, out: Path, total: int, step: int, desc: str, *, progress: bool, main: bool):
         self.meter = Meter(step)
+        if main:
+            keep_log_to(out / "log.jsonl", step)
         self.log = open(out / "log.jsonl", "a") if main else None
         self.bar = None
         if progress:

@@ -273,6 +273,34 @@ def test_refmodel_train_writes_its_checkpoint_on_sigterm_and_resumes(tiny_datase
     assert torch.load(run / "checkpoint.pt", weights_only=True)["step"] == 4
 
 
+def test_a_resumed_training_logs_each_step_once_and_a_fresh_one_refuses_a_run_folder(tiny_dataset, tmp_path):
+    """A run killed after its checkpoint had logged steps past it, which the resumed run logged
+    again; a training without --resume into a run's folder went on with its log and replaced its
+    checkpoint."""
+    import torch
+
+    run = tmp_path / "run"
+    args = ["train", "--config", REPO / "configs" / "model" / "cpu-tiny.yaml", "--data", tiny_dataset, "--out", run,
+            "--no-progress", "train.max_steps=4", "train.log_every=1", "data.workers=0"]
+    r = refmodel_cli(*args, "train.pause_at=2")
+    assert r.returncode == 0, r.stderr[-2000:]
+    log = run / "log.jsonl"
+    rows = log.read_text().splitlines()
+    assert [json.loads(x)["step"] for x in rows] == [1, 2]
+    log.write_text("".join(f"{x}\n" for x in rows) + rows[-1].replace('"step": 2', '"step": 3') + "\n{\"step\": 4, \"to")
+    r = refmodel_cli(*args)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [
+        f"error: --out {run}: holds a run (checkpoint.pt); --resume goes on from it, or train into another --out"]
+    assert torch.load(run / "checkpoint.pt", weights_only=True)["step"] == 2
+    r = refmodel_cli(*args, "--resume")
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert [json.loads(x)["step"] for x in log.read_text().splitlines()] == [1, 2, 3, 4]
+
+
+def refmodel_cli(*args):
+    return subprocess.run([sys.executable, "-m", "refmodel", *map(str, args)], cwd=REPO, capture_output=True, text=True)
+
+
 def test_a_second_training_into_the_same_folder_stops_at_once_and_leaves_the_first_whole(tiny_dataset, tmp_path):
     """Two ``refmodel train`` into one --out (a command run twice, two fitness drivers) would mix
     their checkpoints and log rows: the second stops with one line naming the first."""
