@@ -173,3 +173,5 @@ def test_validate_exit_codes(tiny_dataset, tmp_path, cache_dir):
     (tmp_path / "empty").mkdir()
     r = run("validate", str(tmp_path / "empty"), "--no-progress", cache=cache_dir)
     assert r.returncode == 1 and "dataset.json is missing" in r.stdout
+    r = run("validate", str(tmp_path / "mistyped"), "--no-progress", cache=cache_dir)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [f"error: {tmp_path / 'mistyped'}: no such folder"]

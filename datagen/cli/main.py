@@ -150,6 +150,8 @@ def cmd_merge(args) -> int:
 def cmd_validate(args) -> int:
     from ..validate.checks import validate
 
+    if not Path(args.dir).is_dir():  # a mistyped folder: not a dataset with problems to list
+        raise UsageError(f"{args.dir}: no such folder")
     rep = validate(args.dir, deep=args.deep, progress=not args.no_progress)
     print(rep.summary())
     return 0 if rep.ok else 1
