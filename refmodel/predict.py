@@ -96,8 +96,8 @@ def run_identity(opts: PredictOptions, cfg: RefConfig) -> str:
     for path in (None if opts.oracle else opts.checkpoint,
                  _seg_checkpoint(opts) if cfg.data.mask == "predicted" else None):
         h.update(hashlib.sha256(Path(path).read_bytes()).digest() if path else b"-")
-    settings = {"oracle": opts.oracle, "fusion": opts.fusion, "data": cfg.data.model_dump(mode="json"),
-                "infer": cfg.infer.model_dump(mode="json")}
+    settings = {"oracle": opts.oracle, "fusion": opts.fusion, "infer": cfg.infer.model_dump(mode="json"),
+                "data": cfg.data.model_dump(mode="json", exclude={"workers"})}  # loader processes change nothing
     h.update(json.dumps(settings, sort_keys=True).encode())
     return h.hexdigest()[:16]
 
