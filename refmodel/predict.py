@@ -95,7 +95,11 @@ def run_identity(opts: PredictOptions, cfg: RefConfig) -> str:
     h = hashlib.sha256()
     for path in (None if opts.oracle else opts.checkpoint,
                  _seg_checkpoint(opts) if cfg.data.mask == "predicted" else None):
-        h.update(hashlib.sha256(Path(path).read_bytes()).digest() if path else b"-")
+        if path:
+            with open(path, "rb") as f:  # streamed: a paper-sized checkpoint is hundreds of MB
+                h.update(hashlib.file_digest(f, "sha256").digest())
+        else:
+            h.update(b"-")
     settings = {"oracle": opts.oracle, "fusion": opts.fusion, "infer": cfg.infer.model_dump(mode="json"),
                 "data": cfg.data.model_dump(mode="json", exclude={"workers"})}  # loader processes change nothing
     h.update(json.dumps(settings, sort_keys=True).encode())
