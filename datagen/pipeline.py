@@ -24,7 +24,7 @@ from .executors import make_executor
 from .faults import mark_driver
 from .fileio import TMP_MARK, JsonFileError, OutputLock, clean_dead_tmp, read_json_object
 from .job import SceneCheck, SceneResult, SceneWorker, StageSeconds, WorkerSetup
-from .layout import FRAME_FILES, SCENE_FILE, SPLITS, clean_stale_tmp, scene_dir, scene_frame_names
+from .layout import FRAME_FILES, SCENE_FILE, SPLITS, clean_stale_tmp, is_dataset, scene_dir, scene_frame_names
 from .record import (check_same_config, code_version, existing_scenes, hdr_pools, missing_categories,
                      write_dataset_json, write_started)
 from .scene.sample import SceneFailed
@@ -217,7 +217,7 @@ def generate(cfg: Config, out: str | Path, opts: RunOptions = RunOptions()) -> G
 def refuse_foreign_files(out: Path) -> None:
     """A new dataset goes into an empty or new folder (or an earlier dataset's, which has its
     dataset.json): files of something else beside it would mix with the frames."""
-    if not out.is_dir() or (out / "dataset.json").is_file():
+    if not out.is_dir() or is_dataset(out):
         return
     other = sorted(p.name for p in out.iterdir())
     if other:
